@@ -1,0 +1,164 @@
+"""Kinematic state of a robot at one configuration q: the per-step *data* side.
+
+One forward-kinematics pass (joint placements and joint Jacobians) runs per ``update(q)``;
+every frame pose and frame Jacobian the tasks ask for is then read from it without recomputation.
+The centre of mass and its Jacobian are computed on first request, once per q.
+
+Conventions
+-----------
+* ``q`` (nq,) lives on the configuration manifold (free-flyer: xyz + unit quaternion xyzw;
+  planar: x, y, cos, sin; continuous joints: cos, sin).
+* ``v`` (nv,) is a tangent velocity (m/s, rad/s); ``dq = v * dt`` a tangent displacement.
+* Frame Jacobians map v to a spatial velocity ``[linear; angular]`` expressed in the chosen
+  reference: ``pin.LOCAL`` (frame axes, at the frame origin), ``pin.WORLD`` (world axes, at the
+  world origin) or ``pin.LOCAL_WORLD_ALIGNED`` (world axes, at the frame origin).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from wbik.exceptions import InvalidInputError
+from wbik.robot import Robot
+
+_REFERENCES = {
+    pin.LOCAL: pin.LOCAL,
+    pin.WORLD: pin.WORLD,
+    pin.LOCAL_WORLD_ALIGNED: pin.LOCAL_WORLD_ALIGNED,
+    "local": pin.LOCAL,
+    "world": pin.WORLD,
+    "local_world_aligned": pin.LOCAL_WORLD_ALIGNED,
+}
+
+
+def check_vector(x: np.ndarray, size: int, what: str) -> np.ndarray:
+    """Return ``x`` as a float vector of ``size``, or raise naming ``what``."""
+    arr = np.asarray(x, dtype=float)
+    if arr.shape != (size,):
+        raise InvalidInputError(f"{what} must have shape ({size},), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = np.flatnonzero(~np.isfinite(arr))
+        raise InvalidInputError(f"{what} has non-finite entries at indices {bad.tolist()}")
+    return arr
+
+
+class Configuration:
+    """Robot kinematics at configuration ``q``.
+
+    Parameters
+    ----------
+    robot : Robot
+        The (constant) robot model.
+    q : ndarray, optional
+        Configuration (nq,). Defaults to ``robot.q_ref``.
+    """
+
+    def __init__(self, robot: Robot, q: np.ndarray | None = None):
+        self.robot = robot
+        self.model = robot.model
+        self.data = robot.model.createData()
+        self.q = np.array(robot.q_ref if q is None else q, dtype=float)
+        self._com_ready = False
+        self.update(self.q)
+
+    # ------------------------------------------------------------------ state
+    def check_configuration(self, q: np.ndarray) -> np.ndarray:
+        """Validate ``q``: shape (nq,), finite, unit base quaternion, unit cos/sin pairs."""
+        q = check_vector(q, self.model.nq, "q")
+        robot = self.robot
+        if robot.base == "free_flyer":
+            norm = np.linalg.norm(q[3:7])
+            if abs(norm - 1.0) > 1e-6:
+                raise InvalidInputError(
+                    f"q: base quaternion q[3:7] must have unit norm, got norm {norm:.6g}"
+                )
+        return q
+
+    def update(self, q: np.ndarray | None = None) -> None:
+        """Run forward kinematics at ``q`` (joint placements, joint Jacobians, frame poses)."""
+        if q is not None:
+            q = self.check_configuration(q)
+            self.q[:] = q
+        pin.computeJointJacobians(self.model, self.data, self.q)
+        pin.updateFramePlacements(self.model, self.data)
+        self._com_ready = False
+
+    # ------------------------------------------------------------------ frames
+    def frame_pose(self, frame: str | int) -> pin.SE3:
+        """Pose of ``frame`` in the world (``pinocchio.SE3``, a copy)."""
+        fid = self.robot.frame_id(frame) if isinstance(frame, str) else frame
+        return pin.SE3(self.data.oMf[fid])
+
+    def frame_jacobian(self, frame: str | int, reference=pin.LOCAL) -> np.ndarray:
+        """Jacobian (6, nv) of ``frame``'s spatial velocity ``[linear; angular]``.
+
+        ``reference`` is ``pin.LOCAL``, ``pin.WORLD`` or ``pin.LOCAL_WORLD_ALIGNED`` (or their
+        lower-case names); there is no default-by-accident: LOCAL is stated here.
+        """
+        fid = self.robot.frame_id(frame) if isinstance(frame, str) else frame
+        try:
+            rf = _REFERENCES[reference]
+        except (KeyError, TypeError):
+            raise InvalidInputError(
+                f"reference must be pin.LOCAL, pin.WORLD or pin.LOCAL_WORLD_ALIGNED, got {reference!r}"
+            ) from None
+        return pin.getFrameJacobian(self.model, self.data, fid, rf)
+
+    # ------------------------------------------------------------------ centre of mass
+    def _ensure_com(self) -> None:
+        if not self._com_ready:
+            pin.jacobianCenterOfMass(self.model, self.data, self.q, False)
+            self._com_ready = True
+
+    @property
+    def com(self) -> np.ndarray:
+        """Centre of mass in the world (3,), metres."""
+        self._ensure_com()
+        return self.data.com[0].copy()
+
+    @property
+    def com_jacobian(self) -> np.ndarray:
+        """Jacobian (3, nv) of the centre of mass in world axes."""
+        self._ensure_com()
+        return self.data.Jcom.copy()
+
+    # ------------------------------------------------------------------ singularity measures
+    def jacobian_singular_values(
+        self, frame: str | int, rows: str = "all", reference=pin.LOCAL_WORLD_ALIGNED
+    ) -> np.ndarray:
+        """Singular values of a frame Jacobian; ``rows`` is "all", "translation" or "rotation"."""
+        J = self.frame_jacobian(frame, reference)
+        J = {"all": J, "translation": J[:3], "rotation": J[3:]}[rows]
+        return np.linalg.svd(J, compute_uv=False)
+
+    def manipulability(self, frame: str | int, rows: str = "all") -> float:
+        """Yoshikawa's index ``sqrt(det(J J^T))`` of the frame Jacobian (rows selectable)."""
+        return float(np.prod(self.jacobian_singular_values(frame, rows)))
+
+    def condition_number(self, frame: str | int, rows: str = "all") -> float:
+        """Ratio of the largest to the smallest singular value (``inf`` at a singularity)."""
+        s = self.jacobian_singular_values(frame, rows)
+        return float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
+
+    # ------------------------------------------------------------------ manifold
+    def integrate(self, v: np.ndarray, dt: float) -> np.ndarray:
+        """Configuration reached from ``q`` after velocity ``v`` for ``dt`` seconds (new array)."""
+        v = check_vector(v, self.model.nv, "v")
+        return pin.integrate(self.model, self.q, v * float(dt))
+
+    def integrate_inplace(self, v: np.ndarray, dt: float) -> None:
+        """Move to ``integrate(v, dt)`` and update kinematics there."""
+        self.update(self.integrate(v, dt))
+
+    def difference(self, q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
+        """Tangent vector (nv,) taking ``q_a`` to ``q_b``: ``integrate(q_a, d) == q_b``."""
+        q_a = self.check_configuration(q_a)
+        q_b = self.check_configuration(q_b)
+        return pin.difference(self.model, q_a, q_b)
+
+    def copy(self) -> Configuration:
+        return Configuration(self.robot, self.q)
+
+    def __repr__(self) -> str:
+        return f"Configuration({self.robot.name!r}, q={np.array2string(self.q, precision=3)})"

@@ -1,0 +1,513 @@
+"""Robots: a constant Pinocchio model with its geometry, named frames, limits and posture.
+
+A :class:`Robot` is the *model* side of Pinocchio's model/data split: it never changes after
+loading and may be shared by many :class:`wbik.Configuration` objects (the per-step data).
+
+Robots come from the registry (``robots/*.toml``, see :func:`load_robot`), from a URDF
+(:meth:`Robot.from_urdf`), an MJCF file (:meth:`Robot.from_mjcf`) or a Denavit-Hartenberg table
+(:meth:`Robot.from_dh`, in :mod:`wbik.dh`).
+"""
+
+from __future__ import annotations
+
+import difflib
+import fnmatch
+import functools
+import sys
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from wbik._resources import example_robot_data_dir, robots_dir
+from wbik.exceptions import InvalidInputError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+BASE_TYPES = ("fixed", "planar", "free_flyer")
+FAMILIES = ("arm", "mobile_manipulator", "humanoid", "legged", "other")
+#: Limits at or beyond this magnitude mean "no limit" (Pinocchio stores +-DBL_MAX there).
+_INFINITE = 1e10
+
+
+def _did_you_mean(name: str, choices: Iterable[str]) -> str:
+    close = difflib.get_close_matches(name, list(choices), n=3)
+    return f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
+
+
+class Robot:
+    """A robot model: kinematic tree, collision geometry, named frames, limits, posture.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        Kinematic model (already reduced: locked joints removed).
+    name : str
+        Short name.
+    base : {"fixed", "planar", "free_flyer"}
+        Type of the root joint. Planar and free-flyer coordinates are never position-limited.
+    frames : mapping of str to list of str, optional
+        Frames by role, e.g. ``{"end_effectors": ["tool0"], "feet": [...]}``.
+    q_ref : ndarray, optional
+        Reference posture (nq,), inside the joint limits. Defaults to the neutral configuration.
+    family : str
+        One of ``arm``, ``mobile_manipulator``, ``humanoid``, ``legged``, ``other``.
+    geometry_loader : callable, optional
+        ``geometry_loader(kind)`` returns a ``pinocchio.GeometryModel`` for ``pin.COLLISION``
+        or ``pin.VISUAL`` on this (reduced) model. Called lazily, once per kind.
+    """
+
+    def __init__(
+        self,
+        model: pin.Model,
+        *,
+        name: str = "robot",
+        base: str = "fixed",
+        frames: Mapping[str, Sequence[str]] | None = None,
+        q_ref: np.ndarray | None = None,
+        family: str = "other",
+        description: str = "",
+        geometry_loader: Any = None,
+        srdf: str | None = None,
+    ):
+        if base not in BASE_TYPES:
+            raise InvalidInputError(f"base must be one of {BASE_TYPES}, got {base!r}")
+        self.model = model
+        self.name = name
+        self.base = base
+        self.family = family
+        self.description = description
+        self.srdf = srdf
+        self.frames: dict[str, list[str]] = {
+            role: [names] if isinstance(names, str) else list(names)
+            for role, names in (frames or {}).items()
+        }
+        for role, names in self.frames.items():
+            for frame in names:
+                if not model.existFrame(frame):
+                    raise InvalidInputError(
+                        f"robot {name!r}: frame {frame!r} (role {role!r}) is not in the model"
+                        + _did_you_mean(frame, (f.name for f in model.frames))
+                    )
+        self._geometry_loader = geometry_loader
+        self._geometry: dict[Any, pin.GeometryModel] = {}
+        self._init_limits()
+        q = pin.neutral(model) if q_ref is None else np.asarray(q_ref, dtype=float).copy()
+        if q.shape != (model.nq,):
+            raise InvalidInputError(f"q_ref must have shape ({model.nq},), got {q.shape}")
+        self.q_ref = q
+        self.q_ref.setflags(write=False)
+
+    # ------------------------------------------------------------------ limits and indices
+    def _init_limits(self) -> None:
+        model = self.model
+        q_idx, v_idx = [], []
+        base_joints = 1 if self.base != "fixed" else 0
+        for jid in range(1 + base_joints, model.njoints):
+            joint = model.joints[jid]
+            if joint.nq != 1 or joint.nv != 1:
+                continue  # continuous (cos/sin), spherical, free-flyer: no position limit
+            lo = model.lowerPositionLimit[joint.idx_q]
+            hi = model.upperPositionLimit[joint.idx_q]
+            if abs(lo) < _INFINITE and abs(hi) < _INFINITE and lo < hi:
+                q_idx.append(joint.idx_q)
+                v_idx.append(joint.idx_v)
+        #: Indices in q and in v of the coordinates that have finite position limits.
+        self.limited_q = np.array(q_idx, dtype=int)
+        self.limited_v = np.array(v_idx, dtype=int)
+        self.lower = model.lowerPositionLimit[self.limited_q].copy()
+        self.upper = model.upperPositionLimit[self.limited_q].copy()
+        vmax = model.velocityLimit.copy()
+        vmax[~np.isfinite(vmax) | (vmax <= 0) | (vmax >= _INFINITE)] = np.inf
+        #: Velocity limit per tangent coordinate (nv,); ``inf`` where there is none.
+        self.velocity_limit = vmax
+        self.velocity_limit.setflags(write=False)
+        #: Number of leading tangent coordinates that belong to the base joint.
+        self.base_nv = model.joints[1].nv if self.base != "fixed" and model.njoints > 1 else 0
+        self.base_nq = model.joints[1].nq if self.base_nv else 0
+
+    # ------------------------------------------------------------------ names
+    @property
+    def nq(self) -> int:
+        return self.model.nq
+
+    @property
+    def nv(self) -> int:
+        return self.model.nv
+
+    @property
+    def joint_names(self) -> list[str]:
+        """Names of the joints, universe excluded (the base joint first when there is one)."""
+        return list(self.model.names)[1:]
+
+    def frame_id(self, name: str) -> int:
+        """Index of frame ``name``; raises :class:`InvalidInputError` naming it if unknown."""
+        if not isinstance(name, str) or not self.model.existFrame(name):
+            raise InvalidInputError(
+                f"unknown frame {name!r} on robot {self.name!r}"
+                + _did_you_mean(str(name), (f.name for f in self.model.frames))
+            )
+        return self.model.getFrameId(name)
+
+    def joint_id(self, name: str) -> int:
+        """Index of joint ``name``; raises :class:`InvalidInputError` naming it if unknown."""
+        if not isinstance(name, str) or not self.model.existJointName(name):
+            raise InvalidInputError(
+                f"unknown joint {name!r} on robot {self.name!r}"
+                + _did_you_mean(str(name), self.joint_names)
+            )
+        return self.model.getJointId(name)
+
+    def frame(self, role: str, index: int = 0) -> str:
+        """Name of the ``index``-th frame with ``role`` (e.g. ``robot.frame("feet", 1)``)."""
+        if role not in self.frames or not self.frames[role]:
+            raise InvalidInputError(
+                f"robot {self.name!r} has no frame with role {role!r}; roles: {sorted(self.frames)}"
+            )
+        return self.frames[role][index]
+
+    # ------------------------------------------------------------------ geometry (lazy)
+    def geometry(self, kind: Any) -> pin.GeometryModel:
+        """Collision (``pin.COLLISION``) or visual (``pin.VISUAL``) geometry, loaded once."""
+        if kind not in self._geometry:
+            if self._geometry_loader is None:
+                self._geometry[kind] = pin.GeometryModel()
+            else:
+                self._geometry[kind] = self._geometry_loader(kind)
+        return self._geometry[kind]
+
+    @property
+    def collision_model(self) -> pin.GeometryModel:
+        """Collision geometry (``pinocchio.GeometryModel``), loaded on first access."""
+        return self.geometry(pin.COLLISION)
+
+    @property
+    def visual_model(self) -> pin.GeometryModel:
+        """Visual geometry (``pinocchio.GeometryModel``), loaded on first access."""
+        return self.geometry(pin.VISUAL)
+
+    # ------------------------------------------------------------------ checks
+    def within_limits(self, q: np.ndarray, tol: float = 0.0) -> bool:
+        """True when every limited coordinate of ``q`` lies in its limits (up to ``tol``)."""
+        qs = np.asarray(q)[self.limited_q]
+        return bool(np.all(qs >= self.lower - tol) and np.all(qs <= self.upper + tol))
+
+    def random_configuration(self, rng: np.random.Generator | None = None) -> np.ndarray:
+        """A configuration drawn uniformly inside the limits (base near ``q_ref``)."""
+        rng = np.random.default_rng() if rng is None else rng
+        q = self.q_ref.copy()
+        q[self.limited_q] = rng.uniform(self.lower, self.upper)
+        v = np.zeros(self.nv)
+        free = np.setdiff1d(np.arange(self.base_nv, self.nv), self.limited_v)
+        v[free] = rng.uniform(-np.pi, np.pi, free.size)  # continuous joints: any angle
+        if self.base_nv:
+            v[: self.base_nv] = rng.uniform(-0.5, 0.5, self.base_nv)
+        v[self.limited_v] = 0.0
+        return pin.integrate(self.model, q, v)
+
+    def __repr__(self) -> str:
+        return (
+            f"Robot({self.name!r}, family={self.family!r}, base={self.base!r}, "
+            f"nq={self.nq}, nv={self.nv})"
+        )
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def from_urdf(
+        cls,
+        path: str | Path,
+        *,
+        base: str = "fixed",
+        srdf: str | Path | None = None,
+        package_dirs: Sequence[str | Path] | None = None,
+        lock_joints: Sequence[str] = (),
+        reference: str | None = None,
+        joint_values: Mapping[str, float] | None = None,
+        velocity_limit: float | None = None,
+        velocity_limits: Mapping[str, float] | None = None,
+        base_velocity_limit: Sequence[float] | None = None,
+        frames: Mapping[str, Sequence[str]] | None = None,
+        name: str | None = None,
+        family: str = "other",
+        description: str = "",
+    ) -> Robot:
+        """Load a robot from a URDF file.
+
+        Parameters
+        ----------
+        path : path-like
+            URDF file.
+        base : {"fixed", "planar", "free_flyer"}
+            Root joint added in front of the URDF's root link.
+        srdf : path-like, optional
+            SRDF file: group states (reference postures) and disabled collision pairs.
+        package_dirs : list of path-like, optional
+            Folders in which ``package://`` mesh names are resolved.
+        lock_joints : list of str
+            Joint names or glob patterns (``"*finger*"``) to remove with
+            ``pinocchio.buildReducedModel``; they are frozen at the reference posture.
+        reference : str, optional
+            Name of an SRDF group state to use as reference posture.
+        joint_values : mapping, optional
+            Explicit joint values (rad or m; a continuous joint takes its angle) applied on top of
+            the SRDF state, before locking.
+        velocity_limit : float, optional
+            Default velocity limit (rad/s or m/s) for joints whose URDF gives none.
+        velocity_limits : mapping, optional
+            Per-joint velocity limits overriding the URDF.
+        base_velocity_limit : list of float, optional
+            Velocity limits of the base's tangent coordinates (planar: 3, free-flyer: 6).
+        frames : mapping, optional
+            Frames by role.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise InvalidInputError(f"URDF file not found: {path}")
+        if base not in BASE_TYPES:
+            raise InvalidInputError(f"base must be one of {BASE_TYPES}, got {base!r}")
+        if package_dirs is None:
+            package_dirs = [example_robot_data_dir().parent.parent, path.parent]
+        package_dirs = [str(p) for p in package_dirs]
+        root = {"fixed": None, "planar": pin.JointModelPlanar(), "free_flyer": pin.JointModelFreeFlyer()}[
+            base
+        ]
+        full = (
+            pin.buildModelFromUrdf(str(path))
+            if root is None
+            else pin.buildModelFromUrdf(str(path), root, "root_joint")
+        )
+        q_full = pin.neutral(full)
+        if srdf is not None:
+            srdf = Path(srdf)
+            if not srdf.is_file():
+                raise InvalidInputError(f"SRDF file not found: {srdf}")
+            if reference is not None:
+                pin.loadReferenceConfigurations(full, str(srdf), False)
+                states = [entry.key() for entry in full.referenceConfigurations]
+                if reference not in states:
+                    raise InvalidInputError(
+                        f"SRDF {srdf.name} has no group state {reference!r}; it has {sorted(states)}"
+                    )
+                q_full = full.referenceConfigurations[reference].copy()
+        elif reference is not None:
+            raise InvalidInputError(f"reference posture {reference!r} needs an SRDF file")
+        for joint, value in (joint_values or {}).items():
+            _set_joint_value(full, q_full, joint, value, name or path.stem)
+
+        names = list(full.names)[1:]
+        lock_ids = []
+        for pattern in lock_joints:
+            hits = [n for n in names if fnmatch.fnmatchcase(n, pattern)]
+            if not hits:
+                raise InvalidInputError(
+                    f"lock_joints: no joint matches {pattern!r} in {path.name}"
+                    + _did_you_mean(pattern, names)
+                )
+            lock_ids += [full.getJointId(n) for n in hits]
+        lock_ids = sorted(set(lock_ids))
+        model = pin.buildReducedModel(full, lock_ids, q_full) if lock_ids else full.copy()
+        q_ref = _restrict(full, model, q_full)
+        _apply_velocity_limits(model, velocity_limit, velocity_limits, base_velocity_limit, base)
+
+        def load_geometry(kind, _full=full, _ids=lock_ids, _q=q_full):
+            geom = pin.buildGeomFromUrdf(_full, str(path), kind, package_dirs=package_dirs)
+            if _ids:
+                _, (geom,) = pin.buildReducedModel(_full, [geom], _ids, _q)
+            return geom
+
+        return cls(
+            model,
+            name=name or path.stem,
+            base=base,
+            frames=frames,
+            q_ref=q_ref,
+            family=family,
+            description=description,
+            geometry_loader=load_geometry,
+            srdf=str(srdf) if srdf is not None else None,
+        )
+
+    @classmethod
+    def from_mjcf(
+        cls,
+        path: str | Path,
+        *,
+        name: str | None = None,
+        frames: Mapping[str, Sequence[str]] | None = None,
+        family: str = "other",
+    ) -> Robot:
+        """Load a robot from a MuJoCo MJCF file through Pinocchio's MJCF parser.
+
+        A ``freejoint`` at the root becomes a free-flyer base; otherwise the base is fixed.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise InvalidInputError(f"MJCF file not found: {path}")
+        model = pin.buildModelFromMJCF(str(path))
+        first = model.joints[1].shortname() if model.njoints > 1 else ""
+        base = {"JointModelFreeFlyer": "free_flyer", "JointModelPlanar": "planar"}.get(first, "fixed")
+
+        def load_geometry(kind, _model=model):
+            return pin.buildGeomFromMJCF(_model, str(path), kind)
+
+        return cls(
+            model,
+            name=name or path.stem,
+            base=base,
+            frames=frames,
+            family=family,
+            geometry_loader=load_geometry,
+        )
+
+    @classmethod
+    def from_dh(cls, table: Sequence[Any], convention: str = "standard", **kwargs: Any) -> Robot:
+        """Build a serial arm from a Denavit-Hartenberg table; see :func:`wbik.dh.model_from_dh`."""
+        from wbik.dh import model_from_dh
+
+        model = model_from_dh(
+            table,
+            convention=convention,
+            base=kwargs.pop("base_transform", None),
+            tool=kwargs.pop("tool_transform", None),
+        )
+        kwargs.setdefault("name", "dh_arm")
+        kwargs.setdefault("family", "arm")
+        kwargs.setdefault("frames", {"end_effectors": ["tool"]})
+        return cls(model, **kwargs)
+
+
+# ---------------------------------------------------------------------- helpers
+def _set_joint_value(model: pin.Model, q: np.ndarray, joint: str, value: Any, robot: str) -> None:
+    if not model.existJointName(joint):
+        raise InvalidInputError(
+            f"robot {robot!r}: unknown joint {joint!r} in joint values"
+            + _did_you_mean(joint, list(model.names))
+        )
+    j = model.joints[model.getJointId(joint)]
+    value = np.atleast_1d(np.asarray(value, dtype=float))
+    if j.nq == 2 and j.nv == 1 and value.size == 1:  # continuous joint: angle -> (cos, sin)
+        value = np.array([np.cos(value[0]), np.sin(value[0])])
+    if value.size != j.nq:
+        raise InvalidInputError(
+            f"robot {robot!r}: joint {joint!r} takes {j.nq} value(s), got {value.size}"
+        )
+    q[j.idx_q : j.idx_q + j.nq] = value
+
+
+def _restrict(full: pin.Model, reduced: pin.Model, q_full: np.ndarray) -> np.ndarray:
+    """Copy the coordinates of the joints kept in ``reduced`` out of a full-model q."""
+    q = pin.neutral(reduced)
+    for jid in range(1, reduced.njoints):
+        name = reduced.names[jid]
+        src = full.joints[full.getJointId(name)]
+        dst = reduced.joints[jid]
+        q[dst.idx_q : dst.idx_q + dst.nq] = q_full[src.idx_q : src.idx_q + src.nq]
+    return q
+
+
+def _apply_velocity_limits(
+    model: pin.Model,
+    default: float | None,
+    per_joint: Mapping[str, float] | None,
+    base_limit: Sequence[float] | None,
+    base: str,
+) -> None:
+    vmax = model.velocityLimit.copy()
+    first = 2 if base != "fixed" else 1
+    if default is not None:
+        for jid in range(first, model.njoints):
+            j = model.joints[jid]
+            seg = vmax[j.idx_v : j.idx_v + j.nv]
+            bad = ~np.isfinite(seg) | (seg <= 0) | (seg >= _INFINITE)
+            seg[bad] = default
+    for joint, value in (per_joint or {}).items():
+        if not model.existJointName(joint):
+            raise InvalidInputError(f"velocity_limits: unknown joint {joint!r}")
+        j = model.joints[model.getJointId(joint)]
+        vmax[j.idx_v : j.idx_v + j.nv] = value
+    if base != "fixed":
+        j = model.joints[1]
+        if base_limit is not None:
+            base_limit = np.asarray(base_limit, dtype=float)
+            if base_limit.shape != (j.nv,):
+                raise InvalidInputError(
+                    f"base_velocity_limit needs {j.nv} values for a {base} base, got {base_limit.size}"
+                )
+            vmax[j.idx_v : j.idx_v + j.nv] = base_limit
+        else:
+            vmax[j.idx_v : j.idx_v + j.nv] = np.inf
+    model.velocityLimit = vmax
+
+
+# ---------------------------------------------------------------------- registry
+def robot_names() -> list[str]:
+    """Names of the registry robots (one ``robots/NAME.toml`` each)."""
+    return sorted(p.stem for p in robots_dir().glob("*.toml"))
+
+
+def robot_spec(name: str) -> dict[str, Any]:
+    """The parsed TOML description of registry robot ``name``."""
+    path = robots_dir() / f"{name}.toml"
+    if not path.is_file():
+        raise InvalidInputError(
+            f"unknown robot {name!r}; registry robots: {', '.join(robot_names())}"
+            + _did_you_mean(name, robot_names())
+        )
+    with path.open("rb") as f:
+        try:
+            spec = tomllib.load(f)
+        except tomllib.TOMLDecodeError as exc:
+            raise InvalidInputError(f"{path}: {exc}") from exc
+    spec.setdefault("name", name)
+    return spec
+
+
+_KNOWN_KEYS = {
+    "name", "family", "description", "urdf", "srdf", "base", "frames", "reference_posture",
+    "lock_joints", "velocity_limit", "velocity_limits", "base_velocity_limit", "collision",
+}  # fmt: skip
+
+
+@functools.lru_cache(maxsize=None)
+def load_robot(name: str) -> Robot:
+    """Load registry robot ``name`` (``wbik robots`` lists them). Loaded once, then shared.
+
+    The file ``robots/NAME.toml`` names the URDF and SRDF inside example-robot-data, the base
+    joint, frames by role, the reference posture, velocity limits and joints to lock; see the
+    README's "Robot files" section.
+    """
+    spec = robot_spec(name)
+    where = f"robots/{name}.toml"
+    unknown = set(spec) - _KNOWN_KEYS
+    if unknown:
+        raise InvalidInputError(f"{where}: unknown key(s) {sorted(unknown)}")
+    for key in ("urdf", "base", "family"):
+        if key not in spec:
+            raise InvalidInputError(f"{where}: missing key {key!r}")
+    if spec["family"] not in FAMILIES:
+        raise InvalidInputError(f"{where}: family must be one of {FAMILIES}")
+    erd = example_robot_data_dir()
+    posture = spec.get("reference_posture", {})
+    robot = Robot.from_urdf(
+        erd / spec["urdf"],
+        base=spec["base"],
+        srdf=erd / spec["srdf"] if "srdf" in spec else None,
+        package_dirs=[erd.parent.parent],
+        lock_joints=spec.get("lock_joints", []),
+        reference=posture.get("srdf_state"),
+        joint_values=posture.get("joints"),
+        velocity_limit=spec.get("velocity_limit"),
+        velocity_limits=spec.get("velocity_limits"),
+        base_velocity_limit=spec.get("base_velocity_limit"),
+        frames=spec.get("frames"),
+        name=spec["name"],
+        family=spec["family"],
+        description=spec.get("description", ""),
+    )
+    robot.spec = spec
+    return robot
