@@ -1,22 +1,64 @@
 """wbik: whole-body inverse kinematics as a strict task-priority QP cascade over Pinocchio.
 
-The public API is flat: ``wbik.load_robot``, ``wbik.Configuration``, the tasks, ``wbik.Stack``,
-``wbik.Solver`` and ``wbik.solve_ik``.
+The public API is flat::
+
+    robot = wbik.load_robot("talos")
+    configuration = wbik.Configuration(robot)
+    stack = wbik.Stack(hard=[left_foot, right_foot], levels=[[com, hand], [posture]])
+    solver = wbik.Solver(stack, qp="proxqp")
+    result = solver.step(configuration, dt=0.01)
 """
 
 from wbik.configuration import Configuration
 from wbik.exceptions import InfeasibleError, InvalidInputError, SolverNotFoundError, WbikError
+from wbik.limits import AccelerationLimits, JointLimits, VelocityLimits
+from wbik.qp import available_backends
 from wbik.robot import Robot, load_robot, robot_names
+from wbik.solver import IKResult, Solver, StepResult, solve_ik
+from wbik.stack import Stack
+from wbik.tasks import (
+    CoMPolygonTask,
+    CoMTask,
+    DampingTask,
+    FrameTask,
+    JointTask,
+    LinearTask,
+    OrientationTask,
+    PositionTask,
+    PostureTask,
+    RelativeFrameTask,
+    Task,
+)
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "AccelerationLimits",
+    "CoMPolygonTask",
+    "CoMTask",
     "Configuration",
+    "DampingTask",
+    "FrameTask",
+    "IKResult",
     "InfeasibleError",
     "InvalidInputError",
+    "JointLimits",
+    "JointTask",
+    "LinearTask",
+    "OrientationTask",
+    "PositionTask",
+    "PostureTask",
+    "RelativeFrameTask",
     "Robot",
+    "Solver",
     "SolverNotFoundError",
+    "Stack",
+    "StepResult",
+    "Task",
+    "VelocityLimits",
     "WbikError",
+    "available_backends",
     "load_robot",
     "robot_names",
+    "solve_ik",
 ]

@@ -152,7 +152,14 @@ class Robot:
                 f"unknown frame {name!r} on robot {self.name!r}"
                 + _did_you_mean(str(name), (f.name for f in self.model.frames))
             )
-        return self.model.getFrameId(name)
+        try:
+            return self.model.getFrameId(name)
+        except ValueError:
+            # Several frames share the name (a link and the fixed joint above it, which have
+            # the same placement): Pinocchio refuses to choose; take the link's BODY frame.
+            ids = [i for i, f in enumerate(self.model.frames) if f.name == name]
+            body = [i for i in ids if self.model.frames[i].type == pin.BODY]
+            return (body or ids)[0]
 
     def joint_id(self, name: str) -> int:
         """Index of joint ``name``; raises :class:`InvalidInputError` naming it if unknown."""
@@ -310,6 +317,7 @@ class Robot:
                 )
             lock_ids += [full.getJointId(n) for n in hits]
         lock_ids = sorted(set(lock_ids))
+        _rename_clashing_joints(full, lock_ids)
         model = pin.buildReducedModel(full, lock_ids, q_full) if lock_ids else full.copy()
         q_ref = _restrict(full, model, q_full)
         _apply_velocity_limits(model, velocity_limit, velocity_limits, base_velocity_limit, base)
@@ -397,6 +405,30 @@ def _set_joint_value(model: pin.Model, q: np.ndarray, joint: str, value: Any, ro
             f"robot {robot!r}: joint {joint!r} takes {j.nq} value(s), got {value.size}"
         )
     q[j.idx_q : j.idx_q + j.nq] = value
+
+
+def _rename_clashing_joints(model: pin.Model, joint_ids: Sequence[int]) -> None:
+    """Rename the joints about to be locked whose name is also a link's name.
+
+    ``buildReducedModel`` turns a locked joint into a fixed frame named after it and fails with
+    "Several frames match the filter" when a link has that name too (SO-100: joint ``gripper``
+    moves link ``jaw``, below link ``gripper``). Such a joint and its JOINT frame become
+    ``NAME_joint``; the locked joint then survives as the fixed frame ``NAME_joint``.
+    """
+    frame_names = [f.name for f in model.frames]
+    for jid in joint_ids:
+        name = model.names[jid]
+        if frame_names.count(name) < 2:
+            continue
+        new = f"{name}_joint"
+        while new in frame_names or model.existJointName(new):
+            new += "_"
+        for i, frame in enumerate(model.frames):
+            if frame.name == name and frame.type == pin.JOINT and frame.parentJoint == jid:
+                frame.name = new
+                model.frames[i] = frame
+        model.names[jid] = new
+        frame_names = [f.name for f in model.frames]
 
 
 def _restrict(full: pin.Model, reduced: pin.Model, q_full: np.ndarray) -> np.ndarray:

@@ -1,0 +1,103 @@
+"""Hard box limits on the displacement dq = v dt (level 0, holding at every level).
+
+Joint position limits (Pinocchio's URDF limits, only on 1-DoF non-base joints):
+
+    max(q_min - q, -v_max dt) <= dq <= min(q_max - q, v_max dt)
+
+clipped so that ``lower <= 0 <= upper``: from a start outside the limits only motion back
+inside is allowed, and ``dq = 0`` is always feasible. Velocity limits apply to every tangent
+coordinate that has one (the base only where the robot file gives base limits). Acceleration
+limits bound the change from the previous step's velocity; where they cannot be met together
+with the position limits, the position limits win and the coordinate is reported.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wbik.exceptions import InvalidInputError
+
+
+class JointLimits:
+    """Position limits of the robot's limited joints, as bounds on dq [rad or m].
+
+    Parameters
+    ----------
+    margin : float
+        Keep q this far inside each limit (rad or m), default 0.
+    """
+
+    name = "joint_position_limits"
+
+    def __init__(self, margin: float = 0.0):
+        if not np.isfinite(margin) or margin < 0:
+            raise InvalidInputError("JointLimits: margin must be finite and >= 0")
+        self.margin = float(margin)
+
+    def apply(self, configuration, dt, lb, ub, v_prev, report):
+        r = configuration.robot
+        q = configuration.q[r.limited_q]
+        lo = r.lower + self.margin - q
+        hi = r.upper - self.margin - q
+        outside = (lo > 0) | (hi < 0)
+        if np.any(outside):
+            names = r.model.names
+            for i in np.flatnonzero(outside):
+                jid = next(j for j in range(1, r.model.njoints) if r.model.joints[j].idx_q == r.limited_q[i])
+                report.append(f"joint limit {names[jid]} (start outside, moving back)")
+        idx = r.limited_v
+        lb[idx] = np.maximum(lb[idx], np.minimum(lo, 0.0))
+        ub[idx] = np.minimum(ub[idx], np.maximum(hi, 0.0))
+
+
+class VelocityLimits:
+    """``|v_i| <= scale * v_max,i`` for every tangent coordinate with a finite limit [rad/s, m/s]."""
+
+    name = "velocity_limits"
+
+    def __init__(self, scale: float = 1.0):
+        if not np.isfinite(scale) or scale <= 0:
+            raise InvalidInputError("VelocityLimits: scale must be > 0")
+        self.scale = float(scale)
+
+    def apply(self, configuration, dt, lb, ub, v_prev, report):
+        vmax = configuration.robot.velocity_limit * (self.scale * dt)
+        np.maximum(lb, -vmax, out=lb)
+        np.minimum(ub, vmax, out=ub)
+
+
+class AccelerationLimits:
+    """``|v - v_prev| <= a_max dt`` per tangent coordinate [rad/s^2, m/s^2].
+
+    Parameters
+    ----------
+    a_max : float or array (nv,)
+        Acceleration limits; ``inf`` entries leave a coordinate free.
+    """
+
+    name = "acceleration_limits"
+
+    def __init__(self, a_max):
+        a = np.asarray(a_max, dtype=float)
+        if np.any(np.isnan(a)) or np.any(a <= 0):
+            raise InvalidInputError("AccelerationLimits: a_max must be > 0")
+        self.a_max = a
+
+    def apply(self, configuration, dt, lb, ub, v_prev, report):
+        nv = configuration.model.nv
+        a = np.broadcast_to(self.a_max, (nv,))
+        if v_prev is None:
+            return
+        lo = (v_prev - a * dt) * dt
+        hi = (v_prev + a * dt) * dt
+        new_lb, new_ub = np.maximum(lb, lo), np.minimum(ub, hi)
+        clash = new_lb > new_ub
+        if np.any(clash):
+            report.append(f"acceleration limits on tangent indices {np.flatnonzero(clash).tolist()}")
+            new_lb[clash], new_ub[clash] = lb[clash], ub[clash]
+        lb[:], ub[:] = new_lb, new_ub
+
+
+def default_limits():
+    """Position and velocity limits, what every stack gets unless told otherwise."""
+    return [JointLimits(), VelocityLimits()]

@@ -1,0 +1,59 @@
+"""CasADi's conic interface (qpoases, hpipm, daqp, highs, ...): one solver per shape."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from wbik.qp.base import QPBackend, QPSolution, QuietStdout
+
+_OPTIONS = {
+    "qpoases": {"printLevel": "none", "sparse": False},
+    "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9, "polish": True}},
+    "proxqp": {"proxqp": {"eps_abs": 1e-9}},
+    "highs": {"highs": {"output_flag": False, "primal_feasibility_tolerance": 1e-9, "dual_feasibility_tolerance": 1e-9}},
+    "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
+    "daqp": {},
+}
+
+
+class CasadiBackend(QPBackend):
+    """``casadi.conic`` with the named plugin; dense sparsity patterns, built once per shape."""
+
+    def __init__(self, plugin: str, eps: float = 1e-9, max_iter: int = 10000):
+        super().__init__(eps, max_iter)
+        self.plugin = plugin
+        self.name = f"casadi:{plugin}"
+        self.reset()
+
+    def reset(self) -> None:
+        self._solver = None
+        self._shape = None
+        self._last = None
+
+    def solve(self, H, g, A, b, C, l, u, lb, ub, warm=True):  # noqa: E741
+        n = H.shape[0]
+        M = np.vstack([A, C])
+        if self._solver is None or self._shape != (n, M.shape[0]):
+            opts = {"error_on_fail": False, "print_time": False, "verbose": False}
+            opts.update(_OPTIONS.get(self.plugin, {}))
+            spec = {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity.dense(M.shape[0], n)}
+            self._solver = ca.conic("wbik_qp", self.plugin, spec, opts)
+            self._shape = (n, M.shape[0])
+            self._last = None
+        args = dict(
+            h=H, g=g, a=M, lba=np.concatenate([b, l]), uba=np.concatenate([b, u]), lbx=lb, ubx=ub
+        )
+        if warm and self._last is not None:
+            args["x0"] = self._last
+        try:
+            with QuietStdout():
+                sol = self._solver(**args)
+        except RuntimeError as exc:
+            return QPSolution(None, f"error: {exc}")
+        stats = self._solver.stats()
+        x = np.asarray(sol["x"], dtype=float).ravel()
+        if not stats.get("success", False) or not np.all(np.isfinite(x)):
+            return QPSolution(None, str(stats.get("return_status", "failed")))
+        self._last = x
+        return QPSolution(x, str(stats.get("return_status", "solved")), int(stats.get("iter_count", 0)))

@@ -1,0 +1,340 @@
+"""The step API: ``Solver(stack, qp=...).step(configuration, dt)`` and ``solve_ik``.
+
+Units: ``dt`` in seconds; the returned ``velocity`` (nv,) in m/s and rad/s; internally the
+cascade solves for the displacement ``dq = velocity * dt``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wbik.configuration import Configuration
+from wbik.exceptions import InfeasibleError, InvalidInputError
+from wbik.hqp import LevelInfo, LevelRows, solve_cascade
+from wbik.qp import make_backend
+from wbik.stack import Stack
+
+_EMPTY = np.zeros(0)
+
+
+@dataclass
+class TaskReport:
+    """One task after a step.
+
+    ``error`` is |e(q)| before the step (the task's own units); ``residual`` is what the step
+    left undone in the linearised task, |J dq - (-gain e)| (equality) or the band excess
+    (inequality); ``held`` says whether the residual is below the solver's tolerance.
+    """
+
+    name: str
+    level: int
+    error: float
+    residual: float
+    held: bool
+
+
+@dataclass
+class StepResult:
+    """What :meth:`Solver.step` returns."""
+
+    velocity: np.ndarray
+    dq: np.ndarray
+    status: str  # "ok", "infeasible" (hard constraints violated), "degraded" (a QP failed)
+    tasks: dict[str, TaskReport]
+    levels: list[LevelInfo]
+    violated: list[str]
+    active: list[str]
+    solve_time: float
+
+    def level_residual(self, level: int) -> float:
+        """Euclidean norm of the residuals of the tasks at ``level``."""
+        return float(np.sqrt(sum(t.residual**2 for t in self.tasks.values() if t.level == level)))
+
+
+@dataclass
+class _TaskRows:
+    task: object
+    level: int
+    J: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    cost: np.ndarray
+    error: float = 0.0
+
+
+class Solver:
+    """Solve a :class:`~wbik.Stack` step by step with one QP backend.
+
+    Parameters
+    ----------
+    stack : Stack
+        The task stack.
+    qp : str
+        Backend name: ``"proxqp"``, ``"osqp"``, ``"qpsolvers:NAME"`` or ``"casadi:NAME"``
+        (see :func:`wbik.available_backends`).
+    damping : float
+        Proximal Tikhonov damping of every level, ``damping/2 |dq - dq*_{k-1}|^2`` (units of
+        the squared task costs), as Pink's ``damping``. Default 1e-12.
+    shortcut : bool
+        Skip the QP of a level whose closed-form solution is feasible (exact, faster). Turn
+        off to make the backend solve every level (solver comparisons).
+    strict : bool
+        Raise :class:`~wbik.InfeasibleError` when hard constraints cannot hold, instead of
+        returning the least-violating motion with ``status == "infeasible"``.
+    tolerance : float
+        Residual under which a hard task counts as held (task units), default 1e-6.
+    eps : float
+        Tolerance handed to iterative backends, default 1e-9.
+    """
+
+    def __init__(
+        self,
+        stack: Stack,
+        qp: str = "proxqp",
+        *,
+        damping: float = 1e-12,
+        shortcut: bool = True,
+        strict: bool = False,
+        tolerance: float = 1e-6,
+        eps: float = 1e-9,
+    ):
+        if not isinstance(stack, Stack):
+            raise InvalidInputError(f"Solver: expected a wbik.Stack, got {type(stack).__name__}")
+        if not np.isfinite(damping) or damping < 0:
+            raise InvalidInputError("Solver: damping must be finite and >= 0")
+        self.stack = stack
+        self.qp = qp
+        self.eps = eps
+        make_backend(qp, eps)  # fail now, with the list of available backends
+        self.damping = float(damping)
+        self.shortcut = shortcut
+        self.strict = strict
+        self.tolerance = tolerance
+        self._backends: list = []
+        self._robot = None
+        self.v_prev: np.ndarray | None = None
+
+    def _bind(self, robot) -> None:
+        for task in self.stack.tasks:
+            task.bind(robot)
+        self._robot = robot
+
+    def reset(self) -> None:
+        """Forget the previous velocity and the backends' warm starts."""
+        self.v_prev = None
+        for b in self._backends:
+            b.reset()
+
+    def step(self, configuration: Configuration, dt: float, *, strict: bool | None = None) -> StepResult:
+        """Solve the stack at ``configuration`` for a step of ``dt`` seconds.
+
+        Never returns NaN: when hard constraints conflict, the least-violating motion comes back
+        with ``status == "infeasible"`` and their names in ``violated`` (or, with
+        ``strict=True``, :class:`~wbik.InfeasibleError` is raised carrying those names).
+        """
+        t0 = time.perf_counter()
+        if not isinstance(configuration, Configuration):
+            raise InvalidInputError("step: configuration must be a wbik.Configuration")
+        if not isinstance(dt, (int, float)) or not np.isfinite(dt) or dt <= 0:
+            raise InvalidInputError(f"step: dt must be a finite number > 0 (seconds), got {dt!r}")
+        if configuration.robot is not self._robot:
+            self._bind(configuration.robot)
+        n = configuration.model.nv
+        notes: list[str] = []
+        lb, ub = np.full(n, -np.inf), np.full(n, np.inf)
+        for limit in self.stack.limits:
+            limit.apply(configuration, dt, lb, ub, self.v_prev, notes)
+
+        rows: list[_TaskRows] = []
+        for k, level in enumerate(self.stack.levels):
+            for task in level:
+                J, lo, hi, cost = task.compute_rows(configuration, dt)
+                if not (np.all(np.isfinite(J)) and not np.any(np.isnan(lo)) and not np.any(np.isnan(hi))):
+                    raise InvalidInputError(f"task {task.name!r} produced non-finite rows")
+                rows.append(_TaskRows(task, k, J, lo, hi, cost))
+
+        # Hard inequality rows always admit dq = 0: from a violating state they only forbid
+        # getting worse.
+        hard_in = [r for r in rows if r.level == 0 and r.task.is_inequality]
+        for r in hard_in:
+            if np.any(r.lo > 0) or np.any(r.hi < 0):
+                notes.append(f"{r.task.name} (violated at start, only moving back)")
+        C_hard = np.vstack([r.J for r in hard_in]) if hard_in else np.zeros((0, n))
+        lo_hard = np.minimum(np.concatenate([r.lo for r in hard_in]), 0) if hard_in else _EMPTY
+        hi_hard = np.maximum(np.concatenate([r.hi for r in hard_in]), 0) if hard_in else _EMPTY
+
+        levels = []
+        for k in range(len(self.stack.levels)):
+            eq = [r for r in rows if r.level == k and not r.task.is_inequality]
+            ineq = [r for r in rows if r.level == k and r.task.is_inequality] if k > 0 else []
+            mu = 0.0
+            for r in eq:
+                we = r.cost * r.lo
+                mu += r.task.lm_damping * float(we @ we)
+            levels.append(
+                LevelRows(
+                    A=np.vstack([r.J for r in eq]) if eq else np.zeros((0, n)),
+                    b=np.concatenate([r.lo for r in eq]) if eq else _EMPTY,
+                    w=np.concatenate([r.cost for r in eq]) if eq else _EMPTY,
+                    C=np.vstack([r.J for r in ineq]) if ineq else np.zeros((0, n)),
+                    lo=np.concatenate([r.lo for r in ineq]) if ineq else _EMPTY,
+                    hi=np.concatenate([r.hi for r in ineq]) if ineq else _EMPTY,
+                    wc=np.concatenate([r.cost for r in ineq]) if ineq else _EMPTY,
+                    mu=mu,
+                )
+            )
+        while len(self._backends) < len(levels):
+            self._backends.append(make_backend(self.qp, self.eps))
+        result = solve_cascade(
+            levels,
+            C_hard,
+            lo_hard,
+            hi_hard,
+            lb,
+            ub,
+            self._backends,
+            damping=self.damping,
+            shortcut=self.shortcut,
+        )
+        dq = result.x
+        if not np.all(np.isfinite(dq)):  # belt and braces: never hand NaN to a control loop
+            dq = np.zeros(n)
+            notes.append("non-finite solution replaced by zero motion")
+
+        reports: dict[str, TaskReport] = {}
+        violated = list(notes)
+        for r in rows:
+            Jx = r.J @ dq
+            excess = np.maximum(r.lo - Jx, 0) + np.maximum(Jx - r.hi, 0)
+            residual = float(np.linalg.norm(excess))
+            held = residual <= self.tolerance
+            g = r.task.gain if r.task.gain > 0 else 1.0
+            if r.task.is_inequality:
+                error = float(np.linalg.norm(np.maximum(r.lo, 0) + np.maximum(-r.hi, 0))) / g
+            else:
+                error = float(np.linalg.norm(r.lo)) / g
+            reports[r.task.name] = TaskReport(r.task.name, r.level, error, residual, held)
+            if r.level == 0 and not held:
+                violated.append(r.task.name)
+        active = _active_bounds(configuration.robot, dq, lb, ub)
+        failed = [i for i, info in enumerate(result.levels) if info.method == "qp_failed"]
+        status = "ok"
+        if failed:
+            status = "degraded"
+            violated += [f"level {i} QP failed ({result.levels[i].qp_status})" for i in failed]
+        if any(r.level == 0 and not reports[r.task.name].held for r in rows) or notes:
+            status = "infeasible"
+        velocity = dq / dt
+        self.v_prev = velocity
+        out = StepResult(
+            velocity, dq, status, reports, result.levels, violated, active, time.perf_counter() - t0
+        )
+        if (self.strict if strict is None else strict) and status == "infeasible":
+            raise InfeasibleError(
+                "hard constraints could not hold: " + "; ".join(violated), violated=violated
+            )
+        return out
+
+
+def _active_bounds(robot, dq, lb, ub, tol: float = 1e-9) -> list[str]:
+    names = []
+    at_lo = np.flatnonzero(np.isfinite(lb) & (dq <= lb + tol) & (lb < 0))
+    at_hi = np.flatnonzero(np.isfinite(ub) & (dq >= ub - tol) & (ub > 0))
+    if at_lo.size or at_hi.size:
+        owner = {}
+        for jid in range(1, robot.model.njoints):
+            j = robot.model.joints[jid]
+            for i in range(j.idx_v, j.idx_v + j.nv):
+                owner[i] = robot.model.names[jid]
+        names += [f"{owner[i]} lower bound" for i in at_lo]
+        names += [f"{owner[i]} upper bound" for i in at_hi]
+    return names
+
+
+@dataclass
+class IKResult:
+    """What :func:`solve_ik` returns."""
+
+    q: np.ndarray
+    success: bool
+    errors: dict[str, float]
+    iterations: int
+    restarts: int
+    time: float
+    history: list[float] = field(default_factory=list)
+
+
+def _target_error(task, configuration) -> float:
+    e = task.compute_error(configuration)[task.mask]
+    return float(np.max(np.abs(e))) if e.size else 0.0
+
+
+def solve_ik(
+    robot,
+    stack: Stack,
+    q0: np.ndarray | None = None,
+    *,
+    qp: str = "proxqp",
+    tolerance: float = 1e-5,
+    max_iterations: int = 200,
+    time_budget: float | None = None,
+    restarts: int = 0,
+    rng: np.random.Generator | None = None,
+    dt: float = 1.0,
+    targets: list | None = None,
+    damping: float = 1e-12,
+) -> IKResult:
+    """Iterate steps towards static targets (global IK).
+
+    Success when every target task's error is at most ``tolerance`` on every axis (the
+    TRAC-IK criterion: metres and radians). ``targets`` defaults to the stack's frame, position,
+    orientation, relative-frame, CoM and joint tasks. After ``max_iterations`` without success
+    or on stagnation, up to ``restarts`` new starts are drawn inside the limits, while the
+    ``time_budget`` (s) lasts. The best configuration found is returned either way.
+    """
+    from wbik.tasks import CoMTask, FrameTask, JointTask
+
+    t0 = time.perf_counter()
+    rng = np.random.default_rng() if rng is None else rng
+    solver = Solver(stack, qp, damping=damping)
+    configuration = Configuration(robot, robot.q_ref if q0 is None else q0)
+    if targets is None:
+        targets = [
+            t for t in stack.tasks if isinstance(t, (FrameTask, CoMTask, JointTask)) and not t.is_inequality
+        ]
+    best_q, best_err = configuration.q.copy(), np.inf
+    history: list[float] = []
+    iterations = 0
+    attempt = 0
+    while True:
+        prev = np.inf
+        for _ in range(max_iterations):
+            err = max((_target_error(t, configuration) for t in targets), default=0.0)
+            history.append(err)
+            if err < best_err:
+                best_q, best_err = configuration.q.copy(), err
+            if err <= tolerance:
+                break
+            if time_budget is not None and time.perf_counter() - t0 > time_budget:
+                break
+            if err > 0.999 * prev and iterations > 0 and err > 1e3 * tolerance and _ > 20:
+                break  # stagnation: restart rather than crawl
+            prev = err
+            res = solver.step(configuration, dt)
+            configuration.integrate_inplace(res.velocity, dt)
+            iterations += 1
+        if best_err <= tolerance or attempt >= restarts:
+            break
+        if time_budget is not None and time.perf_counter() - t0 > time_budget:
+            break
+        attempt += 1
+        solver.reset()
+        configuration.update(robot.random_configuration(rng))
+    configuration.update(best_q)
+    errors = {t.name: _target_error(t, configuration) for t in targets}
+    return IKResult(
+        best_q, best_err <= tolerance, errors, iterations, attempt, time.perf_counter() - t0, history
+    )

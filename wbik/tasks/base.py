@@ -1,0 +1,177 @@
+"""The task interface shared by every task.
+
+A task owns an error ``e(q)`` (its unit is stated by each task) and the Jacobian
+``J(q) = de/dq`` (nv columns, tangent space). At every step it asks for a displacement
+``dq = v dt`` (same units as q's tangent) such that
+
+* equality task:    ``J dq = -gain * e``                         (first-order decay of e)
+* inequality task:  ``gain (lower - e) <= J dq <= gain (upper - e)``  (one-sided: an infinite side)
+
+and contributes ``|| cost * (J dq + gain e) ||^2`` to the objective of its priority level, where
+``cost`` is a per-axis multiplier (unit: 1/[error]) as in Pink and mink: the squared cost is the
+weight. ``mask`` selects axes; ``lm_damping`` adds Levenberg-Marquardt damping
+``lm_damping * |cost * gain e|^2 * |dq - dq_prev_level|^2`` (Sugihara 2011), which tames steps
+near singularities when the error is large.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from wbik.exceptions import InvalidInputError
+
+if TYPE_CHECKING:
+    from wbik.configuration import Configuration
+    from wbik.robot import Robot
+
+
+def as_cost(value: float | np.ndarray, dim: int, what: str) -> np.ndarray:
+    """Broadcast a scalar or per-axis cost to (dim,), checking it is finite and >= 0."""
+    arr = np.broadcast_to(np.asarray(value, dtype=float), (dim,)).copy() if np.ndim(value) == 0 else (
+        np.asarray(value, dtype=float).copy()
+    )
+    if arr.shape != (dim,):
+        raise InvalidInputError(f"{what} must be a scalar or have shape ({dim},), got {arr.shape}")
+    if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        raise InvalidInputError(f"{what} must be finite and >= 0, got {arr}")
+    return arr
+
+
+class Task:
+    """Base class: subclasses implement :meth:`compute_error_and_jacobian` and set ``dim``.
+
+    Parameters
+    ----------
+    cost : float or array
+        Per-axis cost (scalar broadcast to all axes).
+    gain : float
+        Fraction of the error corrected per step, in [0, 1] (1: dead-beat).
+    mask : array of bool, optional
+        Axes kept (default all).
+    lower, upper : float or array, optional
+        Make the task one-sided or a band: ``lower <= e(q) <= upper`` is kept instead of
+        ``e(q) = 0``. Use ``-inf`` / ``inf`` for an open side.
+    lm_damping : float
+        Levenberg-Marquardt damping scale (unitless), 0 by default.
+    name : str, optional
+        Name used in reports (default: class name and frame).
+    """
+
+    dim: int = 0
+
+    def __init__(
+        self,
+        *,
+        cost: float | np.ndarray = 1.0,
+        gain: float = 1.0,
+        mask: np.ndarray | None = None,
+        lower: float | np.ndarray | None = None,
+        upper: float | np.ndarray | None = None,
+        lm_damping: float = 0.0,
+        name: str | None = None,
+    ):
+        if not np.isfinite(gain) or not 0.0 <= gain <= 1.0:
+            raise InvalidInputError(f"{type(self).__name__}: gain must be in [0, 1], got {gain}")
+        if not np.isfinite(lm_damping) or lm_damping < 0:
+            raise InvalidInputError(f"{type(self).__name__}: lm_damping must be >= 0")
+        self.gain = float(gain)
+        self.lm_damping = float(lm_damping)
+        self._raw = (cost, mask, lower, upper)
+        if self.dim:
+            self._finalize_dims()
+        self.name = name or self.default_name()
+        self.robot: Robot | None = None
+
+    def _finalize_dims(self) -> None:
+        """Broadcast cost, mask and bounds to ``self.dim`` (known at init or at bind)."""
+        cost, mask, lower, upper = self._raw
+        self.cost = as_cost(cost, self.dim, f"{type(self).__name__} cost")
+        if mask is None:
+            self.mask = np.ones(self.dim, dtype=bool)
+        else:
+            self.mask = np.asarray(mask, dtype=bool)
+            if self.mask.shape != (self.dim,):
+                raise InvalidInputError(
+                    f"{type(self).__name__}: mask must have shape ({self.dim},), got {self.mask.shape}"
+                )
+        self.lower = None if lower is None else self._bound(lower, "lower", -np.inf)
+        self.upper = None if upper is None else self._bound(upper, "upper", np.inf)
+        if self.lower is not None and self.upper is not None and np.any(self.lower > self.upper):
+            raise InvalidInputError(f"{type(self).__name__}: lower > upper")
+
+    def _bound(self, value, what: str, open_side: float) -> np.ndarray:
+        arr = np.broadcast_to(np.asarray(value, dtype=float), (self.dim,)).copy()
+        if np.any(np.isnan(arr)):
+            raise InvalidInputError(f"{type(self).__name__}: {what} bound has NaN")
+        return arr
+
+    def default_name(self) -> str:
+        return type(self).__name__
+
+    # ------------------------------------------------------------------ binding
+    def bind(self, robot: Robot) -> None:
+        """Resolve names (frames, joints) against ``robot``; raises naming unknown ones."""
+        self.robot = robot
+
+    def _check_bound(self, configuration: Configuration) -> None:
+        if self.robot is not configuration.robot:
+            self.bind(configuration.robot)
+
+    # ------------------------------------------------------------------ maths
+    @property
+    def is_inequality(self) -> bool:
+        """True when the task is a band or one-sided (``lower`` or ``upper`` given)."""
+        return self._raw[2] is not None or self._raw[3] is not None
+
+    def compute_error_and_jacobian(self, configuration: Configuration) -> tuple[np.ndarray, np.ndarray]:
+        """Return ``(e, J)``, unmasked: shapes (dim,) and (dim, nv)."""
+        raise NotImplementedError
+
+    def compute_error(self, configuration: Configuration) -> np.ndarray:
+        """Task error e(q), unmasked (dim,)."""
+        self._check_bound(configuration)
+        return self.compute_error_and_jacobian(configuration)[0]
+
+    def compute_jacobian(self, configuration: Configuration) -> np.ndarray:
+        """Task Jacobian de/dq, unmasked (dim, nv)."""
+        self._check_bound(configuration)
+        return self.compute_error_and_jacobian(configuration)[1]
+
+    def compute_rows(
+        self, configuration: Configuration, dt: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Masked rows ``(J, lo, hi, cost)`` such that the task asks ``lo <= J dq <= hi``.
+
+        For an equality task ``lo == hi == -gain e``.
+        """
+        self._check_bound(configuration)
+        e, J = self.compute_error_and_jacobian(configuration)
+        m = self.mask
+        e, J = e[m], J[m]
+        if not self.is_inequality:
+            r = -self.gain * e
+            return J, r, r, self.cost[m]
+        lo = np.full(e.shape, -np.inf) if self.lower is None else self.gain * (self.lower[m] - e)
+        hi = np.full(e.shape, np.inf) if self.upper is None else self.gain * (self.upper[m] - e)
+        return J, lo, hi, self.cost[m]
+
+    def violation(self, configuration: Configuration) -> float:
+        """How far the task is from holding: ``|e|`` (equality) or the band excess (inequality)."""
+        e = self.compute_error(configuration)[self.mask]
+        if not self.is_inequality:
+            return float(np.linalg.norm(e))
+        lo = -np.inf if self.lower is None else self.lower[self.mask]
+        hi = np.inf if self.upper is None else self.upper[self.mask]
+        return float(np.linalg.norm(np.maximum(lo - e, 0) + np.maximum(e - hi, 0)))
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(name={self.name!r}, gain={self.gain})"
+
+
+def check_finite(value: np.ndarray, what: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise InvalidInputError(f"{what} has non-finite entries")
+    return arr

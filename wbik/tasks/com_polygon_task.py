@@ -1,0 +1,98 @@
+"""Centre of mass kept inside the support polygon of the feet in contact."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wbik.exceptions import InvalidInputError
+from wbik.tasks.base import Task
+
+
+def convex_hull_2d(points: np.ndarray) -> np.ndarray:
+    """Vertices (k, 2) of the convex hull of ``points`` (n, 2), counter-clockwise."""
+    pts = sorted(map(tuple, np.asarray(points, dtype=float)))
+    if len(pts) <= 2:
+        return np.array(pts)
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower, upper = [], []
+    for p in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
+            lower.pop()
+        lower.append(p)
+    for p in reversed(pts):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
+            upper.pop()
+        upper.append(p)
+    return np.array(lower[:-1] + upper[:-1])
+
+
+class CoMPolygonTask(Task):
+    r"""Keep the horizontal CoM inside the support polygon, shrunk by ``margin``.
+
+    The polygon is the convex hull of the sole rectangles (``foot_size`` = length, width in m,
+    centred on each contact frame, in its x-y axes) of the frames in ``contacts``. Each hull edge
+    gives an outward normal :math:`n_i` and offset :math:`h_i`; the error rows are
+    :math:`e_i = n_i^T c_{xy} - (h_i - \text{margin})` [m], kept ``<= 0``, with Jacobian
+    :math:`n_i^T J_{com,xy}`. Rows are padded to a fixed count so the QP keeps its shape.
+    """
+
+    def __init__(
+        self,
+        contacts: list[str],
+        *,
+        foot_size: tuple[float, float] = (0.20, 0.10),
+        margin: float = 0.01,
+        **kwargs,
+    ):
+        if not contacts:
+            raise InvalidInputError("CoMPolygonTask needs at least one contact frame")
+        self.contacts = list(contacts)
+        self.foot_size = np.asarray(foot_size, dtype=float)
+        if self.foot_size.shape != (2,) or np.any(self.foot_size <= 0):
+            raise InvalidInputError("CoMPolygonTask: foot_size must be (length, width) > 0")
+        self.margin = float(margin)
+        self.dim = 4 * len(self.contacts)
+        kwargs.setdefault("upper", 0.0)
+        super().__init__(**kwargs)
+        self._fids: list[int] = []
+
+    def default_name(self) -> str:
+        return f"CoMPolygonTask({', '.join(self.contacts)})"
+
+    def bind(self, robot) -> None:
+        super().bind(robot)
+        self._fids = [robot.frame_id(f) for f in self.contacts]
+
+    def polygon(self, configuration) -> np.ndarray:
+        """Support polygon vertices (k, 2), counter-clockwise, in world x-y [m]."""
+        self._check_bound(configuration)
+        hl, hw = self.foot_size / 2
+        corners = np.array([[hl, hw, 0], [hl, -hw, 0], [-hl, -hw, 0], [-hl, hw, 0]])
+        pts = []
+        for fid in self._fids:
+            T = configuration.data.oMf[fid]
+            pts.append((corners @ T.rotation.T + T.translation)[:, :2])
+        return convex_hull_2d(np.vstack(pts))
+
+    def halfplanes(self, configuration) -> tuple[np.ndarray, np.ndarray]:
+        """Outward normals (k, 2) and offsets (k,) with ``normals @ p <= offsets`` inside."""
+        V = self.polygon(configuration)
+        edges = np.roll(V, -1, axis=0) - V
+        normals = np.column_stack([edges[:, 1], -edges[:, 0]])
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        return normals, np.einsum("ij,ij->i", normals, V)
+
+    def compute_error_and_jacobian(self, configuration):
+        G, h = self.halfplanes(configuration)
+        configuration._ensure_com()
+        c = configuration.data.com[0][:2]
+        Jc = configuration.data.Jcom[:2]
+        e = np.full(self.dim, -1.0)  # padding rows: always satisfied, no Jacobian
+        J = np.zeros((self.dim, configuration.model.nv))
+        k = len(h)
+        e[:k] = G @ c - (h - self.margin)
+        J[:k] = G @ Jc
+        return e, J

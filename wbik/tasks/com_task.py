@@ -1,0 +1,42 @@
+"""Position of the centre of mass."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wbik.exceptions import InvalidInputError
+from wbik.tasks.base import Task
+
+
+class CoMTask(Task):
+    r"""Drive the centre of mass to a target point.
+
+    Error (3,) [m]: :math:`e = c(q) - c^*` in world axes; Jacobian: :math:`J_{com}(q)`
+    (3, nv). ``mask=[True, True, False]`` keeps the horizontal axes only.
+    """
+
+    dim = 3
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.target: np.ndarray | None = None
+
+    def default_name(self) -> str:
+        return "CoMTask"
+
+    def set_target(self, target) -> None:
+        """Set the target CoM (3,) in the world [m]."""
+        c = np.asarray(target, dtype=float)
+        if c.shape != (3,) or not np.all(np.isfinite(c)):
+            raise InvalidInputError(f"{self.name}: target must be a finite (3,) point")
+        self.target = c.copy()
+
+    def set_target_from_configuration(self, configuration) -> None:
+        self.target = configuration.com
+
+    def compute_error_and_jacobian(self, configuration):
+        if self.target is None:
+            raise InvalidInputError(f"{self.name}: no target set (call set_target first)")
+        configuration._ensure_com()
+        data = configuration.data
+        return data.com[0] - self.target, data.Jcom

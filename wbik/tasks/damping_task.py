@@ -1,0 +1,35 @@
+"""Least velocity: a regulariser for the last level."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wbik.tasks.base import Task
+
+
+class DampingTask(Task):
+    r"""Minimise :math:`|\mathrm{cost} \cdot dq|^2` over all tangent coordinates, base included.
+
+    Error: 0 (nv); Jacobian: identity. Placed last, it picks the least motion among the
+    solutions the levels above leave free.
+    """
+
+    dim = 0
+
+    def __init__(self, *, cost: float = 1.0, name: str | None = None):
+        super().__init__(cost=cost, gain=0.0, name=name)
+
+    def bind(self, robot) -> None:
+        super().bind(robot)
+        self.dim = robot.nv
+        self._finalize_dims()
+        self._eye = np.eye(robot.nv)
+
+    def set_target(self, target=None) -> None:  # nothing to target
+        pass
+
+    def set_target_from_configuration(self, configuration) -> None:
+        pass
+
+    def compute_error_and_jacobian(self, configuration):
+        return np.zeros(self.dim), self._eye

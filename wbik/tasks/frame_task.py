@@ -1,0 +1,164 @@
+"""Pose of a robot frame in the world."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from wbik.exceptions import InvalidInputError
+from wbik.tasks.base import Task, as_cost
+
+
+def as_se3(target, what: str) -> pin.SE3:
+    """Accept a ``pinocchio.SE3`` or a 4x4 homogeneous matrix; reject non-finite values."""
+    if isinstance(target, pin.SE3):
+        T = pin.SE3(target)
+    else:
+        M = np.asarray(target, dtype=float)
+        if M.shape != (4, 4):
+            raise InvalidInputError(f"{what}: target must be a pinocchio.SE3 or a 4x4 matrix")
+        T = pin.SE3(M[:3, :3], M[:3, 3])
+    if not (np.all(np.isfinite(T.rotation)) and np.all(np.isfinite(T.translation))):
+        raise InvalidInputError(f"{what}: target pose has non-finite entries")
+    return T
+
+
+class FrameTask(Task):
+    r"""Drive the 6-D pose of ``frame`` to a target pose.
+
+    Error (6,): :math:`e = \log_6(T_{0t}^{-1} T_{0f})`, the twist [m; rad] taking the target
+    to the frame, in the target's axes (linear first). Jacobian:
+    :math:`J = J_{\log_6}(T_{tf})\, {}^f J_f(q)` with the LOCAL frame Jacobian.
+    This is Pink's frame task with the sign of both e and J flipped (same QP).
+
+    Parameters
+    ----------
+    frame : str
+        Frame name as in the URDF.
+    position_cost, orientation_cost : float or (3,) array
+        Costs of the translation [1/m] and rotation [1/rad] axes.
+    """
+
+    dim = 6
+
+    def __init__(
+        self,
+        frame: str,
+        *,
+        position_cost: float | np.ndarray = 1.0,
+        orientation_cost: float | np.ndarray = 1.0,
+        **kwargs,
+    ):
+        self.frame = frame
+        cost = np.concatenate(
+            [as_cost(position_cost, 3, "position_cost"), as_cost(orientation_cost, 3, "orientation_cost")]
+        )
+        kwargs.setdefault("cost", cost)
+        super().__init__(**kwargs)
+        self.target: pin.SE3 | None = None
+        self._fid = -1
+
+    def default_name(self) -> str:
+        return f"{type(self).__name__}({self.frame})"
+
+    def bind(self, robot) -> None:
+        super().bind(robot)
+        self._fid = robot.frame_id(self.frame)
+
+    def set_target(self, target) -> None:
+        """Set the target pose (``pinocchio.SE3`` or 4x4 matrix) in the world."""
+        self.target = as_se3(target, self.name)
+
+    def set_target_from_configuration(self, configuration) -> None:
+        """Target the frame's current pose."""
+        self._check_bound(configuration)
+        self.target = pin.SE3(configuration.data.oMf[self._fid])
+
+    def _require_target(self):
+        if self.target is None:
+            raise InvalidInputError(f"{self.name}: no target set (call set_target first)")
+        return self.target
+
+    def compute_error_and_jacobian(self, configuration):
+        T_tf = self._require_target().actInv(configuration.data.oMf[self._fid])
+        J_local = pin.getFrameJacobian(configuration.model, configuration.data, self._fid, pin.LOCAL)
+        return pin.log6(T_tf).vector, pin.Jlog6(T_tf) @ J_local
+
+
+class PositionTask(FrameTask):
+    r"""Drive the position of ``frame`` to a target point.
+
+    Error (3,) [m]: :math:`e = p_f - p_t` in world axes. Jacobian: the translation rows of the
+    LOCAL_WORLD_ALIGNED frame Jacobian. ``PositionTask.inside_box`` keeps the point in a box.
+    """
+
+    dim = 3
+
+    def __init__(self, frame: str, *, cost: float | np.ndarray = 1.0, **kwargs):
+        self.frame = frame
+        Task.__init__(self, cost=cost, **kwargs)
+        self.target = None
+        self._fid = -1
+
+    @classmethod
+    def inside_box(cls, frame: str, lower, upper, **kwargs) -> PositionTask:
+        """An inequality task keeping ``frame``'s origin inside the world box [lower, upper] (m)."""
+        task = cls(frame, lower=lower, upper=upper, **kwargs)
+        task.target = np.zeros(3)
+        return task
+
+    def set_target(self, target) -> None:
+        """Set the target point (3,) in the world, or take the translation of an SE3."""
+        if isinstance(target, pin.SE3):
+            target = target.translation
+        p = np.asarray(target, dtype=float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise InvalidInputError(f"{self.name}: target must be a finite (3,) point")
+        self.target = p.copy()
+
+    def set_target_from_configuration(self, configuration) -> None:
+        self._check_bound(configuration)
+        self.target = configuration.data.oMf[self._fid].translation.copy()
+
+    def compute_error_and_jacobian(self, configuration):
+        p = configuration.data.oMf[self._fid].translation
+        J = pin.getFrameJacobian(
+            configuration.model, configuration.data, self._fid, pin.LOCAL_WORLD_ALIGNED
+        )
+        return p - self._require_target(), J[:3]
+
+
+class OrientationTask(FrameTask):
+    r"""Drive the orientation of ``frame`` to a target rotation.
+
+    Error (3,) [rad]: :math:`e = \log_3(R_t^T R_f)`, in the frame's axes. Jacobian:
+    :math:`J_{\log_3}(R_t^T R_f)` times the angular rows of the LOCAL frame Jacobian.
+    """
+
+    dim = 3
+
+    def __init__(self, frame: str, *, cost: float | np.ndarray = 1.0, **kwargs):
+        self.frame = frame
+        Task.__init__(self, cost=cost, **kwargs)
+        self.target = None
+        self._fid = -1
+
+    def set_target(self, target) -> None:
+        """Set the target rotation (3x3 matrix, or the rotation of an SE3)."""
+        if isinstance(target, pin.SE3):
+            target = target.rotation
+        R = np.asarray(target, dtype=float)
+        if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+            raise InvalidInputError(f"{self.name}: target must be a finite 3x3 rotation")
+        if np.abs(R.T @ R - np.eye(3)).max() > 1e-6:
+            raise InvalidInputError(f"{self.name}: target is not a rotation matrix")
+        self.target = R.copy()
+
+    def set_target_from_configuration(self, configuration) -> None:
+        self._check_bound(configuration)
+        self.target = configuration.data.oMf[self._fid].rotation.copy()
+
+    def compute_error_and_jacobian(self, configuration):
+        R_tf = self._require_target().T @ configuration.data.oMf[self._fid].rotation
+        J = pin.getFrameJacobian(configuration.model, configuration.data, self._fid, pin.LOCAL)
+        return pin.log3(R_tf), pin.Jlog3(R_tf) @ J[3:]

@@ -1,0 +1,58 @@
+"""User-given linear rows on the velocity."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from wbik.exceptions import InvalidInputError
+from wbik.tasks.base import Task
+
+
+class LinearTask(Task):
+    r"""Rows :math:`A v = b` on the velocity v (nv) [units of b per second of A's], or a band
+    ``lower <= A v <= upper`` when bounds are given. In displacement form the rows are
+    :math:`A\,dq = b\,dt`. The error reported is :math:`A v - b` of the last step's v.
+    """
+
+    def __init__(self, A, b=None, *, lower=None, upper=None, **kwargs):
+        A = np.atleast_2d(np.asarray(A, dtype=float))
+        if A.ndim != 2 or not np.all(np.isfinite(A)):
+            raise InvalidInputError("LinearTask: A must be a finite 2-D array")
+        self.dim = A.shape[0]
+        self.A = A
+        if b is None and lower is None and upper is None:
+            raise InvalidInputError("LinearTask needs b (equality) or lower/upper (band)")
+        self.b = None if b is None else np.asarray(b, dtype=float).reshape(self.dim)
+        if self.b is not None and not np.all(np.isfinite(self.b)):
+            raise InvalidInputError("LinearTask: b has non-finite entries")
+        super().__init__(lower=lower, upper=upper, **kwargs)
+
+    def bind(self, robot) -> None:
+        if self.A.shape[1] != robot.nv:
+            raise InvalidInputError(
+                f"{self.name}: A must have {robot.nv} columns (nv of {robot.name!r}), got {self.A.shape[1]}"
+            )
+        super().bind(robot)
+
+    def set_target(self, b) -> None:
+        self.b = np.asarray(b, dtype=float).reshape(self.dim)
+
+    def set_target_from_configuration(self, configuration) -> None:
+        pass
+
+    def compute_error_and_jacobian(self, configuration):
+        return np.zeros(self.dim), self.A
+
+    def compute_rows(self, configuration, dt):
+        self._check_bound(configuration)
+        m = self.mask
+        J = self.A[m]
+        if not self.is_inequality:
+            r = self.b[m] * dt
+            return J, r, r, self.cost[m]
+        lo = np.full(J.shape[0], -np.inf) if self.lower is None else self.lower[m] * dt
+        hi = np.full(J.shape[0], np.inf) if self.upper is None else self.upper[m] * dt
+        return J, lo, hi, self.cost[m]
+
+    def violation(self, configuration) -> float:
+        return 0.0

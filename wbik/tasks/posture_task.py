@@ -1,0 +1,110 @@
+"""Joint posture: all joints, a subset, or named joints to given values."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from wbik.exceptions import InvalidInputError
+from wbik.tasks.base import Task
+
+
+class PostureTask(Task):
+    r"""Drive the joints (never the floating or planar base) to a target configuration.
+
+    Error [rad or m]: :math:`e = (q \ominus q^*)` restricted to the task's tangent indices
+    (``pin.difference(q*, q)``); Jacobian: the matching rows of the identity. ``joints``
+    restricts the task to a subset; by default every non-base joint.
+    """
+
+    dim = 0  # known at bind
+
+    def __init__(self, *, joints: Sequence[str] | None = None, **kwargs):
+        self.joints = None if joints is None else list(joints)
+        super().__init__(**kwargs)
+        self.target: np.ndarray | None = None
+        self._idx = np.zeros(0, dtype=int)
+
+    def default_name(self) -> str:
+        return type(self).__name__
+
+    def bind(self, robot) -> None:
+        super().bind(robot)
+        names = self.joints
+        if names is None:
+            names = robot.joint_names[1:] if robot.base != "fixed" else robot.joint_names
+        idx = []
+        for name in names:
+            jid = robot.joint_id(name)
+            if robot.base != "fixed" and jid == 1:
+                raise InvalidInputError(f"{self.name}: the base joint {name!r} cannot be in a posture")
+            j = robot.model.joints[jid]
+            idx += range(j.idx_v, j.idx_v + j.nv)
+        self._idx = np.array(idx, dtype=int)
+        self.dim = len(idx)
+        self._finalize_dims()
+        if self.target is not None and self.target.shape != (robot.nq,):
+            raise InvalidInputError(f"{self.name}: target must have shape ({robot.nq},)")
+
+    def set_target(self, q_target) -> None:
+        """Set the target configuration (nq,)."""
+        q = np.asarray(q_target, dtype=float)
+        if not np.all(np.isfinite(q)):
+            raise InvalidInputError(f"{self.name}: target has non-finite entries")
+        if self.robot is not None and q.shape != (self.robot.nq,):
+            raise InvalidInputError(f"{self.name}: target must have shape ({self.robot.nq},), got {q.shape}")
+        self.target = q.copy()
+
+    def set_target_from_configuration(self, configuration) -> None:
+        self._check_bound(configuration)
+        self.target = configuration.q.copy()
+
+    def compute_error_and_jacobian(self, configuration):
+        if self.target is None:
+            raise InvalidInputError(f"{self.name}: no target set (call set_target first)")
+        e = pin.difference(configuration.model, self.target, configuration.q)[self._idx]
+        J = np.zeros((self.dim, configuration.model.nv))
+        J[np.arange(self.dim), self._idx] = 1.0
+        return e, J
+
+
+class JointTask(PostureTask):
+    """Drive named joints to given values (rad or m; a continuous joint takes its angle).
+
+    Example: ``JointTask({"elbow_joint": 1.2, "wrist_1_joint": -1.0})``.
+    """
+
+    def __init__(self, targets: Mapping[str, float], **kwargs):
+        if not targets:
+            raise InvalidInputError("JointTask needs at least one joint")
+        self.values = {k: float(v) for k, v in targets.items()}
+        if not all(np.isfinite(v) for v in self.values.values()):
+            raise InvalidInputError("JointTask: non-finite joint value")
+        super().__init__(joints=list(self.values), **kwargs)
+
+    def default_name(self) -> str:
+        return f"JointTask({', '.join(self.values)})"
+
+    def bind(self, robot) -> None:
+        super().bind(robot)
+        q = robot.q_ref.copy()
+        for name, value in self.values.items():
+            j = robot.model.joints[robot.joint_id(name)]
+            if j.nq == 2 and j.nv == 1:
+                q[j.idx_q : j.idx_q + 2] = np.cos(value), np.sin(value)
+            elif j.nq == 1:
+                q[j.idx_q] = value
+            else:
+                raise InvalidInputError(f"{self.name}: joint {name!r} is not a 1-DoF joint")
+        self.target = q
+
+    def set_target(self, targets: Mapping[str, float]) -> None:  # type: ignore[override]
+        """Set new values for (some of) the task's joints."""
+        unknown = set(targets) - set(self.values)
+        if unknown:
+            raise InvalidInputError(f"{self.name}: joints {sorted(unknown)} are not in this task")
+        self.values.update({k: float(v) for k, v in targets.items()})
+        if self.robot is not None:
+            self.bind(self.robot)

@@ -1,0 +1,47 @@
+"""Pose of one robot frame relative to another (bimanual holds, tool in hand)."""
+
+from __future__ import annotations
+
+import pinocchio as pin
+
+from wbik.tasks.frame_task import FrameTask, as_se3
+
+
+class RelativeFrameTask(FrameTask):
+    r"""Drive the pose of ``frame`` expressed in ``root`` to a target.
+
+    With :math:`T_{rf} = T_{0r}^{-1} T_{0f}` and target :math:`T_{rt}`:
+    error (6,) [m; rad] :math:`e = \log_6(T_{rt}^{-1} T_{rf})`; Jacobian
+    :math:`J = J_{\log_6}(T_{tf}) \left({}^f J_f - \mathrm{Ad}_{T_{fr}}\, {}^r J_r\right)`,
+    both frame Jacobians LOCAL. Moving both frames together leaves the error unchanged.
+    """
+
+    def __init__(self, frame: str, root: str, **kwargs):
+        self.root = root
+        self._rid = -1
+        super().__init__(frame, **kwargs)
+
+    def default_name(self) -> str:
+        return f"RelativeFrameTask({self.frame} in {self.root})"
+
+    def bind(self, robot) -> None:
+        super().bind(robot)
+        self._rid = robot.frame_id(self.root)
+
+    def set_target(self, target) -> None:
+        """Target pose of ``frame`` in ``root``'s axes (``pinocchio.SE3`` or 4x4)."""
+        self.target = as_se3(target, self.name)
+
+    def set_target_from_configuration(self, configuration) -> None:
+        self._check_bound(configuration)
+        oMf = configuration.data.oMf
+        self.target = oMf[self._rid].actInv(oMf[self._fid])
+
+    def compute_error_and_jacobian(self, configuration):
+        model, data = configuration.model, configuration.data
+        T_rf = data.oMf[self._rid].actInv(data.oMf[self._fid])
+        T_tf = self._require_target().actInv(T_rf)
+        J_f = pin.getFrameJacobian(model, data, self._fid, pin.LOCAL)
+        J_r = pin.getFrameJacobian(model, data, self._rid, pin.LOCAL)
+        J_rel = J_f - T_rf.inverse().action @ J_r
+        return pin.log6(T_tf).vector, pin.Jlog6(T_tf) @ J_rel
