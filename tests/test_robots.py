@@ -51,7 +51,11 @@ FEET = {"b1_z1": 4, "anymal_kinova": 4}
 FD_STEP = 1e-6
 FD_TOL = 1e-6
 N_CONFIGURATIONS = 20
-REFERENCES = {"LOCAL": pin.LOCAL, "WORLD": pin.WORLD, "LOCAL_WORLD_ALIGNED": pin.LOCAL_WORLD_ALIGNED}
+REFERENCES = {
+    "LOCAL": pin.LOCAL,
+    "WORLD": pin.WORLD,
+    "LOCAL_WORLD_ALIGNED": pin.LOCAL_WORLD_ALIGNED,
+}
 
 
 def _rng(name: str, salt: int = 0) -> np.random.Generator:
@@ -110,7 +114,8 @@ def test_reference_posture_strictly_inside_limits(name):
     margin = np.minimum(q[robot.limited_q] - lo, hi - q[robot.limited_q])
     worst_q = robot.limited_q[int(np.argmin(margin))]
     worst = next(
-        robot.model.names[j] for j in range(1, robot.model.njoints)
+        robot.model.names[j]
+        for j in range(1, robot.model.njoints)
         if robot.model.joints[j].idx_q == worst_q
     )
     assert margin.min() > 0.017, f"{name}: q_ref is {margin.min():.4f} from a limit of {worst}"
@@ -132,9 +137,7 @@ def test_named_frames_exist(name):
         assert len(robot.frames["feet"]) == FEET.get(name, 2)
 
 
-@pytest.mark.parametrize(
-    "name", [n for n in NAMES if "feet" in robot_spec(n).get("frames", {})]
-)
+@pytest.mark.parametrize("name", [n for n in NAMES if "feet" in robot_spec(n).get("frames", {})])
 def test_reference_posture_stands_on_the_ground(name):
     robot = wbik.load_robot(name)
     model = robot.model
@@ -256,7 +259,7 @@ def test_frame_and_com_jacobians_match_finite_differences(name):
         jac_fd, jcom_fd = _finite_difference_jacobians(model, q, frame_ids)
         ref_data = model.createData()
         pin.framesForwardKinematics(model, ref_data, q)
-        for frame, fid in zip(frames, frame_ids):
+        for frame, fid in zip(frames, frame_ids, strict=True):
             assert conf.frame_pose(frame).isApprox(ref_data.oMf[fid], 1e-12), frame
             for ref_name, ref in REFERENCES.items():
                 J = conf.frame_jacobian(frame, ref)

@@ -71,7 +71,34 @@ def _rows_ok(C: np.ndarray, lo: np.ndarray, hi: np.ndarray, x: np.ndarray) -> bo
     if C.shape[0] == 0:
         return True
     c = C @ x
-    return bool(np.all(c >= lo - FEAS_TOL) and np.all(c <= hi + FEAS_TOL))
+    return bool((c >= lo - FEAS_TOL).all() and (c <= hi + FEAS_TOL).all())
+
+
+def _damped_solve(M: np.ndarray, r: np.ndarray, eps: float) -> np.ndarray:
+    """argmin |M z - r|^2 + eps |z|^2 by the smaller normal equations; SVD if singular."""
+    m, d = M.shape
+    try:
+        if m >= d:
+            H = M.T @ M
+            H.flat[:: d + 1] += eps
+            z = np.linalg.solve(H, M.T @ r)
+        else:
+            G = M @ M.T
+            G.flat[:: m + 1] += eps
+            z = M.T @ np.linalg.solve(G, r)
+        if np.isfinite(z).all():
+            return z
+    except np.linalg.LinAlgError:
+        pass
+    U, S, Vt = np.linalg.svd(M, full_matrices=False)
+    return Vt.T @ (_svd_gain(S, eps) * (U.T @ r))
+
+
+def _svd_gain(S: np.ndarray, eps: float) -> np.ndarray:
+    den = S * S + eps
+    out = np.zeros_like(S)
+    np.divide(S, den, out=out, where=den > 0)
+    return out
 
 
 def solve_cascade(
@@ -93,36 +120,34 @@ def solve_cascade(
     """
     n = lb.shape[0]
     x = np.zeros(n)
-    N = np.eye(n)
+    N = None  # orthonormal basis of the free null space; None means the identity
     Q = np.zeros((0, n))
-    Cf, lof, hif = [C_hard], [lo_hard], [hi_hard]
+    C_all, lo_all, hi_all = C_hard, lo_hard, hi_hard
     infos: list[LevelInfo] = []
+    last = max((k for k, lev in enumerate(levels) if not lev.empty), default=-1)
     for k, lev in enumerate(levels):
         if lev.empty:
             infos.append(LevelInfo("empty"))
             continue
         me, mi = lev.A.shape[0], lev.C.shape[0]
         eps = damping + lev.mu
-        d = N.shape[1]
-        WA = lev.w[:, None] * lev.A
-        S = np.zeros(0)
-        Vt = np.eye(d)
+        d = n if N is None else N.shape[1]
+        WA = lev.w[:, None] * lev.A if me else lev.A
+        freeze = me and d and k < last
         x_try = x
         if me and d:
             r = lev.w * (lev.b - lev.A @ x)
-            U, S, Vt = np.linalg.svd(WA @ N, full_matrices=True)
-            keep = S > max(RANK_RTOL * (S[0] if S.size else 0.0), 1e-14)
-            gain = np.zeros_like(S)
-            gain[keep] = S[keep] / (S[keep] ** 2 + eps)
-            z = Vt[: S.size].T @ (gain * (U[:, : S.size].T @ r))
-            x_try = x + N @ z
-        C_all = np.vstack(Cf)
-        lo_all = np.concatenate(lof)
-        hi_all = np.concatenate(hif)
+            M = WA if N is None else WA @ N
+            if freeze:
+                U, S, Vt = np.linalg.svd(M, full_matrices=True)
+                z = Vt[: S.size].T @ (_svd_gain(S, eps) * (U[:, : S.size].T @ r))
+            else:
+                z = _damped_solve(M, r, eps)
+            x_try = x + (z if N is None else N @ z)
         closed = (
             shortcut
-            and np.all(x_try >= lb)
-            and np.all(x_try <= ub)
+            and (x_try >= lb).all()
+            and (x_try <= ub).all()
             and _rows_ok(C_all, lo_all, hi_all, x_try)
             and _rows_ok(lev.C, lev.lo, lev.hi, x_try)
         )
@@ -130,43 +155,53 @@ def solve_cascade(
             x_new = x_try
             info = LevelInfo("closed_form")
         else:
-            H = np.zeros((n + mi, n + mi))
-            H[:n, :n] = WA.T @ WA
-            H[np.arange(n), np.arange(n)] += max(eps, 1e-12)
-            H[np.arange(n, n + mi), np.arange(n, n + mi)] = np.maximum(lev.wc**2, 1e-12)
-            g = np.zeros(n + mi)
-            g[:n] = -WA.T @ (lev.w * lev.b) - max(eps, 1e-12) * x
-            A_eq = np.zeros((Q.shape[0], n + mi))
-            A_eq[:, :n] = Q
-            b_eq = Q @ x
-            C_qp = np.zeros((C_all.shape[0] + mi, n + mi))
-            C_qp[: C_all.shape[0], :n] = C_all
-            C_qp[C_all.shape[0] :, :n] = lev.C
-            C_qp[C_all.shape[0] :, n:] = -np.eye(mi)
-            lo_qp = np.concatenate([lo_all, lev.lo])
-            hi_qp = np.concatenate([hi_all, lev.hi])
-            lb_qp = np.concatenate([lb, np.full(mi, -np.inf)])
-            ub_qp = np.concatenate([ub, np.full(mi, np.inf)])
-            sol = backends[k].solve(H, g, A_eq, b_eq, C_qp, lo_qp, hi_qp, lb_qp, ub_qp)
-            if sol.ok:
-                x_new = np.clip(sol.x[:n], lb, ub)
-                info = LevelInfo("qp", sol.status, sol.iterations)
-            else:
-                # Keep the levels above intact: fall back to the previous level's optimum.
-                x_new = x
-                info = LevelInfo("qp_failed", sol.status, sol.iterations)
-        # Freeze this level for the levels below.
-        if me and d and S.size:
+            x_new, info = _solve_level_qp(lev, WA, eps, x, Q, C_all, lo_all, hi_all, lb, ub, backends[k])
+        if freeze and S.size:
+            # Freeze this level's row space (above a relative threshold) for the levels below.
             rank = int(np.count_nonzero(S > max(RANK_RTOL * S[0], 1e-14)))
             V = Vt.T
-            Q = np.vstack([Q, (N @ V[:, :rank]).T])
-            N = N @ V[:, rank:]
+            rows = V[:, :rank] if N is None else N @ V[:, :rank]
+            Q = np.vstack([Q, rows.T])
+            N = V[:, rank:] if N is None else N @ V[:, rank:]
             info.rank = rank
-        if mi:
+        if mi and k < last:
             c = lev.C @ x_new
-            Cf.append(lev.C)
-            lof.append(np.minimum(lev.lo, c))
-            hif.append(np.maximum(lev.hi, c))
+            C_all = np.vstack([C_all, lev.C])
+            lo_all = np.concatenate([lo_all, np.minimum(lev.lo, c)])
+            hi_all = np.concatenate([hi_all, np.maximum(lev.hi, c)])
         x = x_new
         infos.append(info)
     return CascadeResult(np.clip(x, lb, ub), infos)
+
+
+def _solve_level_qp(lev, WA, eps, x, Q, C_all, lo_all, hi_all, lb, ub, backend):
+    """The level's QP in (x, s), handed to the backend; falls back to ``x`` on failure."""
+    n = x.shape[0]
+    mi = lev.C.shape[0]
+    reg = max(eps, 1e-12)
+    H = np.zeros((n + mi, n + mi))
+    g = np.zeros(n + mi)
+    if WA.shape[0]:
+        H[:n, :n] = WA.T @ WA
+        g[:n] = -WA.T @ (lev.w * lev.b)
+    diag = np.arange(n + mi)
+    H[diag[:n], diag[:n]] += reg
+    H[diag[n:], diag[n:]] = np.maximum(lev.wc**2, 1e-12)
+    g[:n] -= reg * x
+    A_eq = np.zeros((Q.shape[0], n + mi))
+    A_eq[:, :n] = Q
+    b_eq = Q @ x
+    nc = C_all.shape[0]
+    C_qp = np.zeros((nc + mi, n + mi))
+    C_qp[:nc, :n] = C_all
+    C_qp[nc:, :n] = lev.C
+    C_qp[nc:, n:] = -np.eye(mi)
+    lo_qp = np.concatenate([lo_all, lev.lo])
+    hi_qp = np.concatenate([hi_all, lev.hi])
+    lb_qp = np.concatenate([lb, np.full(mi, -np.inf)])
+    ub_qp = np.concatenate([ub, np.full(mi, np.inf)])
+    sol = backend.solve(H, g, A_eq, b_eq, C_qp, lo_qp, hi_qp, lb_qp, ub_qp)
+    if sol.ok:
+        return np.clip(sol.x[:n], lb, ub), LevelInfo("qp", sol.status, sol.iterations)
+    # Keep the levels above intact: fall back to the previous level's optimum.
+    return x, LevelInfo("qp_failed", sol.status, sol.iterations)

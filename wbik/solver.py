@@ -24,9 +24,10 @@ _EMPTY = np.zeros(0)
 class TaskReport:
     """One task after a step.
 
-    ``error`` is |e(q)| before the step (the task's own units); ``residual`` is what the step
-    left undone in the linearised task, |J dq - (-gain e)| (equality) or the band excess
-    (inequality); ``held`` says whether the residual is below the solver's tolerance.
+    ``error`` is |e(q)| before the step (the task's own units; for a band, the distance
+    outside it); ``residual`` is what the step left undone in the linearised task,
+    |J dq - (-gain e)| (equality) or the band excess (inequality); ``held`` says whether the
+    residual is below the solver's tolerance.
     """
 
     name: str
@@ -36,33 +37,77 @@ class TaskReport:
     held: bool
 
 
-@dataclass
 class StepResult:
-    """What :meth:`Solver.step` returns."""
+    """What :meth:`Solver.step` returns.
 
-    velocity: np.ndarray
-    dq: np.ndarray
-    status: str  # "ok", "infeasible" (hard constraints violated), "degraded" (a QP failed)
-    tasks: dict[str, TaskReport]
-    levels: list[LevelInfo]
-    violated: list[str]
-    active: list[str]
-    solve_time: float
+    Attributes
+    ----------
+    velocity : ndarray (nv,)
+        Commanded velocity [m/s, rad/s]; ``dq = velocity * dt``.
+    status : str
+        ``"ok"``; ``"infeasible"`` when hard constraints could not all hold (the motion is the
+        least-violating one); ``"degraded"`` when a level's QP failed (its levels above hold).
+    violated : list of str
+        Names of the hard tasks and limits that could not hold.
+    levels : list of LevelInfo
+        How each level was solved (closed form, QP, failed) and its rank.
+    solve_time : float
+        Wall time of the step [s].
+    tasks, active
+        Per-task reports and the active box bounds, computed on first access.
+    """
+
+    def __init__(self, velocity, dq, status, violated, levels, solve_time, rows, bounds, robot, tol):
+        self.velocity = velocity
+        self.dq = dq
+        self.status = status
+        self.violated = violated
+        self.levels = levels
+        self.solve_time = solve_time
+        self._rows, self._bounds, self._robot, self._tol = rows, bounds, robot, tol
+        self._tasks = None
+
+    @property
+    def tasks(self) -> dict[str, TaskReport]:
+        if self._tasks is None:
+            self._tasks = {}
+            for k, level_rows in enumerate(self._rows):
+                for task, (J, lo, hi, _cost) in level_rows:
+                    self._tasks[task.name] = _report(task, k, J, lo, hi, self.dq, self._tol)
+        return self._tasks
+
+    @property
+    def active(self) -> list[str]:
+        """Box bounds active at the solution (``"<joint> upper bound"``)."""
+        return _active_bounds(self._robot, self.dq, *self._bounds)
 
     def level_residual(self, level: int) -> float:
         """Euclidean norm of the residuals of the tasks at ``level``."""
         return float(np.sqrt(sum(t.residual**2 for t in self.tasks.values() if t.level == level)))
 
+    def __repr__(self) -> str:
+        return f"StepResult(status={self.status!r}, violated={self.violated}, |v|={np.linalg.norm(self.velocity):.3g})"
 
-@dataclass
-class _TaskRows:
-    task: object
-    level: int
-    J: np.ndarray
-    lo: np.ndarray
-    hi: np.ndarray
-    cost: np.ndarray
-    error: float = 0.0
+
+def _report(task, level, J, lo, hi, dq, tol) -> TaskReport:
+    Jx = J @ dq
+    residual = float(np.linalg.norm(np.maximum(lo - Jx, 0) + np.maximum(Jx - hi, 0)))
+    g = task.gain if task.gain > 0 else 1.0
+    if task.is_inequality:
+        error = float(np.linalg.norm(np.maximum(lo, 0) + np.maximum(-hi, 0))) / g
+    else:
+        error = float(np.linalg.norm(lo)) / g
+    return TaskReport(task.name, level, error, residual, residual <= tol)
+
+
+def _stack_rows(rows: list, n: int):
+    """Stack (J, lo, hi, cost) tuples into one block; returns J, lo, hi, cost."""
+    if not rows:
+        return np.zeros((0, n)), _EMPTY, _EMPTY, _EMPTY
+    if len(rows) == 1:
+        return rows[0]
+    J, lo, hi, cost = zip(*rows)
+    return np.vstack(J), np.concatenate(lo), np.concatenate(hi), np.concatenate(cost)
 
 
 class Solver:
@@ -115,12 +160,14 @@ class Solver:
         self.tolerance = tolerance
         self._backends: list = []
         self._robot = None
+        self._shape = None
         self.v_prev: np.ndarray | None = None
 
     def _bind(self, robot) -> None:
         for task in self.stack.tasks:
             task.bind(robot)
         self._robot = robot
+        self._shape = self.stack.shape
 
     def reset(self) -> None:
         """Forget the previous velocity and the backends' warm starts."""
@@ -140,7 +187,7 @@ class Solver:
             raise InvalidInputError("step: configuration must be a wbik.Configuration")
         if not isinstance(dt, (int, float)) or not np.isfinite(dt) or dt <= 0:
             raise InvalidInputError(f"step: dt must be a finite number > 0 (seconds), got {dt!r}")
-        if configuration.robot is not self._robot:
+        if configuration.robot is not self._robot or self.stack.shape != self._shape:
             self._bind(configuration.robot)
         n = configuration.model.nv
         notes: list[str] = []
@@ -148,90 +195,67 @@ class Solver:
         for limit in self.stack.limits:
             limit.apply(configuration, dt, lb, ub, self.v_prev, notes)
 
-        rows: list[_TaskRows] = []
-        for k, level in enumerate(self.stack.levels):
-            for task in level:
-                J, lo, hi, cost = task.compute_rows(configuration, dt)
-                if not (np.all(np.isfinite(J)) and not np.any(np.isnan(lo)) and not np.any(np.isnan(hi))):
+        all_rows = [[(t, t.compute_rows(configuration, dt)) for t in level] for level in self.stack.levels]
+        levels = []
+        hard_in = []
+        for k, level_rows in enumerate(all_rows):
+            eq, ineq = [], []
+            mu = 0.0
+            for task, row in level_rows:
+                J, lo, hi, cost = row
+                if not np.isfinite(J).all() or np.isnan(lo).any() or np.isnan(hi).any():
                     raise InvalidInputError(f"task {task.name!r} produced non-finite rows")
-                rows.append(_TaskRows(task, k, J, lo, hi, cost))
+                if task.is_inequality:
+                    (hard_in if k == 0 else ineq).append(row)
+                else:
+                    eq.append(row)
+                    if task.lm_damping:
+                        we = cost * lo
+                        mu += task.lm_damping * float(we @ we)
+            A, b, _, w = _stack_rows(eq, n)
+            C, lo, hi, wc = _stack_rows(ineq, n)
+            levels.append(LevelRows(A, b, w, C, lo, hi, wc, mu))
 
         # Hard inequality rows always admit dq = 0: from a violating state they only forbid
         # getting worse.
-        hard_in = [r for r in rows if r.level == 0 and r.task.is_inequality]
-        for r in hard_in:
-            if np.any(r.lo > 0) or np.any(r.hi < 0):
-                notes.append(f"{r.task.name} (violated at start, only moving back)")
-        C_hard = np.vstack([r.J for r in hard_in]) if hard_in else np.zeros((0, n))
-        lo_hard = np.minimum(np.concatenate([r.lo for r in hard_in]), 0) if hard_in else _EMPTY
-        hi_hard = np.maximum(np.concatenate([r.hi for r in hard_in]), 0) if hard_in else _EMPTY
-
-        levels = []
-        for k in range(len(self.stack.levels)):
-            eq = [r for r in rows if r.level == k and not r.task.is_inequality]
-            ineq = [r for r in rows if r.level == k and r.task.is_inequality] if k > 0 else []
-            mu = 0.0
-            for r in eq:
-                we = r.cost * r.lo
-                mu += r.task.lm_damping * float(we @ we)
-            levels.append(
-                LevelRows(
-                    A=np.vstack([r.J for r in eq]) if eq else np.zeros((0, n)),
-                    b=np.concatenate([r.lo for r in eq]) if eq else _EMPTY,
-                    w=np.concatenate([r.cost for r in eq]) if eq else _EMPTY,
-                    C=np.vstack([r.J for r in ineq]) if ineq else np.zeros((0, n)),
-                    lo=np.concatenate([r.lo for r in ineq]) if ineq else _EMPTY,
-                    hi=np.concatenate([r.hi for r in ineq]) if ineq else _EMPTY,
-                    wc=np.concatenate([r.cost for r in ineq]) if ineq else _EMPTY,
-                    mu=mu,
-                )
-            )
+        C_hard, lo_hard, hi_hard, _ = _stack_rows(hard_in, n)
+        if hard_in:
+            if (lo_hard > 0).any() or (hi_hard < 0).any():
+                for task, (J, lo, hi, _c) in all_rows[0]:
+                    if task.is_inequality and ((lo > 0).any() or (hi < 0).any()):
+                        notes.append(f"{task.name} (violated at start, only moving back)")
+            lo_hard = np.minimum(lo_hard, 0.0)
+            hi_hard = np.maximum(hi_hard, 0.0)
         while len(self._backends) < len(levels):
             self._backends.append(make_backend(self.qp, self.eps))
         result = solve_cascade(
-            levels,
-            C_hard,
-            lo_hard,
-            hi_hard,
-            lb,
-            ub,
-            self._backends,
-            damping=self.damping,
-            shortcut=self.shortcut,
-        )
+            levels, C_hard, lo_hard, hi_hard, lb, ub, self._backends,
+            damping=self.damping, shortcut=self.shortcut,
+        )  # fmt: skip
         dq = result.x
-        if not np.all(np.isfinite(dq)):  # belt and braces: never hand NaN to a control loop
+        if not np.isfinite(dq).all():  # belt and braces: never hand NaN to a control loop
             dq = np.zeros(n)
             notes.append("non-finite solution replaced by zero motion")
 
-        reports: dict[str, TaskReport] = {}
-        violated = list(notes)
-        for r in rows:
-            Jx = r.J @ dq
-            excess = np.maximum(r.lo - Jx, 0) + np.maximum(Jx - r.hi, 0)
-            residual = float(np.linalg.norm(excess))
-            held = residual <= self.tolerance
-            g = r.task.gain if r.task.gain > 0 else 1.0
-            if r.task.is_inequality:
-                error = float(np.linalg.norm(np.maximum(r.lo, 0) + np.maximum(-r.hi, 0))) / g
-            else:
-                error = float(np.linalg.norm(r.lo)) / g
-            reports[r.task.name] = TaskReport(r.task.name, r.level, error, residual, held)
-            if r.level == 0 and not held:
-                violated.append(r.task.name)
-        active = _active_bounds(configuration.robot, dq, lb, ub)
-        failed = [i for i, info in enumerate(result.levels) if info.method == "qp_failed"]
-        status = "ok"
-        if failed:
-            status = "degraded"
-            violated += [f"level {i} QP failed ({result.levels[i].qp_status})" for i in failed]
-        if any(r.level == 0 and not reports[r.task.name].held for r in rows) or notes:
-            status = "infeasible"
+        violated = notes
+        status = "infeasible" if notes else "ok"
+        for task, (J, lo, hi, _c) in all_rows[0]:
+            if not task.is_inequality:
+                res = J @ dq - lo
+                if float(res @ res) > self.tolerance**2:
+                    violated.append(task.name)
+                    status = "infeasible"
+        for i, info in enumerate(result.levels):
+            if info.method == "qp_failed":
+                violated.append(f"level {i} QP failed ({info.qp_status})")
+                if status == "ok":
+                    status = "degraded"
         velocity = dq / dt
         self.v_prev = velocity
         out = StepResult(
-            velocity, dq, status, reports, result.levels, violated, active, time.perf_counter() - t0
-        )
+            velocity, dq, status, violated, result.levels, time.perf_counter() - t0,
+            all_rows, (lb, ub), configuration.robot, self.tolerance,
+        )  # fmt: skip
         if (self.strict if strict is None else strict) and status == "infeasible":
             raise InfeasibleError(
                 "hard constraints could not hold: " + "; ".join(violated), violated=violated
