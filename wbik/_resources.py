@@ -38,7 +38,9 @@ def example_robot_data_dir() -> Path:
             return candidate
     import sysconfig
 
-    candidate = Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix/share/example-robot-data/robots"
+    candidate = (
+        Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix/share/example-robot-data/robots"
+    )
     if candidate.is_dir():
         return candidate
     raise FileNotFoundError(

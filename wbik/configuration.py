@@ -78,8 +78,10 @@ class Configuration:
     def update(self, q: np.ndarray | None = None) -> None:
         """Run forward kinematics at ``q`` (joint placements, joint Jacobians, frame poses)."""
         if q is not None:
-            q = self.check_configuration(q)
-            self.q[:] = q
+            self.q[:] = self.check_configuration(q)
+        self._kinematics()
+
+    def _kinematics(self) -> None:
         pin.computeJointJacobians(self.model, self.data, self.q)
         pin.updateFramePlacements(self.model, self.data)
         self._com_ready = False
@@ -149,7 +151,11 @@ class Configuration:
 
     def integrate_inplace(self, v: np.ndarray, dt: float) -> None:
         """Move to ``integrate(v, dt)`` and update kinematics there."""
-        self.update(self.integrate(v, dt))
+        if not (isinstance(v, np.ndarray) and v.shape == (self.model.nv,) and np.isfinite(v).all()):
+            v = check_vector(v, self.model.nv, "v")
+        # pin.integrate keeps quaternions and cos/sin pairs on the manifold: no re-validation.
+        self.q = pin.integrate(self.model, self.q, v * float(dt))
+        self._kinematics()
 
     def difference(self, q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
         """Tangent vector (nv,) taking ``q_a`` to ``q_b``: ``integrate(q_a, d) == q_b``."""

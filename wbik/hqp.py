@@ -24,13 +24,18 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg import lapack as _lapack
 
 from wbik.qp.base import QPBackend
 
-#: Relative singular-value threshold below which a direction is not frozen.
-RANK_RTOL = 1e-9
+#: Relative threshold (on the pivoted-QR diagonal, close to the singular values) under which a
+#: direction of a level is not frozen: the level has no real authority there.
+RANK_RTOL = 1e-7
 #: Slack allowed on inequality rows when checking the closed-form solution.
 FEAS_TOL = 1e-12
+#: Floor of the damping in the last level's normal equations: keeps directions that no task
+#: spans at zero motion instead of amplifying round-off.
+LAST_LEVEL_DAMPING_FLOOR = 1e-10
 
 
 @dataclass
@@ -74,31 +79,37 @@ def _rows_ok(C: np.ndarray, lo: np.ndarray, hi: np.ndarray, x: np.ndarray) -> bo
     return bool((c >= lo - FEAS_TOL).all() and (c <= hi + FEAS_TOL).all())
 
 
-def _damped_solve(M: np.ndarray, r: np.ndarray, eps: float) -> np.ndarray:
-    """argmin |M z - r|^2 + eps |z|^2 by the smaller normal equations; SVD if singular."""
-    m, d = M.shape
-    try:
-        if m >= d:
-            H = M.T @ M
-            H.flat[:: d + 1] += eps
-            z = np.linalg.solve(H, M.T @ r)
-        else:
-            G = M @ M.T
-            G.flat[:: m + 1] += eps
-            z = M.T @ np.linalg.solve(G, r)
-        if np.isfinite(z).all():
-            return z
-    except np.linalg.LinAlgError:
-        pass
-    U, S, Vt = np.linalg.svd(M, full_matrices=False)
-    return Vt.T @ (_svd_gain(S, eps) * (U.T @ r))
+def _posv(H: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """Solve H x = rhs for symmetric positive definite H (LAPACK dposv; lstsq if it fails)."""
+    _, x, info = _lapack.dposv(H, rhs)
+    if info == 0:
+        return x
+    return np.linalg.lstsq(H, rhs, rcond=None)[0]
 
 
-def _svd_gain(S: np.ndarray, eps: float) -> np.ndarray:
-    den = S * S + eps
-    out = np.zeros_like(S)
-    np.divide(S, den, out=out, where=den > 0)
-    return out
+def _row_basis(MP: np.ndarray) -> np.ndarray:
+    """Orthonormal rows (r, n) spanning the row space of ``MP`` (QR, relative rank).
+
+    A plain Householder QR is tried first; when its diagonal shows a small pivot (a rank
+    deficiency or a bad ordering), the column-pivoted, rank-revealing QR decides.
+    """
+    m, n = MP.shape
+    k = min(m, n)
+    if k == 0:
+        return np.zeros((0, n))
+    qr, tau, _, _ = _lapack.dgeqrf(MP.T)
+    diag = np.abs(qr.diagonal()[:k])
+    top = diag.max()
+    if top == 0.0:
+        return np.zeros((0, n))
+    if m <= n and diag.min() > 1e3 * RANK_RTOL * top:
+        q, _, _ = _lapack.dorgqr(qr[:, :k], tau[:k])
+        return q.T
+    qr, _, tau, _, _ = _lapack.dgeqp3(MP.T)
+    diag = np.abs(qr.diagonal()[:k])
+    rank = int(np.count_nonzero(diag > RANK_RTOL * diag[0]))
+    q, _, _ = _lapack.dorgqr(qr[:, :k], tau[:k])
+    return q[:, :rank].T
 
 
 def solve_cascade(
@@ -117,61 +128,78 @@ def solve_cascade(
 
     ``lb <= 0 <= ub`` and ``lo_hard <= 0 <= hi_hard`` must hold, so that ``x = 0`` is feasible
     for the hard constraints and every level's QP is feasible.
+
+    Each level's closed-form candidate lives in the free space left by the levels above
+    (projector ``P = I - Q^T Q``): a non-last level solves its damped least squares on the
+    orthonormal basis of its own projected row space (which it then freezes); the last level
+    solves the normal equations ``(MP^T MP + eps I + Q^T Q) z = MP^T r``, whose solution has
+    no component along the frozen rows.
     """
     n = lb.shape[0]
     x = np.zeros(n)
-    N = None  # orthonormal basis of the free null space; None means the identity
-    Q = np.zeros((0, n))
+    P = None  # projector onto the free space; None means the identity
+    Q = _NO_ROWS[n] if n in _NO_ROWS else _NO_ROWS.setdefault(n, np.zeros((0, n)))
     C_all, lo_all, hi_all = C_hard, lo_hard, hi_hard
     infos: list[LevelInfo] = []
-    last = max((k for k, lev in enumerate(levels) if not lev.empty), default=-1)
+    last = len(levels) - 1
+    while last >= 0 and levels[last].empty:
+        last -= 1
+    moved = False
     for k, lev in enumerate(levels):
         if lev.empty:
             infos.append(LevelInfo("empty"))
             continue
         me, mi = lev.A.shape[0], lev.C.shape[0]
         eps = damping + lev.mu
-        d = n if N is None else N.shape[1]
         WA = lev.w[:, None] * lev.A if me else lev.A
-        freeze = me and d and k < last
+        Qk = None
         x_try = x
-        if me and d:
-            r = lev.w * (lev.b - lev.A @ x)
-            M = WA if N is None else WA @ N
-            if freeze:
-                U, S, Vt = np.linalg.svd(M, full_matrices=True)
-                z = Vt[: S.size].T @ (_svd_gain(S, eps) * (U[:, : S.size].T @ r))
+        if me:
+            r = lev.w * (lev.b - lev.A @ x) if moved else lev.w * lev.b
+            MP = WA if P is None else WA @ P
+            if k < last:
+                Qk = _row_basis(MP)
+                if Qk.shape[0]:
+                    C = MP @ Qk.T
+                    H = C.T @ C
+                    H.flat[:: H.shape[0] + 1] += eps
+                    x_try = x + Qk.T @ _posv(H, C.T @ r)
             else:
-                z = _damped_solve(M, r, eps)
-            x_try = x + (z if N is None else N @ z)
-        closed = (
+                H = MP.T @ MP
+                H.flat[:: n + 1] += max(eps, LAST_LEVEL_DAMPING_FLOOR)
+                if Q.shape[0]:
+                    H += Q.T @ Q
+                x_try = x + _posv(H, MP.T @ r)
+        if (
             shortcut
             and (x_try >= lb).all()
             and (x_try <= ub).all()
             and _rows_ok(C_all, lo_all, hi_all, x_try)
             and _rows_ok(lev.C, lev.lo, lev.hi, x_try)
-        )
-        if closed:
+        ):
             x_new = x_try
             info = LevelInfo("closed_form")
         else:
-            x_new, info = _solve_level_qp(lev, WA, eps, x, Q, C_all, lo_all, hi_all, lb, ub, backends[k])
-        if freeze and S.size:
-            # Freeze this level's row space (above a relative threshold) for the levels below.
-            rank = int(np.count_nonzero(S > max(RANK_RTOL * S[0], 1e-14)))
-            V = Vt.T
-            rows = V[:, :rank] if N is None else N @ V[:, :rank]
-            Q = np.vstack([Q, rows.T])
-            N = V[:, rank:] if N is None else N @ V[:, rank:]
-            info.rank = rank
+            x_new, info = _solve_level_qp(
+                lev, WA, eps, x, Q, C_all, lo_all, hi_all, lb, ub, backends[k]
+            )
+        if Qk is not None and Qk.shape[0]:
+            # Freeze this level's row space for the levels below.
+            Q = np.vstack([Q, Qk]) if Q.shape[0] else Qk
+            P = (np.eye(n) if P is None else P) - Qk.T @ Qk
+            info.rank = Qk.shape[0]
         if mi and k < last:
             c = lev.C @ x_new
             C_all = np.vstack([C_all, lev.C])
             lo_all = np.concatenate([lo_all, np.minimum(lev.lo, c)])
             hi_all = np.concatenate([hi_all, np.maximum(lev.hi, c)])
         x = x_new
+        moved = True
         infos.append(info)
-    return CascadeResult(np.clip(x, lb, ub), infos)
+    return CascadeResult(np.minimum(np.maximum(x, lb), ub), infos)
+
+
+_NO_ROWS: dict[int, np.ndarray] = {}
 
 
 def _solve_level_qp(lev, WA, eps, x, Q, C_all, lo_all, hi_all, lb, ub, backend):
@@ -179,29 +207,36 @@ def _solve_level_qp(lev, WA, eps, x, Q, C_all, lo_all, hi_all, lb, ub, backend):
     n = x.shape[0]
     mi = lev.C.shape[0]
     reg = max(eps, 1e-12)
-    H = np.zeros((n + mi, n + mi))
-    g = np.zeros(n + mi)
-    if WA.shape[0]:
-        H[:n, :n] = WA.T @ WA
-        g[:n] = -WA.T @ (lev.w * lev.b)
-    diag = np.arange(n + mi)
-    H[diag[:n], diag[:n]] += reg
-    H[diag[n:], diag[n:]] = np.maximum(lev.wc**2, 1e-12)
-    g[:n] -= reg * x
-    A_eq = np.zeros((Q.shape[0], n + mi))
-    A_eq[:, :n] = Q
-    b_eq = Q @ x
-    nc = C_all.shape[0]
-    C_qp = np.zeros((nc + mi, n + mi))
-    C_qp[:nc, :n] = C_all
-    C_qp[nc:, :n] = lev.C
-    C_qp[nc:, n:] = -np.eye(mi)
-    lo_qp = np.concatenate([lo_all, lev.lo])
-    hi_qp = np.concatenate([hi_all, lev.hi])
-    lb_qp = np.concatenate([lb, np.full(mi, -np.inf)])
-    ub_qp = np.concatenate([ub, np.full(mi, np.inf)])
-    sol = backend.solve(H, g, A_eq, b_eq, C_qp, lo_qp, hi_qp, lb_qp, ub_qp)
+    if mi == 0:  # no slack: the QP is in x alone
+        H = WA.T @ WA if WA.shape[0] else np.zeros((n, n))
+        H.flat[:: n + 1] += reg
+        g = -WA.T @ (lev.w * lev.b) - reg * x if WA.shape[0] else -reg * x
+        sol = backend.solve(H, g, Q, Q @ x, C_all, lo_all, hi_all, lb, ub)
+    else:
+        H = np.zeros((n + mi, n + mi))
+        g = np.zeros(n + mi)
+        if WA.shape[0]:
+            H[:n, :n] = WA.T @ WA
+            g[:n] = -WA.T @ (lev.w * lev.b)
+        diag = np.arange(n + mi)
+        H[diag[:n], diag[:n]] += reg
+        H[diag[n:], diag[n:]] = np.maximum(lev.wc**2, 1e-12)
+        g[:n] -= reg * x
+        A_eq = np.zeros((Q.shape[0], n + mi))
+        A_eq[:, :n] = Q
+        nc = C_all.shape[0]
+        C_qp = np.zeros((nc + mi, n + mi))
+        C_qp[:nc, :n] = C_all
+        C_qp[nc:, :n] = lev.C
+        C_qp[nc:, n:] = -np.eye(mi)
+        lo_qp = np.concatenate([lo_all, lev.lo])
+        hi_qp = np.concatenate([hi_all, lev.hi])
+        lb_qp = np.concatenate([lb, np.full(mi, -np.inf)])
+        ub_qp = np.concatenate([ub, np.full(mi, np.inf)])
+        sol = backend.solve(H, g, A_eq, Q @ x, C_qp, lo_qp, hi_qp, lb_qp, ub_qp)
     if sol.ok:
-        return np.clip(sol.x[:n], lb, ub), LevelInfo("qp", sol.status, sol.iterations)
+        return np.minimum(np.maximum(sol.x[:n], lb), ub), LevelInfo(
+            "qp", sol.status, sol.iterations
+        )
     # Keep the levels above intact: fall back to the previous level's optimum.
     return x, LevelInfo("qp_failed", sol.status, sol.iterations)

@@ -37,17 +37,26 @@ class JointLimits:
     def apply(self, configuration, dt, lb, ub, v_prev, report):
         r = configuration.robot
         q = configuration.q[r.limited_q]
-        lo = r.lower + self.margin - q
-        hi = r.upper - self.margin - q
-        outside = (lo > 0) | (hi < 0)
-        if np.any(outside):
+        lo = r.lower - q
+        hi = r.upper - q
+        if self.margin:
+            lo += self.margin
+            hi -= self.margin
+        if lo.size and (lo.max() > 0 or hi.min() < 0):
+            outside = (lo > 0) | (hi < 0)
             names = r.model.names
             for i in np.flatnonzero(outside):
-                jid = next(j for j in range(1, r.model.njoints) if r.model.joints[j].idx_q == r.limited_q[i])
+                jid = next(
+                    j
+                    for j in range(1, r.model.njoints)
+                    if r.model.joints[j].idx_q == r.limited_q[i]
+                )
                 report.append(f"joint limit {names[jid]} (start outside, moving back)")
         idx = r.limited_v
-        lb[idx] = np.maximum(lb[idx], np.minimum(lo, 0.0))
-        ub[idx] = np.minimum(ub[idx], np.maximum(hi, 0.0))
+        np.minimum(lo, 0.0, out=lo)
+        np.maximum(hi, 0.0, out=hi)
+        lb[idx] = np.maximum(lb[idx], lo)
+        ub[idx] = np.minimum(ub[idx], hi)
 
 
 class VelocityLimits:
@@ -62,8 +71,9 @@ class VelocityLimits:
 
     def apply(self, configuration, dt, lb, ub, v_prev, report):
         vmax = configuration.robot.velocity_limit * (self.scale * dt)
-        np.maximum(lb, -vmax, out=lb)
         np.minimum(ub, vmax, out=ub)
+        np.negative(vmax, out=vmax)
+        np.maximum(lb, vmax, out=lb)
 
 
 class AccelerationLimits:
@@ -93,7 +103,9 @@ class AccelerationLimits:
         new_lb, new_ub = np.maximum(lb, lo), np.minimum(ub, hi)
         clash = new_lb > new_ub
         if np.any(clash):
-            report.append(f"acceleration limits on tangent indices {np.flatnonzero(clash).tolist()}")
+            report.append(
+                f"acceleration limits on tangent indices {np.flatnonzero(clash).tolist()}"
+            )
             new_lb[clash], new_ub[clash] = lb[clash], ub[clash]
         lb[:], ub[:] = new_lb, new_ub
 

@@ -280,9 +280,11 @@ class Robot:
         if package_dirs is None:
             package_dirs = [example_robot_data_dir().parent.parent, path.parent]
         package_dirs = [str(p) for p in package_dirs]
-        root = {"fixed": None, "planar": pin.JointModelPlanar(), "free_flyer": pin.JointModelFreeFlyer()}[
-            base
-        ]
+        root = {
+            "fixed": None,
+            "planar": pin.JointModelPlanar(),
+            "free_flyer": pin.JointModelFreeFlyer(),
+        }[base]
         full = (
             pin.buildModelFromUrdf(str(path))
             if root is None
@@ -358,7 +360,9 @@ class Robot:
             raise InvalidInputError(f"MJCF file not found: {path}")
         model = pin.buildModelFromMJCF(str(path))
         first = model.joints[1].shortname() if model.njoints > 1 else ""
-        base = {"JointModelFreeFlyer": "free_flyer", "JointModelPlanar": "planar"}.get(first, "fixed")
+        base = {"JointModelFreeFlyer": "free_flyer", "JointModelPlanar": "planar"}.get(
+            first, "fixed"
+        )
 
         def load_geometry(kind, _model=model):
             return pin.buildGeomFromMJCF(_model, str(path), kind)

@@ -10,10 +10,11 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import pinocchio as pin
 
 from wbik.configuration import Configuration
 from wbik.exceptions import InfeasibleError, InvalidInputError
-from wbik.hqp import LevelInfo, LevelRows, solve_cascade
+from wbik.hqp import LevelInfo, LevelRows, _posv, solve_cascade
 from wbik.qp import make_backend
 from wbik.stack import Stack
 
@@ -54,10 +55,24 @@ class StepResult:
     solve_time : float
         Wall time of the step [s].
     tasks, active
-        Per-task reports and the active box bounds, computed on first access.
+        Per-task reports (residuals of the linearised cascade, before the contact refinement)
+        and the active box bounds, computed on first access.
     """
 
-    def __init__(self, velocity, dq, status, violated, levels, solve_time, rows, bounds, robot, tol):
+    def __init__(
+        self,
+        velocity,
+        dq,
+        status,
+        violated,
+        levels,
+        solve_time,
+        rows,
+        bounds,
+        robot,
+        tol,
+        dq_cascade,
+    ):
         self.velocity = velocity
         self.dq = dq
         self.status = status
@@ -65,6 +80,7 @@ class StepResult:
         self.levels = levels
         self.solve_time = solve_time
         self._rows, self._bounds, self._robot, self._tol = rows, bounds, robot, tol
+        self._dq_cascade = dq_cascade
         self._tasks = None
 
     @property
@@ -73,7 +89,9 @@ class StepResult:
             self._tasks = {}
             for k, level_rows in enumerate(self._rows):
                 for task, (J, lo, hi, _cost) in level_rows:
-                    self._tasks[task.name] = _report(task, k, J, lo, hi, self.dq, self._tol)
+                    self._tasks[task.name] = _report(
+                        task, k, J, lo, hi, self._dq_cascade, self._tol
+                    )
         return self._tasks
 
     @property
@@ -133,6 +151,12 @@ class Solver:
         Residual under which a hard task counts as held (task units), default 1e-6.
     eps : float
         Tolerance handed to iterative backends, default 1e-9.
+    contact_refinement : bool
+        After the cascade, correct the step by one Gauss-Newton iteration of the hard equality
+        tasks evaluated at the integrated configuration (least-norm correction). The linearised
+        step leaves a second-order error (|dq|^2) on contacts that drifts over a motion; the
+        correction removes it at the cost of one extra kinematics pass. On by default; it acts
+        only when level 0 holds equality tasks.
     """
 
     def __init__(
@@ -145,6 +169,7 @@ class Solver:
         strict: bool = False,
         tolerance: float = 1e-6,
         eps: float = 1e-9,
+        contact_refinement: bool = True,
     ):
         if not isinstance(stack, Stack):
             raise InvalidInputError(f"Solver: expected a wbik.Stack, got {type(stack).__name__}")
@@ -158,16 +183,25 @@ class Solver:
         self.shortcut = shortcut
         self.strict = strict
         self.tolerance = tolerance
+        self.contact_refinement = contact_refinement
+        self._scratch: Configuration | None = None
         self._backends: list = []
         self._robot = None
-        self._shape = None
+        self._version = -1
         self.v_prev: np.ndarray | None = None
 
     def _bind(self, robot) -> None:
         for task in self.stack.tasks:
             task.bind(robot)
         self._robot = robot
-        self._shape = self.stack.shape
+        self._version = self.stack.version
+        # Which tasks are equalities and which inequalities, per level, decided once.
+        self._plan = [
+            ([t for t in level if not t.is_inequality], [t for t in level if t.is_inequality])
+            for level in self.stack.levels
+        ]
+        self._lb = np.empty(robot.nv)
+        self._ub = np.empty(robot.nv)
 
     def reset(self) -> None:
         """Forget the previous velocity and the backends' warm starts."""
@@ -175,7 +209,9 @@ class Solver:
         for b in self._backends:
             b.reset()
 
-    def step(self, configuration: Configuration, dt: float, *, strict: bool | None = None) -> StepResult:
+    def step(
+        self, configuration: Configuration, dt: float, *, strict: bool | None = None
+    ) -> StepResult:
         """Solve the stack at ``configuration`` for a step of ``dt`` seconds.
 
         Never returns NaN: when hard constraints conflict, the least-violating motion comes back
@@ -187,31 +223,30 @@ class Solver:
             raise InvalidInputError("step: configuration must be a wbik.Configuration")
         if not isinstance(dt, (int, float)) or not np.isfinite(dt) or dt <= 0:
             raise InvalidInputError(f"step: dt must be a finite number > 0 (seconds), got {dt!r}")
-        if configuration.robot is not self._robot or self.stack.shape != self._shape:
+        if configuration.robot is not self._robot or self.stack.version != self._version:
             self._bind(configuration.robot)
         n = configuration.model.nv
         notes: list[str] = []
-        lb, ub = np.full(n, -np.inf), np.full(n, np.inf)
+        lb, ub = self._lb, self._ub
+        lb.fill(-np.inf)
+        ub.fill(np.inf)
         for limit in self.stack.limits:
             limit.apply(configuration, dt, lb, ub, self.v_prev, notes)
 
-        all_rows = [[(t, t.compute_rows(configuration, dt)) for t in level] for level in self.stack.levels]
         levels = []
-        hard_in = []
-        for k, level_rows in enumerate(all_rows):
-            eq, ineq = [], []
+        all_rows = []
+        hard_in: list = []
+        for k, (eq_tasks, in_tasks) in enumerate(self._plan):
+            eq = [t.compute_rows(configuration, dt) for t in eq_tasks]
+            ineq = [t.compute_rows(configuration, dt) for t in in_tasks]
+            all_rows.append(list(zip(eq_tasks, eq)) + list(zip(in_tasks, ineq)))
             mu = 0.0
-            for task, row in level_rows:
-                J, lo, hi, cost = row
-                if not np.isfinite(J).all() or np.isnan(lo).any() or np.isnan(hi).any():
-                    raise InvalidInputError(f"task {task.name!r} produced non-finite rows")
-                if task.is_inequality:
-                    (hard_in if k == 0 else ineq).append(row)
-                else:
-                    eq.append(row)
-                    if task.lm_damping:
-                        we = cost * lo
-                        mu += task.lm_damping * float(we @ we)
+            for task, row in zip(eq_tasks, eq):
+                if task.lm_damping:
+                    we = row[3] * row[1]
+                    mu += task.lm_damping * float(we @ we)
+            if k == 0:
+                hard_in, ineq = ineq, []
             A, b, _, w = _stack_rows(eq, n)
             C, lo, hi, wc = _stack_rows(ineq, n)
             levels.append(LevelRows(A, b, w, C, lo, hi, wc, mu))
@@ -233,15 +268,23 @@ class Solver:
             damping=self.damping, shortcut=self.shortcut,
         )  # fmt: skip
         dq = result.x
-        if not np.isfinite(dq).all():  # belt and braces: never hand NaN to a control loop
+        if not np.isfinite(dq).all():
+            # Never hand NaN to a control loop: name the task whose rows were not finite.
+            for level_rows in all_rows:
+                for task, (J, lo, hi, _c) in level_rows:
+                    if not np.isfinite(J).all() or np.isnan(lo).any() or np.isnan(hi).any():
+                        raise InvalidInputError(f"task {task.name!r} produced non-finite rows")
             dq = np.zeros(n)
             notes.append("non-finite solution replaced by zero motion")
+        dq_cascade = dq
+        if self.contact_refinement and self._plan[0][0] and np.isfinite(dq).all():
+            dq = self._refine_contacts(configuration, dq, dt, lb, ub)
 
         violated = notes
         status = "infeasible" if notes else "ok"
         for task, (J, lo, hi, _c) in all_rows[0]:
             if not task.is_inequality:
-                res = J @ dq - lo
+                res = J @ dq_cascade - lo
                 if float(res @ res) > self.tolerance**2:
                     violated.append(task.name)
                     status = "infeasible"
@@ -254,13 +297,38 @@ class Solver:
         self.v_prev = velocity
         out = StepResult(
             velocity, dq, status, violated, result.levels, time.perf_counter() - t0,
-            all_rows, (lb, ub), configuration.robot, self.tolerance,
+            all_rows, (lb.copy(), ub.copy()), configuration.robot, self.tolerance, dq_cascade,
         )  # fmt: skip
         if (self.strict if strict is None else strict) and status == "infeasible":
             raise InfeasibleError(
                 "hard constraints could not hold: " + "; ".join(violated), violated=violated
             )
         return out
+
+    def _refine_contacts(self, configuration, dq, dt, lb, ub) -> np.ndarray:
+        """One least-norm Gauss-Newton correction of the hard equality tasks at q + dq."""
+        if self._scratch is None or self._scratch.robot is not configuration.robot:
+            self._scratch = Configuration(configuration.robot, configuration.q)
+        scratch = self._scratch
+        scratch.q = pin.integrate(configuration.model, configuration.q, dq)
+        scratch._kinematics()
+        rows = [t.compute_rows(scratch, dt) for t in self._plan[0][0]]
+        J, r, _, _ = _stack_rows(rows, dq.shape[0])
+        gains = np.concatenate(
+            [np.full(row[1].shape, t.gain) for t, row in zip(self._plan[0][0], rows)]
+        )
+        # The tasks ask J dq = -gain e: at q + dq the remaining error is e+ = -r / gain.
+        active = gains > 0
+        if not active.any():
+            return dq
+        J, e_plus = J[active], -r[active] / gains[active]
+        G = J @ J.T
+        G.flat[:: G.shape[0] + 1] += 1e-12
+        try:
+            delta = -J.T @ _posv(G, e_plus)
+        except np.linalg.LinAlgError:
+            return dq
+        return np.minimum(np.maximum(dq + delta, lb), ub)
 
 
 def _active_bounds(robot, dq, lb, ub, tol: float = 1e-9) -> list[str]:
@@ -327,7 +395,9 @@ def solve_ik(
     configuration = Configuration(robot, robot.q_ref if q0 is None else q0)
     if targets is None:
         targets = [
-            t for t in stack.tasks if isinstance(t, (FrameTask, CoMTask, JointTask)) and not t.is_inequality
+            t
+            for t in stack.tasks
+            if isinstance(t, (FrameTask, CoMTask, JointTask)) and not t.is_inequality
         ]
     best_q, best_err = configuration.q.copy(), np.inf
     history: list[float] = []
@@ -360,5 +430,11 @@ def solve_ik(
     configuration.update(best_q)
     errors = {t.name: _target_error(t, configuration) for t in targets}
     return IKResult(
-        best_q, best_err <= tolerance, errors, iterations, attempt, time.perf_counter() - t0, history
+        best_q,
+        best_err <= tolerance,
+        errors,
+        iterations,
+        attempt,
+        time.perf_counter() - t0,
+        history,
     )

@@ -40,6 +40,8 @@ class Stack:
         limits: Sequence | None = None,
     ):
         self.levels: list[list[Task]] = [[]]
+        #: Incremented on every change, so solvers know when to rebind.
+        self.version = 0
         self.limits = default_limits() if limits is None else list(limits)
         for task in hard:
             self.add(task, level=0)
@@ -64,6 +66,7 @@ class Stack:
         while len(self.levels) <= level:
             self.levels.append([])
         self.levels[level].append(task)
+        self.version += 1
         return task
 
     @property
@@ -89,7 +92,9 @@ class Stack:
     @property
     def shape(self) -> tuple:
         """Rows per task per level: the solver rebuilds QP objects only when this changes."""
-        return tuple(tuple((t.name, t.dim, t.is_inequality) for t in level) for level in self.levels)
+        return tuple(
+            tuple((t.name, t.dim, t.is_inequality) for t in level) for level in self.levels
+        )
 
     def __repr__(self) -> str:
         lines = ["Stack("]

@@ -28,7 +28,7 @@ class QPSolution:
 
     @property
     def ok(self) -> bool:
-        return self.x is not None and bool(np.all(np.isfinite(self.x)))
+        return self.x is not None and bool(np.isfinite(self.x).all())
 
 
 class QPBackend:

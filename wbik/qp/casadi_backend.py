@@ -11,7 +11,13 @@ _OPTIONS = {
     "qpoases": {"printLevel": "none", "sparse": False},
     "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9, "polish": True}},
     "proxqp": {"proxqp": {"eps_abs": 1e-9}},
-    "highs": {"highs": {"output_flag": False, "primal_feasibility_tolerance": 1e-9, "dual_feasibility_tolerance": 1e-9}},
+    "highs": {
+        "highs": {
+            "output_flag": False,
+            "primal_feasibility_tolerance": 1e-9,
+            "dual_feasibility_tolerance": 1e-9,
+        }
+    },
     "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
     "daqp": {},
 }
@@ -56,4 +62,6 @@ class CasadiBackend(QPBackend):
         if not stats.get("success", False) or not np.all(np.isfinite(x)):
             return QPSolution(None, str(stats.get("return_status", "failed")))
         self._last = x
-        return QPSolution(x, str(stats.get("return_status", "solved")), int(stats.get("iter_count", 0)))
+        return QPSolution(
+            x, str(stats.get("return_status", "solved")), int(stats.get("iter_count", 0))
+        )

@@ -18,7 +18,13 @@ def _tolerances(solver: str, eps: float) -> dict:
     if solver in ("proxqp", "piqp"):
         return {"eps_abs": eps, "eps_rel": 0.0}
     if solver == "osqp":
-        return {"eps_abs": eps, "eps_rel": eps, "polishing": True, "max_iter": 20000, "verbose": False}
+        return {
+            "eps_abs": eps,
+            "eps_rel": eps,
+            "polishing": True,
+            "max_iter": 20000,
+            "verbose": False,
+        }
     if solver == "clarabel":
         return {"tol_gap_abs": eps, "tol_gap_rel": eps, "tol_feas": eps}
     return {}

@@ -29,8 +29,10 @@ if TYPE_CHECKING:
 
 def as_cost(value: float | np.ndarray, dim: int, what: str) -> np.ndarray:
     """Broadcast a scalar or per-axis cost to (dim,), checking it is finite and >= 0."""
-    arr = np.broadcast_to(np.asarray(value, dtype=float), (dim,)).copy() if np.ndim(value) == 0 else (
-        np.asarray(value, dtype=float).copy()
+    arr = (
+        np.broadcast_to(np.asarray(value, dtype=float), (dim,)).copy()
+        if np.ndim(value) == 0
+        else (np.asarray(value, dtype=float).copy())
     )
     if arr.shape != (dim,):
         raise InvalidInputError(f"{what} must be a scalar or have shape ({dim},), got {arr.shape}")
@@ -96,12 +98,14 @@ class Task:
                 raise InvalidInputError(
                     f"{type(self).__name__}: mask must have shape ({self.dim},), got {self.mask.shape}"
                 )
-        self.lower = None if lower is None else self._bound(lower, "lower", -np.inf)
-        self.upper = None if upper is None else self._bound(upper, "upper", np.inf)
+        self.lower = None if lower is None else self._bound(lower, "lower")
+        self.upper = None if upper is None else self._bound(upper, "upper")
         if self.lower is not None and self.upper is not None and np.any(self.lower > self.upper):
             raise InvalidInputError(f"{type(self).__name__}: lower > upper")
+        self._all_axes = bool(self.mask.all())
+        self._cost_m = self.cost[self.mask]
 
-    def _bound(self, value, what: str, open_side: float) -> np.ndarray:
+    def _bound(self, value, what: str) -> np.ndarray:
         arr = np.broadcast_to(np.asarray(value, dtype=float), (self.dim,)).copy()
         if np.any(np.isnan(arr)):
             raise InvalidInputError(f"{type(self).__name__}: {what} bound has NaN")
@@ -125,7 +129,9 @@ class Task:
         """True when the task is a band or one-sided (``lower`` or ``upper`` given)."""
         return self._raw[2] is not None or self._raw[3] is not None
 
-    def compute_error_and_jacobian(self, configuration: Configuration) -> tuple[np.ndarray, np.ndarray]:
+    def compute_error_and_jacobian(
+        self, configuration: Configuration
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Return ``(e, J)``, unmasked: shapes (dim,) and (dim, nv)."""
         raise NotImplementedError
 
@@ -146,16 +152,18 @@ class Task:
 
         For an equality task ``lo == hi == -gain e``.
         """
-        self._check_bound(configuration)
+        if self.robot is not configuration.robot:
+            self.bind(configuration.robot)
         e, J = self.compute_error_and_jacobian(configuration)
         m = self.mask
-        e, J = e[m], J[m]
+        if not self._all_axes:
+            e, J = e[m], J[m]
         if not self.is_inequality:
             r = -self.gain * e
-            return J, r, r, self.cost[m]
+            return J, r, r, self._cost_m
         lo = np.full(e.shape, -np.inf) if self.lower is None else self.gain * (self.lower[m] - e)
         hi = np.full(e.shape, np.inf) if self.upper is None else self.gain * (self.upper[m] - e)
-        return J, lo, hi, self.cost[m]
+        return J, lo, hi, self._cost_m
 
     def violation(self, configuration: Configuration) -> float:
         """How far the task is from holding: ``|e|`` (equality) or the band excess (inequality)."""

@@ -37,6 +37,9 @@ class CoMPolygonTask(Task):
     gives an outward normal :math:`n_i` and offset :math:`h_i`; the error rows are
     :math:`e_i = n_i^T c_{xy} - (h_i - \text{margin})` [m], kept ``<= 0``, with Jacobian
     :math:`n_i^T J_{com,xy}`. Rows are padded to a fixed count so the QP keeps its shape.
+
+    The polygon is recomputed only when a contact frame has moved by more than
+    ``recompute_tolerance`` (m) since the last time (feet held by hard tasks drift by far less).
     """
 
     def __init__(
@@ -45,6 +48,7 @@ class CoMPolygonTask(Task):
         *,
         foot_size: tuple[float, float] = (0.20, 0.10),
         margin: float = 0.01,
+        recompute_tolerance: float = 1e-6,
         **kwargs,
     ):
         if not contacts:
@@ -54,6 +58,9 @@ class CoMPolygonTask(Task):
         if self.foot_size.shape != (2,) or np.any(self.foot_size <= 0):
             raise InvalidInputError("CoMPolygonTask: foot_size must be (length, width) > 0")
         self.margin = float(margin)
+        self.recompute_tolerance = float(recompute_tolerance)
+        self._cache_key: np.ndarray | None = None
+        self._cache: tuple[np.ndarray, np.ndarray] | None = None
         self.dim = 4 * len(self.contacts)
         kwargs.setdefault("upper", 0.0)
         super().__init__(**kwargs)
@@ -65,6 +72,15 @@ class CoMPolygonTask(Task):
     def bind(self, robot) -> None:
         super().bind(robot)
         self._fids = [robot.frame_id(f) for f in self.contacts]
+        self._cache_key = None
+
+    def set_contacts(self, contacts: list[str]) -> None:
+        """Change the frames in contact (same count keeps the QP shape; rows are padded)."""
+        if len(contacts) != len(self.contacts):
+            raise InvalidInputError("CoMPolygonTask.set_contacts: keep the number of contacts")
+        self.contacts = list(contacts)
+        if self.robot is not None:
+            self.bind(self.robot)
 
     def polygon(self, configuration) -> np.ndarray:
         """Support polygon vertices (k, 2), counter-clockwise, in world x-y [m]."""
@@ -79,11 +95,22 @@ class CoMPolygonTask(Task):
 
     def halfplanes(self, configuration) -> tuple[np.ndarray, np.ndarray]:
         """Outward normals (k, 2) and offsets (k,) with ``normals @ p <= offsets`` inside."""
+        self._check_bound(configuration)
+        oMf = configuration.data.oMf
+        key = np.concatenate(
+            [np.concatenate([oMf[f].translation, oMf[f].rotation[:2, 0]]) for f in self._fids]
+        )
+        if (
+            self._cache_key is not None
+            and np.abs(key - self._cache_key).max() <= self.recompute_tolerance
+        ):
+            return self._cache
         V = self.polygon(configuration)
         edges = np.roll(V, -1, axis=0) - V
         normals = np.column_stack([edges[:, 1], -edges[:, 0]])
         normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-        return normals, np.einsum("ij,ij->i", normals, V)
+        self._cache_key, self._cache = key, (normals, np.einsum("ij,ij->i", normals, V))
+        return self._cache
 
     def compute_error_and_jacobian(self, configuration):
         G, h = self.halfplanes(configuration)

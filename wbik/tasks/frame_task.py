@@ -51,7 +51,10 @@ class FrameTask(Task):
     ):
         self.frame = frame
         cost = np.concatenate(
-            [as_cost(position_cost, 3, "position_cost"), as_cost(orientation_cost, 3, "orientation_cost")]
+            [
+                as_cost(position_cost, 3, "position_cost"),
+                as_cost(orientation_cost, 3, "orientation_cost"),
+            ]
         )
         kwargs.setdefault("cost", cost)
         super().__init__(**kwargs)
@@ -81,7 +84,9 @@ class FrameTask(Task):
 
     def compute_error_and_jacobian(self, configuration):
         T_tf = self._require_target().actInv(configuration.data.oMf[self._fid])
-        J_local = pin.getFrameJacobian(configuration.model, configuration.data, self._fid, pin.LOCAL)
+        J_local = pin.getFrameJacobian(
+            configuration.model, configuration.data, self._fid, pin.LOCAL
+        )
         return pin.log6(T_tf).vector, pin.Jlog6(T_tf) @ J_local
 
 

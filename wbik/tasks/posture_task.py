@@ -39,12 +39,18 @@ class PostureTask(Task):
         for name in names:
             jid = robot.joint_id(name)
             if robot.base != "fixed" and jid == 1:
-                raise InvalidInputError(f"{self.name}: the base joint {name!r} cannot be in a posture")
+                raise InvalidInputError(
+                    f"{self.name}: the base joint {name!r} cannot be in a posture"
+                )
             j = robot.model.joints[jid]
             idx += range(j.idx_v, j.idx_v + j.nv)
         self._idx = np.array(idx, dtype=int)
+        contiguous = len(idx) and idx == list(range(idx[0], idx[0] + len(idx)))
+        self._sel = slice(idx[0], idx[0] + len(idx)) if contiguous else self._idx
         self.dim = len(idx)
         self._finalize_dims()
+        self._J = np.zeros((self.dim, robot.nv))
+        self._J[np.arange(self.dim), self._idx] = 1.0
         if self.target is not None and self.target.shape != (robot.nq,):
             raise InvalidInputError(f"{self.name}: target must have shape ({robot.nq},)")
 
@@ -54,7 +60,9 @@ class PostureTask(Task):
         if not np.all(np.isfinite(q)):
             raise InvalidInputError(f"{self.name}: target has non-finite entries")
         if self.robot is not None and q.shape != (self.robot.nq,):
-            raise InvalidInputError(f"{self.name}: target must have shape ({self.robot.nq},), got {q.shape}")
+            raise InvalidInputError(
+                f"{self.name}: target must have shape ({self.robot.nq},), got {q.shape}"
+            )
         self.target = q.copy()
 
     def set_target_from_configuration(self, configuration) -> None:
@@ -64,10 +72,8 @@ class PostureTask(Task):
     def compute_error_and_jacobian(self, configuration):
         if self.target is None:
             raise InvalidInputError(f"{self.name}: no target set (call set_target first)")
-        e = pin.difference(configuration.model, self.target, configuration.q)[self._idx]
-        J = np.zeros((self.dim, configuration.model.nv))
-        J[np.arange(self.dim), self._idx] = 1.0
-        return e, J
+        e = pin.difference(configuration.model, self.target, configuration.q)[self._sel]
+        return e, self._J
 
 
 class JointTask(PostureTask):
