@@ -9,11 +9,12 @@ Decision variable: the displacement ``x = dq = v dt`` (nv,). Level k solves
          hard rows and box bounds lb <= x <= ub
 
 ``Q`` has orthonormal rows spanning the row space of the levels above restricted to what was
-still free, found by an SVD with a relative threshold: redundant rows and singular directions
-are dropped instead of freezing a tolerance-sized residual, so lower levels never become
-infeasible through drift. ``N`` is the orthonormal complement (the null space still free).
+still free (a Householder QR of each level's projected rows, column-pivoted and rank-revealing
+when a pivot is small, with a relative threshold): redundant rows and singular directions are
+dropped instead of freezing a tolerance-sized residual, so lower levels never become
+infeasible through drift. ``P = I - Q^T Q`` projects onto the free space.
 
-When the level's equality least-squares solution inside the null space ``x*_{k-1} + N z``
+When the level's equality least-squares solution inside the free space ``x*_{k-1} + P z``
 satisfies every bound and inequality row, it is the exact optimum of the QP above (a convex
 problem whose unconstrained minimiser is feasible), so the QP backend is skipped for that level
 (``shortcut=True``). Otherwise the backend solves the level.

@@ -509,7 +509,7 @@ _KNOWN_KEYS = {
 }  # fmt: skip
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def load_robot(name: str) -> Robot:
     """Load registry robot ``name`` (``wbik robots`` lists them). Loaded once, then shared.
 

@@ -14,7 +14,7 @@ import pinocchio as pin
 
 from wbik.configuration import Configuration
 from wbik.exceptions import InfeasibleError, InvalidInputError
-from wbik.hqp import LevelInfo, LevelRows, _posv, solve_cascade
+from wbik.hqp import LevelRows, _posv, solve_cascade
 from wbik.qp import make_backend
 from wbik.stack import Stack
 
@@ -403,26 +403,27 @@ def solve_ik(
     history: list[float] = []
     iterations = 0
     attempt = 0
+
+    def out_of_time() -> bool:
+        return time_budget is not None and time.perf_counter() - t0 > time_budget
+
     while True:
-        prev = np.inf
+        prev, stalled = np.inf, 0
         for _ in range(max_iterations):
             err = max((_target_error(t, configuration) for t in targets), default=0.0)
             history.append(err)
             if err < best_err:
                 best_q, best_err = configuration.q.copy(), err
-            if err <= tolerance:
+            if err <= tolerance or out_of_time():
                 break
-            if time_budget is not None and time.perf_counter() - t0 > time_budget:
+            stalled = stalled + 1 if err > 0.99 * prev else 0
+            if stalled >= 10:  # stagnation (local minimum, limits): a restart does better
                 break
-            if err > 0.999 * prev and iterations > 0 and err > 1e3 * tolerance and _ > 20:
-                break  # stagnation: restart rather than crawl
             prev = err
             res = solver.step(configuration, dt)
             configuration.integrate_inplace(res.velocity, dt)
             iterations += 1
-        if best_err <= tolerance or attempt >= restarts:
-            break
-        if time_budget is not None and time.perf_counter() - t0 > time_budget:
+        if best_err <= tolerance or attempt >= restarts or out_of_time():
             break
         attempt += 1
         solver.reset()

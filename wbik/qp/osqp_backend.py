@@ -7,7 +7,6 @@ Polishing is on, so solutions on an identified active set are accurate far below
 
 from __future__ import annotations
 
-
 import numpy as np
 import osqp
 from scipy import sparse

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 from proxsuite import proxqp
 
 from wbik.qp.base import QPBackend, QPSolution
