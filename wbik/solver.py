@@ -118,6 +118,37 @@ def _report(task, level, J, lo, hi, dq, tol) -> TaskReport:
     return TaskReport(task.name, level, error, residual, residual <= tol)
 
 
+class _Block:
+    """Preallocated rows of some tasks (one level's equalities or inequalities).
+
+    ``fill`` asks each task for its rows and writes them into one stacked block; a block of a
+    single task hands that task's arrays through without a copy.
+    """
+
+    def __init__(self, tasks: list, n: int):
+        self.tasks = tasks
+        dims = [int(np.count_nonzero(t.mask)) for t in tasks]
+        ends = np.cumsum([0, *dims])
+        self.slices = [slice(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:])]
+        m = int(ends[-1])
+        self.J, self.lo, self.hi, self.cost = np.zeros((m, n)), np.zeros(m), np.zeros(m), np.zeros(m)
+        self.empty = (np.zeros((0, n)), _EMPTY, _EMPTY, _EMPTY)
+
+    def fill(self, configuration, dt, rows_out: list):
+        tasks = self.tasks
+        if not tasks:
+            return self.empty
+        if len(tasks) == 1:
+            row = tasks[0].compute_rows(configuration, dt)
+            rows_out.append((tasks[0], row))
+            return row
+        for task, sl in zip(tasks, self.slices):
+            row = task.compute_rows(configuration, dt)
+            self.J[sl], self.lo[sl], self.hi[sl], self.cost[sl] = row
+            rows_out.append((task, row))
+        return self.J, self.lo, self.hi, self.cost
+
+
 def _stack_rows(rows: list, n: int):
     """Stack (J, lo, hi, cost) tuples into one block; returns J, lo, hi, cost."""
     if not rows:
@@ -195,11 +226,13 @@ class Solver:
             task.bind(robot)
         self._robot = robot
         self._version = self.stack.version
-        # Which tasks are equalities and which inequalities, per level, decided once.
+        # Which tasks are equalities and which inequalities, per level, decided once, with
+        # preallocated row blocks that the tasks fill every step.
         self._plan = [
             ([t for t in level if not t.is_inequality], [t for t in level if t.is_inequality])
             for level in self.stack.levels
         ]
+        self._blocks = [(_Block(eq, robot.nv), _Block(ineq, robot.nv)) for eq, ineq in self._plan]
         self._lb = np.empty(robot.nv)
         self._ub = np.empty(robot.nv)
 
@@ -234,27 +267,27 @@ class Solver:
             limit.apply(configuration, dt, lb, ub, self.v_prev, notes)
 
         levels = []
-        all_rows = []
-        hard_in: list = []
-        for k, (eq_tasks, in_tasks) in enumerate(self._plan):
-            eq = [t.compute_rows(configuration, dt) for t in eq_tasks]
-            ineq = [t.compute_rows(configuration, dt) for t in in_tasks]
-            all_rows.append(list(zip(eq_tasks, eq)) + list(zip(in_tasks, ineq)))
+        all_rows: list[list] = []
+        hard_in = None
+        for k, (eq_block, in_block) in enumerate(self._blocks):
+            rows: list = []
+            A, b, _, w = eq_block.fill(configuration, dt, rows)
+            C, lo, hi, wc = in_block.fill(configuration, dt, rows)
+            all_rows.append(rows)
             mu = 0.0
-            for task, row in zip(eq_tasks, eq):
-                if task.lm_damping:
+            for task, row in rows:
+                if task.lm_damping and not task.is_inequality:
                     we = row[3] * row[1]
                     mu += task.lm_damping * float(we @ we)
             if k == 0:
-                hard_in, ineq = ineq, []
-            A, b, _, w = _stack_rows(eq, n)
-            C, lo, hi, wc = _stack_rows(ineq, n)
+                hard_in = (C, lo, hi)
+                C, lo, hi, wc = in_block.empty
             levels.append(LevelRows(A, b, w, C, lo, hi, wc, mu))
 
         # Hard inequality rows always admit dq = 0: from a violating state they only forbid
         # getting worse.
-        C_hard, lo_hard, hi_hard, _ = _stack_rows(hard_in, n)
-        if hard_in:
+        C_hard, lo_hard, hi_hard = hard_in
+        if C_hard.shape[0]:
             if (lo_hard > 0).any() or (hi_hard < 0).any():
                 for task, (J, lo, hi, _c) in all_rows[0]:
                     if task.is_inequality and ((lo > 0).any() or (hi < 0).any()):

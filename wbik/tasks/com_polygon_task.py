@@ -38,8 +38,10 @@ class CoMPolygonTask(Task):
     :math:`e_i = n_i^T c_{xy} - (h_i - \text{margin})` [m], kept ``<= 0``, with Jacobian
     :math:`n_i^T J_{com,xy}`. Rows are padded to a fixed count so the QP keeps its shape.
 
-    The polygon is recomputed only when a contact frame has moved by more than
-    ``recompute_tolerance`` (m) since the last time (feet held by hard tasks drift by far less).
+    The polygon is a parameter of each step, not a function of the decision: the contacts are
+    held by their own (hard) tasks, so the Jacobian is that of the CoM with the half-planes
+    fixed. It is recomputed only when a contact frame has moved by more than
+    ``recompute_tolerance`` (m) since the last time (feet held by hard tasks drift far less).
     """
 
     def __init__(

@@ -1,0 +1,207 @@
+"""Shared references for the task-priority tests: independent of wbik's own code paths.
+
+* ``fd_jacobian``: central finite differences of ``task.compute_error`` along ``pin.integrate``
+  directions, one fresh ``wbik.Configuration`` per perturbed q.
+* ``box_bounds``: the joint-limit bounds on dq written from the Pinocchio model directly (DESIGN.md
+  "Joint limits as bounds"), not through ``wbik.limits``.
+* ``run_forked``: run a function over items in a forked child with a per-item timeout, so a QP
+  backend that hangs in C code fails its test instead of hanging the suite.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import traceback
+
+import numpy as np
+import pinocchio as pin
+
+import wbik
+
+FD_STEP = 1e-6
+
+
+def fd_jacobian(task, robot, q, h: float = FD_STEP) -> np.ndarray:
+    """Central differences of ``task.compute_error`` at q along each tangent direction."""
+    nv = robot.nv
+    cols = []
+    for i in range(nv):
+        d = np.zeros(nv)
+        d[i] = h
+        ep = task.compute_error(wbik.Configuration(robot, pin.integrate(robot.model, q, d)))
+        em = task.compute_error(wbik.Configuration(robot, pin.integrate(robot.model, q, -d)))
+        cols.append((ep - em) / (2 * h))
+    return np.column_stack(cols)
+
+
+def limited_joints(robot):
+    """(idx_q, idx_v, lower, upper) of the non-base 1-DoF joints with finite limits, from the
+    Pinocchio model."""
+    model = robot.model
+    first = 1 if robot.base == "fixed" else 2
+    out = []
+    for jid in range(first, model.njoints):
+        j = model.joints[jid]
+        if j.nq != 1 or j.nv != 1:
+            continue
+        lo, hi = model.lowerPositionLimit[j.idx_q], model.upperPositionLimit[j.idx_q]
+        if np.isfinite(lo) and np.isfinite(hi) and abs(lo) < 1e10 and abs(hi) < 1e10 and lo < hi:
+            out.append((j.idx_q, j.idx_v, lo, hi))
+    return out
+
+
+def box_bounds(robot, q, dt, position=True, velocity=True):
+    """``max(q_min - q, -v_max dt) <= dq <= min(q_max - q, v_max dt)``, with ``lb <= 0 <= ub``."""
+    nv = robot.nv
+    lb, ub = np.full(nv, -np.inf), np.full(nv, np.inf)
+    if velocity:
+        vmax = np.array(robot.model.velocityLimit, dtype=float)
+        vmax[~np.isfinite(vmax) | (vmax <= 0) | (vmax > 1e10)] = np.inf
+        lb, ub = -vmax * dt, vmax * dt
+    if position:
+        for iq, iv, lo, hi in limited_joints(robot):
+            lb[iv] = max(lb[iv], min(lo - q[iq], 0.0))
+            ub[iv] = min(ub[iv], max(hi - q[iq], 0.0))
+    return lb, ub
+
+
+def joint_name_of_v(robot, iv: int) -> str:
+    model = robot.model
+    for jid in range(1, model.njoints):
+        j = model.joints[jid]
+        if j.idx_v <= iv < j.idx_v + j.nv:
+            return model.names[jid]
+    raise KeyError(iv)
+
+
+def _child(conn, fn, items):
+    for i, item in enumerate(items):
+        try:
+            out = ("ok", fn(item))
+        except BaseException as exc:  # report, never hang the parent
+            out = ("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}")
+        conn.send((i, out))
+    conn.close()
+
+
+def run_forked(fn, items, timeout: float = 10.0):
+    """``[fn(item) for item in items]`` in a forked child; a result is ``("ok", value)``,
+    ``("error", text)`` or ``("timeout", seconds)`` (then the child is killed and the remaining
+    items are reported as ``("skipped", None)``)."""
+    items = list(items)
+    ctx = mp.get_context("fork")
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child, args=(child, fn, items), daemon=True)
+    proc.start()
+    child.close()
+    results = []
+    try:
+        for _ in items:
+            if not parent.poll(timeout):
+                results.append(("timeout", timeout))
+                break
+            try:
+                _, out = parent.recv()
+            except EOFError:
+                results.append(("error", "child died"))
+                break
+            results.append(out)
+    finally:
+        if proc.is_alive():
+            proc.kill()
+        proc.join()
+        parent.close()
+    results += [("skipped", None)] * (len(items) - len(results))
+    return results
+
+
+def random_se3_near(T: pin.SE3, rng, dist: float, angle: float) -> pin.SE3:
+    """``T`` moved by ``dist`` m in a random world direction and rotated by ``angle`` rad."""
+    d = rng.normal(size=3)
+    w = rng.normal(size=3)
+    R = pin.exp3(w / np.linalg.norm(w) * angle) @ T.rotation
+    return pin.SE3(R, T.translation + dist * d / np.linalg.norm(d))
+
+
+# ---------------------------------------------------------------------- reference cascade
+def _qp_quadprog(H, g, G, h):
+    """min 1/2 z^T H z + g^T z  s.t.  G z <= h  (quadprog, Goldfarb-Idnani, called directly)."""
+    import quadprog
+
+    keep = np.isfinite(h)
+    G, h = G[keep], h[keep]
+    H = 0.5 * (H + H.T)
+    if G.shape[0] == 0:
+        return np.linalg.solve(H, -g)
+    return quadprog.solve_qp(H, -g, -G.T, -h, 0)[0]
+
+
+def reference_cascade(stack, conf, dt, lb, ub, damping: float = 1e-12) -> np.ndarray:
+    """The strict-priority step by explicit elimination, written apart from wbik.hqp.
+
+    Level k minimises ``|W (A x - b)|^2 + |w_s s|^2 + damping |x - x_{k-1}|^2`` over the optimal
+    set of the levels above, parameterised as ``x = x_{k-1} + N z`` (N: orthonormal basis of the
+    directions the levels above leave free, so no equality constraint is ever handed to a
+    solver), subject to the box ``lb <= x <= ub``, the hard inequality rows (opened to admit the
+    current point) and the bands of the inequality rows above at their optimal slack. Each QP
+    goes to quadprog directly. Rows come from ``task.compute_rows`` (checked against finite
+    differences in test_tasks.py).
+    """
+    n = conf.model.nv
+    x = np.zeros(n)
+    N = np.eye(n)
+    G = np.vstack([np.eye(n), -np.eye(n)])
+    h = np.concatenate([ub, -lb])
+    levels = [[t.compute_rows(conf, dt) + (t,) for t in level] for level in stack.levels]
+    hard_in = [r for r in levels[0] if r[4].is_inequality]
+    for J, lo, hi, _c, _t in hard_in:
+        G = np.vstack([G, J, -J])
+        h = np.concatenate([h, np.maximum(hi, 0.0), -np.minimum(lo, 0.0)])
+    non_empty = [k for k, lev in enumerate(levels) if lev]
+    for k in non_empty:
+        eq = [r for r in levels[k] if not r[4].is_inequality]
+        ineq = [] if k == 0 else [r for r in levels[k] if r[4].is_inequality]
+        mu = sum(
+            t.lm_damping * float((c * lo) @ (c * lo)) for J, lo, hi, c, t in eq if t.lm_damping
+        )
+        d = N.shape[1]
+        if d == 0:
+            break
+        if eq:
+            WA = np.vstack([c[:, None] * J for J, lo, hi, c, t in eq])
+            wb = np.concatenate([c * lo for J, lo, hi, c, t in eq])
+        else:
+            WA, wb = np.zeros((0, n)), np.zeros(0)
+        mi = sum(r[0].shape[0] for r in ineq)
+        reg = max(damping + mu, 1e-12)
+        # variables (z, s): x = x + N z; slack rows lo <= C x - s <= hi
+        M = WA @ N
+        H = np.zeros((d + mi, d + mi))
+        g = np.zeros(d + mi)
+        H[:d, :d] = M.T @ M + reg * np.eye(d)
+        g[:d] = -M.T @ (wb - WA @ x)
+        Gz = np.hstack([G @ N, np.zeros((G.shape[0], mi))])
+        # x is feasible by construction: clip round-off so that z = 0 stays feasible
+        hz = np.maximum(h - G @ x, 0.0)
+        if mi:
+            C = np.vstack([r[0] for r in ineq])
+            lo = np.concatenate([r[1] for r in ineq])
+            hi = np.concatenate([r[2] for r in ineq])
+            wc = np.concatenate([r[3] for r in ineq])
+            H[d:, d:] = np.diag(np.maximum(wc**2, 1e-12))
+            CN = C @ N
+            Gz = np.vstack(
+                [Gz, np.hstack([CN, -np.eye(mi)]), np.hstack([-CN, np.eye(mi)])]
+            )
+            hz = np.concatenate([hz, hi - C @ x, -(lo - C @ x)])
+        sol = _qp_quadprog(H, g, Gz, hz)
+        x = x + N @ sol[:d]
+        if mi:
+            c = C @ x
+            G = np.vstack([G, C, -C])
+            h = np.concatenate([h, np.maximum(hi, c), -np.minimum(lo, c)])
+        if eq and k != non_empty[-1]:
+            U, S, Vt = np.linalg.svd(M, full_matrices=True)
+            rank = int(np.count_nonzero(S > 1e-9 * S[0])) if S.size and S[0] > 0 else 0
+            N = N @ Vt[rank:].T
+    return np.clip(x, lb, ub)
