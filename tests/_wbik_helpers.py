@@ -74,43 +74,47 @@ def joint_name_of_v(robot, iv: int) -> str:
     raise KeyError(iv)
 
 
-def _child(conn, fn, items):
-    for i, item in enumerate(items):
+def _child(conn, fn, items, start):
+    for i in range(start, len(items)):
         try:
-            out = ("ok", fn(item))
+            out = ("ok", fn(items[i]))
         except BaseException as exc:  # report, never hang the parent
             out = ("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}")
         conn.send((i, out))
     conn.close()
 
 
-def run_forked(fn, items, timeout: float = 10.0):
-    """``[fn(item) for item in items]`` in a forked child; a result is ``("ok", value)``,
-    ``("error", text)`` or ``("timeout", seconds)`` (then the child is killed and the remaining
-    items are reported as ``("skipped", None)``)."""
+def run_forked(fn, items, timeout: float = 10.0, max_timeouts: int = 2):
+    """``[fn(item) for item in items]`` in a forked child, each result ``("ok", value)`` or
+    ``("error", text)``. An item that takes more than ``timeout`` seconds is reported as
+    ``("timeout", seconds)``; the child is killed and a new one goes on with the next item.
+    After ``max_timeouts`` timeouts the remaining items are ``("skipped", None)``."""
     items = list(items)
     ctx = mp.get_context("fork")
-    parent, child = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_child, args=(child, fn, items), daemon=True)
-    proc.start()
-    child.close()
-    results = []
-    try:
-        for _ in items:
-            if not parent.poll(timeout):
-                results.append(("timeout", timeout))
-                break
-            try:
-                _, out = parent.recv()
-            except EOFError:
-                results.append(("error", "child died"))
-                break
-            results.append(out)
-    finally:
-        if proc.is_alive():
-            proc.kill()
-        proc.join()
-        parent.close()
+    results: list = []
+    timeouts = 0
+    while len(results) < len(items) and timeouts < max_timeouts:
+        parent, child = ctx.Pipe(duplex=False)
+        proc = ctx.Process(target=_child, args=(child, fn, items, len(results)), daemon=True)
+        proc.start()
+        child.close()
+        try:
+            while len(results) < len(items):
+                if not parent.poll(timeout):
+                    results.append(("timeout", timeout))
+                    timeouts += 1
+                    break
+                try:
+                    _, out = parent.recv()
+                except EOFError:
+                    results.append(("error", "child died"))
+                    break
+                results.append(out)
+        finally:
+            if proc.is_alive():
+                proc.kill()
+            proc.join()
+            parent.close()
     results += [("skipped", None)] * (len(items) - len(results))
     return results
 

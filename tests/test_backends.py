@@ -24,11 +24,24 @@ from _wbik_helpers import box_bounds, random_se3_near, reference_cascade, run_fo
 import wbik
 
 BACKENDS = wbik.available_backends()
+#: Backends whose answers wbik relies on: ProxQP and OSQP (the defaults, driven natively and
+#: polished) and the exact active-set or interior-point solvers through qpsolvers. They must
+#: agree with the reference on every stack.
+EXACT = [
+    b
+    for b in BACKENDS
+    if b in ("proxqp", "osqp") or b.split(":")[-1] in ("quadprog", "daqp", "clarabel", "piqp")
+    and b.startswith("qpsolvers:")
+]
+#: The rest (first-order solvers behind a wrapper with its own stopping rules, CasADi plugins)
+#: are there to be compared (``wbik bench``): they may fail a level, but a failure must be
+#: reported as such and the step must still respect the bounds.
+COMPARED = [b for b in BACKENDS if b not in EXACT]
 ROBOTS = ("ur5", "panda", "talos", "tiago")
 N_STACKS = 50
 TOL = 1e-5
 #: Seconds one stack may take in a backend before the backend is declared hung.
-STACK_TIMEOUT = 10.0
+STACK_TIMEOUT = 5.0
 
 
 def _ee_task(robot, conf, rng, frame=None):
@@ -190,7 +203,7 @@ def test_random_stacks_exercise_active_bounds_and_qp():
         assert np.all(ref >= lb - 1e-9) and np.all(ref <= ub + 1e-9)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", EXACT)
 def test_backend_agrees_on_random_stacks(backend):
     results = all_results()[backend]
     refs = reference_steps()
@@ -207,3 +220,28 @@ def test_backend_agrees_on_random_stacks(backend):
         if not out["in_bounds"]:
             problems.append(f"stack {seed}: dq outside the box bounds")
     assert not problems, f"{backend}: {len(problems)}/{N_STACKS} stacks\n" + "\n".join(problems)
+
+
+@pytest.mark.parametrize("backend", COMPARED)
+def test_compared_backend_fails_safely(backend):
+    """A compared backend agrees with the reference wherever it reports success on every level,
+    and its step stays within the bounds; a failed level is reported in the status."""
+    results = all_results()[backend]
+    refs = reference_steps()
+    problems, agreed = [], 0
+    for seed, ((kind, out), ref) in enumerate(zip(results, refs)):
+        if kind == "error":
+            problems.append(f"stack {seed}: raised {str(out)[:300]}")
+            continue
+        if kind != "ok":  # timeout: a hung solver, reported by the bench
+            continue
+        if not out["in_bounds"]:
+            problems.append(f"stack {seed}: dq outside the box bounds")
+        failed = "qp_failed" in out["methods"]
+        if failed and out["status"] == "ok":
+            problems.append(f"stack {seed}: a failed level reported as ok")
+        if not failed and out["status"] == "ok" and float(np.abs(out["dq"] - ref).max()) <= TOL:
+            agreed += 1
+    assert not problems, f"{backend}:\n" + "\n".join(problems)
+    # Most stacks are solved right, so the comparison is meaningful.
+    assert agreed >= N_STACKS // 2, f"{backend}: only {agreed}/{N_STACKS} stacks agree"

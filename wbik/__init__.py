@@ -9,14 +9,19 @@ The public API is flat::
     result = solver.step(configuration, dt=0.01)
 """
 
+from wbik.collision import Obstacle, PairGroup
 from wbik.configuration import Configuration
 from wbik.exceptions import InfeasibleError, InvalidInputError, SolverNotFoundError, WbikError
 from wbik.limits import AccelerationLimits, JointLimits, VelocityLimits
 from wbik.qp import available_backends
 from wbik.robot import Robot, load_robot, robot_names
+from wbik.scenario import Scenario, ScenarioError, ScenarioResult, load_stack, scenario_names
 from wbik.solver import IKResult, Solver, StepResult, solve_ik
 from wbik.stack import Stack
 from wbik.tasks import (
+    CollisionAvoidanceTask,
+    ManipulabilityConstraint,
+    ManipulabilityTask,
     CoMPolygonTask,
     CoMTask,
     DampingTask,
@@ -33,6 +38,11 @@ from wbik.tasks import (
 __version__ = "0.1.0"
 
 __all__ = [
+    "CollisionAvoidanceTask",
+    "ManipulabilityConstraint",
+    "ManipulabilityTask",
+    "Obstacle",
+    "PairGroup",
     "AccelerationLimits",
     "CoMPolygonTask",
     "CoMTask",
@@ -50,6 +60,9 @@ __all__ = [
     "PostureTask",
     "RelativeFrameTask",
     "Robot",
+    "Scenario",
+    "ScenarioError",
+    "ScenarioResult",
     "Solver",
     "SolverNotFoundError",
     "Stack",
@@ -59,6 +72,8 @@ __all__ = [
     "WbikError",
     "available_backends",
     "load_robot",
+    "load_stack",
     "robot_names",
+    "scenario_names",
     "solve_ik",
 ]

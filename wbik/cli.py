@@ -1,11 +1,33 @@
-"""The ``wbik`` command: ``wbik robots [NAME]``."""
+"""The ``wbik`` command.
+
+* ``wbik robots [NAME]``: the robot registry, or one robot in detail.
+* ``wbik run SCENARIO [--qp NAME] [--html FILE] [--plot FILE] [--json FILE]``: run a scenario
+  (a shipped name such as ``talos_reach``, or a path to a TOML file), print its summary table
+  and check its success criteria. ``wbik run --list`` lists the shipped scenarios.
+* ``wbik demo [SCENARIO]``: run the TALOS whole-body scenario (default) with the default
+  solver, print the summary and write an HTML replay and a plot into the working directory.
+* ``wbik bench [SCENARIO ...]``, ``wbik bench reach``, ``wbik bench qps DIR``,
+  ``wbik bench methods``: compare QP backends, IK methods and peer frameworks
+  (see :mod:`wbik.bench.cli`).
+
+Exit codes: 0 success; 1 the run finished but missed a success criterion; 2 an error (bad
+scenario file, unknown backend, missing optional package). Failures end with one line
+``wbik: ...`` on stderr that says why.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+import time
+from pathlib import Path
+from typing import TextIO
 
 from wbik.exceptions import WbikError
+
+#: The scenario ``wbik demo`` runs without an argument.
+DEMO_SCENARIO = "talos_reach"
 
 
 def _robots(args: argparse.Namespace) -> int:
@@ -42,6 +64,125 @@ def _robots(args: argparse.Namespace) -> int:
     return 0
 
 
+class ProgressBar:
+    """A plain-text progress bar on ``stream``, shown only once a run has lasted ``delay`` s.
+
+    Call it as ``bar(done, total)`` after each step and :meth:`close` at the end.
+    """
+
+    def __init__(self, label: str, stream: TextIO | None = None, delay: float = 1.0):
+        self.label = label
+        self.stream = sys.stderr if stream is None else stream
+        self.delay = delay
+        self.start = time.perf_counter()
+        self.shown = False
+        self._last = 0.0
+        self._tty = bool(getattr(self.stream, "isatty", lambda: False)())
+
+    def __call__(self, done: int, total: int) -> None:
+        now = time.perf_counter()
+        elapsed = now - self.start
+        if elapsed < self.delay:
+            return
+        final = done >= total
+        period = 0.1 if self._tty else 1.0
+        if not final and now - self._last < period:
+            return
+        self._last = now
+        width = 30
+        filled = int(width * done / max(total, 1))
+        line = (
+            f"{self.label} [{'#' * filled}{'.' * (width - filled)}] "
+            f"{100 * done / max(total, 1):3.0f}% {done}/{total} steps {elapsed:.1f} s"
+        )
+        self.stream.write(("\r" if self._tty else "") + line + ("" if self._tty else "\n"))
+        self.stream.flush()
+        self.shown = True
+
+    def close(self) -> None:
+        if self.shown and self._tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _run_scenario(source: str, qp: str | None, duration: float | None):
+    from wbik.scenario import load_stack
+
+    scenario = load_stack(source)
+    steps = None
+    if duration is not None:
+        if not duration > 0:
+            raise WbikError(f"--duration must be > 0 seconds, got {duration:g}")
+        steps = max(int(round(duration / scenario.dt)), 1)
+    bar = ProgressBar(f"{scenario.name} ({qp or scenario.qp})")
+    try:
+        result = scenario.run(qp, steps=steps, progress=bar)
+    finally:
+        bar.close()
+    return result
+
+
+def _report(result, args: argparse.Namespace, default_html=None, default_plot=None) -> int:
+    print(result.summary())
+    html_path = args.html or default_html
+    plot_path = args.plot or default_plot
+    written = []
+    if getattr(args, "json", None):
+        Path(args.json).write_text(json.dumps(result.to_dict(), indent=1), encoding="utf-8")
+        written.append(("json", Path(args.json)))
+    if html_path:
+        from wbik.viz import write_replay
+
+        written.append(("HTML replay", write_replay(result, html_path)))
+    if plot_path:
+        from wbik.viz import write_plot
+
+        written.append(("plot", write_plot(result, plot_path)))
+    for what, path in written:
+        print(f"wrote {what}: {path.resolve()}")
+    if not result.passed:
+        print(
+            f"wbik: scenario {result.scenario.name} failed with {result.qp}: "
+            f"{result.failure_reason()}",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
+def _run(args: argparse.Namespace) -> int:
+    from wbik.scenario import resolve_scenario, scenario_names
+
+    if args.list:
+        from wbik.scenario import load_stack
+
+        for name in scenario_names():
+            sc = load_stack(name)
+            print(f"{name:<22} {sc.robot.name:<12} {sc.duration:5.1f} s  {sc.description}")
+        return 0
+    if not args.scenario:
+        raise WbikError("wbik run needs a SCENARIO (a shipped name or a .toml path); see --list")
+    resolve_scenario(args.scenario)
+    result = _run_scenario(args.scenario, args.qp, args.duration)
+    return _report(result, args)
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from wbik.scenario import resolve_scenario
+    from wbik.viz import _require
+
+    _require("meshcat")  # fail before the run, not after it
+    _require("matplotlib")
+    name = args.scenario or DEMO_SCENARIO
+    resolve_scenario(name)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    result = _run_scenario(name, args.qp, None)
+    stem = f"wbik-demo-{result.scenario.name}"
+    args.json = None
+    return _report(result, args, out / f"{stem}.html", out / f"{stem}.png")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="wbik", description="Whole-body inverse kinematics with strict task priorities."
@@ -50,14 +191,71 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("robots", help="list the robot registry, or detail one robot")
     p.add_argument("name", nargs="?", help="robot to detail")
     p.set_defaults(func=_robots)
+
+    p = sub.add_parser(
+        "run",
+        help="run a scenario (tasks/*.toml) and check its success criteria",
+        description="Run a scenario, print its summary table and check its success criteria.",
+    )
+    p.add_argument("scenario", nargs="?", help="a shipped scenario name or a .toml path")
+    p.add_argument("--qp", help="QP backend (default: the scenario's, usually proxqp)")
+    p.add_argument("--html", metavar="FILE", help="write a self-contained HTML replay")
+    p.add_argument("--plot", metavar="FILE", help="write a plot of errors and solve times (PNG)")
+    p.add_argument("--json", metavar="FILE", help="write the results as JSON")
+    p.add_argument("--duration", type=float, metavar="S", help="run S seconds instead")
+    p.add_argument("--list", action="store_true", help="list the shipped scenarios")
+    p.set_defaults(func=_run)
+
+    p = sub.add_parser(
+        "demo",
+        help="run the TALOS whole-body demo and write an HTML replay and a plot",
+        description=f"Run a scenario ({DEMO_SCENARIO} by default) with the default solver, "
+        "print its summary and write an HTML replay and a plot into the output folder.",
+    )
+    p.add_argument("scenario", nargs="?", help=f"scenario to run (default {DEMO_SCENARIO})")
+    p.add_argument("--qp", help="QP backend (default: the scenario's, usually proxqp)")
+    p.add_argument("--out", default=".", help="folder for the HTML and PNG files (default .)")
+    p.set_defaults(func=_demo, html=None, plot=None)
+
+    from wbik.bench.cli import add_bench_arguments
+
+    p = sub.add_parser(
+        "bench",
+        help="compare QP backends (and Pink, PlaCo) on the scenarios; also "
+        "`wbik bench reach`, `wbik bench qps DIR`, `wbik bench methods`",
+        description="Run scenarios x QP backends x warm/cold starts: per-step latency, "
+        "per-level error, hard-constraint violation, failures. Other modes: "
+        "`wbik bench reach` (TRAC-IK reach protocol), `wbik bench qps DIR` (replay saved "
+        "QPs on every backend), `wbik bench methods` (IK methods, wbik.classic).",
+    )
+    add_bench_arguments(p)
+    p.set_defaults(func=_bench)
     return parser
 
 
+def _bench(args: argparse.Namespace) -> int:
+    from wbik.bench.cli import bench
+
+    return bench(args, getattr(args, "argv", None))
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    from wbik.bench.cli import MODES, run_mode
+
+    if len(argv) >= 2 and argv[0] == "bench" and argv[1] in MODES:
+        func = lambda: run_mode(argv[1], argv[2:])  # noqa: E731
+    else:
+        args = build_parser().parse_args(argv)
+        args.argv = argv[1:]
+        func = lambda: args.func(args)  # noqa: E731
     try:
-        return args.func(args)
+        return func()
     except WbikError as exc:
+        message = " ".join(str(exc).split())
+        print(f"wbik: error: {message}", file=sys.stderr)
+        return 2
+    except OSError as exc:
         print(f"wbik: error: {exc}", file=sys.stderr)
         return 2
 

@@ -28,6 +28,7 @@ import numpy as np
 from scipy.linalg import lapack as _lapack
 
 from wbik.qp.base import QPBackend
+from wbik.qp.polish import polish as _polish
 
 #: Relative threshold (on the pivoted-QR diagonal, close to the singular values) under which a
 #: direction of a level is not frozen: the level has no real authority there.
@@ -37,6 +38,12 @@ FEAS_TOL = 1e-12
 #: Floor of the damping in the last level's normal equations: keeps directions that no task
 #: spans at zero motion instead of amplifying round-off.
 LAST_LEVEL_DAMPING_FLOOR = 1e-10
+#: Floor of a level QP's proximal damping relative to its largest curvature: keeps the QP
+#: strictly convex to working precision (its bias on the level's optimum is ~1e-10 relative).
+QP_RELATIVE_DAMPING = 1e-10
+#: Relaxation (m, rad) of the frozen rows and bounds of a level QP below the first: negligible
+#: next to any tolerance, and the joint-limit box is restored exactly by the final clip.
+DEGENERACY_RELAX = 1e-12
 
 
 @dataclass
@@ -124,6 +131,7 @@ def solve_cascade(
     *,
     damping: float = 1e-12,
     shortcut: bool = True,
+    polish: bool = True,
 ) -> CascadeResult:
     """Solve the levels in order; returns the displacement and per-level information.
 
@@ -182,7 +190,7 @@ def solve_cascade(
             info = LevelInfo("closed_form")
         else:
             x_new, info = _solve_level_qp(
-                lev, WA, eps, x, Q, C_all, lo_all, hi_all, lb, ub, backends[k]
+                lev, WA, eps, x, Q, C_all, lo_all, hi_all, lb, ub, backends[k], polish
             )
         if Qk is not None and Qk.shape[0]:
             # Freeze this level's row space for the levels below.
@@ -201,43 +209,128 @@ def solve_cascade(
 
 
 _NO_ROWS: dict[int, np.ndarray] = {}
+_EMPTY = np.zeros(0)
 
 
-def _solve_level_qp(lev, WA, eps, x, Q, C_all, lo_all, hi_all, lb, ub, backend):
-    """The level's QP in (x, s), handed to the backend; falls back to ``x`` on failure."""
+def _null_basis(Q: np.ndarray) -> np.ndarray:
+    """Orthonormal basis (n, n - r) of the complement of the orthonormal rows ``Q`` (r, n)."""
+    r, n = Q.shape
+    qr, tau, _, _ = _lapack.dgeqrf(Q.T)
+    full = np.zeros((n, n))
+    full[:, :r] = qr
+    q, _, _ = _lapack.dorgqr(full, tau)
+    return q[:, r:]
+
+
+def _solve_level_qp(lev, WA, eps, x, Q, C_all, lo_all, hi_all, lb, ub, backend, polish):
+    """The level's QP, handed to the backend; falls back to ``x`` on failure.
+
+    Without levels above, the variables are ``(x, s)`` and the box goes to the backend as box
+    constraints. Below a level, the frozen equalities are eliminated: ``x = x_prev + N z`` with
+    ``N`` an orthonormal basis of the free space, so the QP is small, has no equality rows and
+    stays well conditioned for first-order solvers (the box becomes rows on ``z``).
+
+    With ``polish``, the backend's point (or its last iterate, when it gave up) is refined on
+    its active set and kept only when a KKT certificate holds (:mod:`wbik.qp.polish`).
+    """
     n = x.shape[0]
     mi = lev.C.shape[0]
-    reg = max(eps, 1e-12)
-    if mi == 0:  # no slack: the QP is in x alone
-        H = WA.T @ WA if WA.shape[0] else np.zeros((n, n))
-        H.flat[:: n + 1] += reg
-        g = -WA.T @ (lev.w * lev.b) - reg * x if WA.shape[0] else -reg * x
-        sol = backend.solve(H, g, Q, Q @ x, C_all, lo_all, hi_all, lb, ub)
+    me = WA.shape[0]
+    if Q.shape[0] == 0:
+        N = None
+        d = n
+        M = WA
     else:
-        H = np.zeros((n + mi, n + mi))
-        g = np.zeros(n + mi)
-        if WA.shape[0]:
-            H[:n, :n] = WA.T @ WA
-            g[:n] = -WA.T @ (lev.w * lev.b)
-        diag = np.arange(n + mi)
-        H[diag[:n], diag[:n]] += reg
-        H[diag[n:], diag[n:]] = np.maximum(lev.wc**2, 1e-12)
-        g[:n] -= reg * x
-        A_eq = np.zeros((Q.shape[0], n + mi))
-        A_eq[:, :n] = Q
+        N = _null_basis(Q)
+        d = N.shape[1]
+        if d == 0:
+            return x, LevelInfo("no_freedom")
+        M = WA @ N if me else np.zeros((0, d))
+    nz = d + mi
+    H = np.zeros((nz, nz))
+    if me:
+        H[:d, :d] = M.T @ M
+    # Proximal damping towards the previous level's optimum, with a floor relative to the
+    # level's curvature: solvers that need strict convexity (daqp) fail on a 1e-14-conditioned H.
+    reg = max(eps, 1e-12, QP_RELATIVE_DAMPING * (H.diagonal().max() if me else 0.0))
+    H.flat[: d * (nz + 1) : nz + 1] += reg
+    if N is None:
+        g_x = -WA.T @ (lev.w * lev.b) - reg * x if me else -reg * x
+    else:
+        g_x = M.T @ (WA @ x - lev.w * lev.b) if me else np.zeros(d)
+    if mi:
+        H.flat[d * (nz + 1) :: nz + 1] = np.maximum(lev.wc**2, 1e-12)
+    g = np.zeros(nz)
+    g[:d] = g_x
+    if N is None:
         nc = C_all.shape[0]
-        C_qp = np.zeros((nc + mi, n + mi))
+        C_qp = np.zeros((nc + mi, nz))
         C_qp[:nc, :n] = C_all
         C_qp[nc:, :n] = lev.C
-        C_qp[nc:, n:] = -np.eye(mi)
-        lo_qp = np.concatenate([lo_all, lev.lo])
-        hi_qp = np.concatenate([hi_all, lev.hi])
-        lb_qp = np.concatenate([lb, np.full(mi, -np.inf)])
-        ub_qp = np.concatenate([ub, np.full(mi, np.inf)])
-        sol = backend.solve(H, g, A_eq, Q @ x, C_qp, lo_qp, hi_qp, lb_qp, ub_qp)
-    if sol.ok:
-        return np.minimum(np.maximum(sol.x[:n], lb), ub), LevelInfo(
-            "qp", sol.status, sol.iterations
+        if nc:  # the rows above hold at x to the backend's tolerance: make x exactly feasible
+            c = C_all @ x
+            lo_qp = np.concatenate([np.minimum(lo_all, c), lev.lo])
+            hi_qp = np.concatenate([np.maximum(hi_all, c), lev.hi])
+        else:
+            lo_qp, hi_qp = lev.lo, lev.hi
+        box_lo = np.concatenate([lb, np.full(mi, -np.inf)])
+        box_hi = np.concatenate([ub, np.full(mi, np.inf)])
+        A_eq = np.zeros((0, nz))
+    else:
+        finite = np.isfinite(lb) | np.isfinite(ub)
+        Nb = N[finite]
+        CN = C_all @ N
+        nb, nc = Nb.shape[0], CN.shape[0]
+        C_qp = np.zeros((nb + nc + mi, nz))
+        C_qp[:nb, :d] = Nb
+        C_qp[nb : nb + nc, :d] = CN
+        C_qp[nb + nc :, :d] = lev.C @ N
+        # z = 0 (x itself) must be feasible, exactly: levels above hold their rows only to the
+        # backend's tolerance, and a 1e-12 infeasibility makes active-set solvers give up.
+        c = C_all @ x
+        # Bounds at exactly 0 on more rows than free variables (a degenerate vertex) make dual
+        # active-set solvers report "inconsistent": a 1e-12 relaxation removes the degeneracy.
+        lo_qp = np.concatenate(
+            [
+                np.minimum(lb[finite] - x[finite], 0.0) - DEGENERACY_RELAX,
+                np.minimum(lo_all - c, 0.0) - DEGENERACY_RELAX,
+                lev.lo - lev.C @ x,
+            ]
         )
+        hi_qp = np.concatenate(
+            [
+                np.maximum(ub[finite] - x[finite], 0.0) + DEGENERACY_RELAX,
+                np.maximum(hi_all - c, 0.0) + DEGENERACY_RELAX,
+                lev.hi - lev.C @ x,
+            ]
+        )
+        box_lo = np.full(nz, -np.inf)
+        box_hi = np.full(nz, np.inf)
+        A_eq = np.zeros((0, nz))
+    if mi:
+        C_qp[-mi:, d:] = -np.eye(mi)
+    # Costs are squared weights (a posture cost of 0.1 makes H ~ 1e-2): normalise the objective
+    # so a backend's absolute tolerance on its dual residual means the same for every stack.
+    scale = H.diagonal().max()
+    if scale > 0.0:
+        H /= scale
+        g /= scale
+    sol = backend.solve(H, g, A_eq, _EMPTY, C_qp, lo_qp, hi_qp, box_lo, box_hi)
+    z, status = sol.x, sol.status
+    if polish and (z if z is not None else sol.candidate) is not None:
+        box = np.isfinite(box_lo) | np.isfinite(box_hi)
+        if box.any():
+            C_p = np.vstack([C_qp, np.eye(nz)[box]])
+            lo_p = np.concatenate([lo_qp, box_lo[box]])
+            hi_p = np.concatenate([hi_qp, box_hi[box]])
+        else:
+            C_p, lo_p, hi_p = C_qp, lo_qp, hi_qp
+        z_pol = _polish(H, g, C_p, lo_p, hi_p, z if z is not None else sol.candidate)
+        if z_pol is not None:
+            status = status + "+polished" if z is not None else f"polished ({status})"
+            z = z_pol
+    if z is not None and np.isfinite(z).all():
+        x_new = z[:n] if N is None else x + N @ z[:d]
+        return np.minimum(np.maximum(x_new, lb), ub), LevelInfo("qp", status, sol.iterations)
     # Keep the levels above intact: fall back to the previous level's optimum.
     return x, LevelInfo("qp_failed", sol.status, sol.iterations)

@@ -18,6 +18,10 @@ import numpy as np
 from wbik.exceptions import InvalidInputError
 
 
+#: A coordinate counts as "outside its limit" beyond this (rad or m): below it, rounding.
+_OUTSIDE_TOL = 1e-12
+
+
 class JointLimits:
     """Position limits of the robot's limited joints, as bounds on dq [rad or m].
 
@@ -42,8 +46,8 @@ class JointLimits:
         if self.margin:
             lo += self.margin
             hi -= self.margin
-        if lo.size and (lo.max() > 0 or hi.min() < 0):
-            outside = (lo > 0) | (hi < 0)
+        if lo.size and (lo.max() > _OUTSIDE_TOL or hi.min() < -_OUTSIDE_TOL):
+            outside = (lo > _OUTSIDE_TOL) | (hi < -_OUTSIDE_TOL)
             names = r.model.names
             for i in np.flatnonzero(outside):
                 jid = next(

@@ -78,7 +78,7 @@ __all__ = [
     "Circle",
     "Fixed",
     "Line",
-    "Obstacle",
+    "BoxObstacle",
     "Scenario",
     "ScenarioError",
     "ScenarioResult",
@@ -529,8 +529,11 @@ class Target:
 
 # ====================================================================== obstacles, criteria
 @dataclass
-class Obstacle:
-    """A box obstacle: ``size`` (full lengths along its axes, m) at ``placement`` (world)."""
+class BoxObstacle:
+    """A box of a scenario file: ``size`` (full edge lengths, m) at ``placement`` (world).
+
+    :meth:`to_collision` gives the :class:`wbik.Obstacle` that collision tasks use.
+    """
 
     name: str
     size: np.ndarray
@@ -540,6 +543,12 @@ class Obstacle:
     @property
     def homogeneous(self) -> np.ndarray:
         return self.placement.homogeneous
+
+    def to_collision(self):
+        """The same box as a :class:`wbik.collision.Obstacle` (``Obstacle.box``)."""
+        from wbik.collision import Obstacle
+
+        return Obstacle.box(self.size, self.placement, name=self.name)
 
 
 @dataclass
@@ -605,7 +614,7 @@ class Scenario:
         Default backend.
     solver_options : dict
         Keyword arguments of :class:`~wbik.Solver` (``damping``, ``shortcut``, ...).
-    obstacles : list of Obstacle
+    obstacles : list of BoxObstacle
     criteria : Criteria
     """
 
@@ -622,7 +631,7 @@ class Scenario:
         dt: float,
         qp: str = "proxqp",
         solver_options: dict | None = None,
-        obstacles: list[Obstacle] | None = None,
+        obstacles: list[BoxObstacle] | None = None,
         criteria: Criteria | None = None,
         description: str = "",
         path: Path | None = None,
@@ -746,6 +755,8 @@ class Scenario:
             targets=points,
             wall_time=wall,
         )
+        if self.obstacles:
+            result.clearance = clearance(result)
         result.checks = evaluate(result)
         return result
 
@@ -802,6 +813,9 @@ class ScenarioResult:
         World target points of the tasks that have one (for plots and replays).
     checks : list of Check
         The success criteria.
+    clearance : ndarray (N + 1,)
+        Distance from the robot to the nearest obstacle at each sample [m] (see
+        :func:`clearance`); empty without obstacles.
     """
 
     scenario: Scenario
@@ -817,6 +831,7 @@ class ScenarioResult:
     targets: dict[str, np.ndarray]
     wall_time: float
     checks: list[Check] = field(default_factory=list)
+    clearance: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def steps(self) -> int:
@@ -906,6 +921,11 @@ class ScenarioResult:
             f"{self.degraded_steps} degraded; joint position "
             f"limits exceeded by {_fmt(pos)}; velocity limits exceeded by {_fmt(vel)}"
         )
+        if self.clearance.size:
+            lines.append(
+                f"clearance to obstacles: min {_fmt(float(self.clearance.min()))} m "
+                f"(robot collision hulls)"
+            )
         for note, step in list(self.notes.items())[:5]:
             lines.append(f"  from step {step}: {note}")
         if len(self.notes) > 5:
@@ -951,6 +971,7 @@ class ScenarioResult:
             "notes": self.notes,
             "position_limit_excess": float(self.position_limit_excess.max()),
             "velocity_limit_excess": float(self.velocity_limit_excess.max()),
+            "min_clearance": float(self.clearance.min()) if self.clearance.size else None,
             "checks": [
                 {
                     "name": c.name,
@@ -992,7 +1013,12 @@ def evaluate(result: ScenarioResult) -> list[Check]:
     checks: list[Check] = []
     for name, tol in crit.final_error.items():
         checks.append(
-            Check(f"final error of {name}", result.final_error(name), tol, result.final_error(name) <= tol)
+            Check(
+                f"final error of {name}",
+                result.final_error(name),
+                tol,
+                result.final_error(name) <= tol,
+            )
         )
     for name, tol in crit.max_error.items():
         worst = result.worst_error(name)
@@ -1014,7 +1040,9 @@ def evaluate(result: ScenarioResult) -> list[Check]:
     if crit.within_limits:
         pos = float(result.position_limit_excess.max())
         vel = float(result.velocity_limit_excess.max()) if result.steps else 0.0
-        checks.append(Check("joint position limit excess", pos, POSITION_LIMIT_TOL, pos <= POSITION_LIMIT_TOL))
+        checks.append(
+            Check("joint position limit excess", pos, POSITION_LIMIT_TOL, pos <= POSITION_LIMIT_TOL)
+        )
         checks.append(Check("velocity limit excess", vel, 0.0, vel <= 0.0))
     checks.append(
         Check(
@@ -1035,11 +1063,34 @@ def evaluate(result: ScenarioResult) -> list[Check]:
     return checks
 
 
-def min_clearance(result: ScenarioResult) -> float:
-    """Smallest distance [m] between the robot's collision geometry and the obstacles."""
-    from wbik import collision as _collision  # optional module (collision avoidance)
+def clearance(result: ScenarioResult) -> np.ndarray:
+    """Distance [m] between the robot's collision geometry and the nearest obstacle, per sample.
 
-    return float(_collision.min_distance_over(result.scenario, result.q))
+    Measured with :class:`wbik.CollisionAvoidanceTask`'s exact distances on the convex hulls of
+    the collision meshes (a hull contains its mesh: the true clearance is at least this). Empty
+    when the scenario has no obstacle.
+    """
+    sc = result.scenario
+    if not sc.obstacles:
+        return np.zeros(0)
+    from wbik.tasks.collision_task import CollisionAvoidanceTask
+
+    probe = CollisionAvoidanceTask(
+        self_collision=False, obstacles=[o.to_collision() for o in sc.obstacles]
+    )
+    conf = sc.configuration()
+    out = np.zeros(len(result.q))
+    for i, q in enumerate(result.q):
+        conf.update(q)
+        d = probe.distances(conf)
+        out[i] = float(d.min()) if d.size else np.inf
+    return out
+
+
+def min_clearance(result: ScenarioResult) -> float:
+    """Smallest :func:`clearance` over the run [m] (``inf`` without obstacles)."""
+    c = result.clearance if result.clearance.size else clearance(result)
+    return float(c.min()) if c.size else float("inf")
 
 
 # ====================================================================== loading
@@ -1088,7 +1139,8 @@ _TASK_KEYS: dict[str, tuple[str, ...]] = {
     "damping": ("type", "cost"),
     "linear": ("type", "cost", "mask", "lower", "upper", "A", "b"),
     "collision": (
-        "type", "cost", "gain", "frames", "obstacles", "min_distance", "activation_distance",
+        "type", "cost", "obstacles", "links", "self_collision", "security_distance",
+        "influence_distance", "xi",
     ),
 }  # fmt: skip
 _MOTIONS = ("fixed", "line", "circle", "waypoints")
@@ -1178,7 +1230,9 @@ class _Loader:
             )
         levels = [r.names(lv, ("levels", i), "task names") for i, lv in enumerate(levels_raw)]
         placed: dict[str, KeyPath] = {}
-        for key, names in [(("hard",), hard)] + [(("levels", i), lv) for i, lv in enumerate(levels)]:
+        for key, names in [(("hard",), hard)] + [
+            (("levels", i), lv) for i, lv in enumerate(levels)
+        ]:
             for j, tname in enumerate(names):
                 if tname not in task_specs:
                     raise r.error(
@@ -1188,7 +1242,8 @@ class _Loader:
                     )
                 if tname in placed:
                     raise r.error(
-                        key + (j,), f"task {tname!r} is already placed at {format_key(placed[tname])}"
+                        key + (j,),
+                        f"task {tname!r} is already placed at {format_key(placed[tname])}",
                     )
                 placed[tname] = key + (j,)
         for tname in task_specs:
@@ -1268,16 +1323,20 @@ class _Loader:
                 hi = robot.model.upperPositionLimit[j.idx_q]
                 if j.idx_q in robot.limited_q and not lo <= vals[0] <= hi:
                     raise r.error(
-                        key, f"expected a value inside the joint limits [{lo:g}, {hi:g}], got {vals[0]:g}"
+                        key,
+                        f"expected a value inside the joint limits [{lo:g}, {hi:g}], "
+                        f"got {vals[0]:g}",
                     )
         if robot.base == "free_flyer":
             q[3:7] /= np.linalg.norm(q[3:7])
         return q
 
-    def _obstacles(self, spec: Any) -> list[Obstacle]:
+    def _obstacles(self, spec: Any) -> list[BoxObstacle]:
         r = self.r
         if not isinstance(spec, list):
-            raise r.error(("obstacles",), f"expected an array of tables [[obstacles]], got {_describe(spec)}")
+            raise r.error(
+                ("obstacles",), f"expected an array of tables [[obstacles]], got {_describe(spec)}"
+            )
         out = []
         for i, ob in enumerate(spec):
             key = ("obstacles", i)
@@ -1290,7 +1349,7 @@ class _Loader:
                 raise r.error(key + ("size",), "expected box lengths > 0 (m)")
             pos = r.vector(r.get(ob, "position", key), key + ("position",), 3, unit="m")
             rpy = r.vector(r.get(ob, "rpy", key, [0.0, 0.0, 0.0]), key + ("rpy",), 3, unit="rad")
-            out.append(Obstacle(name, size, pin.SE3(pin.rpy.rpyToMatrix(*rpy), pos)))
+            out.append(BoxObstacle(name, size, pin.SE3(pin.rpy.rpyToMatrix(*rpy), pos)))
         return out
 
     def _limits(self, spec: Any) -> list | None:
@@ -1305,19 +1364,27 @@ class _Loader:
             if joints:
                 limits.append(JointLimits())
         else:
-            limits.append(JointLimits(r.number(joints, ("limits", "joints"), minimum=0, unit="margin, rad or m")))
+            limits.append(
+                JointLimits(
+                    r.number(joints, ("limits", "joints"), minimum=0, unit="margin, rad or m")
+                )
+            )
         vel = r.get(spec, "velocity", (), True)
         if isinstance(vel, bool):
             if vel:
                 limits.append(VelocityLimits())
         else:
-            limits.append(VelocityLimits(r.number(vel, ("limits", "velocity"), positive=True, unit="scale")))
+            limits.append(
+                VelocityLimits(r.number(vel, ("limits", "velocity"), positive=True, unit="scale"))
+            )
         if "acceleration" in spec:
             a = r.scalar_or_vector(spec["acceleration"], ("limits", "acceleration"), finite=False)
             if np.any(np.asarray(a) <= 0):
                 raise r.error(("limits", "acceleration"), "expected accelerations > 0 (rad/s^2)")
             if np.ndim(a) and np.size(a) != self.robot.nv:
-                raise r.error(("limits", "acceleration"), f"expected a number or {self.robot.nv} numbers (nv)")
+                raise r.error(
+                    ("limits", "acceleration"), f"expected a number or {self.robot.nv} numbers (nv)"
+                )
             limits.append(AccelerationLimits(a))
         return limits
 
@@ -1353,7 +1420,9 @@ class _Loader:
                 self._frame(frame, key)
                 getattr(crit, k)[frame] = r.number(tol, key, minimum=0.0, unit="m")
         if "min_clearance" in spec:
-            crit.min_clearance = r.number(spec["min_clearance"], ("success", "min_clearance"), unit="m")
+            crit.min_clearance = r.number(
+                spec["min_clearance"], ("success", "min_clearance"), unit="m"
+            )
         if "within_limits" in spec:
             crit.within_limits = r.boolean(spec["within_limits"], ("success", "within_limits"))
         for k in ("max_infeasible_steps", "max_degraded_steps"):
@@ -1367,7 +1436,8 @@ class _Loader:
         if not self.robot.model.existFrame(name):
             frames = [f.name for f in self.robot.model.frames]
             raise self.r.error(
-                key, f"unknown frame {name!r} on robot {self.robot.name!r}{_did_you_mean(name, frames)}"
+                key,
+                f"unknown frame {name!r} on robot {self.robot.name!r}{_did_you_mean(name, frames)}",
             )
         return name
 
@@ -1385,7 +1455,12 @@ class _Loader:
     def _task(self, tname: str, spec: dict, conf: Configuration) -> tuple[Task, Target | None]:
         r = self.r
         key = ("tasks", tname)
-        kind = r.string(r.get(spec, "type", key), key + ("type",), list(_TASK_KEYS))
+        if "type" not in spec:
+            raise r.error(
+                key,
+                f"missing key 'type' in tasks.{tname}; expected one of: {', '.join(_TASK_KEYS)}",
+            )
+        kind = r.string(spec["type"], key + ("type",), list(_TASK_KEYS))
         r.keys(spec, _TASK_KEYS[kind], key, f"a {kind!r} task")
         kw: dict[str, Any] = {"name": tname}
         if "cost" in spec:
@@ -1463,7 +1538,9 @@ class _Loader:
         if kind == "linear":
             A = r.get(spec, "A", key)
             if not isinstance(A, list) or not A:
-                raise r.error(key + ("A",), f"expected an array of rows (nv numbers each), got {_describe(A)}")
+                raise r.error(
+                    key + ("A",), f"expected an array of rows (nv numbers each), got {_describe(A)}"
+                )
             rows = [r.vector(row, key + ("A", i), self.robot.nv) for i, row in enumerate(A)]
             b = r.vector(spec["b"], key + ("b",), len(rows)) if "b" in spec else None
             return LinearTask(np.array(rows), b, **kw)
@@ -1476,28 +1553,33 @@ class _Loader:
         try:
             from wbik.tasks.collision_task import CollisionAvoidanceTask
         except ImportError:  # pragma: no cover - depends on the optional module
-            raise r.error(key + ("type",), "collision tasks need wbik.tasks.collision_task") from None
+            raise r.error(key + ("type",), "collision tasks need wbik.collision") from None
         names = [ob.name for ob in self.obstacles]
-        wanted = r.names(r.get(spec, "obstacles", key, names), key + ("obstacles",), "obstacle names")
-        obs = []
+        wanted = r.names(
+            r.get(spec, "obstacles", key, names), key + ("obstacles",), "obstacle names"
+        )
+        obstacles = []
         for i, n in enumerate(wanted):
             if n not in names:
-                raise r.error(key + ("obstacles", i), f"no obstacle named {n!r}{_did_you_mean(n, names)}")
-            obs.append(next(o for o in self.obstacles if o.name == n))
-        if not obs:
-            raise r.error(key + ("obstacles",), "expected at least one obstacle ([[obstacles]])")
-        if "frames" in spec:
-            frames = r.names(spec["frames"], key + ("frames",), "frame names")
-            for i, f in enumerate(frames):
-                self._frame(f, key + ("frames", i))
-            kw["frames"] = frames
-        for k in ("min_distance", "activation_distance"):
+                raise r.error(
+                    key + ("obstacles", i),
+                    f"no obstacle named {n!r}{_did_you_mean(n, names)}; "
+                    f"obstacles: {', '.join(names) or 'none ([[obstacles]] tables)'}",
+                )
+            obstacles.append(next(o for o in self.obstacles if o.name == n).to_collision())
+        if "links" in spec:
+            links = spec["links"]
+            kw["links"] = (
+                links if links == "all" else r.names(links, key + ("links",), "link names")
+            )
+        if "self_collision" in spec:
+            kw["self_collision"] = r.boolean(spec["self_collision"], key + ("self_collision",))
+        for k, unit in (("security_distance", "m"), ("influence_distance", "m"), ("xi", "m/s")):
             if k in spec:
-                kw[k] = r.number(spec[k], key + (k,), minimum=0.0, unit="m")
-        kw.pop("name", None)
-        from wbik import collision as _collision
-
-        return _collision.make_task(CollisionAvoidanceTask, obs, name=key[-1], **kw)
+                kw[k] = r.number(spec[k], key + (k,), minimum=0.0, unit=unit)
+        if "cost" in kw and np.ndim(kw["cost"]):
+            raise r.error(key + ("cost",), "expected a number (slack cost, 1/m)")
+        return CollisionAvoidanceTask(obstacles=obstacles, **kw)
 
     # ------------------------------------------------------------------ targets
     def _target(
@@ -1521,9 +1603,13 @@ class _Loader:
         r.keys(t, _MOTION_KEYS[motion], tkey, f"a {motion!r} target")
         if kind == "orientation":
             if motion != "fixed" or set(t) - {"motion", "rpy"}:
-                raise r.error(tkey, "an orientation target takes only rpy = [roll, pitch, yaw] (rad)")
+                raise r.error(
+                    tkey, "an orientation target takes only rpy = [roll, pitch, yaw] (rad)"
+                )
             if "rpy" in t:
-                task.set_target(pin.rpy.rpyToMatrix(*r.vector(t["rpy"], tkey + ("rpy",), 3, unit="rad")))
+                task.set_target(
+                    pin.rpy.rpyToMatrix(*r.vector(t["rpy"], tkey + ("rpy",), 3, unit="rad"))
+                )
             return None
         if "rpy" in t and kind not in ("frame", "relative_frame"):
             raise r.error(tkey + ("rpy",), f"a {kind!r} task has no orientation target")
@@ -1557,20 +1643,28 @@ class _Loader:
         start = r.number(t.get("start_time", 0.0), key + ("start_time",), minimum=0.0, unit="s")
         if motion == "line":
             if "position" not in t and "offset" not in t:
-                raise r.error(key, "a line target needs position = [x, y, z] or offset = [dx, dy, dz] (m)")
+                raise r.error(
+                    key, "a line target needs position = [x, y, z] or offset = [dx, dy, dz] (m)"
+                )
             end = r.number(t.get("end_time", self.duration), key + ("end_time",), unit="s")
             if not end > start:
                 raise r.error(key + ("end_time",), f"expected end_time > start_time ({start:g} s)")
-            interp = r.string(t.get("interpolation", "smooth"), key + ("interpolation",), ["linear", "smooth"])
+            interp = r.string(
+                t.get("interpolation", "smooth"), key + ("interpolation",), ["linear", "smooth"]
+            )
             return Line(p0, self._end_point(t, key, p0), start, end, interp)
         if motion == "circle":
             radius = r.number(r.get(t, "radius", key), key + ("radius",), positive=True, unit="m")
             period = r.number(r.get(t, "period", key), key + ("period",), positive=True, unit="s")
-            plane = r.string(t.get("plane", "yz"), key + ("plane",), ["xy", "yx", "xz", "zx", "yz", "zy"])
+            plane = r.string(
+                t.get("plane", "yz"), key + ("plane",), ["xy", "yx", "xz", "zx", "yz", "zy"]
+            )
             return Circle(p0, radius, period, plane, start)
         # waypoints
         if ("points" in t) == ("offsets" in t):
-            raise r.error(key, "a waypoints target needs points = [[x, y, z], ...] or offsets = [...] (m)")
+            raise r.error(
+                key, "a waypoints target needs points = [[x, y, z], ...] or offsets = [...] (m)"
+            )
         pts_key = "points" if "points" in t else "offsets"
         pts = r.points(t[pts_key], key + (pts_key,))
         if pts_key == "offsets":
@@ -1582,7 +1676,11 @@ class _Loader:
             times, pts = np.concatenate([[0.0], times]), np.vstack([p0, pts])
         if len(times) < 2:
             raise r.error(key + ("times",), "expected at least two waypoints")
-        interp = r.string(t.get("interpolation", "smooth"), key + ("interpolation",), ["linear", "smooth", "cubic"])
+        interp = r.string(
+            t.get("interpolation", "smooth"),
+            key + ("interpolation",),
+            ["linear", "smooth", "cubic"],
+        )
         return Waypoints(times, pts, interp)
 
     def _posture_target(self, task: Task, raw: Any, key: KeyPath) -> None:
@@ -1594,7 +1692,9 @@ class _Loader:
             task.set_target(self._q0_cache())
             return None
         if isinstance(raw, str):
-            raise r.error(key, f"expected 'reference', 'initial' or {{ joints = {{ ... }} }}, got {raw!r}")
+            raise r.error(
+                key, f"expected 'reference', 'initial' or {{ joints = {{ ... }} }}, got {raw!r}"
+            )
         t = r.table(raw, key)
         r.keys(t, ("joints",), key, "a posture target")
         q = robot.q_ref.copy()

@@ -12,13 +12,16 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from wbik.configuration import Configuration
+from wbik import _pose_ik
+from wbik.configuration import Configuration, check_vector
 from wbik.exceptions import InfeasibleError, InvalidInputError
 from wbik.hqp import LevelRows, _posv, solve_cascade
 from wbik.qp import make_backend
 from wbik.stack import Stack
 
 _EMPTY = np.zeros(0)
+#: A hard inequality counts as violated at the start beyond this (task units): below, rounding.
+_START_TOL = 1e-12
 
 
 @dataclass
@@ -188,6 +191,11 @@ class Solver:
         step leaves a second-order error (|dq|^2) on contacts that drifts over a motion; the
         correction removes it at the cost of one extra kinematics pass. On by default; it acts
         only when level 0 holds equality tasks.
+    polish : bool
+        Refine each level's QP solution on its active set and keep it when a KKT certificate
+        holds (see :mod:`wbik.qp.polish`): first-order backends then reach active-set accuracy
+        on degenerate vertices, and a false "infeasible" from a backend is recovered. On by
+        default; turn off to compare backends' raw answers.
     """
 
     def __init__(
@@ -201,6 +209,7 @@ class Solver:
         tolerance: float = 1e-6,
         eps: float = 1e-9,
         contact_refinement: bool = True,
+        polish: bool = True,
     ):
         if not isinstance(stack, Stack):
             raise InvalidInputError(f"Solver: expected a wbik.Stack, got {type(stack).__name__}")
@@ -215,6 +224,7 @@ class Solver:
         self.strict = strict
         self.tolerance = tolerance
         self.contact_refinement = contact_refinement
+        self.polish = polish
         self._scratch: Configuration | None = None
         self._backends: list = []
         self._robot = None
@@ -288,9 +298,9 @@ class Solver:
         # getting worse.
         C_hard, lo_hard, hi_hard = hard_in
         if C_hard.shape[0]:
-            if (lo_hard > 0).any() or (hi_hard < 0).any():
+            if (lo_hard > _START_TOL).any() or (hi_hard < -_START_TOL).any():
                 for task, (J, lo, hi, _c) in all_rows[0]:
-                    if task.is_inequality and ((lo > 0).any() or (hi < 0).any()):
+                    if task.is_inequality and ((lo > _START_TOL).any() or (hi < -_START_TOL).any()):
                         notes.append(f"{task.name} (violated at start, only moving back)")
             lo_hard = np.minimum(lo_hard, 0.0)
             hi_hard = np.maximum(hi_hard, 0.0)
@@ -298,7 +308,7 @@ class Solver:
             self._backends.append(make_backend(self.qp, self.eps))
         result = solve_cascade(
             levels, C_hard, lo_hard, hi_hard, lb, ub, self._backends,
-            damping=self.damping, shortcut=self.shortcut,
+            damping=self.damping, shortcut=self.shortcut, polish=self.polish,
         )  # fmt: skip
         dq = result.x
         if not np.isfinite(dq).all():
@@ -310,7 +320,7 @@ class Solver:
             dq = np.zeros(n)
             notes.append("non-finite solution replaced by zero motion")
         dq_cascade = dq
-        if self.contact_refinement and self._plan[0][0] and np.isfinite(dq).all():
+        if self.contact_refinement and (self._plan[0][0] or self._plan[0][1]) and np.isfinite(dq).all():
             dq = self._refine_contacts(configuration, dq, dt, lb, ub)
 
         violated = notes
@@ -339,28 +349,38 @@ class Solver:
         return out
 
     def _refine_contacts(self, configuration, dq, dt, lb, ub) -> np.ndarray:
-        """One least-norm Gauss-Newton correction of the hard equality tasks at q + dq."""
+        """One least-norm Gauss-Newton correction of the hard tasks at q + dq.
+
+        Hard equality tasks are brought back to zero error; hard inequality rows that the
+        linearised step left outside their band are brought back to its edge.
+        """
         if self._scratch is None or self._scratch.robot is not configuration.robot:
             self._scratch = Configuration(configuration.robot, configuration.q)
         scratch = self._scratch
         scratch.q = pin.integrate(configuration.model, configuration.q, dq)
         scratch._kinematics()
-        rows = [t.compute_rows(scratch, dt) for t in self._plan[0][0]]
-        J, r, _, _ = _stack_rows(rows, dq.shape[0])
-        gains = np.concatenate(
-            [np.full(row[1].shape, t.gain) for t, row in zip(self._plan[0][0], rows)]
-        )
-        # The tasks ask J dq = -gain e: at q + dq the remaining error is e+ = -r / gain.
-        active = gains > 0
-        if not active.any():
+        blocks_J, blocks_r = [], []
+        eq_tasks, in_tasks = self._plan[0]
+        for task in eq_tasks:
+            if task.gain > 0:
+                J, r, _, _ = task.compute_rows(scratch, dt)
+                blocks_J.append(J)
+                blocks_r.append(r / task.gain)  # J delta = -e+
+        for task in in_tasks:
+            if task.gain > 0:
+                J, lo, hi, _ = task.compute_rows(scratch, dt)
+                low, high = lo > _START_TOL, hi < -_START_TOL
+                if low.any() or high.any():
+                    bad = low | high
+                    blocks_J.append(J[bad])
+                    blocks_r.append(np.where(low, lo, hi)[bad] / task.gain)
+        if not blocks_J:
             return dq
-        J, e_plus = J[active], -r[active] / gains[active]
+        J = np.vstack(blocks_J)
+        r = np.concatenate(blocks_r)
         G = J @ J.T
         G.flat[:: G.shape[0] + 1] += 1e-12
-        try:
-            delta = -J.T @ _posv(G, e_plus)
-        except np.linalg.LinAlgError:
-            return dq
+        delta = J.T @ _posv(G, r)
         return np.minimum(np.maximum(dq + delta, lb), ub)
 
 
@@ -419,19 +439,36 @@ def solve_ik(
     orientation, relative-frame, CoM and joint tasks. After ``max_iterations`` without success
     or on stagnation, up to ``restarts`` new starts are drawn inside the limits, while the
     ``time_budget`` (s) lasts. The best configuration found is returned either way.
+
+    Pose targets (frame, position and orientation tasks) on a stack with no hard task and
+    only posture or damping tasks besides them take a dedicated Levenberg-Marquardt loop
+    with projected joint-limit steps and random restarts (:mod:`wbik._pose_ik`; ``qp``
+    and ``dt`` are then unused, ``damping`` is its smallest damping, regularisers do not
+    steer it, and ``history`` holds the Euclidean norm of the stacked errors). Every other
+    stack iterates :meth:`Solver.step` (``history``: the largest axis error).
     """
     from wbik.tasks import CoMTask, FrameTask, JointTask
 
     t0 = time.perf_counter()
     rng = np.random.default_rng() if rng is None else rng
-    solver = Solver(stack, qp, damping=damping)
-    configuration = Configuration(robot, robot.q_ref if q0 is None else q0)
     if targets is None:
         targets = [
             t
             for t in stack.tasks
             if isinstance(t, (FrameTask, CoMTask, JointTask)) and not t.is_inequality
         ]
+    pose_plan = _pose_ik.plan(robot, stack, targets)
+    if pose_plan is not None:
+        q_start = robot.q_ref if q0 is None else np.asarray(q0, dtype=float)
+        if q_start.shape != (robot.nq,) or not np.isfinite(q_start @ q_start):
+            q_start = check_vector(q0, robot.nq, "q0")
+        out = pose_plan.solve(
+            q_start, tolerance=tolerance, max_iterations=max_iterations,
+            time_budget=time_budget, restarts=restarts, rng=rng, damping=damping,
+        )  # fmt: skip
+        return IKResult(*out)
+    solver = Solver(stack, qp, damping=damping)
+    configuration = Configuration(robot, robot.q_ref if q0 is None else q0)
     best_q, best_err = configuration.q.copy(), np.inf
     history: list[float] = []
     iterations = 0

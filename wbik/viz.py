@@ -30,7 +30,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
 
     from wbik.robot import Robot
-    from wbik.scenario import Obstacle, ScenarioResult
+    from wbik.scenario import BoxObstacle, ScenarioResult
 
 __all__ = [
     "VizUnavailableError",
@@ -63,9 +63,7 @@ def _require(module: str):
 # ====================================================================== meshes
 def _box(half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     x, y, z = half
-    V = np.array(
-        [[sx * x, sy * y, sz * z] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]
-    )
+    V = np.array([[sx * x, sy * y, sz * z] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
     F = np.array(
         [
             [0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
@@ -83,9 +81,10 @@ def _cylinder(radius: float, half: float, n: int = 24) -> tuple[np.ndarray, np.n
                    [[0, 0, -half], [0, 0, half]]])  # fmt: skip
     i = np.arange(n)
     j = (i + 1) % n
+    bottom, top = np.full(n, 2 * n), np.full(n, 2 * n + 1)
     F = np.vstack([
         np.column_stack([i, j, n + j]), np.column_stack([i, n + j, n + i]),
-        np.column_stack([np.full(n, 2 * n), j, i]), np.column_stack([np.full(n, 2 * n + 1), n + i, n + j]),
+        np.column_stack([bottom, j, i]), np.column_stack([top, n + i, n + j]),
     ])  # fmt: skip
     return V, F
 
@@ -106,6 +105,27 @@ def _sphere(radius: float, n: int = 16, half: float = 0.0) -> tuple[np.ndarray, 
             a, b = r * m + c, r * m + (c + 1) % m
             F += [[a, a + m, b + m], [a, b + m, b]]
     return V, np.array(F)
+
+
+def _merge(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    verts, faces, n = [], [], 0
+    for V, F in parts:
+        verts.append(V)
+        faces.append(F + n)
+        n += len(V)
+    return np.vstack(verts), np.vstack(faces)
+
+
+def _floor(centre: np.ndarray, half: float, pitch: float = 0.5):
+    """A floor at z = 0: a thin plate, and strips every ``pitch`` m (two meshes)."""
+    V, F = _box(np.array([half, half, 0.004]))
+    plate = (V + [centre[0], centre[1], -0.0045], F)
+    strips = []
+    for x in np.arange(-half, half + 1e-9, pitch):
+        for hx, off in (([0.004, half, 0.0005], [x, 0.0]), ([half, 0.004, 0.0005], [0.0, x])):
+            V, F = _box(np.array(hx))
+            strips.append((V + [centre[0] + off[0], centre[1] + off[1], 0.0003], F))
+    return plate, _merge(strips)
 
 
 def _cluster(V: np.ndarray, F: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
@@ -247,10 +267,18 @@ class _Commands:
                         "fps": float(fps),
                         "name": "default",
                         "tracks": [
-                            {"name": ".position", "type": "vector3", "times": times.tolist(),
-                             "values": P.astype(np.float32).ravel().tolist()},
-                            {"name": ".quaternion", "type": "quaternion", "times": times.tolist(),
-                             "values": Q.astype(np.float32).ravel().tolist()},
+                            {
+                                "name": ".position",
+                                "type": "vector3",
+                                "times": times.tolist(),
+                                "values": P.astype(np.float32).ravel().tolist(),
+                            },
+                            {
+                                "name": ".quaternion",
+                                "type": "quaternion",
+                                "times": times.tolist(),
+                                "values": Q.astype(np.float32).ravel().tolist(),
+                            },
                         ],  # fmt: skip
                     },
                 }
@@ -317,7 +345,7 @@ for (var k = 0; k < wbikCommands.length; k++) {{
   viewer.handle_command_bytearray(wbikDecode(wbikCommands[k]));
 }}
 document.title = {title_js};
-window.wbikReady = true;
+document.body.dataset.wbik = "ready:" + wbikCommands.length;
 </script>
 </body>
 </html>
@@ -329,7 +357,7 @@ def animation_html(
     times: Sequence[float],
     qs: np.ndarray,
     *,
-    obstacles: Sequence[Obstacle] = (),
+    obstacles: Sequence[BoxObstacle] = (),
     markers: Mapping[str, np.ndarray] | None = None,
     title: str = "wbik replay",
     subtitle: str = "",
@@ -347,7 +375,7 @@ def animation_html(
         Sample times [s].
     qs : array (N, nq)
         Configurations at those times.
-    obstacles : list of Obstacle
+    obstacles : list of BoxObstacle
         Boxes drawn semi-transparent red.
     markers : dict of str to array (N, 3), optional
         Moving points (task targets) drawn as small spheres [m, world].
@@ -446,13 +474,15 @@ def animation_html(
     shift = np.eye(4)
     shift[:3, 3] = -centre
     cmd.set_transform("/meshcat", shift)
-    grid = np.eye(4)
-    grid[:3, 3] = [-centre[0], -centre[1], -centre[2]]
-    cmd.set_transform("/Grid", grid)
+    cmd.set_property("/Grid", "visible", False)
     cmd.set_property("/Axes", "visible", False)
-    d = 1.3 * size + 0.6
-    # The camera's parent is rotated to y-up: world (x, y, z) is (x, -z, y) there.
-    cmd.set_property("/Cameras/default/rotated/<object>", "position", [0.9 * d, 0.45 * d, 0.75 * d])
+    half = 0.5 * np.ceil(max(hi[0] - lo[0], hi[1] - lo[1], 2.0) + 1.0)
+    plate, strips = _floor(np.round(centre[:2] * 2) / 2, half)
+    cmd.set_mesh("/meshcat/floor/plate", *plate, 0xD8D8D8, 1.0)
+    cmd.set_mesh("/meshcat/floor/lines", *strips, 0x8C8C8C, 1.0)
+    d = 1.1 * size + 0.8
+    # The camera's parent is rotated to y-up: child (a, b, c) is world (a, -c, b).
+    cmd.set_property("/Cameras/default/rotated/<object>", "position", [0.95 * d, 0.55 * d, 0.7 * d])
     if len(picks) > 1:
         cmd.set_animation(tracks, fps)
 
@@ -534,7 +564,7 @@ def plot_result(result: ScenarioResult, path: str | Path | None = None) -> Figur
     for name, err in result.errors.items():
         level = sc.stack.level_of(sc.tasks[name])
         ax_err.semilogy(result.times, np.maximum(err, floor), label=f"{name} (level {level})")
-    for name, tol in {**sc.criteria.max_error, **sc.criteria.final_error}.items():
+    for tol in {*sc.criteria.max_error.values(), *sc.criteria.final_error.values()}:
         ax_err.axhline(max(tol, floor), color="grey", lw=0.6, ls=":")
     ax_err.set_title("Task errors")
     ax_err.set_ylabel("error (task units)")

@@ -20,11 +20,16 @@ import numpy as np
 
 @dataclass
 class QPSolution:
-    """Result of one QP solve: ``x`` is ``None`` when the backend found no solution."""
+    """Result of one QP solve: ``x`` is ``None`` when the backend found no solution.
+
+    ``candidate`` is the backend's last iterate when it stopped without a solution (``None``
+    when it has none): polishing may still certify a point near it.
+    """
 
     x: np.ndarray | None
     status: str
     iterations: int = 0
+    candidate: np.ndarray | None = None
 
     @property
     def ok(self) -> bool:

@@ -16,6 +16,8 @@ _OPTIONS = {
             "output_flag": False,
             "primal_feasibility_tolerance": 1e-9,
             "dual_feasibility_tolerance": 1e-9,
+            # HiGHS's QP solver can cycle on degenerate IK vertices: fail instead of hanging.
+            "time_limit": 0.5,
         }
     },
     "qrqp": {"print_iter": False, "print_header": False, "print_info": False},
@@ -40,11 +42,18 @@ class CasadiBackend(QPBackend):
     def solve(self, H, g, A, b, C, l, u, lb, ub, warm=True):  # noqa: E741
         n = H.shape[0]
         M = np.vstack([A, C])
+        if M.shape[0] == 0:
+            # Some plugins (daqp through CasADi 3.7/3.8) ignore lbx/ubx when there are no linear
+            # rows and return the unconstrained minimiser: pass the box as identity rows then.
+            A, b, C, l, u = A, b, np.eye(n), lb, ub
+            lb, ub = np.full(n, -np.inf), np.full(n, np.inf)
+            M = C
         if self._solver is None or self._shape != (n, M.shape[0]):
             opts = {"error_on_fail": False, "print_time": False, "verbose": False}
             opts.update(_OPTIONS.get(self.plugin, {}))
             spec = {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity.dense(M.shape[0], n)}
-            self._solver = ca.conic("wbik_qp", self.plugin, spec, opts)
+            with QuietStdout():  # qpOASES prints its licence banner on stdout at creation
+                self._solver = ca.conic("wbik_qp", self.plugin, spec, opts)
             self._shape = (n, M.shape[0])
             self._last = None
         args = dict(

@@ -14,13 +14,20 @@ from scipy import sparse
 from wbik.qp.base import QPBackend, QPSolution, QuietStdout
 
 
+#: OSQP is first order: below this tolerance it crawls (tens of thousands of iterations when a
+#: bound switches). Polishing then recovers an accurate solution on the identified active set.
+OSQP_EPS_FLOOR = 1e-7
+
+
 class OSQPBackend(QPBackend):
-    """osqp with ``eps_abs = eps_rel = eps`` and solution polishing."""
+    """osqp with ``eps_abs = eps_rel = max(eps, 1e-7)`` and solution polishing."""
 
     name = "osqp"
 
-    def __init__(self, eps: float = 1e-9, max_iter: int = 20000):
-        super().__init__(eps, max_iter)
+    # Degenerate vertices (more active rows than free variables, common when joints sit on
+    # their limits below a frozen level) take OSQP 10k to 25k iterations: allow them.
+    def __init__(self, eps: float = 1e-9, max_iter: int = 40000):
+        super().__init__(max(eps, OSQP_EPS_FLOOR), max_iter)
         self.reset()
 
     def reset(self) -> None:
@@ -64,8 +71,8 @@ class OSQPBackend(QPBackend):
             Ax[:, :m] = M.T
             self._solver.update(q=g, l=lo, u=hi, Px=H[self._p_idx], Ax=self._afull.data)
         with QuietStdout():
-            res = self._solver.solve()
+            res = self._solver.solve(raise_error=False)
         status = res.info.status
         ok = status in ("solved", "solved inaccurate") or res.info.status_val in (1, 2)
-        x = np.array(res.x, dtype=float) if ok else None
-        return QPSolution(x, str(status), int(res.info.iter))
+        x = None if res.x is None else np.array(res.x, dtype=float)
+        return QPSolution(x if ok else None, str(status), int(res.info.iter), None if ok else x)

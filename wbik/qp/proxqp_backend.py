@@ -41,6 +41,10 @@ class ProxQPBackend(QPBackend):
             qp.settings.eps_abs = self.eps
             qp.settings.eps_rel = 0.0
             qp.settings.max_iter = self.max_iter
+            # The default 1e-4 infeasibility thresholds fire falsely on IK QPs, whose variables
+            # are displacements of 1e-4 to 1e-2: the cascade guarantees feasibility anyway.
+            qp.settings.eps_primal_inf = 1e-12
+            qp.settings.eps_dual_inf = 1e-12
             qp.settings.verbose = False
             qp.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
             qp.init(*args)
@@ -50,5 +54,10 @@ class ProxQPBackend(QPBackend):
         self._qp.solve()
         res = self._qp.results
         status = res.info.status
-        x = res.x.copy() if status in _SOLVED else None
-        return QPSolution(x, str(status).rsplit(".", 1)[-1], int(res.info.iter))
+        solved = status in _SOLVED
+        return QPSolution(
+            res.x.copy() if solved else None,
+            str(status).rsplit(".", 1)[-1],
+            int(res.info.iter),
+            None if solved else res.x.copy(),
+        )

@@ -9,8 +9,6 @@ import qpsolvers
 
 from wbik.qp.base import QPBackend, QPSolution, QuietStdout
 
-#: Finite stand-in for an infinite bound: some solvers (quadprog, daqp) reject inf.
-_BIG = 1e20
 
 
 def _tolerances(solver: str, eps: float) -> dict:
@@ -47,6 +45,15 @@ class QPSolversBackend(QPBackend):
         up, lo = np.isfinite(u), np.isfinite(l)
         G = np.vstack([C[up], -C[lo]])
         h = np.concatenate([u[up], -l[lo]])
+        box_lb, box_ub = lb, ub
+        if not (np.isfinite(lb).all() and np.isfinite(ub).all()):
+            # Some solvers reject infinite bounds and interior-point ones lose accuracy on huge
+            # finite stand-ins: pass the finite bounds as rows instead.
+            eye = np.eye(n)
+            fu, fl = np.isfinite(ub), np.isfinite(lb)
+            G = np.vstack([G, eye[fu], -eye[fl]])
+            h = np.concatenate([h, ub[fu], -lb[fl]])
+            box_lb = box_ub = None
         init = self._last if warm and self._last is not None and self._last.shape == (n,) else None
         with warnings.catch_warnings(), QuietStdout():
             warnings.simplefilter("ignore")
@@ -58,8 +65,8 @@ class QPSolversBackend(QPBackend):
                     h if G.shape[0] else None,
                     A if A.shape[0] else None,
                     b if A.shape[0] else None,
-                    np.clip(lb, -_BIG, _BIG),
-                    np.clip(ub, -_BIG, _BIG),
+                    box_lb,
+                    box_ub,
                     solver=self.solver,
                     initvals=init,
                     **_tolerances(self.solver, self.eps),

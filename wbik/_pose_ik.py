@@ -1,0 +1,307 @@
+"""A lean Levenberg-Marquardt loop for :func:`wbik.solve_ik` on pose targets.
+
+:func:`wbik.solve_ik` hands a stack to this loop when its targets are frame, position or
+orientation tasks (equalities), nothing is hard, and the only other tasks are regularisers
+(posture, damping), which cannot change whether a target is reached. Each iteration is one
+kinematics pass and one small solve, with no QP and no per-task bookkeeping:
+
+    e = stacked target errors (the tasks' own errors: log6, p - p_t, log3)
+    J = stacked frame Jacobians (LOCAL for frame and orientation, world-aligned for position)
+    dq = -J^T (J J^T + lambda I)^-1 e,   lambda = 1e-2 |e|^2 + floor     (Levenberg-Marquardt)
+
+``dq`` is shortened to at most ``MAX_STEP`` rad (2-norm). Joint limits are handled as a
+projected step: when the step leaves the box, the joints that crossed a limit are put on it and
+the step is solved again for the remaining joints with the residual error. An attempt ends on
+success, after ``max_iterations`` or when ``STALL`` iterations in a row did not halve the
+squared error; the next attempt starts from a configuration drawn uniformly inside the limits,
+while ``restarts`` and the time budget allow.
+
+Success is the TRAC-IK criterion on every masked axis of every target: ``|e_i| <= tolerance``
+(metres and radians); a frame target also needs its position error in the target's axes,
+``R_t^T (p - p_t)``, within the tolerance (it differs from log6's linear part at second order).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+
+import numpy as np
+import pinocchio as pin
+from scipy.linalg import blas as _blas
+from scipy.linalg import lapack as _lapack
+
+#: Levenberg-Marquardt damping per unit squared error (m^2 and rad^2 alike).
+LM_SCALE = 1e-2
+#: Smallest damping added to J J^T (keeps singular configurations solvable).
+LM_FLOOR = 1e-10
+#: Longest step of one iteration, 2-norm [rad or m].
+MAX_STEP = 2.0
+#: An attempt stops after this many iterations in a row that did not halve the squared error.
+STALL = 4
+
+#: The clock of time budgets and reported times (seconds). :func:`use_clock` swaps it.
+clock: Callable[[], float] = time.perf_counter
+
+_FRAME, _POSITION, _ORIENTATION = 0, 1, 2
+_dposv = _lapack.dposv
+_dsyrk = _blas.dsyrk
+
+
+@contextmanager
+def use_clock(fn: Callable[[], float]) -> Iterator[None]:
+    """Measure budgets and times with ``fn`` (e.g. ``time.process_time``) inside the block."""
+    global clock
+    saved, clock = clock, fn
+    try:
+        yield
+    finally:
+        clock = saved
+
+
+class _Target:
+    """One pose target: its frame, kind, masked rows; the task is read again at every solve."""
+
+    __slots__ = ("task", "kind", "fid", "rows", "full", "ref", "name")
+
+    def __init__(self, task, robot):
+        from wbik.tasks import FrameTask, OrientationTask, PositionTask
+
+        task.bind(robot)
+        self.task = task
+        self.fid = robot.frame_id(task.frame)
+        self.kind = {FrameTask: _FRAME, PositionTask: _POSITION, OrientationTask: _ORIENTATION}[
+            type(task)
+        ]
+        mask = np.asarray(task.mask, dtype=bool)
+        self.full = bool(mask.all())
+        self.rows = np.flatnonzero(mask)
+        self.ref = pin.LOCAL_WORLD_ALIGNED if self.kind == _POSITION else pin.LOCAL
+
+    def error(self, data) -> tuple[np.ndarray, np.ndarray | None]:
+        """The task's error (masked) and, for a frame, R_t^T (p - p_t) (masked)."""
+        T = data.oMf[self.fid]
+        target = self.task.target
+        if self.kind == _FRAME:
+            M = target.actInv(T)
+            e, extra = pin.log6(M).vector, M.translation
+            if not self.full:
+                extra = extra[self.rows[self.rows < 3]]
+        elif self.kind == _POSITION:
+            e, extra = T.translation - target, None
+        else:
+            e, extra = pin.log3(target.T @ T.rotation), None
+        return (e if self.full else e[self.rows]), extra
+
+    def jacobian(self, model, data, q) -> np.ndarray:
+        J = pin.computeFrameJacobian(model, data, q, self.fid, self.ref)
+        if self.kind == _POSITION:
+            J = J[:3]
+        elif self.kind == _ORIENTATION:
+            J = J[3:]
+        return J if self.full else J[self.rows]
+
+
+def _eligible(stack, targets) -> bool:
+    from wbik.limits import JointLimits, VelocityLimits
+    from wbik.tasks import DampingTask, FrameTask, OrientationTask, PositionTask, PostureTask
+
+    pose = (FrameTask, PositionTask, OrientationTask)
+    if not targets or stack.levels[0]:
+        return False
+    if any(type(t) not in pose or t.is_inequality for t in targets):
+        return False
+    ids = {id(t) for t in targets}
+    for task in stack.tasks:
+        if id(task) not in ids and type(task) not in (PostureTask, DampingTask):
+            return False
+    return all(isinstance(lim, (JointLimits, VelocityLimits)) for lim in stack.limits)
+
+
+class PosePlan:
+    """What one (robot, stack, targets) needs, computed once: bounds, frames, scratch data."""
+
+    def __init__(self, robot, stack, targets: list):
+        from wbik.limits import JointLimits
+
+        self.robot, self.stack, self.targets = robot, stack, list(targets)
+        model = robot.model
+        self.data = model.createData()
+        nq = model.nq
+        lo, hi = np.full(nq, -np.inf), np.full(nq, np.inf)
+        limits = [lim for lim in stack.limits if isinstance(lim, JointLimits)]
+        if limits and robot.limited_q.size:
+            margin = max(lim.margin for lim in limits)
+            lo[robot.limited_q] = robot.lower + margin
+            hi[robot.limited_q] = robot.upper - margin
+        self.lo, self.hi = lo, hi
+        self.tg = [_Target(t, robot) for t in targets]
+        self.m = sum(t.rows.size for t in self.tg)
+        self.eye = np.eye(self.m)
+        self.simple = model.nq == model.nv
+        finite = np.isfinite(lo) & np.isfinite(hi)
+        self.r_lo = np.where(finite, lo, -np.pi)
+        self.r_span = np.where(finite, hi - lo, 2.0 * np.pi)
+        single = self.tg[0] if len(self.tg) == 1 else None
+        self.single = single
+        self.frame = single is not None and single.kind == _FRAME and single.full
+
+    def solve(
+        self,
+        q0: np.ndarray,
+        *,
+        tolerance: float,
+        max_iterations: int,
+        time_budget: float | None,
+        restarts: int,
+        rng: np.random.Generator,
+        damping: float,
+    ) -> tuple[np.ndarray, bool, dict[str, float], int, int, float, list[float]]:
+        """Run the loop; returns ``(q, success, errors, iterations, restarts, time, history)``.
+
+        ``errors`` holds each target's largest masked axis error at ``q``; ``history`` the
+        Euclidean norm of the stacked errors at every iteration.
+        """
+        t0 = clock()
+        deadline = np.inf if time_budget is None else t0 + time_budget
+        for t in self.tg:
+            t.task._require_target()
+        robot, model, data = self.robot, self.robot.model, self.data
+        lo, hi, eye, tg = self.lo, self.hi, self.eye, self.tg
+        single, simple = self.single, self.simple
+        n, m = model.nv, self.m
+        tol, tol2 = float(tolerance), float(tolerance) ** 2
+        floor = max(float(damping), LM_FLOOR)
+        max_step2 = MAX_STEP * MAX_STEP
+        fk, ufp = pin.forwardKinematics, pin.updateFramePlacement
+        frame = self.frame
+        if frame:
+            act, log6, fid = single.task.target.actInv, pin.log6, single.fid
+            cfj, local = pin.computeFrameJacobian, pin.LOCAL
+
+        q = np.minimum(np.maximum(q0, lo), hi)
+        history: list[float] = []
+        iterations = attempts = 0
+        best_q, best_e2 = q, np.inf
+        success = False
+
+        while True:
+            best, bad = np.inf, 0
+            for _ in range(max_iterations + 1):
+                fk(model, data, q)
+                # ---- errors
+                if frame:
+                    M = act(ufp(model, data, fid))
+                    e = log6(M).vector
+                    e2 = e @ e
+                    if e2 <= 6.0 * tol2:
+                        e_max = float(abs(e).max())
+                        success = max(e_max, abs(M.translation).max()) <= tol
+                else:
+                    parts, worst = [], 0.0
+                    for t in tg:
+                        ufp(model, data, t.fid)
+                        err, extra = t.error(data)
+                        parts.append(err)
+                        if extra is not None and extra.size:
+                            worst = max(worst, float(abs(extra).max()))
+                    e = parts[0] if single is not None else np.concatenate(parts)
+                    e2 = e @ e
+                    if e2 <= m * tol2 and max(worst, float(abs(e).max())) <= tol:
+                        success = True
+                history.append(e2)
+                if success:
+                    best_q = q
+                    break
+                if e2 < best_e2:
+                    best_q, best_e2 = q, e2
+                if e2 < 0.5 * best:
+                    best, bad = e2, 0
+                else:
+                    bad += 1
+                    if bad >= STALL:
+                        break
+                if iterations & 3 == 0 and clock() > deadline:
+                    break
+                # ---- one damped step
+                if frame:
+                    J = cfj(model, data, q, fid, local)
+                elif single is not None:
+                    J = single.jacobian(model, data, q)
+                else:
+                    J = np.vstack([t.jacobian(model, data, q) for t in tg])
+                lam = LM_SCALE * e2 + floor
+                dq = _dposv(_dsyrk(1.0, J, beta=lam, c=eye), e)[1] @ J
+                s = dq @ dq
+                if s > max_step2:
+                    dq *= MAX_STEP / s**0.5
+                iterations += 1
+                # Every branch below makes a new array: best_q keeps its values.
+                if simple:
+                    qn = q - dq
+                    qc = np.minimum(np.maximum(qn, lo), hi)
+                    d = qc - qn
+                    if d @ d > 0.0:
+                        # Projected step: joints that crossed a limit stay on it, the others
+                        # take the step that best does the rest.
+                        out = d != 0.0
+                        free = ~out
+                        if free.any():
+                            Jf = J[:, free]
+                            r = e - J[:, out] @ (q - qc)[out]
+                            dqf = _dposv(_dsyrk(1.0, Jf, beta=lam, c=eye), r)[1] @ Jf
+                            s = dqf @ dqf
+                            if s > max_step2:
+                                dqf *= MAX_STEP / s**0.5
+                            qc[free] = q[free] - dqf
+                            np.minimum(qc, hi, out=qc)
+                            np.maximum(qc, lo, out=qc)
+                    q = qc
+                else:
+                    q = pin.integrate(model, q, -dq)
+                    np.minimum(q, hi, out=q)
+                    np.maximum(q, lo, out=q)
+            if success or attempts >= restarts or clock() > deadline:
+                break
+            attempts += 1
+            if simple:
+                q = self.r_lo + self.r_span * rng.random(n)
+            else:
+                q = np.minimum(np.maximum(robot.random_configuration(rng), lo), hi)
+        elapsed = clock() - t0
+        q = best_q.copy()
+        if success and frame:
+            errors = {single.task.name: e_max}
+        else:
+            fk(model, data, q)
+            errors = {}
+            for t in tg:
+                ufp(model, data, t.fid)
+                err, _ = t.error(data)
+                errors[t.task.name] = float(abs(err).max()) if err.size else 0.0
+        return q, success, errors, iterations, attempts, elapsed, [float(x) ** 0.5 for x in history]
+
+
+_PLANS: dict[tuple, PosePlan | None] = {}
+_PLAN_CACHE_SIZE = 32
+
+
+def plan(robot, stack, targets: list) -> PosePlan | None:
+    """The :class:`PosePlan` of this problem, or ``None`` when the loop cannot take it.
+
+    Cached on the identities of the robot, the stack (and its version), the targets and the
+    limits, so repeated calls on one stack with new targets cost no set-up.
+    """
+    key = (
+        id(robot), id(stack), stack.version, *map(id, targets),
+        *((id(lim), getattr(lim, "margin", None)) for lim in stack.limits),
+    )  # fmt: skip
+    entry = _PLANS.get(key)
+    if entry is not None and entry[0] is robot and entry[1] is stack:
+        return entry[2]
+    result = PosePlan(robot, stack, targets) if _eligible(stack, targets) else None
+    if len(_PLANS) >= _PLAN_CACHE_SIZE:
+        _PLANS.clear()
+    _PLANS[key] = (robot, stack, result)
+    return result

@@ -1,0 +1,1216 @@
+r"""Collision geometry, pair selection and per-step distance rows for collision avoidance.
+
+What is here
+------------
+* :func:`convex_collision_model`: the robot's collision geometry with every mesh replaced by its
+  convex hull (coal/qhull), cached per robot. A mesh pair costs ~300 us in coal, a hull pair ~1 us.
+* :class:`Obstacle`: convex bodies in the world (sphere, box, capsule, cylinder, half-space,
+  convex hull of points), movable between steps with :meth:`Obstacle.set_pose`.
+* :class:`PairGroup`: security distance ``d_s`` [m], influence distance ``d_i`` [m] and damper
+  gain ``xi`` [m/s] shared by a group of pairs.
+* :class:`CollisionScene`: the pairs (self-collision filtered by same/adjacent joints, the SRDF
+  and contact at the reference posture; robot-versus-obstacle per link), one persistent
+  ``pinocchio.GeometryData``, a broad phase and the distance rows.
+
+Rows (velocity damper, Faverjon and Tournassoud)
+------------------------------------------------
+For a pair at distance d with witness points :math:`p_1` (first body), :math:`p_2` (second) and
+normal :math:`n` (coal's, from body 1 to body 2, also meaningful in penetration):
+
+.. math:: \dot d = n^T (v_{p_2} - v_{p_1}),\qquad v_p = J^W_{lin} v + \omega \times p
+          = [n;\ p \times n]^T J^W v \ \text{(dotted with n)},
+
+with :math:`J^W` Pinocchio's WORLD joint Jacobian (``data.J``; columns shared by both bodies
+cancel and are dropped). The decision variable is the displacement ``dq = v dt``: each pair
+nearer than its influence distance asks
+
+.. math:: n^T (J_2 - J_1)\, dq \ \ge\ -\beta\,(d - d_s),\qquad
+          \beta = \min\!\big(1,\ \xi\, dt / (d_i - d_s)\big),
+
+the damper :math:`\dot d \ge -\xi (d - d_s)/(d_i - d_s)` multiplied by dt (xi in m/s, so it is
+dimensionally a displacement and a large dt does not tunnel), capped so that one step never
+closes more than :math:`d - d_s`. Inside ``d_s`` the same bound is positive: a soft level pushes
+the pair out at that rate; at level 0 the solver clips it to 0 (only getting closer is
+forbidden), so a start inside ``d_s`` never makes the QP infeasible. A known obstacle velocity
+:math:`u` (at the witness point) adds :math:`-n^T u\, dt` to the bound.
+
+A pair beyond ``d_i`` that could still come within ``d_i`` during this step (its distance minus
+the most its bodies can move in dt at the robot's velocity limits) gets the continuation
+:math:`\ge -((d - d_i) + \beta (d_i - d_s))`: free travel up to ``d_i``, then the damper. So one
+large step is guarded too. Other pairs add no rows; rows are padded to a fixed count with the
+always-satisfied ``0 >= -1``.
+
+Broad phase
+-----------
+Each geometry has a bounding sphere; from them and the kinematic tree, ``R[k, j]`` bounds how
+fast pair k's distance can change per unit of tangent coordinate j (the distance from joint j to
+the farthest point of the bodies it moves, for any configuration; 1 per unit of a prismatic or
+base-translation coordinate; 0 for joints that move both bodies). After an exact query a pair
+keeps a *slack*, a lower bound on ``d - d_i``, decreased every step by ``R @ |q ⊖ q_prev|`` plus
+the obstacle's displacement: while it stays above this step's reach the pair is provably far and
+costs no query at all, not even a placement read (reading placements from Python costs about as
+much as a hull query through Pinocchio). ``broad_phase="spheres"`` tests the bounding spheres
+from the placements every step instead; ``"none"`` queries every pair.
+
+Queries go through ``pinocchio.computeDistance`` on the persistent GeometryData: its coal
+distance functors keep their GJK solver, whose support-function hint (the hill-climbing start
+on a hull) carries over between steps. ``warm_start="cached"`` also feeds coal's cached GJK
+direction back (``DistanceRequest.gjk_initial_guess = CachedGuess`` and
+``request.updateGuess(result)``); measured here it costs more from Python than it saves.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import math
+import re
+import warnings
+import weakref
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from wbik.exceptions import InvalidInputError
+
+class CollisionPairWarning(UserWarning):
+    """Self-collision pairs left out because they are already near at the reference posture."""
+
+
+#: Stand-in for an infinite per-step joint displacement (keeps 0 * bound finite).
+_BIG = 1e9
+#: Distances beyond this [m] are failed queries (coal's EPA returns -DBL_MAX when it gives up).
+_HUGE = 1e6
+
+
+# ----------------------------------------------------------------------------- geometry
+def _stdvec(points: np.ndarray) -> coal.StdVec_Vec3s:
+    v = coal.StdVec_Vec3s()
+    for p in np.asarray(points, dtype=float):
+        v.append(np.ascontiguousarray(p))
+    return v
+
+
+def bounding_sphere(geometry: coal.CollisionGeometry) -> tuple[np.ndarray, float]:
+    """Center (3,) in the geometry's frame and radius [m] of a sphere holding the geometry.
+
+    ``inf`` radius for a half-space or plane.
+    """
+    if isinstance(geometry, (coal.Halfspace, coal.Plane)):
+        return np.zeros(3), math.inf
+    if isinstance(geometry, coal.ConvexBase):
+        pts = np.asarray(geometry.points())
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        c = 0.5 * (lo + hi)
+        return c, float(np.sqrt(((pts - c) ** 2).sum(axis=1).max()))
+    if isinstance(geometry, coal.BVHModelBase):
+        pts = np.asarray(geometry.vertices())
+        c = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+        return c, float(np.sqrt(((pts - c) ** 2).sum(axis=1).max()))
+    geometry.computeLocalAABB()
+    return np.array(geometry.aabb_center, dtype=float), float(geometry.aabb_radius)
+
+
+def contact_vertices(geometry: coal.CollisionGeometry) -> tuple[np.ndarray, float] | None:
+    """Points (k, 3) and inflation radius [m] whose nearest ones can carry a contact, or None.
+
+    Polytopes give their vertices; a capsule its segment's ends (inflated by its radius); a
+    cylinder or cone samples of its rims. ``None`` for smooth shapes (sphere, ellipsoid), where
+    a tilt moves the nearest point only at second order, and for half-spaces (unbounded).
+    """
+    if isinstance(geometry, (coal.Sphere, coal.Ellipsoid, coal.Halfspace, coal.Plane)):
+        return None
+    if isinstance(geometry, coal.ConvexBase):
+        return np.asarray(geometry.points(), dtype=float), 0.0
+    if isinstance(geometry, coal.BVHModelBase):
+        return np.asarray(geometry.vertices(), dtype=float), 0.0
+    if isinstance(geometry, coal.Box):
+        h = np.asarray(geometry.halfSide, dtype=float)
+        signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+        return signs * h, 0.0
+    if isinstance(geometry, coal.Capsule):
+        hz = float(geometry.halfLength)
+        return np.array([[0.0, 0.0, -hz], [0.0, 0.0, hz]]), float(geometry.radius)
+    if isinstance(geometry, (coal.Cylinder, coal.Cone)):
+        r, hz = float(geometry.radius), float(geometry.halfLength)
+        a = np.linspace(0.0, 2.0 * np.pi, _RIM, endpoint=False)
+        rim = np.column_stack([r * np.cos(a), r * np.sin(a), np.zeros(_RIM)])
+        top = rim + [0.0, 0.0, hz] if isinstance(geometry, coal.Cylinder) else [[0.0, 0.0, hz]]
+        return np.vstack([rim - [0.0, 0.0, hz], top]), 0.0
+    return None
+
+
+#: Samples on each rim of a cylinder or cone for :func:`contact_vertices`.
+_RIM = 32
+
+_CONVEX_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def convex_collision_model(robot) -> list[pin.GeometryObject]:
+    """The robot's collision geometry objects with each mesh replaced by its convex hull.
+
+    Built once per robot (qhull, "Qt"), then shared: the robot's own ``collision_model`` is not
+    touched (meshes are cloned before ``buildConvexHull``). Primitives are kept as they are.
+    """
+    cached = _CONVEX_CACHE.get(robot)
+    if cached is not None:
+        return cached[0]
+    objects, keep = [], []
+    for g in robot.collision_model.geometryObjects:
+        geo = g.geometry
+        if isinstance(geo, coal.BVHModelBase):
+            mesh = geo.clone()
+            mesh.buildConvexHull(True, "Qt")
+            keep.append(mesh)  # the hull is owned by the clone's shared pointer: keep both
+            geo = mesh.convex
+        objects.append(
+            pin.GeometryObject(g.name, g.parentJoint, g.parentFrame, pin.SE3(g.placement), geo)
+        )
+    _CONVEX_CACHE[robot] = (objects, keep)
+    return objects
+
+
+def _as_pose(pose, what: str) -> pin.SE3:
+    if pose is None:
+        return pin.SE3.Identity()
+    if isinstance(pose, pin.SE3):
+        T = pin.SE3(pose)
+    else:
+        M = np.asarray(pose, dtype=float)
+        if M.shape == (3,):
+            T = pin.SE3(np.eye(3), M)
+        elif M.shape == (4, 4):
+            T = pin.SE3(M[:3, :3], M[:3, 3])
+        else:
+            raise InvalidInputError(f"{what}: pose must be an SE3, a 4x4 matrix or a (3,) point")
+    if not (np.isfinite(T.rotation).all() and np.isfinite(T.translation).all()):
+        raise InvalidInputError(f"{what}: pose has non-finite entries")
+    return T
+
+
+class Obstacle:
+    """A convex body in the world, movable between steps.
+
+    Parameters
+    ----------
+    geometry : coal.CollisionGeometry
+        A coal shape (``coal.Sphere``, ``coal.Box``, ... or a ``coal.ConvexBase``).
+    pose : pinocchio.SE3, 4x4 matrix or (3,) point, optional
+        Pose of the geometry's frame in the world (identity by default).
+    name : str
+    velocity : array (3,) or (6,), optional
+        Known twist [m/s; rad/s] (linear velocity of the frame origin, angular velocity, world
+        axes), used to anticipate the obstacle's motion during a step. Zero by default.
+
+    Use the constructors :meth:`sphere`, :meth:`box`, :meth:`capsule`, :meth:`cylinder`,
+    :meth:`halfspace`, :meth:`floor`, :meth:`wall` and :meth:`convex`.
+    """
+
+    def __init__(self, geometry, pose=None, *, name: str = "obstacle", velocity=None):
+        if not isinstance(geometry, coal.CollisionGeometry):
+            raise InvalidInputError("Obstacle: geometry must be a coal.CollisionGeometry")
+        self.geometry = geometry
+        self.name = name
+        self._center, self.radius = bounding_sphere(geometry)
+        #: Bounding radius about the frame origin [m] (how far a rotation can move a point).
+        self.reach = (
+            math.inf if math.isinf(self.radius) else float(np.linalg.norm(self._center)) + self.radius
+        )
+        self._pose = _as_pose(pose, name)
+        self._velocity = np.zeros(6)
+        self.version = 0
+        if velocity is not None:
+            self._set_velocity(velocity)
+
+    # constructors ------------------------------------------------------------
+    @classmethod
+    def sphere(cls, radius: float, position=(0.0, 0.0, 0.0), **kwargs) -> Obstacle:
+        """Sphere of ``radius`` [m] centred at ``position`` (or an SE3 pose)."""
+        _positive(radius, "sphere radius")
+        kwargs.setdefault("name", "sphere")
+        return cls(coal.Sphere(float(radius)), position, **kwargs)
+
+    @classmethod
+    def box(cls, size, pose=None, **kwargs) -> Obstacle:
+        """Box of edge lengths ``size`` = (x, y, z) [m], centred on its pose."""
+        size = np.asarray(size, dtype=float)
+        if size.shape != (3,) or np.any(size <= 0) or not np.isfinite(size).all():
+            raise InvalidInputError("box size must be three positive edge lengths (m)")
+        kwargs.setdefault("name", "box")
+        return cls(coal.Box(*size), pose, **kwargs)
+
+    @classmethod
+    def capsule(cls, radius: float, length: float, pose=None, **kwargs) -> Obstacle:
+        """Capsule along its local z: cylinder part ``length`` [m] plus two hemispheres."""
+        _positive(radius, "capsule radius")
+        _positive(length, "capsule length")
+        kwargs.setdefault("name", "capsule")
+        return cls(coal.Capsule(float(radius), float(length)), pose, **kwargs)
+
+    @classmethod
+    def cylinder(cls, radius: float, length: float, pose=None, **kwargs) -> Obstacle:
+        """Cylinder along its local z, ``length`` [m] long, centred on its pose."""
+        _positive(radius, "cylinder radius")
+        _positive(length, "cylinder length")
+        kwargs.setdefault("name", "cylinder")
+        return cls(coal.Cylinder(float(radius), float(length)), pose, **kwargs)
+
+    @classmethod
+    def halfspace(cls, normal, offset: float, **kwargs) -> Obstacle:
+        """The solid half-space ``{x : n . x <= offset}`` (n normalised; offset in m)."""
+        n = np.asarray(normal, dtype=float)
+        if n.shape != (3,) or not np.isfinite(n).all() or np.linalg.norm(n) == 0:
+            raise InvalidInputError("halfspace normal must be a finite non-zero (3,) vector")
+        norm = float(np.linalg.norm(n))
+        kwargs.setdefault("name", "halfspace")
+        return cls(coal.Halfspace(n / norm, float(offset) / norm), None, **kwargs)
+
+    @classmethod
+    def floor(cls, height: float = 0.0, **kwargs) -> Obstacle:
+        """Everything below ``z = height`` [m]."""
+        kwargs.setdefault("name", "floor")
+        return cls.halfspace((0.0, 0.0, 1.0), height, **kwargs)
+
+    @classmethod
+    def wall(cls, point, normal, **kwargs) -> Obstacle:
+        """A wall through ``point`` whose ``normal`` points to the free side."""
+        n = np.asarray(normal, dtype=float)
+        if n.shape != (3,) or np.linalg.norm(n) == 0:
+            raise InvalidInputError("wall normal must be a non-zero (3,) vector")
+        n = n / np.linalg.norm(n)
+        kwargs.setdefault("name", "wall")
+        return cls.halfspace(-n, float(-n @ np.asarray(point, dtype=float)), **kwargs)
+
+    @classmethod
+    def convex(cls, points, pose=None, **kwargs) -> Obstacle:
+        """Convex hull of ``points`` (n, 3) [m], expressed in the pose's frame."""
+        pts = np.asarray(points, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] < 4 or not np.isfinite(pts).all():
+            raise InvalidInputError("convex obstacle needs at least 4 finite (x, y, z) points")
+        kwargs.setdefault("name", "convex")
+        return cls(coal.ConvexBase.convexHull(_stdvec(pts), True, "Qt"), pose, **kwargs)
+
+    # state --------------------------------------------------------------------
+    @property
+    def pose(self) -> pin.SE3:
+        """Pose in the world (a copy)."""
+        return pin.SE3(self._pose)
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """Twist [m/s; rad/s] at the frame origin, world axes (a copy)."""
+        return self._velocity.copy()
+
+    def _set_velocity(self, velocity) -> None:
+        v = np.asarray(velocity, dtype=float)
+        if v.shape == (3,):
+            v = np.concatenate([v, np.zeros(3)])
+        if v.shape != (6,) or not np.isfinite(v).all():
+            raise InvalidInputError(f"{self.name}: velocity must be finite, shape (3,) or (6,)")
+        self._velocity = v
+
+    def set_pose(self, pose, velocity=None) -> None:
+        """Move the obstacle (SE3, 4x4 or (3,) position); ``velocity`` as in the constructor.
+
+        Without ``velocity`` the last one given is kept (zero if none).
+        """
+        self._pose = _as_pose(pose, self.name)
+        if velocity is not None:
+            self._set_velocity(velocity)
+        self.version += 1
+
+    def __repr__(self) -> str:
+        return f"Obstacle({self.name!r}, {type(self.geometry).__name__}, p={self._pose.translation})"
+
+
+def _positive(x: float, what: str) -> None:
+    if not np.isfinite(x) or x <= 0:
+        raise InvalidInputError(f"{what} must be finite and > 0, got {x}")
+
+
+# ----------------------------------------------------------------------------- groups, pairs
+@dataclass
+class PairGroup:
+    """Damper parameters shared by a group of pairs.
+
+    Attributes
+    ----------
+    name : str
+    security_distance : float
+        ``d_s`` [m]: distance the rows keep.
+    influence_distance : float
+        ``d_i`` [m] > ``d_s``: the damper acts below it.
+    xi : float
+        Damper gain [m/s]: the approach speed allowed at ``d_i``, falling linearly to 0 at ``d_s``.
+    """
+
+    name: str
+    security_distance: float = 0.02
+    influence_distance: float = 0.10
+    xi: float = 0.5
+
+    def __post_init__(self):
+        ds, di, xi = self.security_distance, self.influence_distance, self.xi
+        if not (np.isfinite(ds) and np.isfinite(di) and 0 <= ds < di):
+            raise InvalidInputError(
+                f"group {self.name!r}: need 0 <= security_distance < influence_distance "
+                f"(got {ds}, {di})"
+            )
+        if not np.isfinite(xi) or xi <= 0:
+            raise InvalidInputError(f"group {self.name!r}: xi must be finite and > 0 (m/s)")
+
+
+@dataclass(frozen=True)
+class PairInfo:
+    """One watched pair: geometry names, their links, and the group it belongs to."""
+
+    first: str
+    second: str
+    first_link: str
+    second_link: str
+    group: str
+
+
+def velocity_damper_bound(d, d_s, d_i, xi, dt: float) -> np.ndarray:
+    r"""Lower bound [m] on a pair's distance change over one step of ``dt`` seconds.
+
+    .. math:: \Delta d \ \ge\ -\beta\,(d - d_s) - (1 - \beta)\max(d - d_i,\ 0),\qquad
+              \beta = \min\!\big(1,\ \xi\, dt / (d_i - d_s)\big),
+
+    i.e. ``-beta (d - d_s)`` below ``d_i`` (the damper ``d_dot >= -xi (d - d_s)/(d_i - d_s)``
+    times dt) and ``-((d - d_i) + beta (d_i - d_s))`` beyond it (free travel to ``d_i``, then the
+    damper), continuous at ``d_i``. Distances in m, ``xi`` in m/s, ``dt`` in s; at most
+    ``d - d_s`` is ever closed in one step, whatever dt. Inside ``d_s`` the bound is positive
+    (move out at the rate beta), except within ``_SNAP`` of it, where it is 0 (hold).
+    """
+    d, d_s, d_i, xi = (np.asarray(x, dtype=float) for x in (d, d_s, d_i, xi))
+    beta = np.minimum(1.0, xi * dt / (d_i - d_s))
+    gap = d - d_s
+    lo = -beta * gap - (1.0 - beta) * np.maximum(d - d_i, 0.0)
+    return np.where((gap < 0.0) & (gap > -_SNAP), 0.0, lo)
+
+
+def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross products of (m, 3) arrays (``np.cross`` costs ~30 us)."""
+    i1, i2 = _ROLL1, _ROLL2
+    return a.take(i1, axis=1) * b.take(i2, axis=1) - a.take(i2, axis=1) * b.take(i1, axis=1)
+
+
+_ROLL1 = np.array([1, 2, 0])
+_ROLL2 = np.array([2, 0, 1])
+_AXES = np.eye(3)
+#: Pairs at most this far inside ``d_s`` [m] count as at ``d_s``: their row holds the distance
+#: (bound 0) instead of pushing out. It absorbs GJK round-off and the second-order error a
+#: linearised step leaves (|dq|^2 terms, micrometres at control rates), which would otherwise
+#: be reported as hard rows violated at the start of the next step.
+_SNAP = 1e-5
+#: GJK/EPA tolerance of the scene's distance queries [m] (coal's default, 1e-6, leaves ~1e-6
+#: noise on the distance: too coarse for d_s - 1e-4 guarantees and finite-difference checks).
+GJK_TOLERANCE = 1e-9
+
+
+# ----------------------------------------------------------------------------- scene
+class CollisionScene:
+    """Convex geometry of one robot plus obstacles, the watched pairs, and their distance rows.
+
+    Build it, add pair groups (:meth:`add_self_collision`, :meth:`add_obstacle`), then call
+    :meth:`rows` once per step. :class:`wbik.CollisionAvoidanceTask` wraps one.
+
+    Parameters
+    ----------
+    robot : wbik.Robot
+    convex : bool
+        Replace meshes by convex hulls (default). ``False`` keeps the meshes (slow: ~300 us a pair).
+    broad_phase : {"motion", "spheres", "none"}
+        See the module notes.
+    warm_start : {"support", "cached"}
+        ``"support"``: coal's persistent solvers only; ``"cached"``: also the cached GJK guess.
+    tolerance : float
+        GJK/EPA tolerance of the distance queries [m] (default :data:`GJK_TOLERANCE`).
+
+    Attributes
+    ----------
+    pairs : list of PairInfo
+        The watched pairs, in row order of :meth:`distances`.
+    in_contact_at_reference : list of (str, str, float)
+        Self-collision pairs dropped because they are nearer than their security distance at
+        the robot's reference posture (geometry names and that distance [m]); the rows would
+        otherwise hold the robot away from its own reference.
+    excluded : dict of str to int
+        How many candidate self pairs each filter removed ("same joint", "adjacent", "srdf").
+    """
+
+    def __init__(
+        self,
+        robot,
+        *,
+        convex: bool = True,
+        broad_phase: str = "motion",
+        warm_start: str = "support",
+        tolerance: float = GJK_TOLERANCE,
+    ):
+        if broad_phase not in ("motion", "spheres", "none"):
+            raise InvalidInputError("broad_phase must be 'motion', 'spheres' or 'none'")
+        if warm_start not in ("support", "cached"):
+            raise InvalidInputError("warm_start must be 'support' or 'cached'")
+        if not np.isfinite(tolerance) or tolerance <= 0:
+            raise InvalidInputError("tolerance must be finite and > 0 (m)")
+        self.tolerance = float(tolerance)
+        self.robot = robot
+        self.model = robot.model
+        self.broad_phase = broad_phase
+        self.warm_start = warm_start
+        base = (
+            convex_collision_model(robot)
+            if convex
+            else list(robot.collision_model.geometryObjects)
+        )
+        self._robot_objects = base
+        self.n_robot = len(base)
+        names = [g.name for g in base]
+        frames = self.model.frames
+        self.geometry_names = names
+        self.link_names = [
+            frames[g.parentFrame].name if g.parentFrame < len(frames) else g.name for g in base
+        ]
+        self.obstacles: list[Obstacle] = []
+        self.groups: dict[str, PairGroup] = {}
+        self._pairs: list[tuple[int, int, str]] = []  # (geom 1, geom 2 or -1-obstacle, group)
+        self._pair_set: set[tuple[int, int]] = set()
+        self.pairs: list[PairInfo] = []
+        self.in_contact_at_reference: list[tuple[str, str, float]] = []
+        self.excluded = {"same joint": 0, "adjacent": 0, "srdf": 0}
+        self._built = False
+        # Per-geometry data for the motion bounds.
+        self._spheres = [bounding_sphere(g.geometry) for g in base]
+        self._joint_reach = self._joint_reach_table()
+
+    # ------------------------------------------------------------------ pair groups
+    def _group(self, group: PairGroup) -> PairGroup:
+        if not isinstance(group, PairGroup):
+            raise InvalidInputError("expected a wbik.collision.PairGroup")
+        old = self.groups.get(group.name)
+        if old is not None and old != group:
+            raise InvalidInputError(f"pair group {group.name!r} already exists with other values")
+        self.groups[group.name] = group
+        return group
+
+    def _select(self, links) -> set[int]:
+        """Robot geometries whose link or geometry name matches one of ``links`` (globs)."""
+        if links is None or links == "all":
+            return set(range(self.n_robot))
+        if isinstance(links, str):
+            links = [links]
+        hits: set[int] = set()
+        for pattern in links:
+            found = {
+                i
+                for i in range(self.n_robot)
+                if fnmatch.fnmatchcase(self.link_names[i], pattern)
+                or fnmatch.fnmatchcase(self.geometry_names[i], pattern)
+            }
+            if not found:
+                raise InvalidInputError(
+                    f"no link or collision geometry of {self.robot.name!r} matches {pattern!r}"
+                )
+            hits |= found
+        return hits
+
+    def add_self_collision(
+        self,
+        group: PairGroup,
+        links: Iterable[str] | str | None = None,
+        other_links: Iterable[str] | str | None = None,
+        *,
+        srdf: str | bool | None = None,
+        check_reference: bool = True,
+    ) -> int:
+        """Watch robot-robot pairs; returns how many were added.
+
+        Candidates are the pairs among ``links`` (link or geometry names, glob patterns; all by
+        default), or between ``links`` and ``other_links``. Removed: pairs on the same joint or
+        on adjacent joints (parent/child), pairs the SRDF disables (``srdf``: a path, ``None``
+        for the robot's own, ``False`` for none), and pairs nearer than the group's security
+        distance at the reference posture (listed in :attr:`in_contact_at_reference`).
+        """
+        self._group(group)
+        first = self._select(links)
+        second = first if other_links is None else self._select(other_links)
+        objs = self._robot_objects
+        parents = self.model.parents
+        cand: list[tuple[int, int]] = []
+        seen: set[tuple[int, int]] = set()
+        for i in sorted(first):
+            for j in sorted(second):
+                a, b = (i, j) if i < j else (j, i)
+                if a == b or (a, b) in self._pair_set or (a, b) in seen:
+                    continue
+                seen.add((a, b))
+                ja, jb = objs[a].parentJoint, objs[b].parentJoint
+                if ja == jb:
+                    self.excluded["same joint"] += 1
+                elif parents[ja] == jb or parents[jb] == ja:
+                    self.excluded["adjacent"] += 1
+                else:
+                    cand.append((a, b))
+        srdf_path = self.robot.srdf if srdf is None else (None if srdf is False else srdf)
+        if srdf_path and cand:
+            gm = pin.GeometryModel()
+            for g in objs:
+                gm.addGeometryObject(g)
+            for a, b in cand:
+                gm.addCollisionPair(pin.CollisionPair(a, b))
+            pin.removeCollisionPairs(self.model, gm, str(srdf_path))
+            kept = {(cp.first, cp.second) for cp in gm.collisionPairs}
+            kept |= {(b, a) for a, b in kept}
+            self.excluded["srdf"] += sum(1 for p in cand if p not in kept)
+            cand = [p for p in cand if p in kept]
+        if check_reference and cand:
+            d = _pair_distances(self.model, objs, cand, self.robot.q_ref)
+            close = d < group.security_distance
+            found = [
+                (self.geometry_names[a], self.geometry_names[b], float(dist))
+                for (a, b), dist in zip(cand, d)
+                if dist < group.security_distance
+            ]
+            if found:
+                self.in_contact_at_reference += found
+                listed = ", ".join(f"{a}/{b} ({x * 1e3:.1f} mm)" for a, b, x in found)
+                warnings.warn(
+                    f"{self.robot.name}: {len(found)} self-collision pair(s) nearer than the "
+                    f"security distance {group.security_distance} m at the reference posture "
+                    f"are not watched: {listed}",
+                    CollisionPairWarning,
+                    stacklevel=2,
+                )
+            cand = [p for p, c in zip(cand, close) if not c]
+        for a, b in cand:
+            self._add_pair(a, b, group.name)
+        return len(cand)
+
+    def add_obstacle(
+        self, obstacle: Obstacle, group: PairGroup, links: Iterable[str] | str | None = "all"
+    ) -> int:
+        """Watch ``obstacle`` against ``links`` (link or geometry names, patterns; "all").
+
+        Geometries fixed to the world (a fixed base's base link) are left out: nothing can move
+        them. Returns the number of pairs added.
+        """
+        if not isinstance(obstacle, Obstacle):
+            raise InvalidInputError("add_obstacle: expected a wbik.Obstacle")
+        self._group(group)
+        if not any(o is obstacle for o in self.obstacles):
+            self.obstacles.append(obstacle)
+        oid = next(i for i, o in enumerate(self.obstacles) if o is obstacle)
+        n = 0
+        for i in sorted(self._select(links)):
+            if self._robot_objects[i].parentJoint == 0 or (i, -1 - oid) in self._pair_set:
+                continue
+            self._add_pair(i, -1 - oid, group.name)
+            n += 1
+        return n
+
+    def _add_pair(self, a: int, b: int, group: str) -> None:
+        self._pairs.append((a, b, group))
+        self._pair_set.add((a, b))
+        nb = self.obstacles[-1 - b].name if b < 0 else self.geometry_names[b]
+        lb = self.obstacles[-1 - b].name if b < 0 else self.link_names[b]
+        self.pairs.append(PairInfo(self.geometry_names[a], nb, self.link_names[a], lb, group))
+        self._built = False
+
+    # ------------------------------------------------------------------ build
+    def _joint_reach_table(self) -> dict[tuple[int, int], float]:
+        """rho[(j, g)]: bound on the distance from joint j's origin to any point of geometry g."""
+        model = self.model
+        # Length of the path from each joint's origin to each descendant's origin (any q).
+        link = np.array([float(np.linalg.norm(M.translation)) for M in model.jointPlacements])
+        extra = np.zeros(model.njoints)
+        for jid in range(1, model.njoints):
+            extra[jid] = _joint_travel(model, jid)
+        table: dict[tuple[int, int], float] = {}
+        for g, obj in enumerate(self._robot_objects):
+            c, r = self._spheres[g]
+            tail = float(np.linalg.norm(obj.placement.act(c))) + r
+            chain = list(model.supports[obj.parentJoint])  # root .. parent joint
+            acc = tail
+            for jid in reversed(chain):
+                table[(jid, g)] = acc
+                acc += link[jid] + extra[jid]
+        return table
+
+    def build(self) -> None:
+        """Create the geometry model/data and the per-pair tables (done on first use)."""
+        model = self.model
+        gm = pin.GeometryModel()
+        for g in self._robot_objects:
+            gm.addGeometryObject(g)
+        self._obstacle_gid = []
+        for o in self.obstacles:
+            gid = gm.addGeometryObject(pin.GeometryObject(o.name, 0, 0, o.pose, o.geometry))
+            self._obstacle_gid.append(gid)
+        gids = []
+        for a, b, _ in self._pairs:
+            gb = self._obstacle_gid[-1 - b] if b < 0 else b
+            gm.addCollisionPair(pin.CollisionPair(a, gb))
+            gids.append((a, gb))
+        self.geom_model = gm
+        self.geom_data = gm.createData()
+        self._gids = gids
+        n = len(self._pairs)
+        self._reqs = [self.geom_data.distanceRequests[k] for k in range(n)]
+        for req in self._reqs:
+            req.gjk_tolerance = self.tolerance
+            req.epa_tolerance = self.tolerance
+            if self.warm_start == "cached":
+                req.gjk_initial_guess = coal.GJKInitialGuess.CachedGuess
+        self._all_pairs = np.arange(n)
+        self._no_rows = (np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, model.nv)), np.zeros(0))
+        self.cut = 0
+        groups = [self.groups[g] for _, _, g in self._pairs]
+        self.d_s = np.array([g.security_distance for g in groups])
+        self.d_i = np.array([g.influence_distance for g in groups])
+        self.xi = np.array([g.xi for g in groups])
+        # Tangent columns moving each geometry, and the motion-bound matrix R.
+        cols_of = [self._columns(obj.parentJoint) for obj in self._robot_objects]
+        nv = model.nv
+        self._M1 = np.zeros((n, nv))
+        self._M2 = np.zeros((n, nv))
+        self._R = np.zeros((n, nv))
+        self._obstacle_of = np.full(n, -1)
+        for k, (a, b, _) in enumerate(self._pairs):
+            ca = cols_of[a]
+            cb = set() if b < 0 else cols_of[b]
+            for c in ca - cb:
+                self._M1[k, c] = 1.0
+                self._R[k, c] = self._lever(c, a)
+            for c in cb - ca:
+                self._M2[k, c] = 1.0
+                self._R[k, c] = self._lever(c, b)
+            if b < 0:
+                self._obstacle_of[k] = -1 - b
+        self._pairs_of_obstacle = [
+            np.flatnonzero(self._obstacle_of == i) for i in range(len(self.obstacles))
+        ]
+        # Tilt rows: per pair, the side whose near vertices are tracked (smaller body), or None;
+        # ``_tilt_span``: a bound on the sideways offset of those vertices from a witness [m].
+        verts = [contact_vertices(g.geometry) for g in gm.geometryObjects]
+        radius = [bounding_sphere(g.geometry)[1] for g in gm.geometryObjects]
+        tables = {}
+        for g, vi in enumerate(verts):
+            if vi is not None:
+                V = np.ascontiguousarray(vi[0], dtype=float)
+                span = 2.0 * float(np.sqrt(((V - V.mean(axis=0)) ** 2).sum(axis=1).max())) + vi[1]
+                tables[g] = (V, np.einsum("ij,ij->i", V, V), float(vi[1]), span)
+        self._tilt_side: list[tuple[int, int, np.ndarray, np.ndarray, float] | None] = []
+        self._tilt_span = np.zeros(n)
+        for k, (g1, g2) in enumerate(gids):
+            side = None
+            if verts[g1] is None or verts[g2] is None:
+                # A smooth or unbounded side: tilts move the nearest points at second order
+                # only, except a polytope against a half-space (its vertices then matter).
+                if verts[g1] is not None and isinstance(
+                    gm.geometryObjects[g2].geometry, coal.Halfspace
+                ):
+                    side = (1, g1)
+            elif radius[g1] <= radius[g2]:
+                side = (1, g1)
+            else:
+                side = (2, g2)
+            if side is None:
+                self._tilt_side.append(None)
+                continue
+            V, V2, infl, span = tables[side[1]]
+            self._tilt_side.append((side[0], side[1], V, V2, infl))
+            self._tilt_span[k] = span
+        self._tiltable = self._tilt_span > 0.0
+        rot = np.zeros(nv)
+        for jid in range(1, model.njoints):
+            jm = model.joints[jid]
+            kind = joint_kind(jm)
+            if kind in ("revolute", "spherical", "other"):
+                rot[jm.idx_v : jm.idx_v + jm.nv] = 1.0
+            elif kind == "free_flyer":
+                rot[jm.idx_v + 3 : jm.idx_v + 6] = 1.0
+            elif kind == "planar":
+                rot[jm.idx_v + 2] = 1.0
+        self._rot_cols = (self._M1 + self._M2) * rot  # rotational coordinates moving a pair
+        self._masks = np.stack((-self._M1, self._M2))  # (2, n, nv): signed column masks
+        self._obstacle_version = [-1] * len(self.obstacles)
+        self._obstacle_pose = [o.pose for o in self.obstacles]
+        self._reset_broad_phase()
+        # Bounding spheres in the placement frames, for broad_phase="spheres".
+        centers = [self._spheres[g][0] for g in range(self.n_robot)]
+        radii = [self._spheres[g][1] for g in range(self.n_robot)]
+        for o in self.obstacles:
+            centers.append(o._center)
+            radii.append(o.radius)
+        self._sphere_c = np.array(centers) if centers else np.zeros((0, 3))
+        self._centers = np.zeros_like(self._sphere_c)
+        self._sphere_r = np.array(radii)
+        self._pair_g1 = np.array([g for g, _ in gids], dtype=int)
+        self._pair_g2 = np.array([g for _, g in gids], dtype=int)
+        self._sphere_geoms = sorted(set(self._pair_g1.tolist()) | set(self._pair_g2.tolist()))
+        self._halfspace_pairs = np.array(
+            [isinstance(gm.geometryObjects[int(g)].geometry, coal.Halfspace) for g in self._pair_g2],
+            dtype=bool,
+        )
+        self._built = True
+
+    def _reset_broad_phase(self) -> None:
+        n = len(self._pairs)
+        self._low = np.full(n, -np.inf)  # lower bound on each pair's distance; -inf: query
+        self._dist = np.full(n, np.nan)
+        self._q_last: np.ndarray | None = None
+        self._reach_dt: float | None = None
+        self.queries = 0  # narrow-phase queries in the last step
+        self.failures = 0  # queries that failed even when retried (pair left without a row)
+
+    def _columns(self, jid: int) -> set[int]:
+        cols: set[int] = set()
+        for j in self.model.supports[jid]:
+            if j == 0:
+                continue
+            jm = self.model.joints[j]
+            cols.update(range(jm.idx_v, jm.idx_v + jm.nv))
+        return cols
+
+    def _lever(self, col: int, g: int) -> float:
+        """Bound on |d(distance)/d q_col| for a point of geometry g (m per rad, or 1 per m)."""
+        model = self.model
+        jid = next(
+            j
+            for j in range(1, model.njoints)
+            if model.joints[j].idx_v <= col < model.joints[j].idx_v + model.joints[j].nv
+        )
+        jm = model.joints[jid]
+        kind = joint_kind(jm)
+        rho = self._joint_reach[(jid, g)]
+        off = col - jm.idx_v
+        if kind in ("prismatic", "translation"):
+            return 1.0
+        if kind == "free_flyer":
+            return 1.0 if off < 3 else rho
+        if kind == "planar":
+            return 1.0 if off < 2 else rho
+        if kind in ("revolute", "spherical"):
+            return rho
+        return 1.0 + rho  # another joint type: any point moves at most this per unit
+
+    # ------------------------------------------------------------------ per step
+    def _sync_obstacles(self) -> None:
+        """Move the obstacles' placements and shrink their pairs' slack by the displacement.
+
+        A changed obstacle velocity also invalidates the per-dt reach cache.
+        """
+        for i, o in enumerate(self.obstacles):
+            if o.version == self._obstacle_version[i]:
+                continue
+            self._obstacle_version[i] = o.version
+            self._reach_dt = None  # the velocity may have changed with the pose
+            new = o._pose
+            self.geom_model.geometryObjects[self._obstacle_gid[i]].placement = new
+            old = self._obstacle_pose[i]
+            self._obstacle_pose[i] = pin.SE3(new)
+            ks = self._pairs_of_obstacle[i]
+            if not ks.size:
+                continue
+            theta = float(np.linalg.norm(pin.log3(old.rotation.T @ new.rotation)))
+            shift = float(np.linalg.norm(new.translation - old.translation))
+            if theta > 0.0:
+                shift = shift + theta * o.reach  # inf for a turned half-space: query again
+            self._low[ks] -= shift
+
+    def _threshold(self, dt: float) -> np.ndarray:
+        """Distance [m] under which a pair needs a row for a step of dt.
+
+        ``max(d_i, d_s + reach)``, reach being the most the pair's distance can shrink in one
+        step at the robot's velocity limits (and the obstacle's known velocity): a pair beyond
+        it can neither enter the damper band nor get through ``d_s`` before the next step.
+        Everything that depends on dt only (the damper rates ``beta``, the most relative
+        rotation ``theta`` of each pair in one step, the tilt gate) is cached with it.
+        """
+        if self._reach_dt != dt:
+            vmax = np.minimum(self.robot.velocity_limit * dt, _BIG)
+            reach = self._R @ vmax
+            theta = self._rot_cols @ vmax
+            self._moving = []
+            for i, o in enumerate(self.obstacles):
+                v = o._velocity
+                if v.any():
+                    ks = self._pairs_of_obstacle[i]
+                    spin = float(np.linalg.norm(v[3:]))
+                    reach[ks] += dt * (float(np.linalg.norm(v[:3])) + spin * min(o.reach, _BIG))
+                    theta[ks] += dt * spin
+                    self._moving.append(o)
+            self._reach_cache = np.maximum(self.d_i, self.d_s + reach)
+            self._beta = np.minimum(1.0, self.xi * dt / (self.d_i - self.d_s))
+            self._damper = np.column_stack((self.d_s, self.d_i, self._beta))
+            # Most relative rotation of each pair's bodies in one step [rad].
+            self._theta = np.minimum(theta, np.pi)
+            # Worst first-order error of a single witness row under that rotation [m].
+            self._tilt_gate = self._tilt_span * self._theta
+            self._reach_dt = dt
+        return self._reach_cache
+
+    def _candidates(self, configuration, thr: np.ndarray) -> np.ndarray:
+        """Pairs whose distance must be queried: those the broad phase cannot prove far."""
+        if self.broad_phase == "none":
+            return self._all_pairs
+        if self.broad_phase == "spheres":
+            return self._sphere_candidates(thr)
+        q = configuration.q
+        if self._q_last is not None:
+            step = pin.difference(self.model, self._q_last, q)
+            np.abs(step, out=step)
+            np.subtract(self._low, self._R @ step, out=self._low)
+            self._q_last[:] = q
+        else:
+            self._q_last = q.copy()
+        return (self._low <= thr).nonzero()[0]
+
+    def _sphere_candidates(self, thr: np.ndarray) -> np.ndarray:
+        oMg = self.geom_data.oMg
+        centers = self._centers
+        for g in self._sphere_geoms:
+            M = oMg[g]
+            centers[g] = M.rotation @ self._sphere_c[g] + M.translation
+        c1, c2 = centers[self._pair_g1], centers[self._pair_g2]
+        gap = np.sqrt(((c1 - c2) ** 2).sum(axis=1))
+        gap -= self._sphere_r[self._pair_g1]
+        gap -= np.where(self._halfspace_pairs, 0.0, self._sphere_r[self._pair_g2])
+        if self._halfspace_pairs.any():
+            gm = self.geom_model
+            for k in np.flatnonzero(self._halfspace_pairs):
+                hs = gm.geometryObjects[int(self._pair_g2[k])].geometry
+                M = oMg[int(self._pair_g2[k])]
+                n = M.rotation @ hs.n
+                off = hs.d + n @ M.translation
+                gap[k] = n @ c1[k] - off - self._sphere_r[self._pair_g1[k]]
+        return np.flatnonzero(gap <= thr)
+
+    def rows(self, configuration, dt: float, max_rows: int | None = None, max_tilt: int = 0):
+        """Distance rows at ``configuration`` for a step of ``dt`` seconds.
+
+        Returns ``(index, d, J, lo)``: for each row, its pair index and distance [m], the rows
+        (r, nv) of ``d(distance)/d(dq)`` [m per unit of dq] and their lower bounds [m]
+        (``J dq >= lo``). Only pairs nearer than their threshold (see :meth:`_threshold`) get a
+        row; at most ``max_rows`` of them, the nearest by ``d - d_s`` (:attr:`cut` says how
+        many were left out). Of those, the ``max_tilt`` nearest whose single row could be off
+        by more than their margin under a tilt get four tilt rows instead of one (see
+        :meth:`_tilt_rows`), so at most ``max_rows + 3 max_tilt`` rows come back. Kinematics
+        (joint placements and WORLD joint Jacobians) must be up to date in
+        ``configuration.data``, as ``Configuration.update`` leaves them.
+        """
+        if not self._built:
+            self.build()
+        model, data = self.model, configuration.data
+        gm, gd = self.geom_model, self.geom_data
+        if self.obstacles:
+            self._sync_obstacles()
+        pin.updateGeometryPlacements(model, data, gm, gd)
+        thr = self._threshold(dt)
+        cand = self._candidates(configuration, thr)
+        low, dist = self._low, self._dist
+        compute = pin.computeDistance
+        reqs = self._reqs if self.warm_start == "cached" else None
+        ks: list[int] = []
+        pts: list[np.ndarray] = []
+        pts2: list[np.ndarray] = []
+        normals: list[np.ndarray] = []
+        for k in cand.tolist():
+            res = compute(gm, gd, k)
+            if reqs is not None:
+                reqs[k].updateGuess(res)
+            d = res.min_distance
+            if not -_HUGE < d < _HUGE:  # EPA gave up (seen deep in penetration): ask again
+                res = self._retry(k)
+                if res is None:
+                    self.failures += 1
+                    continue
+                d = res.min_distance
+            dist[k] = d
+            low[k] = d
+            if d < thr[k]:
+                ks.append(k)
+                pts.append(res.getNearestPoint1())
+                pts2.append(res.getNearestPoint2())
+                normals.append(res.normal)
+        self.queries = len(cand)
+        self.cut = 0
+        if not ks:
+            return self._no_rows
+        idx = np.array(ks)
+        P = np.array(pts + pts2)  # (2m, 3): first witness points, then second ones
+        N = np.array(normals)
+        if max_rows is not None and len(ks) > max_rows:
+            m = len(ks)
+            order = np.argsort(dist[idx] - self.d_s[idx], kind="stable")[:max_rows]
+            self.cut = m - max_rows
+            idx, N, P = idx[order], N[order], P[np.concatenate((order, order + m))]
+        return self._rows_from_hits(data, idx, P, N, dt, max_tilt)
+
+    def _retry(self, k: int):
+        """A valid distance result for pair k after a failed query, or None.
+
+        coal's EPA occasionally returns ``-DBL_MAX`` (and witness points near 1e307) for a
+        penetrating pair with the support hints carried over from the last step; the same
+        query again, or a fresh ``coal.distance``, usually succeeds.
+        """
+        gm, gd = self.geom_model, self.geom_data
+        res = pin.computeDistance(gm, gd, k)
+        if -_HUGE < res.min_distance < _HUGE:
+            return res
+        g1, g2 = self._gids[k]
+        M1, M2 = gd.oMg[g1], gd.oMg[g2]
+        req = coal.DistanceRequest()
+        req.gjk_tolerance = req.epa_tolerance = self.tolerance
+        out = coal.DistanceResult()
+        coal.distance(
+            gm.geometryObjects[g1].geometry,
+            coal.Transform3s(M1.rotation, M1.translation),
+            gm.geometryObjects[g2].geometry,
+            coal.Transform3s(M2.rotation, M2.translation),
+            req,
+            out,
+        )
+        return out if -_HUGE < out.min_distance < _HUGE else None
+
+    def _rows_from_hits(self, data, idx, P, N, dt: float, max_tilt: int = 0):
+        r"""Rows and bounds of pairs ``idx`` from witness points ``P`` (2m, 3) and normals ``N``.
+
+        Row of pair k: :math:`[n;\ p_2 \times n]^T J^W \odot M_2 - [n;\ p_1 \times n]^T J^W
+        \odot M_1` (the masks keep the columns that move only that body); bound: the damper's.
+        """
+        m = len(idx)
+        NN = np.concatenate((N, N))
+        A = np.concatenate((NN, _cross_rows(P, NN)), axis=1)  # [n, p x n]
+        JA = A @ data.J  # (2m, nv): n . velocity of each witness point if fixed to all joints
+        # Keep the columns that move only the second body (+) or only the first one (-).
+        J = (JA.reshape(2, m, -1) * self._masks[:, idx]).sum(axis=0)
+        d = self._dist[idx]
+        d_s, d_i, beta = self._damper[idx].T
+        gap = d - d_s
+        lo = d - d_i
+        np.maximum(lo, 0.0, out=lo)
+        lo *= beta - 1.0
+        lo -= beta * gap
+        if gap.min() < 0.0:
+            hold = (gap < 0.0) & (gap > -_SNAP)  # at d_s up to round-off: hold, do not push
+            lo[hold] = 0.0
+        if self._moving:
+            lo -= dt * self._obstacle_approach(idx, P[m:], N)
+        if max_tilt > 0:
+            return self._tilt_rows(data, idx, d, J, lo, P, N, max_tilt)
+        return idx, d, J, lo
+
+    def _tilt_rows(self, data, idx, d, J, lo, P, N, max_tilt):
+        r"""Add the rows that also bound tilts, for near polytope pairs whose margin is thin.
+
+        One witness row is exact to first order only while the same feature stays nearest. A
+        face nearly parallel to the other body (a box on a table) breaks that: tilting it by
+        :math:`\delta\theta` lowers another vertex by up to :math:`\rho |\delta\theta_\perp|`,
+        a first-order error that a solver exploits (chattering, creeping through ``d_s``).
+        With the separating plane attached to one body, every vertex v of the other (within
+        ``rho`` of the witness sideways, among those that one step's rotation could bring
+        level) changes its clearance by
+
+        .. math:: \Delta g_v = \Delta d_{witness} - (\delta\theta_1 - \delta\theta_2)
+                  \cdot ((v - p) \times n) \ \ge\ \Delta d_{witness}
+                  - \rho\,(|t_1 \cdot \delta\theta| + |t_2 \cdot \delta\theta|),
+
+        kept by the four sign combinations of :math:`\pm t_1 \pm t_2` (t1, t2 spanning the
+        plane); the witness row is their mean, so it is replaced by one of them and three are
+        appended. ``rho`` is 0 for a vertex (point) contact, where the row is left single.
+
+        Gate: after a step that keeps the witness row, the distance is at least
+        ``d - beta (d - d_s) - rho theta`` (theta: the most relative rotation in one step), so
+        pairs with ``(1 - beta)(d - d_s) >= rho_max theta`` need no tilt rows (``rho_max``:
+        the diameter of the tracked body); only the others are examined, nearest first.
+        """
+        m = len(idx)
+        gap = d - self.d_s[idx]
+        need = (self._tilt_gate[idx] > (1.0 - self._beta[idx]) * gap) & (d < self.d_i[idx])
+        need &= self._tiltable[idx]
+        need = need.nonzero()[0]
+        if not need.size:
+            return idx, d, J, lo
+        if need.size > 1:
+            need = need[np.argsort(gap[need], kind="stable")]
+        oMg = self.geom_data.oMg
+        theta = self._theta
+        Jw = data.J[3:]
+        extra: list[np.ndarray] = []
+        rows_of: list[int] = []
+        for r in need.tolist():
+            if len(rows_of) >= 3 * max_tilt:
+                break
+            k = int(idx[r])
+            which, g, V, V2, infl = self._tilt_side[k]
+            n = N[r] if which == 1 else -N[r]
+            p = P[r] if which == 1 else P[m + r]
+            M = oMg[g]
+            R = M.rotation
+            nl = n @ R  # normal towards the other body, geometry frame
+            pl = (p - M.translation) @ R  # witness point, geometry frame
+            X = V @ np.column_stack((nl, pl))  # (k, 2): v . n and v . p
+            # h: height of each vertex above the witness towards the other body (<= -infl);
+            # lat: its sideways offset from the witness, from |v - p|^2 = h^2 + lat^2.
+            h = X[:, 0] - float(nl @ pl)
+            lat2 = V2 - 2.0 * X[:, 1] + float(pl @ pl) - h * h
+            np.maximum(lat2, 0.0, out=lat2)
+            lat = np.sqrt(lat2, out=lat2)
+            near = (-h - infl) <= theta[k] * lat + 1e-9
+            rho = float(lat[near].max()) if near.any() else 0.0
+            if rho < 1e-6:
+                continue
+            t1 = np.cross(n, _AXES[int(np.argmin(np.abs(n)))])
+            t1 /= math.sqrt(float(t1 @ t1))
+            t2 = np.cross(n, t1)
+            rel = Jw * (self._M1[k] - self._M2[k])  # relative angular velocity rows (3, nv)
+            a = (rho * t1) @ rel
+            b = (rho * t2) @ rel
+            Jr = J[r].copy()
+            J[r] = Jr - a - b
+            extra += [Jr - a + b, Jr + a - b, Jr + a + b]
+            rows_of += [r, r, r]
+        if not rows_of:
+            return idx, d, J, lo
+        sel = np.array(rows_of)
+        return (
+            np.concatenate((idx, idx[sel])),
+            np.concatenate((d, d[sel])),
+            np.concatenate((J, np.array(extra))),
+            np.concatenate((lo, lo[sel])),
+        )
+
+    def exact_rows(self, configuration, dt: float = 1.0):
+        """Rows of every pair (no broad phase, no reach gating, no cut; tests and reports).
+
+        Same return as :meth:`rows`; the broad phase starts over afterwards.
+        """
+        if not self._built:
+            self.build()
+        if self.obstacles:
+            self._sync_obstacles()
+        gm, gd = self.geom_model, self.geom_data
+        pin.updateGeometryPlacements(self.model, configuration.data, gm, gd)
+        self._threshold(dt)
+        n = len(self._pairs)
+        if not n:
+            return self._no_rows
+        P = np.empty((2 * n, 3))
+        N = np.empty((n, 3))
+        for k in range(n):
+            res = self._valid(k)
+            self._dist[k] = res.min_distance
+            P[k] = res.getNearestPoint1()
+            P[n + k] = res.getNearestPoint2()
+            N[k] = res.normal
+        self._low[:] = -np.inf  # the broad phase starts over
+        self._q_last = None
+        return self._rows_from_hits(configuration.data, self._all_pairs, P, N, dt)
+
+    def _obstacle_approach(self, idx: np.ndarray, p2: np.ndarray, n: np.ndarray) -> np.ndarray:
+        """n . (velocity of the obstacle's witness point) [m/s] for each row (0 for self pairs)."""
+        out = np.zeros(len(idx))
+        for r, k in enumerate(idx.tolist()):
+            oid = self._obstacle_of[k]
+            if oid < 0:
+                continue
+            o = self.obstacles[oid]
+            v = o._velocity
+            if not v.any():
+                continue
+            u = v[:3] + np.cross(v[3:], p2[r] - o._pose.translation)
+            out[r] = n[r] @ u
+        return out
+
+    # ------------------------------------------------------------------ exact queries
+    def _query(self, configuration, k: int):
+        if not self._built:
+            self.build()
+        if self.obstacles:
+            self._sync_obstacles()
+        gm, gd = self.geom_model, self.geom_data
+        pin.updateGeometryPlacements(self.model, configuration.data, gm, gd)
+        return self._valid(int(k))
+
+    def _valid(self, k: int):
+        """Distance result of pair k, retried when coal fails (RuntimeError if it keeps failing)."""
+        res = pin.computeDistance(self.geom_model, self.geom_data, k)
+        if -_HUGE < res.min_distance < _HUGE:
+            return res
+        res = self._retry(k)
+        if res is None:
+            raise RuntimeError(f"coal could not compute the distance of pair {self.pairs[k]}")
+        return res
+
+    def distances(self, configuration) -> np.ndarray:
+        """Exact distance [m] of every watched pair (no broad phase), in :attr:`pairs` order."""
+        if not self._built:
+            self.build()
+        if self.obstacles:
+            self._sync_obstacles()
+        gm, gd = self.geom_model, self.geom_data
+        pin.updateGeometryPlacements(self.model, configuration.data, gm, gd)
+        return np.array([self._valid(k).min_distance for k in range(len(self._pairs))])
+
+    def witness(self, configuration, k: int):
+        """``(d, p1, p2, n)`` of pair ``k``: distance [m], witness points on the first and
+        second body and the unit normal from the first to the second (world frame)."""
+        res = self._query(configuration, k)
+        return (
+            res.min_distance,
+            np.array(res.getNearestPoint1()),
+            np.array(res.getNearestPoint2()),
+            np.array(res.normal),
+        )
+
+
+_KINDS = [
+    (re.compile(r"^JointModel(R[XYZ]|RUB[XYZ]|RevoluteUnaligned|RevoluteUnboundedUnaligned)$"),
+     "revolute"),
+    (re.compile(r"^JointModel(P[XYZ]|PrismaticUnaligned)$"), "prismatic"),
+    (re.compile(r"^JointModelTranslation$"), "translation"),
+    (re.compile(r"^JointModelFreeFlyer$"), "free_flyer"),
+    (re.compile(r"^JointModelPlanar$"), "planar"),
+    (re.compile(r"^JointModelSpherical(ZYX)?$"), "spherical"),
+]  # fmt: skip
+
+
+def joint_kind(joint) -> str:
+    """"revolute", "prismatic", "translation", "free_flyer", "planar", "spherical" or "other"."""
+    name = joint.shortname()
+    for pattern, kind in _KINDS:
+        if pattern.match(name):
+            return kind
+    return "other"
+
+
+def _joint_travel(model: pin.Model, jid: int) -> float:
+    """Bound on how far joint jid's own motion moves its output origin [m] (prismatic travel)."""
+    jm = model.joints[jid]
+    kind = joint_kind(jm)
+    if kind in ("prismatic", "translation"):
+        lo = model.lowerPositionLimit[jm.idx_q : jm.idx_q + jm.nq]
+        hi = model.upperPositionLimit[jm.idx_q : jm.idx_q + jm.nq]
+        span = float(np.sqrt((np.maximum(np.abs(lo), np.abs(hi)) ** 2).sum()))
+        return span if np.isfinite(span) and span < 1e6 else math.inf
+    if kind in ("revolute", "spherical"):
+        return 0.0
+    return math.inf  # free-flyer, planar, anything else: unbounded
+
+
+def _pair_distances(model, objects, pairs, q) -> np.ndarray:
+    """Distances of robot pairs at configuration q, through a throw-away geometry model."""
+    gm = pin.GeometryModel()
+    for g in objects:
+        gm.addGeometryObject(g)
+    for a, b in pairs:
+        gm.addCollisionPair(pin.CollisionPair(a, b))
+    data = model.createData()
+    gd = gm.createData()
+    pin.updateGeometryPlacements(model, data, gm, gd, q)
+    return np.array([pin.computeDistance(gm, gd, k).min_distance for k in range(len(pairs))])

@@ -1,0 +1,95 @@
+"""Active-set polishing of an approximate QP solution, with a KKT certificate.
+
+First-order and interior-point backends (ProxQP, OSQP, Clarabel, PIQP) stop at a tolerance; on
+the degenerate vertices that IK produces (many joints and frozen rows active at once) ProxQP can
+stop 1e-4 away from the optimum or report a false infeasibility. Polishing guesses the active set
+from the approximate point, solves the equality-constrained QP on it exactly, and accepts the
+result only when it is feasible and its KKT multipliers have the right signs (found by
+non-negative least squares, so degenerate, linearly dependent active sets are handled). A polish
+that cannot certify its point returns ``None`` and the backend's own answer is kept.
+
+For ``min 1/2 x^T H x + g^T x  s.t.  l <= C x <= u`` a point is optimal iff it is feasible and
+``H x + g = C_l^T y_l - C_u^T y_u`` with ``y >= 0`` over the rows active at ``l`` and ``u``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import nnls
+
+#: Distances to a bound under which a row is guessed active, tried in order.
+ACTIVE_TOLS = (1e-7, 1e-5)
+#: Feasibility slack and relative KKT residual a polished point must meet.
+FEAS_TOL = 1e-10
+KKT_RTOL = 1e-9
+
+
+def polish(
+    H: np.ndarray,
+    g: np.ndarray,
+    C: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    x: np.ndarray,
+) -> np.ndarray | None:
+    """Exact optimum on the active set guessed from ``x``, or ``None`` if not certified.
+
+    Parameters
+    ----------
+    H, g : (n, n), (n,)
+        Positive definite Hessian and gradient.
+    C, lo, hi : (m, n), (m,), (m,)
+        Inequality rows ``lo <= C x <= hi`` (infinite entries mean no bound; box bounds as
+        identity rows).
+    x : (n,)
+        The backend's approximate solution.
+    """
+    if C.shape[0] == 0 or not np.isfinite(x).all():
+        return None
+    r = C @ x
+    for tol in ACTIVE_TOLS:
+        at_lo = np.isfinite(lo) & (r - lo <= tol * (1.0 + np.abs(lo)))
+        at_hi = np.isfinite(hi) & (hi - r <= tol * (1.0 + np.abs(hi)))
+        try:
+            x_star = _solve_on_active(H, g, C, lo, hi, at_lo, at_hi)
+        except np.linalg.LinAlgError:
+            x_star = None
+        if x_star is not None:
+            return x_star
+    return None
+
+
+def _solve_on_active(H, g, C, lo, hi, at_lo, at_hi) -> np.ndarray | None:
+    rows = np.flatnonzero(at_lo | at_hi)
+    n = H.shape[0]
+    if rows.size == 0:
+        x = np.linalg.solve(H, -g)
+    else:
+        Ca = C[rows]
+        # A row active at both ends (lo == hi) is pinned to lo; otherwise to its active bound.
+        ba = np.where(at_lo[rows], lo[rows], hi[rows])
+        U, s, Vt = np.linalg.svd(Ca, full_matrices=True)
+        rank = int(np.count_nonzero(s > 1e-10 * max(s[0], 1.0)))
+        x_p = Vt[:rank].T @ ((U[:, :rank].T @ ba) / s[:rank])
+        if np.abs(Ca @ x_p - ba).max() > FEAS_TOL * (1.0 + np.abs(ba).max()):
+            return None  # the guessed rows cannot all hold: wrong active set
+        Z = Vt[rank:].T
+        if Z.shape[1]:
+            grad = H @ x_p + g
+            x = x_p - Z @ np.linalg.solve(Z.T @ H @ Z, Z.T @ grad)
+        else:
+            x = x_p
+    c = C @ x
+    with np.errstate(invalid="ignore"):  # inf - inf on unbounded rows compares False
+        if (c < lo - FEAS_TOL * (1 + np.abs(lo))).any() or (c > hi + FEAS_TOL * (1 + np.abs(hi))).any():
+            return None
+    grad = H @ x + g
+    if rows.size == 0:
+        return x if np.abs(grad).max() <= KKT_RTOL * (1.0 + np.abs(g).max()) else None
+    lo_rows, hi_rows = np.flatnonzero(at_lo), np.flatnonzero(at_hi)
+    M = np.hstack([C[lo_rows].T, -C[hi_rows].T])
+    _, resid = nnls(M, grad, maxiter=50 * (M.shape[1] + 1))
+    scale = 1.0 + np.abs(g).max() + np.abs(H).max() * (1.0 + np.abs(x).max())
+    if resid > KKT_RTOL * scale * np.sqrt(n):
+        return None
+    return x

@@ -1,0 +1,311 @@
+r"""Collision avoidance: self-collision and robot-versus-obstacle distances kept above a margin.
+
+One row per watched pair nearer than its influence distance (velocity damper, see
+:mod:`wbik.collision` for the derivation and the broad phase): with witness points
+:math:`p_1, p_2`, normal :math:`n` and distance d [m],
+
+.. math:: n^T (J_{p_2} - J_{p_1})\, dq \ \ge\ -\beta\,(d - d_s) - n^T u\, dt,\qquad
+          \beta = \min(1,\ \xi\, dt / (d_i - d_s)),
+
+u being a known obstacle velocity. Rows are padded to a fixed count (``max_rows``) with
+``0 >= -1`` so the QP keeps its shape.
+
+Hard at level 0 (``Stack(hard=[task])``): the solver clips the bounds so ``dq = 0`` is always
+feasible, so a start inside ``d_s`` only forbids getting closer; a soft level (an inequality
+task with slack) also pushes pairs back out of ``d_s``, which a moving obstacle needs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+
+from wbik.collision import CollisionScene, Obstacle, PairGroup, PairInfo
+from wbik.exceptions import InvalidInputError
+from wbik.tasks.base import Task
+
+#: Bound of the padding rows: ``0 >= -1`` [m] always holds.
+_PAD = -1.0
+#: Default caps on the pairs given rows per step and on those given tilt rows.
+_DEFAULT_MAX_ROWS = 32
+_DEFAULT_MAX_TILT = 4
+
+
+class CollisionAvoidanceTask(Task):
+    r"""Keep collision pairs at least their security distance apart (an inequality task).
+
+    Parameters
+    ----------
+    self_collision : bool
+        Watch the robot's own pairs (filtered: same/adjacent joints, SRDF, contact at the
+        reference posture; see :meth:`add_self_collision`).
+    obstacles : list of Obstacle
+        World obstacles, watched against ``links``.
+    links : "all" or list of str
+        Links (or collision geometry names, glob patterns) that the ``obstacles`` are watched
+        against.
+    self_collision_links : list of str, optional
+        Restrict self-collision pairs to these links (both sides), e.g. arms and torso.
+    security_distance : float
+        ``d_s`` [m] of the default groups (default 0.02).
+    influence_distance : float
+        ``d_i`` [m] of the default groups (default 0.10).
+    xi : float
+        Damper gain [m/s] of the default groups (default 0.5): the approach speed allowed at
+        ``d_i``.
+    srdf : str, False or None
+        SRDF whose disabled pairs are dropped; ``None``: the robot's own; ``False``: none.
+    max_rows : int, optional
+        Most pairs given a row per step; default ``min(pairs, 32)``. With more pairs in reach,
+        the nearest (smallest ``d - d_s``) keep theirs (:attr:`cut` counts the others). The
+        rows always number ``max_rows + 3 max_tilt`` (unused ones read ``0 >= -1``), so the QP
+        keeps its shape; giving ``max_rows`` fixes it whatever the pairs, so obstacles can be
+        added after the solver's first step (otherwise the count follows the pairs, and the
+        stack must be rebuilt).
+    max_tilt : int, optional
+        Most pairs (the nearest inside their influence distance, whose margin a tilt could
+        eat) that get four tilt rows instead of one, for face contacts between polytopes (see
+        :meth:`wbik.collision.CollisionScene._tilt_rows`); default ``min(max_rows, 4)``.
+    broad_phase : {"motion", "spheres", "none"}
+        See :mod:`wbik.collision`.
+    warm_start : {"support", "cached"}
+        See :mod:`wbik.collision`.
+    convex : bool
+        Use convex hulls of the collision meshes (default; ``False`` queries meshes, ~300 us a
+        pair).
+    cost : float
+        Slack cost [1/m] of the rows when the task sits in a soft level.
+    name : str, optional
+    """
+
+    dim = 0  # known at bind
+
+    def __init__(
+        self,
+        *,
+        self_collision: bool = True,
+        obstacles: Sequence[Obstacle] = (),
+        links: Iterable[str] | str = "all",
+        self_collision_links: Iterable[str] | None = None,
+        security_distance: float = 0.02,
+        influence_distance: float = 0.10,
+        xi: float = 0.5,
+        srdf: str | bool | None = None,
+        max_rows: int | None = None,
+        max_tilt: int | None = None,
+        broad_phase: str = "motion",
+        warm_start: str = "support",
+        convex: bool = True,
+        cost: float = 1.0,
+        name: str | None = None,
+    ):
+        self._defaults = dict(
+            security_distance=float(security_distance),
+            influence_distance=float(influence_distance),
+            xi=float(xi),
+        )
+        PairGroup("defaults", **self._defaults)  # validate now
+        if max_rows is not None and (not isinstance(max_rows, int) or max_rows < 0):
+            raise InvalidInputError("CollisionAvoidanceTask: max_rows must be an int >= 0")
+        if broad_phase not in ("motion", "spheres", "none"):
+            raise InvalidInputError("broad_phase must be 'motion', 'spheres' or 'none'")
+        if warm_start not in ("support", "cached"):
+            raise InvalidInputError("warm_start must be 'support' or 'cached'")
+        if max_tilt is not None and (not isinstance(max_tilt, int) or max_tilt < 0):
+            raise InvalidInputError("CollisionAvoidanceTask: max_tilt must be an int >= 0")
+        self.max_rows = max_rows
+        self.max_tilt = max_tilt
+        self._options = dict(convex=convex, broad_phase=broad_phase, warm_start=warm_start)
+        self._requests: list[tuple] = []
+        super().__init__(cost=cost, gain=1.0, name=name)
+        self.scene: CollisionScene | None = None
+        self._dirty = True
+        self._last = (np.zeros(0, dtype=int), np.zeros(0))
+        if self_collision:
+            self.add_self_collision(self_collision_links, srdf=srdf)
+        for obstacle in obstacles:
+            self.add_obstacle(obstacle, links)
+
+    def default_name(self) -> str:
+        return "CollisionAvoidanceTask"
+
+    # ------------------------------------------------------------------ pairs
+    def _make_group(self, name: str, **overrides) -> PairGroup:
+        values = dict(self._defaults)
+        values.update({k: float(v) for k, v in overrides.items() if v is not None})
+        return PairGroup(name, **values)
+
+    def add_self_collision(
+        self,
+        links: Iterable[str] | str | None = None,
+        other_links: Iterable[str] | str | None = None,
+        *,
+        group: str | None = None,
+        security_distance: float | None = None,
+        influence_distance: float | None = None,
+        xi: float | None = None,
+        srdf: str | bool | None = None,
+    ) -> None:
+        """Watch robot-robot pairs among ``links`` (or between ``links`` and ``other_links``).
+
+        Each call makes a pair group (``group``, default ``"self"``, ``"self#2"``, ...) with its
+        own distances and gain; pairs already watched keep their first group.
+        """
+        name = group or self._fresh("self")
+        g = self._make_group(
+            name,
+            security_distance=security_distance,
+            influence_distance=influence_distance,
+            xi=xi,
+        )
+        self._requests.append(("self", g, links, other_links, srdf))
+        self._changed()
+
+    def add_obstacle(
+        self,
+        obstacle: Obstacle,
+        links: Iterable[str] | str = "all",
+        *,
+        group: str | None = None,
+        security_distance: float | None = None,
+        influence_distance: float | None = None,
+        xi: float | None = None,
+    ) -> None:
+        """Watch ``obstacle`` against ``links`` ("all" or link/geometry names, globs).
+
+        The pair group is named after the obstacle unless ``group`` is given.
+        """
+        if not isinstance(obstacle, Obstacle):
+            raise InvalidInputError("add_obstacle: expected a wbik.Obstacle")
+        g = self._make_group(
+            group or self._fresh(obstacle.name),
+            security_distance=security_distance,
+            influence_distance=influence_distance,
+            xi=xi,
+        )
+        self._requests.append(("obstacle", g, obstacle, links))
+        self._changed()
+
+    def _fresh(self, base: str) -> str:
+        names = {r[1].name for r in self._requests}
+        name, i = base, 2
+        while name in names:
+            name, i = f"{base}#{i}", i + 1
+        return name
+
+    def _changed(self) -> None:
+        self._dirty = True
+        if self.robot is not None:
+            self.bind(self.robot)
+
+    @property
+    def obstacles(self) -> list[Obstacle]:
+        return [r[2] for r in self._requests if r[0] == "obstacle"]
+
+    # ------------------------------------------------------------------ binding
+    def bind(self, robot) -> None:
+        if self.robot is robot and not self._dirty and self.scene is not None:
+            return
+        super().bind(robot)
+        scene = CollisionScene(robot, **self._options)
+        for req in self._requests:
+            if req[0] == "self":
+                _, g, links, other, srdf = req
+                scene.add_self_collision(g, links, other, srdf=srdf)
+            else:
+                _, g, obstacle, links = req
+                scene.add_obstacle(obstacle, g, links)
+        scene.build()
+        self.scene = scene
+        self._dirty = False
+        n = len(scene.pairs)
+        # Given caps fix the shape whatever the pairs (obstacles may be added later).
+        self._pairs_cap = min(n, _DEFAULT_MAX_ROWS) if self.max_rows is None else self.max_rows
+        tilt = min(self._pairs_cap, _DEFAULT_MAX_TILT) if self.max_tilt is None else self.max_tilt
+        self._tilt_cap = min(tilt, self._pairs_cap)
+        self.dim = self._pairs_cap + 3 * self._tilt_cap
+        self._finalize_dims()
+        self._last = (np.zeros(0, dtype=int), np.zeros(0))
+        self._hi = np.full(self.dim, np.inf)
+        self._hi.setflags(write=False)  # shared by every step's rows: never written
+
+    def _scene(self, configuration) -> CollisionScene:
+        if self.robot is not configuration.robot or self._dirty or self.scene is None:
+            self.bind(configuration.robot)
+        return self.scene
+
+    @property
+    def pairs(self) -> list[PairInfo]:
+        """The watched pairs (needs a bound robot)."""
+        return [] if self.scene is None else list(self.scene.pairs)
+
+    @property
+    def in_contact_at_reference(self) -> list[tuple[str, str, float]]:
+        """Self pairs dropped for being nearer than ``d_s`` at the reference posture (names, m)."""
+        return [] if self.scene is None else list(self.scene.in_contact_at_reference)
+
+    @property
+    def active_pairs(self) -> list[tuple[PairInfo, float]]:
+        """Pairs that got rows in the last :meth:`compute_rows`, with their distance [m]."""
+        idx, d = self._last
+        seen: dict[int, float] = {}
+        for k, x in zip(idx.tolist(), d.tolist()):
+            seen.setdefault(k, x)
+        return [(self.scene.pairs[k], x) for k, x in seen.items()]
+
+    # ------------------------------------------------------------------ maths
+    @property
+    def is_inequality(self) -> bool:
+        return True
+
+    def compute_rows(self, configuration, dt):
+        """Rows ``(J, lo, hi, cost)``: ``J dq >= lo`` [m], ``hi = inf``, padded to ``dim``.
+
+        ``J`` and ``lo`` are new arrays each step (a few hundred bytes; step reports read them
+        later), everything else (geometry data, pair tables, broad-phase state) is persistent.
+        """
+        scene = self._scene(configuration)
+        idx, d, Jr, lo_r = scene.rows(configuration, dt, self._pairs_cap, self._tilt_cap)
+        m = len(idx)
+        J = np.zeros((self.dim, configuration.model.nv))
+        lo = np.full(self.dim, _PAD)
+        if m:
+            J[:m] = Jr
+            lo[:m] = lo_r
+        self._last = (idx, d)
+        return J, lo, self._hi, self._cost_m
+
+    @property
+    def cut(self) -> int:
+        """Pairs in reach left without a row in the last step because of ``max_rows``."""
+        return 0 if self.scene is None else self.scene.cut
+
+    def compute_error_and_jacobian(self, configuration):
+        """``e = d - d_s`` [m] and the distance Jacobians of the nearest ``dim`` pairs (exact).
+
+        Padding rows (fewer pairs than rows) read ``e = 1`` with a zero Jacobian.
+        """
+        scene = self._scene(configuration)
+        idx, d, Jr, _ = scene.exact_rows(configuration)
+        order = np.argsort(d - scene.d_s[idx], kind="stable")[: self.dim]
+        e = np.ones(self.dim)
+        J = np.zeros((self.dim, configuration.model.nv))
+        m = len(order)
+        e[:m] = d[order] - scene.d_s[idx[order]]
+        J[:m] = Jr[order]
+        return e, J
+
+    def distances(self, configuration) -> np.ndarray:
+        """Exact distance [m] of every watched pair, in :attr:`pairs` order."""
+        return self._scene(configuration).distances(configuration)
+
+    def violation(self, configuration) -> float:
+        """Norm of the security-distance shortfalls ``max(d_s - d, 0)`` over all pairs [m]."""
+        scene = self._scene(configuration)
+        short = np.maximum(scene.d_s - scene.distances(configuration), 0.0)
+        return float(np.linalg.norm(short))
+
+    def __repr__(self) -> str:
+        n = "?" if self.scene is None else len(self.scene.pairs)
+        return f"CollisionAvoidanceTask(name={self.name!r}, pairs={n}, rows={self.dim})"
