@@ -194,9 +194,7 @@ def reference_cascade(stack, conf, dt, lb, ub, damping: float = 1e-12) -> np.nda
             wc = np.concatenate([r[3] for r in ineq])
             H[d:, d:] = np.diag(np.maximum(wc**2, 1e-12))
             CN = C @ N
-            Gz = np.vstack(
-                [Gz, np.hstack([CN, -np.eye(mi)]), np.hstack([-CN, np.eye(mi)])]
-            )
+            Gz = np.vstack([Gz, np.hstack([CN, -np.eye(mi)]), np.hstack([-CN, np.eye(mi)])])
             hz = np.concatenate([hz, hi - C @ x, -(lo - C @ x)])
         sol = _qp_quadprog(H, g, Gz, hz)
         x = x + N @ sol[:d]
@@ -209,3 +207,24 @@ def reference_cascade(stack, conf, dt, lb, ub, damping: float = 1e-12) -> np.nda
             rank = int(np.count_nonzero(S > 1e-9 * S[0])) if S.size and S[0] > 0 else 0
             N = N @ Vt[rank:].T
     return np.clip(x, lb, ub)
+
+
+#: CasADi plugins whose answers on wbik's QPs are known to be off (seen in these tests and in
+#: ``wbik bench qps``): they stay available for comparison, and their tests must not silently
+#: pass or fail.
+UNRELIABLE_BACKENDS = {
+    "casadi:daqp": "CasADi's daqp plugin returns suboptimal points on degenerate level QPs",
+    "casadi:highs": "HiGHS's QP solver stops at about 1e-6 accuracy on these QPs",
+}
+
+
+def backend_params(backends):
+    """``pytest.param`` per backend, the unreliable ones marked as expected failures."""
+    import pytest
+
+    return [
+        pytest.param(b, marks=pytest.mark.xfail(reason=UNRELIABLE_BACKENDS[b], strict=False))
+        if b in UNRELIABLE_BACKENDS
+        else b
+        for b in backends
+    ]

@@ -30,7 +30,8 @@ BACKENDS = wbik.available_backends()
 EXACT = [
     b
     for b in BACKENDS
-    if b in ("proxqp", "osqp") or b.split(":")[-1] in ("quadprog", "daqp", "clarabel", "piqp")
+    if b in ("proxqp", "osqp")
+    or b.split(":")[-1] in ("quadprog", "daqp", "clarabel", "piqp")
     and b.startswith("qpsolvers:")
 ]
 #: The rest (first-order solvers behind a wrapper with its own stopping rules, CasADi plugins)
@@ -100,7 +101,9 @@ def build_case(seed: int):
     elif name == "tiago":
         pool.append(_ee_task(robot, conf, rng, robot.frame("head")))
         rel = wbik.RelativeFrameTask(robot.frame("end_effectors"), "base_link")
-        rel.set_target(random_se3_near(pin.SE3(np.eye(3), np.array([0.6, 0.0, 0.8])), rng, 0.1, 0.5))
+        rel.set_target(
+            random_se3_near(pin.SE3(np.eye(3), np.array([0.6, 0.0, 0.8])), rng, 0.1, 0.5)
+        )
         pool.append(rel)
     else:
         joint = str(rng.choice(robot.joint_names))

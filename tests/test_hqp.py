@@ -16,7 +16,7 @@ import zlib
 import numpy as np
 import pinocchio as pin
 import pytest
-from _wbik_helpers import box_bounds, random_se3_near, run_forked
+from _wbik_helpers import backend_params, box_bounds, random_se3_near, run_forked
 from scipy.optimize import lsq_linear
 
 import wbik
@@ -135,7 +135,7 @@ def _strict_results(backend: str, shortcut: bool):
 
 
 @pytest.mark.parametrize("shortcut", [False, True], ids=["qp", "shortcut"])
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", backend_params(BACKENDS))
 def test_lower_level_never_degrades_level_one(backend, shortcut):
     problems = []
     for case, (kind, out) in zip(STRICT_CASES, _strict_results(backend, shortcut)):
@@ -231,7 +231,9 @@ def _compromise_case(item, backend):
     tasks, terms = [], []
     for target, cost, gain, nm in ((t1, 2.0, 0.9, "a"), (t2, 0.7, 0.6, "b")):
         if item["kind"] == "frame":
-            task = wbik.FrameTask(frame, position_cost=cost, orientation_cost=cost, gain=gain, name=nm)
+            task = wbik.FrameTask(
+                frame, position_cost=cost, orientation_cost=cost, gain=gain, name=nm
+            )
             task.set_target(target)
         else:
             task = wbik.PositionTask(frame, cost=cost, gain=gain, name=nm)
@@ -243,7 +245,9 @@ def _compromise_case(item, backend):
     M = np.vstack([t[0] for t in terms])
     r = np.concatenate([t[1] for t in terms])
     expected = np.linalg.solve(M.T @ M + lam * np.eye(robot.nv), M.T @ r)
-    solver = wbik.Solver(wbik.Stack(levels=[tasks], limits=[]), qp=backend, damping=lam, shortcut=False)
+    solver = wbik.Solver(
+        wbik.Stack(levels=[tasks], limits=[]), qp=backend, damping=lam, shortcut=False
+    )
     return float(np.abs(solver.step(conf, 1.0).dq - expected).max()), float(np.abs(expected).max())
 
 
@@ -256,7 +260,7 @@ COMPROMISE_ITEMS = [
 ]
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", backend_params(BACKENDS))
 def test_one_level_weighted_compromise_every_backend(backend):
     results = run_forked(
         functools.partial(_compromise_case, backend=backend), COMPROMISE_ITEMS, BACKEND_TIMEOUT
@@ -326,7 +330,7 @@ def test_damped_least_squares_near_a_wrist_singularity(damping):
     assert_step_close(res.dq, expected)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("backend", backend_params(BACKENDS))
 def test_damped_least_squares_through_every_backend(backend):
     """Same closed form with the backend solving (shortcut=False), panda, damping 1e-2."""
 

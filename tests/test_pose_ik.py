@@ -62,7 +62,7 @@ def test_masked_axes_and_limits_respected(panda):
     e = pin.log6(goal.actInv(_fk(panda, res.q, frame))).vector
     assert np.abs(e[:5]).max() <= TOL
     assert panda.within_limits(res.q, 1e-12)
-    assert res.history[-1] <= np.sqrt(5) * TOL  # the norm of the five masked errors
+    assert res.history[-1] == pytest.approx(res.errors[task.name])  # largest masked axis
 
 
 def test_unreachable_target_stops_at_the_budget(panda):

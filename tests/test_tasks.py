@@ -108,6 +108,10 @@ def test_jacobian_matches_finite_differences(name, kind):
         task = make_task(kind, robot, conf, rng)
         J = task.compute_jacobian(conf)
         assert J.shape == (task.dim, robot.nv)
+        if kind == "CoMPolygonTask":
+            # Its rows treat the support polygon as fixed (the contacts are held by hard tasks;
+            # the held case is checked below): differentiate with the polygon frozen at q.
+            task.recompute_tolerance = np.inf
         J_fd = fd_jacobian(task, robot, q)
         err = np.abs(J - J_fd).max()
         worst = max(worst, err)
@@ -137,8 +141,12 @@ def test_com_polygon_jacobian_with_contacts_held(name):
         h = 1e-6
         cols = []
         for k in range(N.shape[1]):
-            ep = task.compute_error(wbik.Configuration(robot, pin.integrate(robot.model, q, h * N[:, k])))
-            em = task.compute_error(wbik.Configuration(robot, pin.integrate(robot.model, q, -h * N[:, k])))
+            ep = task.compute_error(
+                wbik.Configuration(robot, pin.integrate(robot.model, q, h * N[:, k]))
+            )
+            em = task.compute_error(
+                wbik.Configuration(robot, pin.integrate(robot.model, q, -h * N[:, k]))
+            )
             cols.append((ep - em) / (2 * h))
         np.testing.assert_allclose(J, np.column_stack(cols), atol=TOL)
 
@@ -151,7 +159,9 @@ def test_rows_are_minus_gain_error_masked(name):
     conf = wbik.Configuration(robot, robot.random_configuration(rng))
     ee = robot.frame("end_effectors")
     mask = np.array([True, False, True, True, True, False])
-    task = wbik.FrameTask(ee, position_cost=[1.0, 2.0, 3.0], orientation_cost=0.5, gain=0.3, mask=mask)
+    task = wbik.FrameTask(
+        ee, position_cost=[1.0, 2.0, 3.0], orientation_cost=0.5, gain=0.3, mask=mask
+    )
     target = random_se3_near(conf.frame_pose(ee), rng, 0.1, 0.3)
     task.set_target(target)
     J, lo, hi, cost = task.compute_rows(conf, 0.01)

@@ -20,14 +20,14 @@ from wbik.solver import IKResult, Solver, StepResult, solve_ik
 from wbik.stack import Stack
 from wbik.tasks import (
     CollisionAvoidanceTask,
-    ManipulabilityConstraint,
-    ManipulabilityTask,
     CoMPolygonTask,
     CoMTask,
     DampingTask,
     FrameTask,
     JointTask,
     LinearTask,
+    ManipulabilityConstraint,
+    ManipulabilityTask,
     OrientationTask,
     PositionTask,
     PostureTask,

@@ -161,7 +161,7 @@ class PosePlan:
         """Run the loop; returns ``(q, success, errors, iterations, restarts, time, history)``.
 
         ``errors`` holds each target's largest masked axis error at ``q``; ``history`` the
-        Euclidean norm of the stacked errors at every iteration.
+        largest axis error of all targets at every iteration (as the QP path's).
         """
         t0 = clock()
         deadline = np.inf if time_budget is None else t0 + time_budget
@@ -181,7 +181,7 @@ class PosePlan:
             cfj, local = pin.computeFrameJacobian, pin.LOCAL
 
         q = np.minimum(np.maximum(q0, lo), hi)
-        history: list[float] = []
+        history: list[np.ndarray] = []  # the error vectors, reduced at the end
         iterations = attempts = 0
         best_q, best_e2 = q, np.inf
         success = False
@@ -210,7 +210,7 @@ class PosePlan:
                     e2 = e @ e
                     if e2 <= m * tol2 and max(worst, float(abs(e).max())) <= tol:
                         success = True
-                history.append(e2)
+                history.append(e)
                 if success:
                     best_q = q
                     break
@@ -280,7 +280,8 @@ class PosePlan:
                 ufp(model, data, t.fid)
                 err, _ = t.error(data)
                 errors[t.task.name] = float(abs(err).max()) if err.size else 0.0
-        return q, success, errors, iterations, attempts, elapsed, [float(x) ** 0.5 for x in history]
+        worst = np.abs(np.array(history)).max(axis=1) if history and m else np.zeros(len(history))
+        return q, success, errors, iterations, attempts, elapsed, worst.tolist()
 
 
 _PLANS: dict[tuple, PosePlan | None] = {}

@@ -75,6 +75,7 @@ import pinocchio as pin
 
 from wbik.exceptions import InvalidInputError
 
+
 class CollisionPairWarning(UserWarning):
     """Self-collision pairs left out because they are already near at the reference posture."""
 
@@ -138,12 +139,50 @@ def contact_vertices(geometry: coal.CollisionGeometry) -> tuple[np.ndarray, floa
         a = np.linspace(0.0, 2.0 * np.pi, _RIM, endpoint=False)
         rim = np.column_stack([r * np.cos(a), r * np.sin(a), np.zeros(_RIM)])
         top = rim + [0.0, 0.0, hz] if isinstance(geometry, coal.Cylinder) else [[0.0, 0.0, hz]]
-        return np.vstack([rim - [0.0, 0.0, hz], top]), 0.0
+        # The rim polygon inflated by r (1 - cos(pi / _RIM)) contains the circle.
+        return np.vstack([rim - [0.0, 0.0, hz], top]), r * (1.0 - math.cos(math.pi / _RIM))
     return None
 
 
 #: Samples on each rim of a cylinder or cone for :func:`contact_vertices`.
 _RIM = 32
+#: Most vertices a tracked body keeps for the tilt rows (see :func:`tilt_vertices`).
+TILT_VERTICES = 64
+_TILT_CACHE: dict[int, tuple[coal.CollisionGeometry, tuple[np.ndarray, float] | None]] = {}
+
+
+def tilt_vertices(geometry: coal.CollisionGeometry) -> tuple[np.ndarray, float] | None:
+    """:func:`contact_vertices`, with large hulls reduced to :data:`TILT_VERTICES` points.
+
+    A mesh hull has hundreds of vertices, which would cost the tilt rows tens of
+    microseconds a pair. Farthest-point sampling keeps ``TILT_VERTICES`` of them, ``W``, and
+    the inflation radius grows by ``eps``, the largest distance of a dropped vertex to
+    ``conv(W)`` (exact, by coal), so that ``conv(W)`` inflated by ``eps`` still contains the
+    body: a few millimetres on TALOS's arm links. Computed once per geometry.
+    """
+    hit = _TILT_CACHE.get(id(geometry))
+    if hit is not None and hit[0] is geometry:
+        return hit[1]
+    out = contact_vertices(geometry)
+    if out is not None and len(out[0]) > TILT_VERTICES:
+        V, infl = out
+        pick = [int(np.argmax(((V - V.mean(axis=0)) ** 2).sum(axis=1)))]
+        d2 = ((V - V[pick[0]]) ** 2).sum(axis=1)
+        for _ in range(TILT_VERTICES - 1):
+            pick.append(int(np.argmax(d2)))
+            d2 = np.minimum(d2, ((V - V[pick[-1]]) ** 2).sum(axis=1))
+        W = V[pick]
+        hull = coal.ConvexBase.convexHull(_stdvec(W), False, "Qt")
+        point, origin = coal.Sphere(1e-9), coal.Transform3s()
+        req, eps = coal.DistanceRequest(), 0.0
+        req.gjk_tolerance = 1e-9
+        for k in np.flatnonzero(d2 > 0.0):
+            res = coal.DistanceResult()
+            coal.distance(hull, origin, point, coal.Transform3s(np.eye(3), V[k]), req, res)
+            eps = max(eps, res.min_distance + 2e-9)
+        out = (W, infl + eps)
+    _TILT_CACHE[id(geometry)] = (geometry, out)
+    return out
 
 _CONVEX_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
@@ -400,7 +439,8 @@ def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 _ROLL1 = np.array([1, 2, 0])
 _ROLL2 = np.array([2, 0, 1])
-_AXES = np.eye(3)
+#: Sign pairs (s1, s2) of the three tilt rows appended to the one replaced by (-1, -1).
+_TILT_SIGNS = np.array([[-1.0, 1.0], [1.0, -1.0], [1.0, 1.0]])
 #: Pairs at most this far inside ``d_s`` [m] count as at ``d_s``: their row holds the distance
 #: (bound 0) instead of pushing out. It absorbs GJK round-off and the second-order error a
 #: linearised step leaves (|dq|^2 terms, micrometres at control rates), which would otherwise
@@ -693,37 +733,47 @@ class CollisionScene:
         self._pairs_of_obstacle = [
             np.flatnonzero(self._obstacle_of == i) for i in range(len(self.obstacles))
         ]
-        # Tilt rows: per pair, the side whose near vertices are tracked (smaller body), or None;
-        # ``_tilt_span``: a bound on the sideways offset of those vertices from a witness [m].
-        verts = [contact_vertices(g.geometry) for g in gm.geometryObjects]
+        # Tilt rows: per pair, the side whose vertices are tracked (the smaller body, +1 first,
+        # -1 second, 0 none), its geometry, inflation radius [m] and its vertices' segment in
+        # one concatenated table; ``_tilt_span``: a bound on their offset from a witness [m].
+        verts = [tilt_vertices(g.geometry) for g in gm.geometryObjects]
         radius = [bounding_sphere(g.geometry)[1] for g in gm.geometryObjects]
-        tables = {}
-        for g, vi in enumerate(verts):
-            if vi is not None:
-                V = np.ascontiguousarray(vi[0], dtype=float)
-                span = 2.0 * float(np.sqrt(((V - V.mean(axis=0)) ** 2).sum(axis=1).max())) + vi[1]
-                tables[g] = (V, np.einsum("ij,ij->i", V, V), float(vi[1]), span)
-        self._tilt_side: list[tuple[int, int, np.ndarray, np.ndarray, float] | None] = []
+        self._tilt_which = np.zeros(n, dtype=int)
+        self._tilt_geom = np.zeros(n, dtype=int)
+        self._tilt_infl = np.zeros(n)
+        self._tilt_start = np.zeros(n, dtype=int)
+        self._tilt_count = np.zeros(n, dtype=int)
         self._tilt_span = np.zeros(n)
+        segments: dict[int, tuple[int, int, float]] = {}
+        tables: list[np.ndarray] = []
+        start = 0
         for k, (g1, g2) in enumerate(gids):
-            side = None
+            side = 0
             if verts[g1] is None or verts[g2] is None:
                 # A smooth or unbounded side: tilts move the nearest points at second order
                 # only, except a polytope against a half-space (its vertices then matter).
                 if verts[g1] is not None and isinstance(
                     gm.geometryObjects[g2].geometry, coal.Halfspace
                 ):
-                    side = (1, g1)
-            elif radius[g1] <= radius[g2]:
-                side = (1, g1)
+                    side = 1
             else:
-                side = (2, g2)
-            if side is None:
-                self._tilt_side.append(None)
+                side = 1 if radius[g1] <= radius[g2] else -1
+            if not side:
                 continue
-            V, V2, infl, span = tables[side[1]]
-            self._tilt_side.append((side[0], side[1], V, V2, infl))
-            self._tilt_span[k] = span
+            g = g1 if side == 1 else g2
+            if g not in segments:
+                V = np.ascontiguousarray(verts[g][0], dtype=float)
+                infl = float(verts[g][1])
+                span = 2.0 * float(np.sqrt(((V - V.mean(axis=0)) ** 2).sum(axis=1).max())) + infl
+                segments[g] = (start, len(V), span)
+                tables.append(V)
+                start += len(V)
+            self._tilt_which[k] = side
+            self._tilt_geom[k] = g
+            self._tilt_infl[k] = float(verts[g][1])
+            self._tilt_start[k], self._tilt_count[k], self._tilt_span[k] = segments[g]
+        self._tilt_V = np.concatenate(tables) if tables else np.zeros((0, 3))
+        self._tilt_V2 = np.einsum("ij,ij->i", self._tilt_V, self._tilt_V)
         self._tiltable = self._tilt_span > 0.0
         rot = np.zeros(nv)
         for jid in range(1, model.njoints):
@@ -737,6 +787,7 @@ class CollisionScene:
                 rot[jm.idx_v + 2] = 1.0
         self._rot_cols = (self._M1 + self._M2) * rot  # rotational coordinates moving a pair
         self._masks = np.stack((-self._M1, self._M2))  # (2, n, nv): signed column masks
+        self._relmask = self._M1 - self._M2  # omega_1 - omega_2 = Jw * relmask
         self._obstacle_version = [-1] * len(self.obstacles)
         self._obstacle_pose = [o.pose for o in self.obstacles]
         self._reset_broad_phase()
@@ -849,8 +900,13 @@ class CollisionScene:
             self._damper = np.column_stack((self.d_s, self.d_i, self._beta))
             # Most relative rotation of each pair's bodies in one step [rad].
             self._theta = np.minimum(theta, np.pi)
-            # Worst first-order error of a single witness row under that rotation [m].
-            self._tilt_gate = self._tilt_span * self._theta
+            # Worst first-order error of a single witness row under that rotation [m], and the
+            # distance under which a pair's margin after the step, (1 - beta)(d - d_s), may
+            # be smaller than it: only those pairs are examined for tilt rows.
+            gate = self._tilt_span * self._theta
+            with np.errstate(divide="ignore"):
+                under = self.d_s + gate / (1.0 - self._beta)
+            self._tilt_under = np.where(self._tiltable, np.minimum(self.d_i, under), -np.inf)
             self._reach_dt = dt
         return self._reach_cache
 
@@ -909,9 +965,14 @@ class CollisionScene:
         gm, gd = self.geom_model, self.geom_data
         if self.obstacles:
             self._sync_obstacles()
-        pin.updateGeometryPlacements(model, data, gm, gd)
         thr = self._threshold(dt)
-        cand = self._candidates(configuration, thr)
+        if self.broad_phase == "spheres":
+            pin.updateGeometryPlacements(model, data, gm, gd)
+            cand = self._candidates(configuration, thr)
+        else:
+            cand = self._candidates(configuration, thr)
+            if cand.size:  # the motion bound needs no placements: only queries do
+                pin.updateGeometryPlacements(model, data, gm, gd)
         low, dist = self._low, self._dist
         compute = pin.computeDistance
         reqs = self._reqs if self.warm_start == "cached" else None
@@ -1030,16 +1091,13 @@ class CollisionScene:
         the diameter of the tracked body); only the others are examined, nearest first.
         """
         m = len(idx)
-        gap = d - self.d_s[idx]
-        need = (self._tilt_gate[idx] > (1.0 - self._beta[idx]) * gap) & (d < self.d_i[idx])
-        need &= self._tiltable[idx]
-        need = need.nonzero()[0]
+        need = (d < self._tilt_under[idx]).nonzero()[0]
         if not need.size:
             return idx, d, J, lo
         if need.size > 1:
-            need = need[np.argsort(gap[need], kind="stable")]
+            gap = d[need] - self.d_s[idx[need]]
+            need = need[np.argsort(gap, kind="stable")]
         oMg = self.geom_data.oMg
-        theta = self._theta
         Jw = data.J[3:]
         extra: list[np.ndarray] = []
         rows_of: list[int] = []
@@ -1047,33 +1105,42 @@ class CollisionScene:
             if len(rows_of) >= 3 * max_tilt:
                 break
             k = int(idx[r])
-            which, g, V, V2, infl = self._tilt_side[k]
-            n = N[r] if which == 1 else -N[r]
-            p = P[r] if which == 1 else P[m + r]
+            g = int(self._tilt_geom[k])
+            n, p = (N[r], P[r]) if self._tilt_which[k] == 1 else (-N[r], P[m + r])
             M = oMg[g]
-            R = M.rotation
-            nl = n @ R  # normal towards the other body, geometry frame
-            pl = (p - M.translation) @ R  # witness point, geometry frame
-            X = V @ np.column_stack((nl, pl))  # (k, 2): v . n and v . p
-            # h: height of each vertex above the witness towards the other body (<= -infl);
-            # lat: its sideways offset from the witness, from |v - p|^2 = h^2 + lat^2.
-            h = X[:, 0] - float(nl @ pl)
-            lat2 = V2 - 2.0 * X[:, 1] + float(pl @ pl) - h * h
-            np.maximum(lat2, 0.0, out=lat2)
-            lat = np.sqrt(lat2, out=lat2)
-            near = (-h - infl) <= theta[k] * lat + 1e-9
-            rho = float(lat[near].max()) if near.any() else 0.0
+            # Normal (towards the other body) and witness in the tracked geometry's frame.
+            B = M.rotation.T @ np.array((n, p - M.translation)).T  # (3, 2): [nl, pl]
+            a0 = self._tilt_start[k]
+            V = self._tilt_V[a0 : a0 + self._tilt_count[k]]
+            X = V @ B  # (k, 2): v . nl, v . pl
+            nl_pl, pl_pl = float(B[:, 0] @ B[:, 1]), float(B[:, 1] @ B[:, 1])
+            # How far each vertex lies below the witness plane, away from the other body (its
+            # inflation deducted), and its squared distance to the witness (>= its sideways
+            # offset squared); near: one step's rotation could bring it level.
+            depth = (nl_pl - self._tilt_infl[k]) - X[:, 0]
+            dist2 = X[:, 1]
+            dist2 *= -2.0
+            dist2 += self._tilt_V2[a0 : a0 + self._tilt_count[k]]
+            dist2 += pl_pl
+            near = depth <= self._theta[k] * np.sqrt(np.maximum(dist2, 0.0)) + 1e-9
+            if not near.any():
+                continue
+            rho = math.sqrt(max(float(dist2[near].max()), 0.0))
             if rho < 1e-6:
                 continue
-            t1 = np.cross(n, _AXES[int(np.argmin(np.abs(n)))])
-            t1 /= math.sqrt(float(t1 @ t1))
-            t2 = np.cross(n, t1)
-            rel = Jw * (self._M1[k] - self._M2[k])  # relative angular velocity rows (3, nv)
-            a = (rho * t1) @ rel
-            b = (rho * t2) @ rel
+            # Orthonormal t1, t2 spanning the plane normal to n (Duff et al. 2017).
+            nx, ny, nz = n.tolist()
+            sign = 1.0 if nz >= 0.0 else -1.0
+            c = -1.0 / (sign + nz)
+            e = nx * ny * c
+            T = np.array(
+                ((1.0 + sign * nx * nx * c, sign * e, -sign * nx), (e, sign + ny * ny * c, -ny))
+            )
+            T *= rho
+            ab = T @ (Jw * self._relmask[k])  # rho t . (omega_1 - omega_2), (2, nv)
             Jr = J[r].copy()
-            J[r] = Jr - a - b
-            extra += [Jr - a + b, Jr + a - b, Jr + a + b]
+            J[r] -= ab[0] + ab[1]
+            extra.append(_TILT_SIGNS @ ab + Jr)
             rows_of += [r, r, r]
         if not rows_of:
             return idx, d, J, lo
@@ -1081,9 +1148,38 @@ class CollisionScene:
         return (
             np.concatenate((idx, idx[sel])),
             np.concatenate((d, d[sel])),
-            np.concatenate((J, np.array(extra))),
+            np.concatenate((J, *extra)),
             np.concatenate((lo, lo[sel])),
         )
+
+    def correction_rows(self, configuration, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rows ``J`` and targets ``d_s - d`` [m] of the pairs ``idx`` now deeper than the hold
+        band inside ``d_s`` (see :meth:`CollisionAvoidanceTask.correction_rows`)."""
+        gm, gd = self.geom_model, self.geom_data
+        if self.obstacles:
+            self._sync_obstacles()
+        pin.updateGeometryPlacements(self.model, configuration.data, gm, gd)
+        ks, pts, pts2, normals, depth = [], [], [], [], []
+        for k in idx.tolist():
+            res = pin.computeDistance(gm, gd, k)
+            if not -_HUGE < res.min_distance < _HUGE:
+                res = self._retry(k)
+                if res is None:
+                    continue
+            short = self.d_s[k] - res.min_distance
+            if short > _SNAP:
+                ks.append(k)
+                pts.append(res.getNearestPoint1())
+                pts2.append(res.getNearestPoint2())
+                normals.append(res.normal)
+                depth.append(short)
+        if not ks:
+            return np.zeros((0, self.model.nv)), np.zeros(0)
+        m, P, N = len(ks), np.array(pts + pts2), np.array(normals)
+        NN = np.concatenate((N, N))
+        A = np.concatenate((NN, _cross_rows(P, NN)), axis=1)
+        J = ((A @ configuration.data.J).reshape(2, m, -1) * self._masks[:, ks]).sum(axis=0)
+        return J, np.array(depth)
 
     def exact_rows(self, configuration, dt: float = 1.0):
         """Rows of every pair (no broad phase, no reach gating, no cut; tests and reports).

@@ -35,12 +35,6 @@ from wbik.qp.polish import polish as _polish
 RANK_RTOL = 1e-7
 #: Slack allowed on inequality rows when checking the closed-form solution.
 FEAS_TOL = 1e-12
-#: Floor of the damping in the last level's normal equations: keeps directions that no task
-#: spans at zero motion instead of amplifying round-off.
-LAST_LEVEL_DAMPING_FLOOR = 1e-10
-#: Floor of a level QP's proximal damping relative to its largest curvature: keeps the QP
-#: strictly convex to working precision (its bias on the level's optimum is ~1e-10 relative).
-QP_RELATIVE_DAMPING = 1e-10
 #: Relaxation (m, rad) of the frozen rows and bounds of a level QP below the first: negligible
 #: next to any tolerance, and the joint-limit box is restored exactly by the final clip.
 DEGENERACY_RELAX = 1e-12
@@ -95,11 +89,14 @@ def _posv(H: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     return np.linalg.lstsq(H, rhs, rcond=None)[0]
 
 
-def _row_basis(MP: np.ndarray) -> np.ndarray:
+def _row_basis(MP: np.ndarray, ref: float = 0.0) -> np.ndarray:
     """Orthonormal rows (r, n) spanning the row space of ``MP`` (QR, relative rank).
 
     A plain Householder QR is tried first; when its diagonal shows a small pivot (a rank
-    deficiency or a bad ordering), the column-pivoted, rank-revealing QR decides.
+    deficiency or a bad ordering), the column-pivoted, rank-revealing QR decides. The rank is
+    relative to ``max(largest pivot, ref)``: with ``ref`` the size of the unprojected rows, a
+    level that the levels above already pin down entirely (``MP`` only round-off) gets rank 0
+    instead of a basis of noise pointing out of the free space.
     """
     m, n = MP.shape
     k = min(m, n)
@@ -107,7 +104,7 @@ def _row_basis(MP: np.ndarray) -> np.ndarray:
         return np.zeros((0, n))
     qr, tau, _, _ = _lapack.dgeqrf(MP.T)
     diag = np.abs(qr.diagonal()[:k])
-    top = diag.max()
+    top = max(diag.max(), ref)
     if top == 0.0:
         return np.zeros((0, n))
     if m <= n and diag.min() > 1e3 * RANK_RTOL * top:
@@ -115,7 +112,7 @@ def _row_basis(MP: np.ndarray) -> np.ndarray:
         return q.T
     qr, _, tau, _, _ = _lapack.dgeqp3(MP.T)
     diag = np.abs(qr.diagonal()[:k])
-    rank = int(np.count_nonzero(diag > RANK_RTOL * diag[0]))
+    rank = int(np.count_nonzero(diag > RANK_RTOL * max(diag[0], ref)))
     q, _, _ = _lapack.dorgqr(qr[:, :k], tau[:k])
     return q[:, :rank].T
 
@@ -132,6 +129,7 @@ def solve_cascade(
     damping: float = 1e-12,
     shortcut: bool = True,
     polish: bool = True,
+    fallbacks: list[QPBackend] | None = None,
 ) -> CascadeResult:
     """Solve the levels in order; returns the displacement and per-level information.
 
@@ -139,10 +137,9 @@ def solve_cascade(
     for the hard constraints and every level's QP is feasible.
 
     Each level's closed-form candidate lives in the free space left by the levels above
-    (projector ``P = I - Q^T Q``): a non-last level solves its damped least squares on the
-    orthonormal basis of its own projected row space (which it then freezes); the last level
-    solves the normal equations ``(MP^T MP + eps I + Q^T Q) z = MP^T r``, whose solution has
-    no component along the frozen rows.
+    (projector ``P = I - Q^T Q``): each level solves its damped least squares on the
+    orthonormal basis of its own projected row space (which a non-last level then freezes), so
+    the step has no component along the frozen rows nor along directions no task spans.
     """
     n = lb.shape[0]
     x = np.zeros(n)
@@ -166,19 +163,15 @@ def solve_cascade(
         if me:
             r = lev.w * (lev.b - lev.A @ x) if moved else lev.w * lev.b
             MP = WA if P is None else WA @ P
-            if k < last:
-                Qk = _row_basis(MP)
-                if Qk.shape[0]:
-                    C = MP @ Qk.T
-                    H = C.T @ C
-                    H.flat[:: H.shape[0] + 1] += eps
-                    x_try = x + Qk.T @ _posv(H, C.T @ r)
-            else:
-                H = MP.T @ MP
-                H.flat[:: n + 1] += max(eps, LAST_LEVEL_DAMPING_FLOOR)
-                if Q.shape[0]:
-                    H += Q.T @ Q
-                x_try = x + _posv(H, MP.T @ r)
+            # Damped least squares on an orthonormal basis of the level's projected row space:
+            # exactly J^T (J J^T + eps I)^-1 r inside the free space, without the squared
+            # conditioning of the normal equations in n variables.
+            Qk = _row_basis(MP, 0.0 if P is None else float(np.abs(WA).max()))
+            if Qk.shape[0]:
+                C = MP @ Qk.T
+                H = C.T @ C
+                H.flat[:: H.shape[0] + 1] += eps
+                x_try = x + Qk.T @ _posv(H, C.T @ r)
         if (
             shortcut
             and (x_try >= lb).all()
@@ -190,9 +183,10 @@ def solve_cascade(
             info = LevelInfo("closed_form")
         else:
             x_new, info = _solve_level_qp(
-                lev, WA, eps, x, Q, C_all, lo_all, hi_all, lb, ub, backends[k], polish
-            )
-        if Qk is not None and Qk.shape[0]:
+                lev, WA, eps, x, Q, C_all, lo_all, hi_all, lb, ub, backends[k], polish,
+                fallbacks[k] if fallbacks else None,
+            )  # fmt: skip
+        if Qk is not None and Qk.shape[0] and k < last:
             # Freeze this level's row space for the levels below.
             Q = np.vstack([Q, Qk]) if Q.shape[0] else Qk
             P = (np.eye(n) if P is None else P) - Qk.T @ Qk
@@ -222,7 +216,7 @@ def _null_basis(Q: np.ndarray) -> np.ndarray:
     return q[:, r:]
 
 
-def _solve_level_qp(lev, WA, eps, x, Q, C_all, lo_all, hi_all, lb, ub, backend, polish):
+def _solve_level_qp(lev, WA, eps, x, Q, C_all, lo_all, hi_all, lb, ub, backend, polish, fallback):
     """The level's QP, handed to the backend; falls back to ``x`` on failure.
 
     Without levels above, the variables are ``(x, s)`` and the box goes to the backend as box
@@ -250,9 +244,9 @@ def _solve_level_qp(lev, WA, eps, x, Q, C_all, lo_all, hi_all, lb, ub, backend, 
     H = np.zeros((nz, nz))
     if me:
         H[:d, :d] = M.T @ M
-    # Proximal damping towards the previous level's optimum, with a floor relative to the
-    # level's curvature: solvers that need strict convexity (daqp) fail on a 1e-14-conditioned H.
-    reg = max(eps, 1e-12, QP_RELATIVE_DAMPING * (H.diagonal().max() if me else 0.0))
+    # Proximal damping towards the previous level's optimum: the user's damping (Pink's
+    # semantics, so a one-level stack gives Pink's step), floored so that H stays definite.
+    reg = max(eps, 1e-12)
     H.flat[: d * (nz + 1) : nz + 1] += reg
     if N is None:
         g_x = -WA.T @ (lev.w * lev.b) - reg * x if me else -reg * x
@@ -315,22 +309,36 @@ def _solve_level_qp(lev, WA, eps, x, Q, C_all, lo_all, hi_all, lb, ub, backend, 
     if scale > 0.0:
         H /= scale
         g /= scale
-    sol = backend.solve(H, g, A_eq, _EMPTY, C_qp, lo_qp, hi_qp, box_lo, box_hi)
+    qp = (H, g, A_eq, _EMPTY, C_qp, lo_qp, hi_qp, box_lo, box_hi)
+    z, status, iterations = _solve_and_polish(backend, qp, polish)
+    if z is None and fallback is not None:
+        # The backend gave up (ProxQP can stall or claim infeasibility on degenerate vertices):
+        # the fallback solves the same QP, and the report names both.
+        z, status_fb, iterations = _solve_and_polish(fallback, qp, polish)
+        status = f"{fallback.name} fallback: {status_fb} (after {status})"
+    if z is not None:
+        x_new = z[:n] if N is None else x + N @ z[:d]
+        return np.minimum(np.maximum(x_new, lb), ub), LevelInfo("qp", status, iterations)
+    # Keep the levels above intact: fall back to the previous level's optimum.
+    return x, LevelInfo("qp_failed", status, iterations)
+
+
+def _solve_and_polish(backend, qp, polish):
+    """(z or None, status, iterations) of one backend on ``qp``, polished when asked."""
+    H, g, _A, _b, C, lo, hi, box_lo, box_hi = qp
+    sol = backend.solve(*qp)
     z, status = sol.x, sol.status
-    if polish and (z if z is not None else sol.candidate) is not None:
+    start = z if z is not None else sol.candidate
+    if polish and start is not None:
         box = np.isfinite(box_lo) | np.isfinite(box_hi)
         if box.any():
-            C_p = np.vstack([C_qp, np.eye(nz)[box]])
-            lo_p = np.concatenate([lo_qp, box_lo[box]])
-            hi_p = np.concatenate([hi_qp, box_hi[box]])
-        else:
-            C_p, lo_p, hi_p = C_qp, lo_qp, hi_qp
-        z_pol = _polish(H, g, C_p, lo_p, hi_p, z if z is not None else sol.candidate)
+            C = np.vstack([C, np.eye(H.shape[0])[box]])
+            lo = np.concatenate([lo, box_lo[box]])
+            hi = np.concatenate([hi, box_hi[box]])
+        z_pol = _polish(H, g, C, lo, hi, start)
         if z_pol is not None:
             status = status + "+polished" if z is not None else f"polished ({status})"
             z = z_pol
-    if z is not None and np.isfinite(z).all():
-        x_new = z[:n] if N is None else x + N @ z[:d]
-        return np.minimum(np.maximum(x_new, lb), ub), LevelInfo("qp", status, sol.iterations)
-    # Keep the levels above intact: fall back to the previous level's optimum.
-    return x, LevelInfo("qp_failed", sol.status, sol.iterations)
+    if z is not None and not np.isfinite(z).all():
+        z = None
+    return z, status, sol.iterations

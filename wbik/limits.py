@@ -17,7 +17,6 @@ import numpy as np
 
 from wbik.exceptions import InvalidInputError
 
-
 #: A coordinate counts as "outside its limit" beyond this (rad or m): below it, rounding.
 _OUTSIDE_TOL = 1e-12
 

@@ -134,7 +134,12 @@ class _Block:
         ends = np.cumsum([0, *dims])
         self.slices = [slice(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:])]
         m = int(ends[-1])
-        self.J, self.lo, self.hi, self.cost = np.zeros((m, n)), np.zeros(m), np.zeros(m), np.zeros(m)
+        self.J, self.lo, self.hi, self.cost = (
+            np.zeros((m, n)),
+            np.zeros(m),
+            np.zeros(m),
+            np.zeros(m),
+        )
         self.empty = (np.zeros((0, n)), _EMPTY, _EMPTY, _EMPTY)
 
     def fill(self, configuration, dt, rows_out: list):
@@ -196,6 +201,11 @@ class Solver:
         holds (see :mod:`wbik.qp.polish`): first-order backends then reach active-set accuracy
         on degenerate vertices, and a false "infeasible" from a backend is recovered. On by
         default; turn off to compare backends' raw answers.
+    fallback : str or None
+        Backend that solves a level again when ``qp`` gives up on it (no solution, iteration
+        limit, a false infeasibility): ``"osqp"`` by default, slower but it always converges on
+        these feasible QPs. The level's ``qp_status`` names both. ``None`` to report the
+        failure instead (the level then keeps the levels above's optimum, ``"degraded"``).
     """
 
     def __init__(
@@ -210,6 +220,7 @@ class Solver:
         eps: float = 1e-9,
         contact_refinement: bool = True,
         polish: bool = True,
+        fallback: str | None = "osqp",
     ):
         if not isinstance(stack, Stack):
             raise InvalidInputError(f"Solver: expected a wbik.Stack, got {type(stack).__name__}")
@@ -225,6 +236,10 @@ class Solver:
         self.tolerance = tolerance
         self.contact_refinement = contact_refinement
         self.polish = polish
+        self.fallback = fallback if fallback != qp else None
+        if self.fallback:
+            make_backend(self.fallback, eps)
+        self._fallbacks: list = []
         self._scratch: Configuration | None = None
         self._backends: list = []
         self._robot = None
@@ -299,16 +314,19 @@ class Solver:
         C_hard, lo_hard, hi_hard = hard_in
         if C_hard.shape[0]:
             if (lo_hard > _START_TOL).any() or (hi_hard < -_START_TOL).any():
-                for task, (J, lo, hi, _c) in all_rows[0]:
+                for task, (_J, lo, hi, _c) in all_rows[0]:
                     if task.is_inequality and ((lo > _START_TOL).any() or (hi < -_START_TOL).any()):
                         notes.append(f"{task.name} (violated at start, only moving back)")
             lo_hard = np.minimum(lo_hard, 0.0)
             hi_hard = np.maximum(hi_hard, 0.0)
         while len(self._backends) < len(levels):
             self._backends.append(make_backend(self.qp, self.eps))
+        while self.fallback and len(self._fallbacks) < len(levels):
+            self._fallbacks.append(make_backend(self.fallback, self.eps))
         result = solve_cascade(
             levels, C_hard, lo_hard, hi_hard, lb, ub, self._backends,
             damping=self.damping, shortcut=self.shortcut, polish=self.polish,
+            fallbacks=self._fallbacks if self.fallback else None,
         )  # fmt: skip
         dq = result.x
         if not np.isfinite(dq).all():
@@ -320,17 +338,18 @@ class Solver:
             dq = np.zeros(n)
             notes.append("non-finite solution replaced by zero motion")
         dq_cascade = dq
-        if self.contact_refinement and (self._plan[0][0] or self._plan[0][1]) and np.isfinite(dq).all():
-            dq = self._refine_contacts(configuration, dq, dt, lb, ub)
-
         violated = notes
         status = "infeasible" if notes else "ok"
-        for task, (J, lo, hi, _c) in all_rows[0]:
+        for task, (J, lo, _hi, _c) in all_rows[0]:
             if not task.is_inequality:
                 res = J @ dq_cascade - lo
                 if float(res @ res) > self.tolerance**2:
                     violated.append(task.name)
                     status = "infeasible"
+        # Refine only a step that holds its hard tasks: an infeasible one is already the
+        # least-violating motion within the bounds, which a correction would undo.
+        if self.contact_refinement and status == "ok" and (self._plan[0][0] or self._plan[0][1]):
+            dq = self._refine_contacts(configuration, dq, dt, lb, ub)
         for i, info in enumerate(result.levels):
             if info.method == "qp_failed":
                 violated.append(f"level {i} QP failed ({info.qp_status})")
@@ -443,9 +462,9 @@ def solve_ik(
     Pose targets (frame, position and orientation tasks) on a stack with no hard task and
     only posture or damping tasks besides them take a dedicated Levenberg-Marquardt loop
     with projected joint-limit steps and random restarts (:mod:`wbik._pose_ik`; ``qp``
-    and ``dt`` are then unused, ``damping`` is its smallest damping, regularisers do not
-    steer it, and ``history`` holds the Euclidean norm of the stacked errors). Every other
-    stack iterates :meth:`Solver.step` (``history``: the largest axis error).
+    and ``dt`` are then unused, ``damping`` is its smallest damping and regularisers do not
+    steer it). Every other stack iterates :meth:`Solver.step`. ``history`` holds the largest
+    axis error of the targets at each iteration.
     """
     from wbik.tasks import CoMTask, FrameTask, JointTask
 

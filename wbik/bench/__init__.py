@@ -9,7 +9,18 @@
 * :mod:`wbik.bench.report`: terminal tables, JSON, plots and the markdown page.
 """
 
-from wbik.bench.backends import DEFAULT_BACKENDS, resolve_backends
-from wbik.bench.scenarios import run_bench, run_case
+from typing import Any
 
 __all__ = ["DEFAULT_BACKENDS", "resolve_backends", "run_bench", "run_case"]
+
+
+def __getattr__(name: str) -> Any:  # lazy: `wbik robots` need not import the bench
+    if name in ("DEFAULT_BACKENDS", "resolve_backends"):
+        from wbik.bench import backends
+
+        return getattr(backends, name)
+    if name in ("run_bench", "run_case"):
+        from wbik.bench import scenarios
+
+        return getattr(scenarios, name)
+    raise AttributeError(f"module 'wbik.bench' has no attribute {name!r}")

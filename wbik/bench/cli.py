@@ -244,8 +244,10 @@ def qps(argv: list[str]) -> int:
 
 def methods(argv: list[str]) -> int:
     """``wbik bench methods ...``: hand over to ``wbik.classic.compare.main``."""
+    import importlib
+
     try:
-        from wbik.classic import compare
+        compare = importlib.import_module("wbik.classic.compare")
     except ImportError as exc:
         if getattr(exc, "name", None) in ("wbik.classic", "wbik.classic.compare", None):
             raise InvalidInputError(

@@ -45,7 +45,7 @@ class CasadiBackend(QPBackend):
         if M.shape[0] == 0:
             # Some plugins (daqp through CasADi 3.7/3.8) ignore lbx/ubx when there are no linear
             # rows and return the unconstrained minimiser: pass the box as identity rows then.
-            A, b, C, l, u = A, b, np.eye(n), lb, ub
+            C, l, u = np.eye(n), lb, ub  # noqa: E741
             lb, ub = np.full(n, -np.inf), np.full(n, np.inf)
             M = C
         if self._solver is None or self._shape != (n, M.shape[0]):

@@ -13,7 +13,6 @@ from scipy import sparse
 
 from wbik.qp.base import QPBackend, QPSolution, QuietStdout
 
-
 #: OSQP is first order: below this tolerance it crawls (tens of thousands of iterations when a
 #: bound switches). Polishing then recovers an accurate solution on the identified active set.
 OSQP_EPS_FLOOR = 1e-7

@@ -44,8 +44,13 @@ def polish(
     x : (n,)
         The backend's approximate solution.
     """
-    if C.shape[0] == 0 or not np.isfinite(x).all():
+    if not np.isfinite(x).all():
         return None
+    if C.shape[0] == 0:  # unconstrained: the exact minimiser
+        try:
+            return _solve_on_active(H, g, C, lo, hi, np.zeros(0, bool), np.zeros(0, bool))
+        except np.linalg.LinAlgError:
+            return None
     r = C @ x
     for tol in ACTIVE_TOLS:
         at_lo = np.isfinite(lo) & (r - lo <= tol * (1.0 + np.abs(lo)))
@@ -81,7 +86,9 @@ def _solve_on_active(H, g, C, lo, hi, at_lo, at_hi) -> np.ndarray | None:
             x = x_p
     c = C @ x
     with np.errstate(invalid="ignore"):  # inf - inf on unbounded rows compares False
-        if (c < lo - FEAS_TOL * (1 + np.abs(lo))).any() or (c > hi + FEAS_TOL * (1 + np.abs(hi))).any():
+        if (c < lo - FEAS_TOL * (1 + np.abs(lo))).any() or (
+            c > hi + FEAS_TOL * (1 + np.abs(hi))
+        ).any():
             return None
     grad = H @ x + g
     if rows.size == 0:

@@ -7,6 +7,15 @@ from proxsuite import proxqp
 from wbik.qp.base import QPBackend, QPSolution
 
 _SOLVED = {proxqp.QPSolverOutput.PROXQP_SOLVED}
+#: The default 1e-4 infeasibility thresholds fire falsely on IK QPs, whose variables are
+#: displacements of 1e-4 to 1e-2 (the cascade's QPs are feasible by construction).
+PROXQP_INFEASIBILITY_EPS = 1e-8
+#: On a degenerate vertex ProxQP can crawl for 10k iterations: stop early, polish the last
+#: iterate, and let the solver's fallback backend take over when that fails.
+PROXQP_MAX_ITER = 500
+#: Inner (semi-smooth Newton) iterations per outer one: the default 1500 lets one stalled QP
+#: take millions of iterations (seconds) before giving up.
+PROXQP_MAX_ITER_IN = 20
 
 
 class ProxQPBackend(QPBackend):
@@ -14,7 +23,7 @@ class ProxQPBackend(QPBackend):
 
     name = "proxqp"
 
-    def __init__(self, eps: float = 1e-9, max_iter: int = 10000):
+    def __init__(self, eps: float = 1e-9, max_iter: int = PROXQP_MAX_ITER):
         super().__init__(eps, max_iter)
         self._qp = None
         self._shape = None
@@ -36,23 +45,19 @@ class ProxQPBackend(QPBackend):
             lb,
             ub,
         )
-        if self._qp is None or self._shape != (n, n_eq, n_in) or not warm:
-            qp = proxqp.dense.QP(n, n_eq, n_in, True)
-            qp.settings.eps_abs = self.eps
-            qp.settings.eps_rel = 0.0
-            qp.settings.max_iter = self.max_iter
-            # The default 1e-4 infeasibility thresholds fire falsely on IK QPs, whose variables
-            # are displacements of 1e-4 to 1e-2: the cascade guarantees feasibility anyway.
-            qp.settings.eps_primal_inf = 1e-12
-            qp.settings.eps_dual_inf = 1e-12
-            qp.settings.verbose = False
-            qp.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-            qp.init(*args)
-            self._qp, self._shape = qp, (n, n_eq, n_in)
+        fresh = self._qp is None or self._shape != (n, n_eq, n_in) or not warm
+        if fresh:
+            self._init(args, (n, n_eq, n_in))
         else:
             self._qp.update(*args)
         self._qp.solve()
         res = self._qp.results
+        if res.info.status not in _SOLVED and not fresh:
+            # A warm start from another step's active set can stall ProxQP on a problem it
+            # solves cold in a few iterations: retry cold once.
+            self._init(args, (n, n_eq, n_in))
+            self._qp.solve()
+            res = self._qp.results
         status = res.info.status
         solved = status in _SOLVED
         return QPSolution(
@@ -61,3 +66,16 @@ class ProxQPBackend(QPBackend):
             int(res.info.iter),
             None if solved else res.x.copy(),
         )
+
+    def _init(self, args, shape) -> None:
+        qp = proxqp.dense.QP(*shape, True)
+        qp.settings.eps_abs = self.eps
+        qp.settings.eps_rel = 0.0
+        qp.settings.max_iter = self.max_iter
+        qp.settings.max_iter_in = PROXQP_MAX_ITER_IN
+        qp.settings.eps_primal_inf = PROXQP_INFEASIBILITY_EPS
+        qp.settings.eps_dual_inf = PROXQP_INFEASIBILITY_EPS
+        qp.settings.verbose = False
+        qp.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        qp.init(*args)
+        self._qp, self._shape = qp, shape

@@ -10,7 +10,6 @@ import qpsolvers
 from wbik.qp.base import QPBackend, QPSolution, QuietStdout
 
 
-
 def _tolerances(solver: str, eps: float) -> dict:
     """Solver-specific keyword arguments that tighten iterative solvers to ``eps``."""
     if solver in ("proxqp", "piqp"):

@@ -281,6 +281,21 @@ class CollisionAvoidanceTask(Task):
         """Pairs in reach left without a row in the last step because of ``max_rows``."""
         return 0 if self.scene is None else self.scene.cut
 
+    def correction_rows(self, configuration, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Gauss-Newton correction ``(J, r)``, ``J delta = r`` [m], after a step: the pairs
+        that ended nearer than ``d_s`` (by more than the hold band) back to ``d_s``.
+
+        Meant for a solver's post-step refinement at ``configuration = q + dq``. Only the pairs
+        that had rows in the last :meth:`compute_rows` are queried: any other was beyond
+        ``max(d_i, d_s + reach)`` and cannot have come within ``d_s`` in one step inside the
+        velocity limits. No tilt rows, no broad-phase update: a fraction of a step's cost.
+        """
+        scene = self._scene(configuration)
+        idx = np.unique(self._last[0])
+        if not idx.size:
+            return np.zeros((0, configuration.model.nv)), np.zeros(0)
+        return scene.correction_rows(configuration, idx)
+
     def compute_error_and_jacobian(self, configuration):
         """``e = d - d_s`` [m] and the distance Jacobians of the nearest ``dim`` pairs (exact).
 

@@ -47,12 +47,6 @@ _ROWS = {"all": slice(0, 6), "translation": slice(0, 3), "rotation": slice(3, 6)
 _CHOL_RTOL = 1e-5
 
 
-#: Rows of J = [L; W] and M = [Ml; Ma] whose products give the column-wise cross products
-#: [L x Ml; W x Ma; W x Ml] = J[IA1] * M[IB2] - J[IA2] * M[IB1] (np.cross costs ~30 us here).
-_IA1 = np.array([1, 2, 0, 4, 5, 3, 4, 5, 3])
-_IA2 = np.array([2, 0, 1, 5, 3, 4, 5, 3, 4])
-_IB1 = np.array([1, 2, 0, 4, 5, 3, 1, 2, 0])
-_IB2 = np.array([2, 0, 1, 5, 3, 4, 2, 0, 1])
 
 
 def tangent_columns(robot_or_model, joints: Sequence[str] | None, *, skip_base: bool = True):
@@ -106,6 +100,8 @@ class ManipulabilityKernel:
         # the kept columns); the index itself uses the kept ones.
         support: list[int] = []
         for jid in model.supports[model.frames[frame_id].parentJoint]:
+            if jid == 0:  # the universe (pinocchio gives it idx_v = -1, nv = 1)
+                continue
             j = model.joints[jid]
             support += range(j.idx_v, j.idx_v + j.nv)
         self.active = np.array(support, dtype=int)
@@ -117,9 +113,23 @@ class ManipulabilityKernel:
         A = ancestor_mask(model, self.active)
         AT = A.T  # (AT)[i, j] = 1: joint(j) is joint(i) or above it
         last = AT if reference == pin.WORLD else AT - 1.0
-        self._blocks = np.ascontiguousarray(np.stack([AT, AT, last]))
         self._sel = _ROWS[rows]
         self._m = self._sel.stop - self._sel.start
+        # The cross products each mode needs, on S = [J6; M] (rows 0-2: L, 3-5: W, 6-: M):
+        # (row offset of a, row offset of b, ancestor block, row offset of the multiplier).
+        terms = {
+            "all": [(0, 6, AT, 3), (3, 9, AT, 3), (3, 6, last, 0)],  # L x Ml, W x Ma, W x Ml
+            "translation": [(0, 6, AT, 3), (3, 6, last, 0)],  # L x Ml, W x Ml
+            "rotation": [(3, 6, AT, 3)],  # W x Ma
+        }[rows]
+        r1, r2 = np.array([1, 2, 0]), np.array([2, 0, 1])
+        self._nt = len(terms)
+        self._gather = np.concatenate(
+            [np.concatenate([t[0] + r1 for t in terms]), np.concatenate([t[1] + r2 for t in terms]),
+             np.concatenate([t[0] + r2 for t in terms]), np.concatenate([t[1] + r1 for t in terms])]
+        )  # fmt: skip
+        self._blocks = np.ascontiguousarray(np.stack([t[2] for t in terms]))
+        self._mult = np.concatenate([t[3] + np.arange(3) for t in terms])
 
     def jacobian(self, data) -> np.ndarray:
         """The (6, k) frame Jacobian on the frame's support columns."""
@@ -145,30 +155,26 @@ class ManipulabilityKernel:
         return math.prod(sl), (Us * c) @ Vt
 
     def gradient_from(self, J6: np.ndarray) -> tuple[float, np.ndarray]:
-        """``(w, grad)`` from the (6, k) support Jacobian; ``grad`` has shape (k,)."""
+        r"""``(w, grad)`` from the (6, k) support Jacobian; ``grad`` has shape (k,).
+
+        With ``Z`` the column-wise cross products the mode needs (``L x Ml``, ``W x Ma``,
+        ``W x Ml``; one gather of ``[J6; M]``, one product), ``grad_j = W_j . sum_{i: j above i}
+        (L x Ml + W x Ma)_i + L_j . sum_i T_ji (W x Ml)_i``, with ``T = A^T`` (WORLD) or
+        ``A^T - 1`` (LOCAL_WORLD_ALIGNED: minus the sum over the i below j): one batched matmul
+        with the ancestor blocks, one product with ``[W; L]``, one sum.
+        """
         if self._keep_all:
             w, M = self.weight_matrix(J6[self._sel])
         else:
             w, Mk = self.weight_matrix(J6[self._sel][:, self._keep])
             M = np.zeros((self._m, self.k))
             M[:, self._keep] = Mk
-        if self.rows != "all":  # embed M in the 6 rows [linear; angular]
-            M6 = np.zeros((6, self.k))
-            M6[self._sel] = M
-            M = M6
-        # Z = [L x Ml; W x Ma; W x Ml] (9, k) from one stacked cross product, then
-        # grad_j = W_j . sum_{i: j above i} (Z0 + Z1)_i + L_j . sum_i T_ji Z2_i with T = A^T
-        # (WORLD) or -B^T (LOCAL_WORLD_ALIGNED: -(W x Ml) summed over i below j).
-        Z = J6.take(_IA1, axis=0) * M.take(_IB2, axis=0)
-        Z -= J6.take(_IA2, axis=0) * M.take(_IB1, axis=0)
-        R = np.matmul(Z.reshape(3, 3, self.k), self._blocks)
-        S = R[0]
-        S += R[1]
-        S *= J6[3:]
-        T = R[2]
-        T *= J6[:3]
-        S += T
-        return w, S.sum(axis=0)
+        G = np.concatenate((J6, M)).take(self._gather, axis=0).reshape(4, -1, self.k)
+        Z = G[0] * G[1]
+        Z -= G[2] * G[3]
+        R = np.matmul(Z.reshape(self._nt, 3, self.k), self._blocks)
+        R *= J6.take(self._mult, axis=0).reshape(self._nt, 3, self.k)
+        return w, R.sum(axis=(0, 1))
 
     def value(self, data) -> float:
         """The index w alone."""
