@@ -28,6 +28,7 @@ from wbik.collision import (
 D_S, D_I, XI = 0.02, 0.08, 0.5  # m, m, m/s
 TALOS_ARM = ["arm_left_*", "wrist_left_*", "gripper_left_*"]
 TALOS_BODY = ["torso_*", "base_link"]
+QP_TALOS = "proxqp"
 
 
 # ---------------------------------------------------------------------- independent references
@@ -131,6 +132,7 @@ def _obstacles_near(p: np.ndarray) -> list[Obstacle]:
     ]
 
 
+@pytest.mark.filterwarnings("ignore::wbik.collision.CollisionPairWarning")  # TALOS: 1 near pair
 @pytest.mark.parametrize("robot_name", ["ur5", "panda", "talos"])
 def test_distance_rows_match_finite_differences(robot_name):
     robot = wbik.load_robot(robot_name)
@@ -229,9 +231,9 @@ def test_motion_broad_phase_gives_the_exhaustive_rows():
         conf.update(q)
         rows = {bp: t.compute_rows(conf, 0.01) for bp, t in tasks.items()}
         queries.append(tasks["motion"].scene.queries)
-        for bp in ("motion", "spheres"):
-            np.testing.assert_array_equal(rows[bp][1], rows["none"][1])
-            np.testing.assert_array_equal(rows[bp][0], rows["none"][0])
+        for bp in ("motion", "spheres"):  # same pairs, same rows (up to GJK round-off)
+            np.testing.assert_allclose(rows[bp][1], rows["none"][1], rtol=0, atol=1e-9)
+            np.testing.assert_allclose(rows[bp][0], rows["none"][0], rtol=0, atol=1e-9)
     n = len(tasks["none"].pairs)
     assert np.mean(queries) < 0.5 * n  # far pairs cost no query
 
@@ -390,7 +392,9 @@ def test_moving_sphere_sweeping_the_workspace_never_penetrates():
 def _talos_reach(avoid: bool, steps: int = 260):
     robot = wbik.load_robot("talos")
     conf = wbik.Configuration(robot)
-    feet = [wbik.FrameTask(f, position_cost=1.0, orientation_cost=1.0) for f in robot.frames["feet"]]
+    feet = [
+        wbik.FrameTask(f, position_cost=1.0, orientation_cost=1.0) for f in robot.frames["feet"]
+    ]
     for foot in feet:
         foot.set_target_from_configuration(conf)
     hand_frame = "gripper_left_joint"
@@ -402,10 +406,12 @@ def _talos_reach(avoid: bool, steps: int = 260):
     com.set_target_from_configuration(conf)
     posture = wbik.PostureTask(cost=1e-2)
     posture.set_target(robot.q_ref)
-    task = wbik.CollisionAvoidanceTask(self_collision=False, security_distance=D_S, influence_distance=D_I)
+    task = wbik.CollisionAvoidanceTask(
+        self_collision=False, security_distance=D_S, influence_distance=D_I
+    )
     task.add_self_collision(TALOS_ARM, TALOS_BODY + ["arm_right_*", "gripper_right_*"])
     stack = wbik.Stack(hard=feet + ([task] if avoid else []), levels=[[com, hand], [posture]])
-    solver = wbik.Solver(stack, "qpsolvers:daqp")
+    solver = wbik.Solver(stack, QP_TALOS)
     task.bind(robot)
     ref = Reference(robot, task.pairs)
     dists, statuses = [], set()
@@ -418,6 +424,7 @@ def _talos_reach(avoid: bool, steps: int = 260):
     return np.array(dists), statuses, task
 
 
+@pytest.mark.filterwarnings("ignore::wbik.collision.CollisionPairWarning")  # TALOS: 1 near pair
 def test_talos_reaching_across_its_body_keeps_its_pairs_apart():
     dists, _, task = _talos_reach(avoid=False)
     assert dists.min() < 0.0  # without rows the arm goes through the body
@@ -458,3 +465,43 @@ def test_tilt_rows_bound_a_face_contact_where_one_witness_row_does_not():
         worst_witness = min(worst_witness, change - witness @ dq)
     assert worst_tilt > -2e-6  # the tilt rows bound the true change (second order left)
     assert worst_witness < -5e-5  # one witness row misses a first-order drop
+
+
+def test_correction_rows_bring_a_pair_back_to_the_security_distance():
+    robot, conf, p0, wall = _panda_wall(0.12)
+    stack, task = _wall_stack(wall, p0 + [0.4, 0.0, 0.0], avoid=True)
+    J, lo, _, _ = task.compute_rows(conf, 0.01)
+    ref = Reference(robot, task.pairs, [wall])
+    # Move the arm straight at the wall, 1 cm past the security distance.
+    row = int(np.argmax(lo))  # the nearest pair's row
+    k = int(task._last[0][row])
+    d0 = ref(conf.q)[k]
+    dq = -J[row] / (J[row] @ J[row]) * (d0 - D_S + 0.01)
+    q1 = pin.integrate(robot.model, conf.q, dq)
+    moved = wbik.Configuration(robot, q1)
+    Jc, r = task.correction_rows(moved, 0.01)
+    d1 = ref(q1)
+    short = d1 < D_S - 1e-5
+    assert short.any() and len(r) == short.sum()
+    np.testing.assert_allclose(np.sort(r), np.sort(D_S - d1[short]), atol=1e-8)
+    delta = Jc.T @ np.linalg.solve(Jc @ Jc.T, r)  # least-norm Gauss-Newton step
+    assert ref(pin.integrate(robot.model, q1, delta))[short].min() > D_S - 1e-4
+    Jc, r = task.correction_rows(conf, 0.01)
+    assert r.size == 0  # nothing inside d_s at the start
+
+
+def test_an_obstacle_velocity_widens_the_reach_of_its_pairs():
+    robot = wbik.load_robot("ur5")
+    conf = wbik.Configuration(robot)
+    p = conf.frame_pose("tool0").translation
+    ball = Obstacle.sphere(0.05, p + [0.0, 0.0, 0.5])
+    task = wbik.CollisionAvoidanceTask(self_collision=False, obstacles=[ball], max_tilt=0)
+    _, lo, _, _ = task.compute_rows(conf, 0.01)
+    assert (lo == -1.0).all()  # 40+ cm away, still: no rows
+    # Falling at 30 m/s it could cover that distance within the step: it needs rows now.
+    ball.set_pose(p + [0.0, 0.0, 0.5], velocity=[0.0, 0.0, -30.0])
+    _, lo_moving, _, _ = task.compute_rows(conf, 0.01)
+    assert (lo_moving > -1.0).any()
+    ball.set_pose(p + [0.0, 0.0, 0.5], velocity=[0.0, 0.0, 0.0])
+    _, lo, _, _ = task.compute_rows(conf, 0.01)
+    assert (lo == -1.0).all()

@@ -37,7 +37,9 @@ def fd_gradient(f, robot, q, h=1e-6) -> np.ndarray:
     for j in range(robot.nv):
         e = np.zeros(robot.nv)
         e[j] = h
-        g[j] = (f(pin.integrate(robot.model, q, e)) - f(pin.integrate(robot.model, q, -e))) / (2 * h)
+        g[j] = (f(pin.integrate(robot.model, q, e)) - f(pin.integrate(robot.model, q, -e))) / (
+            2 * h
+        )
     return g
 
 
@@ -57,7 +59,7 @@ def test_gradient_matches_finite_differences_on_every_arm(name):
             conf = wbik.Configuration(robot, q)
             w, grad = manipulability_and_gradient(conf, ee, rows)
             assert w == pytest.approx(ref_w(robot, q, ee, rows), rel=1e-10)
-            fd = fd_gradient(lambda x: ref_w(robot, x, ee, rows), robot, q)
+            fd = fd_gradient(lambda x, rows=rows: ref_w(robot, x, ee, rows), robot, q)
             assert np.abs(grad - fd).max() < 1e-6 * max(1.0, np.abs(fd).max()), (rows, q)
             # The constraint's row is that gradient; the task asks a step along grad log w.
             floor = wbik.ManipulabilityConstraint(ee, 0.0, rows)
@@ -69,7 +71,9 @@ def test_gradient_matches_finite_differences_on_every_arm(name):
 def test_gradient_on_a_floating_base_ignores_the_base():
     robot = wbik.load_robot("talos")
     ee = robot.frames["end_effectors"][0]
-    q = pin.integrate(robot.model, robot.q_ref, np.random.default_rng(2).uniform(-0.3, 0.3, robot.nv))
+    q = pin.integrate(
+        robot.model, robot.q_ref, np.random.default_rng(2).uniform(-0.3, 0.3, robot.nv)
+    )
     w, grad = manipulability_and_gradient(wbik.Configuration(robot, q), ee, "all")
     fd = fd_gradient(lambda x: ref_w(robot, x, ee, "all"), robot, q)
     assert np.abs(grad - fd).max() < 1e-6

@@ -3,42 +3,62 @@ r"""Collision geometry, pair selection and per-step distance rows for collision 
 What is here
 ------------
 * :func:`convex_collision_model`: the robot's collision geometry with every mesh replaced by its
-  convex hull (coal/qhull), cached per robot. A mesh pair costs ~300 us in coal, a hull pair ~1 us.
+  convex hull (coal/qhull), cached per robot; primitives of the URDF (boxes, cylinders, ...)
+  are kept. Measured here: a mesh pair costs ~300 us in coal, a hull pair ~1 us.
 * :class:`Obstacle`: convex bodies in the world (sphere, box, capsule, cylinder, half-space,
   convex hull of points), movable between steps with :meth:`Obstacle.set_pose`.
 * :class:`PairGroup`: security distance ``d_s`` [m], influence distance ``d_i`` [m] and damper
   gain ``xi`` [m/s] shared by a group of pairs.
 * :class:`CollisionScene`: the pairs (self-collision filtered by same/adjacent joints, the SRDF
-  and contact at the reference posture; robot-versus-obstacle per link), one persistent
-  ``pinocchio.GeometryData``, a broad phase and the distance rows.
+  and nearness at the reference posture, which is reported; robot-versus-obstacle per link),
+  one persistent ``pinocchio.GeometryData``, a broad phase and the distance rows.
 
 Rows (velocity damper, Faverjon and Tournassoud)
 ------------------------------------------------
 For a pair at distance d with witness points :math:`p_1` (first body), :math:`p_2` (second) and
 normal :math:`n` (coal's, from body 1 to body 2, also meaningful in penetration):
 
-.. math:: \dot d = n^T (v_{p_2} - v_{p_1}),\qquad v_p = J^W_{lin} v + \omega \times p
-          = [n;\ p \times n]^T J^W v \ \text{(dotted with n)},
+.. math:: \dot d = n^T (v_{p_2} - v_{p_1}),\qquad n^T v_p = [n;\ p \times n]^T J^W v,
 
-with :math:`J^W` Pinocchio's WORLD joint Jacobian (``data.J``; columns shared by both bodies
-cancel and are dropped). The decision variable is the displacement ``dq = v dt``: each pair
-nearer than its influence distance asks
+with :math:`J^W` Pinocchio's WORLD joint Jacobian (``data.J``, spatial velocity at the world
+origin; columns shared by both bodies cancel and are dropped). The decision variable is the
+displacement ``dq = v dt`` [rad, m]: each pair nearer than its influence distance asks
 
 .. math:: n^T (J_2 - J_1)\, dq \ \ge\ -\beta\,(d - d_s),\qquad
           \beta = \min\!\big(1,\ \xi\, dt / (d_i - d_s)\big),
 
-the damper :math:`\dot d \ge -\xi (d - d_s)/(d_i - d_s)` multiplied by dt (xi in m/s, so it is
-dimensionally a displacement and a large dt does not tunnel), capped so that one step never
-closes more than :math:`d - d_s`. Inside ``d_s`` the same bound is positive: a soft level pushes
-the pair out at that rate; at level 0 the solver clips it to 0 (only getting closer is
-forbidden), so a start inside ``d_s`` never makes the QP infeasible. A known obstacle velocity
+the damper :math:`\dot d \ge -\xi (d - d_s)/(d_i - d_s)` multiplied by dt (xi in m/s, so the
+bound is a displacement in m and a large dt does not tunnel), capped so that one step never
+closes more than :math:`d - d_s` (:func:`velocity_damper_bound`). Inside ``d_s`` the bound is
+positive: a soft level pushes the pair out at that rate; at level 0 the solver clips it to 0
+(only getting closer is forbidden), so a start inside ``d_s`` never makes the QP infeasible.
+Within ``_SNAP`` (10 um) inside ``d_s`` the bound is 0: GJK round-off and the second-order
+error of a linearised step are held, not reported as violations. A known obstacle velocity
 :math:`u` (at the witness point) adds :math:`-n^T u\, dt` to the bound.
 
-A pair beyond ``d_i`` that could still come within ``d_i`` during this step (its distance minus
+A pair beyond ``d_i`` that could still come within ``d_s`` during this step (its distance minus
 the most its bodies can move in dt at the robot's velocity limits) gets the continuation
-:math:`\ge -((d - d_i) + \beta (d_i - d_s))`: free travel up to ``d_i``, then the damper. So one
-large step is guarded too. Other pairs add no rows; rows are padded to a fixed count with the
-always-satisfied ``0 >= -1``.
+:math:`\ge -((d - d_i) + \beta (d_i - d_s))`: free travel down to ``d_i``, then the damper. So
+one large step is guarded too. Other pairs add no rows; rows are padded to a fixed count with
+the always-satisfied ``0 >= -1``.
+
+A witness row is exact to first order only while one feature pair stays nearest; two faces
+nearly parallel break that (a tilt brings another vertex level at first order). For the nearest
+polytope pairs whose margin such a tilt could eat, four *tilt rows* replace the witness row
+(:meth:`CollisionScene._tilt_rows`). After a step, :meth:`CollisionScene.correction_rows`
+gives a Gauss-Newton correction of the pairs that ended inside ``d_s``.
+
+Distance queries
+----------------
+Queries go through ``pinocchio.computeDistance`` on the persistent GeometryData, with GJK and
+EPA tolerances of :data:`GJK_TOLERANCE` (coal's default 1e-6 leaves ~1e-6 m noise on distances
+and, on cylinders, ~1e-3 on witness normals; 1e-9 costs nothing measurable on hulls). Its
+coal distance functors keep their GJK solver, whose support-function hint (the hill-climbing
+start on a hull) carries over between steps. ``warm_start="cached"`` also feeds coal's cached
+GJK direction back (``DistanceRequest.gjk_initial_guess = CachedGuess`` and
+``request.updateGuess(result)``); measured here it costs more from Python than it saves. A
+query that fails (coal's EPA returns ``-DBL_MAX`` now and then on penetrating cylinder/hull
+pairs) is repeated, then done afresh with ``coal.distance``.
 
 Broad phase
 -----------
@@ -46,17 +66,11 @@ Each geometry has a bounding sphere; from them and the kinematic tree, ``R[k, j]
 fast pair k's distance can change per unit of tangent coordinate j (the distance from joint j to
 the farthest point of the bodies it moves, for any configuration; 1 per unit of a prismatic or
 base-translation coordinate; 0 for joints that move both bodies). After an exact query a pair
-keeps a *slack*, a lower bound on ``d - d_i``, decreased every step by ``R @ |q ⊖ q_prev|`` plus
-the obstacle's displacement: while it stays above this step's reach the pair is provably far and
-costs no query at all, not even a placement read (reading placements from Python costs about as
-much as a hull query through Pinocchio). ``broad_phase="spheres"`` tests the bounding spheres
-from the placements every step instead; ``"none"`` queries every pair.
-
-Queries go through ``pinocchio.computeDistance`` on the persistent GeometryData: its coal
-distance functors keep their GJK solver, whose support-function hint (the hill-climbing start
-on a hull) carries over between steps. ``warm_start="cached"`` also feeds coal's cached GJK
-direction back (``DistanceRequest.gjk_initial_guess = CachedGuess`` and
-``request.updateGuess(result)``); measured here it costs more from Python than it saves.
+keeps a lower bound on its distance, decreased every step by ``R @ |q ⊖ q_prev|`` plus the
+obstacle's displacement: while it stays above this step's threshold ``max(d_i, d_s + reach)``
+the pair is provably far and costs no query, not even a placement update.
+``broad_phase="spheres"`` tests the bounding spheres from the placements every step instead;
+``"none"`` queries every pair.
 """
 
 from __future__ import annotations
@@ -184,6 +198,7 @@ def tilt_vertices(geometry: coal.CollisionGeometry) -> tuple[np.ndarray, float] 
     _TILT_CACHE[id(geometry)] = (geometry, out)
     return out
 
+
 _CONVEX_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
@@ -255,11 +270,14 @@ class Obstacle:
         self._center, self.radius = bounding_sphere(geometry)
         #: Bounding radius about the frame origin [m] (how far a rotation can move a point).
         self.reach = (
-            math.inf if math.isinf(self.radius) else float(np.linalg.norm(self._center)) + self.radius
+            math.inf
+            if math.isinf(self.radius)
+            else float(np.linalg.norm(self._center)) + self.radius
         )
         self._pose = _as_pose(pose, name)
         self._velocity = np.zeros(6)
-        self.version = 0
+        self.version = 0  # incremented by every set_pose
+        self.velocity_version = 0  # incremented when the velocity changes
         if velocity is not None:
             self._set_velocity(velocity)
 
@@ -348,7 +366,9 @@ class Obstacle:
             v = np.concatenate([v, np.zeros(3)])
         if v.shape != (6,) or not np.isfinite(v).all():
             raise InvalidInputError(f"{self.name}: velocity must be finite, shape (3,) or (6,)")
-        self._velocity = v
+        if not np.array_equal(v, self._velocity):
+            self._velocity = v
+            self.velocity_version += 1
 
     def set_pose(self, pose, velocity=None) -> None:
         """Move the obstacle (SE3, 4x4 or (3,) position); ``velocity`` as in the constructor.
@@ -361,7 +381,9 @@ class Obstacle:
         self.version += 1
 
     def __repr__(self) -> str:
-        return f"Obstacle({self.name!r}, {type(self.geometry).__name__}, p={self._pose.translation})"
+        return (
+            f"Obstacle({self.name!r}, {type(self.geometry).__name__}, p={self._pose.translation})"
+        )
 
 
 def _positive(x: float, what: str) -> None:
@@ -503,9 +525,7 @@ class CollisionScene:
         self.broad_phase = broad_phase
         self.warm_start = warm_start
         base = (
-            convex_collision_model(robot)
-            if convex
-            else list(robot.collision_model.geometryObjects)
+            convex_collision_model(robot) if convex else list(robot.collision_model.geometryObjects)
         )
         self._robot_objects = base
         self.n_robot = len(base)
@@ -789,6 +809,7 @@ class CollisionScene:
         self._masks = np.stack((-self._M1, self._M2))  # (2, n, nv): signed column masks
         self._relmask = self._M1 - self._M2  # omega_1 - omega_2 = Jw * relmask
         self._obstacle_version = [-1] * len(self.obstacles)
+        self._obstacle_velocity_version = [o.velocity_version for o in self.obstacles]
         self._obstacle_pose = [o.pose for o in self.obstacles]
         self._reset_broad_phase()
         # Bounding spheres in the placement frames, for broad_phase="spheres".
@@ -804,7 +825,10 @@ class CollisionScene:
         self._pair_g2 = np.array([g for _, g in gids], dtype=int)
         self._sphere_geoms = sorted(set(self._pair_g1.tolist()) | set(self._pair_g2.tolist()))
         self._halfspace_pairs = np.array(
-            [isinstance(gm.geometryObjects[int(g)].geometry, coal.Halfspace) for g in self._pair_g2],
+            [
+                isinstance(gm.geometryObjects[int(g)].geometry, coal.Halfspace)
+                for g in self._pair_g2
+            ],
             dtype=bool,
         )
         self._built = True
@@ -859,7 +883,9 @@ class CollisionScene:
             if o.version == self._obstacle_version[i]:
                 continue
             self._obstacle_version[i] = o.version
-            self._reach_dt = None  # the velocity may have changed with the pose
+            if o.velocity_version != self._obstacle_velocity_version[i]:
+                self._obstacle_velocity_version[i] = o.velocity_version
+                self._reach_dt = None  # the reach per step depends on the velocity
             new = o._pose
             self.geom_model.geometryObjects[self._obstacle_gid[i]].placement = new
             old = self._obstacle_pose[i]
@@ -904,7 +930,7 @@ class CollisionScene:
             # distance under which a pair's margin after the step, (1 - beta)(d - d_s), may
             # be smaller than it: only those pairs are examined for tilt rows.
             gate = self._tilt_span * self._theta
-            with np.errstate(divide="ignore"):
+            with np.errstate(divide="ignore", invalid="ignore"):  # beta = 1: no margin left
                 under = self.d_s + gate / (1.0 - self._beta)
             self._tilt_under = np.where(self._tiltable, np.minimum(self.d_i, under), -np.inf)
             self._reach_dt = dt
@@ -1085,10 +1111,16 @@ class CollisionScene:
         plane); the witness row is their mean, so it is replaced by one of them and three are
         appended. ``rho`` is 0 for a vertex (point) contact, where the row is left single.
 
+        The tracked body is the smaller one, as its :func:`tilt_vertices` (at most 64 points
+        and an inflation radius). A vertex counts when the depth it would have to climb to
+        the witness plane is at most ``theta |v - p|`` (theta: the most relative rotation of
+        the pair in one step at the velocity limits), and ``rho`` is the largest ``|v - p|``
+        among those (an upper bound on the sideways offset).
+
         Gate: after a step that keeps the witness row, the distance is at least
-        ``d - beta (d - d_s) - rho theta`` (theta: the most relative rotation in one step), so
-        pairs with ``(1 - beta)(d - d_s) >= rho_max theta`` need no tilt rows (``rho_max``:
-        the diameter of the tracked body); only the others are examined, nearest first.
+        ``d - beta (d - d_s) - rho theta``, so pairs with ``(1 - beta)(d - d_s) >= rho_max
+        theta`` need no tilt rows (``rho_max``: the diameter of the tracked body); only the
+        others, inside ``d_i``, are examined, nearest first, up to ``max_tilt`` of them.
         """
         m = len(idx)
         need = (d < self._tilt_under[idx]).nonzero()[0]
@@ -1277,7 +1309,7 @@ _KINDS = [
 
 
 def joint_kind(joint) -> str:
-    """"revolute", "prismatic", "translation", "free_flyer", "planar", "spherical" or "other"."""
+    """ "revolute", "prismatic", "translation", "free_flyer", "planar", "spherical" or "other"."""
     name = joint.shortname()
     for pattern, kind in _KINDS:
         if pattern.match(name):

@@ -329,7 +329,7 @@ def _solve_and_polish(backend, qp, polish):
     sol = backend.solve(*qp)
     z, status = sol.x, sol.status
     start = z if z is not None else sol.candidate
-    if polish and start is not None:
+    if polish and start is not None and (z is None or not backend.exact):
         box = np.isfinite(box_lo) | np.isfinite(box_hi)
         if box.any():
             C = np.vstack([C, np.eye(H.shape[0])[box]])

@@ -40,6 +40,9 @@ class QPBackend:
     """Base class of the backends; subclasses implement :meth:`solve`."""
 
     name = "base"
+    #: An active-set backend returns the exact optimum of the active set it finds: polishing
+    #: its answers would only repeat the work (it still polishes a failed solve's last iterate).
+    exact = False
 
     def __init__(self, eps: float = 1e-9, max_iter: int = 10000):
         self.eps = eps

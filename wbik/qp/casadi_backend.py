@@ -32,6 +32,7 @@ class CasadiBackend(QPBackend):
         super().__init__(eps, max_iter)
         self.plugin = plugin
         self.name = f"casadi:{plugin}"
+        self.exact = plugin == "qpoases"
         self.reset()
 
     def reset(self) -> None:

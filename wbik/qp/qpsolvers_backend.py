@@ -34,6 +34,7 @@ class QPSolversBackend(QPBackend):
         super().__init__(eps, max_iter)
         self.solver = solver
         self.name = f"qpsolvers:{solver}"
+        self.exact = solver in ("quadprog", "qpoases")  # daqp stops at ~1e-7: polished
         self._last = None
 
     def reset(self) -> None:

@@ -127,6 +127,7 @@ class InstrumentedBackend(QPBackend):
         super().__init__(inner.eps, inner.max_iter)
         self.inner = inner
         self.name = inner.name
+        self.exact = inner.exact
         self.level = level
         self.warm = warm
         self.recorder = recorder

@@ -7,12 +7,22 @@ One row per watched pair nearer than its influence distance (velocity damper, se
 .. math:: n^T (J_{p_2} - J_{p_1})\, dq \ \ge\ -\beta\,(d - d_s) - n^T u\, dt,\qquad
           \beta = \min(1,\ \xi\, dt / (d_i - d_s)),
 
-u being a known obstacle velocity. Rows are padded to a fixed count (``max_rows``) with
-``0 >= -1`` so the QP keeps its shape.
+u being a known obstacle velocity (units: rows in m per unit of dq, bounds in m). Pairs
+beyond ``d_i`` get a row only if one step at the velocity limits could bring them within
+``d_s``; near face contacts get four tilt rows instead of one. Rows are padded to a fixed count
+(``max_rows + 3 max_tilt``) with ``0 >= -1`` so the QP keeps its shape.
 
 Hard at level 0 (``Stack(hard=[task])``): the solver clips the bounds so ``dq = 0`` is always
 feasible, so a start inside ``d_s`` only forbids getting closer; a soft level (an inequality
-task with slack) also pushes pairs back out of ``d_s``, which a moving obstacle needs.
+task with slack) also pushes pairs back out of ``d_s``, which a moving obstacle needs:
+``Stack(levels=[[avoid], [posture]])``. In one level with other tasks the slack is weighed
+against them (``cost``), which does not keep a margin.
+
+Examples
+--------
+>>> avoid = wbik.CollisionAvoidanceTask(obstacles=[wbik.Obstacle.box((0.3, 0.1, 0.3), (0.3, 0.2, 0.2))])
+>>> avoid.add_self_collision(["arm_left_*"], ["torso_*"], security_distance=0.03)
+>>> stack = wbik.Stack(hard=[avoid], levels=[[hand], [posture]])
 """
 
 from __future__ import annotations

@@ -47,8 +47,6 @@ _ROWS = {"all": slice(0, 6), "translation": slice(0, 3), "rotation": slice(3, 6)
 _CHOL_RTOL = 1e-5
 
 
-
-
 def tangent_columns(robot_or_model, joints: Sequence[str] | None, *, skip_base: bool = True):
     """Tangent indices of ``joints`` (names), default every joint but a floating/planar base."""
     model = robot_or_model.model if hasattr(robot_or_model, "model") else robot_or_model
@@ -179,7 +177,9 @@ class ManipulabilityKernel:
     def value(self, data) -> float:
         """The index w alone."""
         J = self.jacobian(data)[self._sel]
-        return float(np.prod(np.linalg.svd(J if self._keep_all else J[:, self._keep], compute_uv=False)))
+        return float(
+            np.prod(np.linalg.svd(J if self._keep_all else J[:, self._keep], compute_uv=False))
+        )
 
     def evaluate(self, data) -> tuple[float, np.ndarray]:
         """``(w, grad)`` with ``grad`` over all nv tangent coordinates (zeros off the columns)."""
