@@ -28,7 +28,9 @@ from wbik.collision import (
 D_S, D_I, XI = 0.02, 0.08, 0.5  # m, m, m/s
 TALOS_ARM = ["arm_left_*", "wrist_left_*", "gripper_left_*"]
 TALOS_BODY = ["torso_*", "base_link"]
-QP_TALOS = "proxqp"
+#: ProxQP (warm-started, eps 1e-9) still degrades some of these steps (see the report of
+#: issue 4); an active-set solver solves the active collision rows exactly.
+QP_TALOS = "qpsolvers:daqp"
 
 
 # ---------------------------------------------------------------------- independent references

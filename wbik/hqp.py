@@ -89,6 +89,30 @@ def _posv(H: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     return np.linalg.lstsq(H, rhs, rcond=None)[0]
 
 
+_EYES: dict[int, np.ndarray] = {}
+
+
+def _eye(n: int) -> np.ndarray:
+    """A cached, read-only identity (n, n)."""
+    if n not in _EYES:
+        eye = np.eye(n)
+        eye.flags.writeable = False
+        _EYES[n] = eye
+    return _EYES[n]
+
+
+def _full_rank_step(WA: np.ndarray, r: np.ndarray, eps: float) -> np.ndarray | None:
+    """``(WA^T WA + eps I)^-1 WA^T r`` when ``WA`` has full column rank with a condition number
+    under 1e3 (Cholesky pivots), else ``None`` (the caller then uses the row basis)."""
+    H = WA.T @ WA
+    H.flat[:: H.shape[0] + 1] += eps
+    c, x, info = _lapack.dposv(H, WA.T @ r)
+    if info != 0:
+        return None
+    d = np.abs(c.diagonal())
+    return x if d.min() > 1e-3 * d.max() else None
+
+
 def _row_basis(MP: np.ndarray, ref: float = 0.0) -> np.ndarray:
     """Orthonormal rows (r, n) spanning the row space of ``MP`` (QR, relative rank).
 
@@ -166,8 +190,14 @@ def solve_cascade(
             # Damped least squares on an orthonormal basis of the level's projected row space:
             # exactly J^T (J J^T + eps I)^-1 r inside the free space, without the squared
             # conditioning of the normal equations in n variables.
-            Qk = _row_basis(MP, 0.0 if P is None else float(np.abs(WA).max()))
-            if Qk.shape[0]:
+            if P is None and me >= n and (x_ne := _full_rank_step(WA, r, eps)) is not None:
+                # Rows spanning every direction (a posture task, typically): the row space is
+                # R^n and the normal equations are well conditioned, so solve them directly.
+                Qk = _eye(n)
+                x_try = x + x_ne
+            else:
+                Qk = _row_basis(MP, 0.0 if P is None else float(np.abs(WA).max()))
+            if Qk.shape[0] and x_try is x:
                 C = MP @ Qk.T
                 H = C.T @ C
                 H.flat[:: H.shape[0] + 1] += eps
