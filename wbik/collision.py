@@ -461,6 +461,10 @@ def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 _ROLL1 = np.array([1, 2, 0])
 _ROLL2 = np.array([2, 0, 1])
+#: How far the witness [m] and the normal [chord] may move on a tracked body before its tilt
+#: reach is computed again (see :meth:`CollisionScene._tilt_reach`).
+_TILT_EPS_P = 0.005
+_TILT_EPS_N = 0.05
 #: Sign pairs (s1, s2) of the three tilt rows appended to the one replaced by (-1, -1).
 _TILT_SIGNS = np.array([[-1.0, 1.0], [1.0, -1.0], [1.0, 1.0]])
 #: Pairs at most this far inside ``d_s`` [m] count as at ``d_s``: their row holds the distance
@@ -933,6 +937,7 @@ class CollisionScene:
             with np.errstate(divide="ignore", invalid="ignore"):  # beta = 1: no margin left
                 under = self.d_s + gate / (1.0 - self._beta)
             self._tilt_under = np.where(self._tiltable, np.minimum(self.d_i, under), -np.inf)
+            self._tilt_cache: dict[int, tuple[np.ndarray, float]] = {}  # depends on theta
             self._reach_dt = dt
         return self._reach_cache
 
@@ -1092,6 +1097,32 @@ class CollisionScene:
             return self._tilt_rows(data, idx, d, J, lo, P, N, max_tilt)
         return idx, d, J, lo
 
+    def _tilt_reach(self, k: int, B: np.ndarray) -> float:
+        r"""Largest distance [m] to the witness of the tracked vertices that one step's rotation
+        could bring level, valid while the witness moves less than :data:`_TILT_EPS_P` and
+        the normal less than :data:`_TILT_EPS_N` on the tracked body (add the motion).
+
+        ``B = [n_l, p_l]``: normal towards the other body and witness, in the tracked
+        geometry's frame. A vertex v counts when its depth below the witness plane (its
+        inflation deducted) is at most :math:`(\theta + \epsilon_n)|v - p| + (\theta +
+        \epsilon_n + 1)\epsilon_p`: every vertex near for a witness and normal within
+        those tolerances is then counted, and its distance to the new witness is at most the
+        returned value plus the witness's displacement.
+        """
+        a0 = self._tilt_start[k]
+        sl = slice(a0, a0 + self._tilt_count[k])
+        X = self._tilt_V[sl] @ B  # (k, 2): v . nl, v . pl
+        nl_pl, pl_pl = float(B[:, 0] @ B[:, 1]), float(B[:, 1] @ B[:, 1])
+        depth = (nl_pl - self._tilt_infl[k]) - X[:, 0]
+        dist2 = X[:, 1]
+        dist2 *= -2.0
+        dist2 += self._tilt_V2[sl]
+        dist2 += pl_pl
+        np.maximum(dist2, 0.0, out=dist2)
+        slope = self._theta[k] + _TILT_EPS_N
+        near = depth <= slope * np.sqrt(dist2) + (slope + 1.0) * _TILT_EPS_P + 1e-9
+        return math.sqrt(float(dist2[near].max())) if near.any() else 0.0
+
     def _tilt_rows(self, data, idx, d, J, lo, P, N, max_tilt):
         r"""Add the rows that also bound tilts, for near polytope pairs whose margin is thin.
 
@@ -1115,12 +1146,16 @@ class CollisionScene:
         and an inflation radius). A vertex counts when the depth it would have to climb to
         the witness plane is at most ``theta |v - p|`` (theta: the most relative rotation of
         the pair in one step at the velocity limits), and ``rho`` is the largest ``|v - p|``
-        among those (an upper bound on the sideways offset).
+        among those (an upper bound on the sideways offset). That reach is cached per pair
+        and reused while the witness and the normal stay within :data:`_TILT_EPS_P` and
+        :data:`_TILT_EPS_N` on the tracked body (:meth:`_tilt_reach` counts every vertex that
+        could be near within those tolerances, and the witness's displacement is added).
 
         Gate: after a step that keeps the witness row, the distance is at least
-        ``d - beta (d - d_s) - rho theta``, so pairs with ``(1 - beta)(d - d_s) >= rho_max
-        theta`` need no tilt rows (``rho_max``: the diameter of the tracked body); only the
-        others, inside ``d_i``, are examined, nearest first, up to ``max_tilt`` of them.
+        ``d - beta (d - d_s) - rho theta``, so pairs with ``(1 - beta)(d - d_s) >= rho
+        theta`` need no tilt rows; pairs are first screened with ``rho_max``, the diameter of
+        the tracked body, then with their own ``rho``; the others, inside ``d_i``, get tilt
+        rows, nearest first, up to ``max_tilt`` of them.
         """
         m = len(idx)
         need = (d < self._tilt_under[idx]).nonzero()[0]
@@ -1133,6 +1168,7 @@ class CollisionScene:
         Jw = data.J[3:]
         extra: list[np.ndarray] = []
         rows_of: list[int] = []
+        cache = self._tilt_cache
         for r in need.tolist():
             if len(rows_of) >= 3 * max_tilt:
                 break
@@ -1142,23 +1178,22 @@ class CollisionScene:
             M = oMg[g]
             # Normal (towards the other body) and witness in the tracked geometry's frame.
             B = M.rotation.T @ np.array((n, p - M.translation)).T  # (3, 2): [nl, pl]
-            a0 = self._tilt_start[k]
-            V = self._tilt_V[a0 : a0 + self._tilt_count[k]]
-            X = V @ B  # (k, 2): v . nl, v . pl
-            nl_pl, pl_pl = float(B[:, 0] @ B[:, 1]), float(B[:, 1] @ B[:, 1])
-            # How far each vertex lies below the witness plane, away from the other body (its
-            # inflation deducted), and its squared distance to the witness (>= its sideways
-            # offset squared); near: one step's rotation could bring it level.
-            depth = (nl_pl - self._tilt_infl[k]) - X[:, 0]
-            dist2 = X[:, 1]
-            dist2 *= -2.0
-            dist2 += self._tilt_V2[a0 : a0 + self._tilt_count[k]]
-            dist2 += pl_pl
-            near = depth <= self._theta[k] * np.sqrt(np.maximum(dist2, 0.0)) + 1e-9
-            if not near.any():
-                continue
-            rho = math.sqrt(max(float(dist2[near].max()), 0.0))
+            hit = cache.get(k)
+            if hit is not None:
+                moved = B - hit[0]
+                dn, dp = (moved * moved).sum(axis=0).tolist()
+                if dn > _TILT_EPS_N**2 or dp > _TILT_EPS_P**2:
+                    hit = None
+            if hit is None:
+                hit = (B, self._tilt_reach(k, B))
+                cache[k] = hit
+                dp = 0.0
+            rho = hit[1] + math.sqrt(dp)  # the witness moved by sqrt(dp) on the tracked body
             if rho < 1e-6:
+                continue
+            # A thin margin only: the worst tilt error rho theta must exceed what the step
+            # leaves, (1 - beta)(d - d_s), for the single witness row not to be enough.
+            if (1.0 - self._beta[k]) * (d[r] - self.d_s[k]) >= rho * self._theta[k]:
                 continue
             # Orthonormal t1, t2 spanning the plane normal to n (Duff et al. 2017).
             nx, ny, nz = n.tolist()

@@ -195,9 +195,18 @@ def solve_cascade(
                 # R^n and the normal equations are well conditioned, so solve them directly.
                 Qk = _eye(n)
                 x_try = x + x_ne
+            elif (
+                k == last
+                and P is not None
+                and me >= n - Q.shape[0] > 0
+                and (y := _full_rank_step(WA @ (N_free := _null_basis(Q)), r, eps)) is not None
+            ):
+                # The same for a last level (posture) that spans the whole free space: solve in
+                # the coordinates of an orthonormal basis of that space.
+                x_try = x + N_free @ y
             else:
                 Qk = _row_basis(MP, 0.0 if P is None else float(np.abs(WA).max()))
-            if Qk.shape[0] and x_try is x:
+            if Qk is not None and Qk.shape[0] and x_try is x:
                 C = MP @ Qk.T
                 H = C.T @ C
                 H.flat[:: H.shape[0] + 1] += eps
