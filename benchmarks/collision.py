@@ -14,7 +14,8 @@ Figures (median per control step of dt = 10 ms, after a 10 % warm-up; "p95" in b
   self-collision rows as hard constraints; the ratio is with / without. ``correction hook``:
   the same with a solver whose post-step refinement calls
   :meth:`wbik.CollisionAvoidanceTask.correction_rows` instead of a second ``compute_rows``
-  (:class:`HookSolver`, a proposed core change measured here).
+  (:class:`HookSolver`; ``wbik.Solver`` has adopted that refinement, so both columns now
+  measure the same solver and the hook column is kept only for comparison with old figures).
 * ``manipulability``: :meth:`wbik.ManipulabilityTask.compute_rows` (index, analytic gradient,
   rows) and the constraint's, for 7-DoF arms; PlaCo: solve time with its
   ``ManipulabilityTask`` minus without.

@@ -386,7 +386,14 @@ class Solver:
                 blocks_J.append(J)
                 blocks_r.append(r / task.gain)  # J delta = -e+
         for task in in_tasks:
-            if task.gain > 0:
+            if hasattr(task, "correction_rows"):
+                # Tasks with a cheaper exact correction (collision avoidance re-queries only
+                # the pairs that had rows) give it directly: rows J delta = r.
+                J, r = task.correction_rows(scratch, dt)
+                if r.size:
+                    blocks_J.append(J)
+                    blocks_r.append(r)
+            elif task.gain > 0:
                 J, lo, hi, _ = task.compute_rows(scratch, dt)
                 low, high = lo > _START_TOL, hi < -_START_TOL
                 if low.any() or high.any():

@@ -13,6 +13,9 @@ PROXQP_INFEASIBILITY_EPS = 1e-8
 #: On a degenerate vertex ProxQP can crawl for 10k iterations: stop early, polish the last
 #: iterate, and let the solver's fallback backend take over when that fails.
 PROXQP_MAX_ITER = 500
+#: Like OSQP, ProxQP crawls on degenerate IK vertices below about 1e-7 (while 1e-7 solves them
+#: in tens of iterations): the solver's polishing then makes the answer exact on its active set.
+PROXQP_EPS_FLOOR = 1e-7
 #: Inner (semi-smooth Newton) iterations per outer one: the default 1500 lets one stalled QP
 #: take millions of iterations (seconds) before giving up.
 PROXQP_MAX_ITER_IN = 20
@@ -24,7 +27,7 @@ class ProxQPBackend(QPBackend):
     name = "proxqp"
 
     def __init__(self, eps: float = 1e-9, max_iter: int = PROXQP_MAX_ITER):
-        super().__init__(eps, max_iter)
+        super().__init__(max(eps, PROXQP_EPS_FLOOR), max_iter)
         self._qp = None
         self._shape = None
 
