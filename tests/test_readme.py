@@ -49,3 +49,38 @@ def test_readme_scenario_file_runs_to_its_criteria(tmp_path):
     # the target did move on a 10 cm circle (not a fixed point)
     travel = np.linalg.norm(result.targets["hand"] - result.targets["hand"][0], axis=1)
     assert 0.15 < travel.max() <= 0.2 + 1e-9
+
+
+def test_readme_collision_example_keeps_the_hand_above_the_shelf():
+    """The README's collision example runs and does what its last comment says, checked with
+    coal directly (not with wbik's own distance code)."""
+    import coal
+
+    code = re.findall(r"```python\n(.*?)```", README.read_text(), re.S)[1]
+    assert "CollisionAvoidanceTask" in code
+    scope: dict = {}
+    exec(compile(code, "README.md", "exec"), scope)
+    robot, configuration = scope["robot"], scope["configuration"]
+    assert scope["result"].status == "ok"
+    # the target is below the shelf: the hand stopped above it, 20 cm short of its target
+    target = scope["hand"].target
+    tcp = configuration.frame_pose("panda_hand_tcp").translation
+    assert target[2] < 0.29 < 0.31 < tcp[2]
+    assert np.linalg.norm(tcp - target) > 0.15
+    # independent clearance: every collision geometry of the arm against the box, through coal
+    geom = robot.collision_model
+    gdata = geom.createData()
+    pin.updateGeometryPlacements(
+        robot.model, robot.model.createData(), geom, gdata, configuration.q
+    )
+    box = coal.Box(0.4, 0.4, 0.02)
+    tf_box = coal.Transform3s(np.eye(3), np.array([0.31, 0.0, 0.3]))
+    worst = np.inf
+    for k, obj in enumerate(geom.geometryObjects):
+        req, res = coal.DistanceRequest(), coal.DistanceResult()
+        M = gdata.oMg[k]
+        d = coal.distance(
+            obj.geometry, coal.Transform3s(M.rotation, M.translation), box, tf_box, req, res
+        )
+        worst = min(worst, d)
+    assert worst >= 0.02 - 1e-3, worst
