@@ -998,7 +998,9 @@ _START_NOTES = ("(start outside, moving back)", "(violated at start, only moving
 
 def _classify(res) -> str:
     """A step's status, not counting notes about the state it started from."""
-    if res.status == "infeasible" and all(v.endswith(_START_NOTES) for v in res.violated):
+    if res.status == "recovering" or (
+        res.status == "infeasible" and all(v.endswith(_START_NOTES) for v in res.violated)
+    ):
         return "ok"
     if res.status == "infeasible" and all(
         v.endswith(_START_NOTES) or v.startswith("level ") for v in res.violated

@@ -20,6 +20,8 @@ from wbik.qp import make_backend
 from wbik.stack import Stack
 
 _EMPTY = np.zeros(0)
+#: Endings of the ``violated`` notes that describe the start state, not the step.
+START_NOTES = ("(start outside, moving back)", "(violated at start, only moving back)")
 #: A hard inequality counts as violated at the start beyond this (task units): below, rounding.
 _START_TOL = 1e-12
 
@@ -49,8 +51,11 @@ class StepResult:
     velocity : ndarray (nv,)
         Commanded velocity [m/s, rad/s]; ``dq = velocity * dt``.
     status : str
-        ``"ok"``; ``"infeasible"`` when hard constraints could not all hold (the motion is the
-        least-violating one); ``"degraded"`` when a level's QP failed (its levels above hold).
+        ``"ok"``; ``"recovering"`` when the step holds every hard constraint but started
+        outside some (a joint limit, a collision pair inside its security distance: named in
+        ``violated``; the step only moves back); ``"infeasible"`` when hard constraints could
+        not all hold (the motion is the least-violating one); ``"degraded"`` when a level's QP
+        failed (its levels above hold).
     violated : list of str
         Names of the hard tasks and limits that could not hold.
     levels : list of LevelInfo
@@ -350,10 +355,14 @@ class Solver:
         # least-violating motion within the bounds, which a correction would undo.
         if self.contact_refinement and status == "ok" and (self._plan[0][0] or self._plan[0][1]):
             dq = self._refine_contacts(configuration, dq, dt, lb, ub)
+        if status == "infeasible" and all(v.endswith(START_NOTES) for v in violated):
+            # Only the state it started from was outside (a limit, a hard inequality such as
+            # a collision pair inside d_s): the step holds everything and moves back.
+            status = "recovering"
         for i, info in enumerate(result.levels):
             if info.method == "qp_failed":
                 violated.append(f"level {i} QP failed ({info.qp_status})")
-                if status == "ok":
+                if status in ("ok", "recovering"):
                     status = "degraded"
         velocity = dq / dt
         self.v_prev = velocity
