@@ -28,8 +28,8 @@ from wbik.collision import (
 D_S, D_I, XI = 0.02, 0.08, 0.5  # m, m, m/s
 TALOS_ARM = ["arm_left_*", "wrist_left_*", "gripper_left_*"]
 TALOS_BODY = ["torso_*", "base_link"]
-#: ProxQP (warm-started, eps 1e-9) still degrades some of these steps (see the report of
-#: issue 4); an active-set solver solves the active collision rows exactly.
+#: ProxQP (even with its 1e-7 floor, polishing and the osqp fallback) still degrades a few of
+#: these steps (a level QP fails on both); an active-set solver solves them exactly.
 QP_TALOS = "qpsolvers:daqp"
 
 
