@@ -28,9 +28,9 @@ from wbik.collision import (
 D_S, D_I, XI = 0.02, 0.08, 0.5  # m, m, m/s
 TALOS_ARM = ["arm_left_*", "wrist_left_*", "gripper_left_*"]
 TALOS_BODY = ["torso_*", "base_link"]
-#: ProxQP (even with its 1e-7 floor, polishing and the osqp fallback) still degrades a few of
-#: these steps (a level QP fails on both); an active-set solver solves them exactly.
-QP_TALOS = "qpsolvers:daqp"
+#: The default solver: ProxQP gives up on a few of these degenerate level QPs and the solver's
+#: default fallback (qpOASES, active set) solves them; every step must still be "ok".
+QP_TALOS = "proxqp"
 
 
 # ---------------------------------------------------------------------- independent references

@@ -208,9 +208,11 @@ class Solver:
         default; turn off to compare backends' raw answers.
     fallback : str or None
         Backend that solves a level again when ``qp`` gives up on it (no solution, iteration
-        limit, a false infeasibility): ``"osqp"`` by default, slower but it always converges on
-        these feasible QPs. The level's ``qp_status`` names both. ``None`` to report the
-        failure instead (the level then keeps the levels above's optimum, ``"degraded"``).
+        limit, a false infeasibility): by default qpOASES through CasADi (a core dependency),
+        an active-set solver that is exact on the degenerate vertices where first-order
+        solvers stall (``"osqp"`` when ``qp`` is qpOASES itself). The level's ``qp_status``
+        names both. ``None`` to report the failure instead (the level then keeps the levels
+        above's optimum: ``"degraded"``).
     """
 
     def __init__(
@@ -225,7 +227,7 @@ class Solver:
         eps: float = 1e-9,
         contact_refinement: bool = True,
         polish: bool = True,
-        fallback: str | None = "osqp",
+        fallback: str | None = "casadi:qpoases",
     ):
         if not isinstance(stack, Stack):
             raise InvalidInputError(f"Solver: expected a wbik.Stack, got {type(stack).__name__}")
@@ -241,7 +243,9 @@ class Solver:
         self.tolerance = tolerance
         self.contact_refinement = contact_refinement
         self.polish = polish
-        self.fallback = fallback if fallback != qp else None
+        if fallback == qp:
+            fallback = "osqp" if qp != "osqp" else None
+        self.fallback = fallback
         if self.fallback:
             make_backend(self.fallback, eps)
         self._fallbacks: list = []
