@@ -11,11 +11,9 @@ Figures (median per control step of dt = 10 ms, after a 10 % warm-up; "p95" in b
   ``add_avoid_self_collisions_constraint`` on the same UR5 pairs (its distance pass plus its
   constraint rows), on the URDF meshes and on their convex hulls (exported as STL).
 * ``step``: a whole wbik step (targets set, rows, cascade, integration) with and without the
-  self-collision rows as hard constraints; the ratio is with / without. ``correction hook``:
-  the same with a solver whose post-step refinement calls
-  :meth:`wbik.CollisionAvoidanceTask.correction_rows` instead of a second ``compute_rows``
-  (:class:`HookSolver`; ``wbik.Solver`` has adopted that refinement, so both columns now
-  measure the same solver and the hook column is kept only for comparison with old figures).
+  self-collision rows as hard constraints; the ratio is with / without (the solver's post-step
+  refinement re-queries only the pairs that had rows, through
+  :meth:`wbik.CollisionAvoidanceTask.correction_rows`).
 * ``manipulability``: :meth:`wbik.ManipulabilityTask.compute_rows` (index, analytic gradient,
   rows) and the constraint's, for 7-DoF arms; PlaCo: solve time with its
   ``ManipulabilityTask`` minus without.
@@ -34,7 +32,6 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 
 import wbik
 from wbik.collision import CollisionPairWarning, convex_collision_model
@@ -108,54 +105,6 @@ def talos_case(collision: bool, qp: str, motion: str):
             hand.set_target(p0 + (chest - p0) * s)
 
     return robot, conf, stack, avoid, set_targets, wbik.Solver(stack, qp)
-
-
-class HookSolver(wbik.Solver):
-    """``wbik.Solver`` whose post-step refinement asks tasks with a ``correction_rows`` method
-    for those rows (a proposal for the core, measured here, not shipped): the collision task
-    then re-queries only its pairs that had rows, instead of a whole second ``compute_rows``."""
-
-    def _refine_contacts(self, configuration, dq, dt, lb, ub):
-        from wbik.hqp import _posv
-        from wbik.solver import _START_TOL
-
-        if self._scratch is None or self._scratch.robot is not configuration.robot:
-            self._scratch = wbik.Configuration(configuration.robot, configuration.q)
-        scratch = self._scratch
-        scratch.q = pin.integrate(configuration.model, configuration.q, dq)
-        scratch._kinematics()
-        blocks_J, blocks_r = [], []
-        eq_tasks, in_tasks = self._plan[0]
-        for task in eq_tasks:
-            if task.gain > 0:
-                J, r, _, _ = task.compute_rows(scratch, dt)
-                blocks_J.append(J)
-                blocks_r.append(r / task.gain)
-        for task in in_tasks:
-            if hasattr(task, "correction_rows"):
-                J, r = task.correction_rows(scratch, dt)
-                if r.size:
-                    blocks_J.append(J)
-                    blocks_r.append(r)
-            elif task.gain > 0:
-                J, lo, hi, _ = task.compute_rows(scratch, dt)
-                low, high = lo > _START_TOL, hi < -_START_TOL
-                if low.any() or high.any():
-                    bad = low | high
-                    blocks_J.append(J[bad])
-                    blocks_r.append(np.where(low, lo, hi)[bad] / task.gain)
-        if not blocks_J:
-            return dq
-        J = np.vstack(blocks_J)
-        G = J @ J.T
-        G.flat[:: G.shape[0] + 1] += 1e-12
-        delta = J.T @ _posv(G, np.concatenate(blocks_r))
-        return np.minimum(np.maximum(dq + delta, lb), ub)
-
-
-def with_hook(case):
-    robot, conf, stack, avoid, set_targets, solver = case
-    return robot, conf, stack, avoid, set_targets, HookSolver(stack, solver.qp)
 
 
 def run_steps(case, steps: int) -> dict:
@@ -370,14 +319,11 @@ def main(argv: list[str] | None = None) -> int:
     without_run = run_steps(ur5_case(False, args.qp), n)
     robot, _, _, avoid, _, _ = ur5_case(True, args.qp)
     rows = time_rows(robot, avoid, with_run["qs"])
-    hook_run = run_steps(with_hook(ur5_case(True, args.qp)), n)
     ur5 = {
         "rows": rows,
         "step_with": with_run["times"],
         "step_without": without_run["times"],
         "step_ratio": with_run["times"]["p50"] / without_run["times"]["p50"],
-        "step_with_hook": hook_run["times"],
-        "step_ratio_hook": hook_run["times"]["p50"] / without_run["times"]["p50"],
         "statuses": with_run["statuses"],
     }
     print(f"UR5 self-collision, {rows['pairs']} pairs ({rows['queries_per_step']:.1f} queries, "
@@ -385,9 +331,6 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  rows           {_fmt(rows['times'])}")
     print(f"  step without   {_fmt(without_run['times'])}")
     print(f"  step with      {_fmt(with_run['times'])}   ratio {ur5['step_ratio']:.2f}")
-    print(
-        f"  step with, correction hook {_fmt(hook_run['times'])}   ratio {ur5['step_ratio_hook']:.2f}"
-    )
     if not args.no_placo:
         pairs = sorted({(p.first_link, p.second_link) for p in avoid.pairs})
         for label, hull in (("meshes", False), ("convex hulls", True)):
@@ -409,15 +352,12 @@ def main(argv: list[str] | None = None) -> int:
     for motion in ("circle", "across"):
         with_run = run_steps(talos_case(True, args.qp, motion), n)
         without_run = run_steps(talos_case(False, args.qp, motion), n)
-        hook_run = run_steps(with_hook(talos_case(True, args.qp, motion)), n)
         robot, _, _, avoid, _, _ = talos_case(True, args.qp, motion)
         rows = time_rows(robot, avoid, with_run["qs"])
         ratio = with_run["times"]["p50"] / without_run["times"]["p50"]
-        ratio_hook = hook_run["times"]["p50"] / without_run["times"]["p50"]
         report[f"talos_{motion}"] = {
             "rows": rows, "step_with": with_run["times"], "step_without": without_run["times"],
             "step_ratio": ratio, "statuses": with_run["statuses"],
-            "step_with_hook": hook_run["times"], "step_ratio_hook": ratio_hook,
         }  # fmt: skip
         print(f"TALOS left arm vs torso and base ({motion}), {rows['pairs']} pairs "
               f"({rows['queries_per_step']:.1f} queries, {rows['pairs_with_rows_per_step']:.1f} "
@@ -426,7 +366,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  step without   {_fmt(without_run['times'])}")
         print(f"  step with      {_fmt(with_run['times'])}   ratio {ratio:.2f}  "
               f"{with_run['statuses']}")  # fmt: skip
-        print(f"  step with, correction hook {_fmt(hook_run['times'])}   ratio {ratio_hook:.2f}")
 
     # ---- manipulability
     for name in ("panda", "xarm7"):
