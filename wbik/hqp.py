@@ -183,6 +183,7 @@ def solve_cascade(
         eps = damping + lev.mu
         WA = lev.w[:, None] * lev.A if me else lev.A
         Qk = None
+        N_free = None  # basis of the free space, when this level's closed form computed it
         x_try = x
         if me:
             r = lev.w * (lev.b - lev.A @ x) if moved else lev.w * lev.b
@@ -223,7 +224,7 @@ def solve_cascade(
         else:
             x_new, info = _solve_level_qp(
                 lev, WA, eps, x, Q, C_all, lo_all, hi_all, lb, ub, backends[k], polish,
-                fallbacks[k] if fallbacks else None,
+                fallbacks[k] if fallbacks else None, N_free,
             )  # fmt: skip
         if Qk is not None and Qk.shape[0] and k < last:
             # Freeze this level's row space for the levels below.
@@ -255,7 +256,9 @@ def _null_basis(Q: np.ndarray) -> np.ndarray:
     return q[:, r:]
 
 
-def _solve_level_qp(lev, WA, eps, x, Q, C_all, lo_all, hi_all, lb, ub, backend, polish, fallback):
+def _solve_level_qp(
+    lev, WA, eps, x, Q, C_all, lo_all, hi_all, lb, ub, backend, polish, fallback, N_free=None
+):
     """The level's QP, handed to the backend; falls back to ``x`` on failure.
 
     Without levels above, the variables are ``(x, s)`` and the box goes to the backend as box
@@ -274,7 +277,7 @@ def _solve_level_qp(lev, WA, eps, x, Q, C_all, lo_all, hi_all, lb, ub, backend, 
         d = n
         M = WA
     else:
-        N = _null_basis(Q)
+        N = _null_basis(Q) if N_free is None else N_free
         d = N.shape[1]
         if d == 0:
             return x, LevelInfo("no_freedom")
