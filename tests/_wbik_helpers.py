@@ -210,8 +210,8 @@ def reference_cascade(stack, conf, dt, lb, ub, damping: float = 1e-12) -> np.nda
 
 
 #: CasADi plugins whose answers on wbik's QPs are known to be off (seen in these tests and in
-#: ``wbik bench qps``): they stay available for comparison, and their tests must not silently
-#: pass or fail.
+#: ``wbik bench qps``): the accuracy tests leave them out; ``test_backends`` checks that they
+#: still report failures and keep the bounds.
 UNRELIABLE_BACKENDS = {
     "casadi:daqp": "CasADi's daqp plugin returns suboptimal points on degenerate level QPs",
     "casadi:highs": "HiGHS's QP solver stops at about 1e-6 accuracy on these QPs",
@@ -219,12 +219,5 @@ UNRELIABLE_BACKENDS = {
 
 
 def backend_params(backends):
-    """``pytest.param`` per backend, the unreliable ones marked as expected failures."""
-    import pytest
-
-    return [
-        pytest.param(b, marks=pytest.mark.xfail(reason=UNRELIABLE_BACKENDS[b], strict=False))
-        if b in UNRELIABLE_BACKENDS
-        else b
-        for b in backends
-    ]
+    """The backends whose answers the accuracy tests hold to their tolerances."""
+    return [b for b in backends if b not in UNRELIABLE_BACKENDS]
