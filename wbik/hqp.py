@@ -8,16 +8,17 @@ Decision variable: the displacement ``x = dq = v dt`` (nv,). Level k solves
          l_j' <= C_j x <= u_j'                         (inequality levels above, at their slack)
          hard rows and box bounds lb <= x <= ub
 
-``Q`` has orthonormal rows spanning the row space of the levels above restricted to what was
-still free (a Householder QR of each level's projected rows, column-pivoted and rank-revealing
-when a pivot is small, with a relative threshold): redundant rows and singular directions are
-dropped instead of freezing a tolerance-sized residual, so lower levels never become
-infeasible through drift. ``P = I - Q^T Q`` projects onto the free space.
+The equality levels above are eliminated: the free space they leave is kept as an orthonormal
+basis ``N`` (n, d), shrunk level by level to the complement of each level's row space in it (a
+Householder QR of the level's rows in free coordinates, column-pivoted and rank-revealing when
+a pivot is small, with a relative threshold). Redundant rows and singular directions are so
+dropped instead of freezing a tolerance-sized residual, and lower levels never become
+infeasible through drift: ``Q x = Q x*_{k-1}`` above holds by construction, x = x*_{k-1} + N z.
 
-When the level's equality least-squares solution inside the free space ``x*_{k-1} + P z``
-satisfies every bound and inequality row, it is the exact optimum of the QP above (a convex
-problem whose unconstrained minimiser is feasible), so the QP backend is skipped for that level
-(``shortcut=True``). Otherwise the backend solves the level.
+When the level's equality least-squares solution inside the free space satisfies every bound
+and inequality row, it is the exact optimum of the QP above (a convex problem whose
+unconstrained minimiser is feasible), so the QP backend is skipped for that level
+(``shortcut=True``). Otherwise the backend solves the level, in the coordinates ``z``.
 """
 
 from __future__ import annotations
@@ -89,28 +90,28 @@ def _posv(H: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     return np.linalg.lstsq(H, rhs, rcond=None)[0]
 
 
-_EYES: dict[int, np.ndarray] = {}
+def _full_rank_step(
+    MP: np.ndarray, r: np.ndarray, eps: float, Q: np.ndarray | None = None, ref: float = 0.0
+) -> np.ndarray | None:
+    """The damped least-squares step of rows ``MP`` that span the whole free space.
 
-
-def _eye(n: int) -> np.ndarray:
-    """A cached, read-only identity (n, n)."""
-    if n not in _EYES:
-        eye = np.eye(n)
-        eye.flags.writeable = False
-        _EYES[n] = eye
-    return _EYES[n]
-
-
-def _full_rank_step(WA: np.ndarray, r: np.ndarray, eps: float) -> np.ndarray | None:
-    """``(WA^T WA + eps I)^-1 WA^T r`` when ``WA`` has full column rank with a condition number
-    under 1e3 (Cholesky pivots), else ``None`` (the caller then uses the row basis)."""
-    H = WA.T @ WA
+    ``(MP^T MP + s Q^T Q + eps I)^-1 MP^T r``: the frozen rows ``Q`` enter with the scale ``s``
+    of ``MP^T MP`` so that the matrix is definite and its conditioning is that of the free
+    block; the right-hand side lies in the free space, and so does the step. ``None`` unless
+    the Cholesky pivots show a condition number under about 1e6, relative also to ``ref``, the
+    size of the unprojected rows (rows that the levels above pin down entirely project to
+    round-off, which must not count as full rank); the caller then uses the row basis.
+    """
+    H = MP.T @ MP
+    if Q is not None:
+        H += H.diagonal().max() * (Q.T @ Q)
     H.flat[:: H.shape[0] + 1] += eps
-    c, x, info = _lapack.dposv(H, WA.T @ r)
+    c, x, info = _lapack.dposv(H, MP.T @ r)
     if info != 0:
         return None
-    d = np.abs(c.diagonal())
-    return x if d.min() > 1e-3 * d.max() else None
+    d = c.diagonal()
+    low = d.min()
+    return x if low * low > 1e-6 * max(d.max() ** 2, ref * ref) else None
 
 
 def _row_basis(MP: np.ndarray, ref: float = 0.0) -> np.ndarray:
@@ -141,6 +142,19 @@ def _row_basis(MP: np.ndarray, ref: float = 0.0) -> np.ndarray:
     return q[:, :rank].T
 
 
+def _rows_hold(x, lb, ub, C, lo, hi) -> bool:
+    """Whether ``x`` is inside the box and the rows ``lo <= C x <= hi`` (to ``FEAS_TOL``)."""
+    if not (_ALL(lb <= x) and _ALL(x <= ub)):
+        return False
+    if C.shape[0] == 0:
+        return True
+    c = C @ x
+    return bool(_ALL(c >= lo - FEAS_TOL) and _ALL(c <= hi + FEAS_TOL))
+
+
+_ALL = np.logical_and.reduce
+
+
 def solve_cascade(
     levels: list[LevelRows],
     C_hard: np.ndarray,
@@ -160,20 +174,20 @@ def solve_cascade(
     ``lb <= 0 <= ub`` and ``lo_hard <= 0 <= hi_hard`` must hold, so that ``x = 0`` is feasible
     for the hard constraints and every level's QP is feasible.
 
-    Each level's closed-form candidate lives in the free space left by the levels above
-    (projector ``P = I - Q^T Q``): each level solves its damped least squares on the
-    orthonormal basis of its own projected row space (which a non-last level then freezes), so
-    the step has no component along the frozen rows nor along directions no task spans.
+    Each level's closed-form candidate lives in the free space left by the levels above: it
+    solves its damped least squares on the orthonormal basis of its own projected row space,
+    which a non-last level then freezes (see :class:`_Stacked` and :class:`_Projected`). The
+    step so has no component along frozen rows nor along directions no task spans.
     """
     n = lb.shape[0]
     x = np.zeros(n)
-    P = None  # projector onto the free space; None means the identity
-    Q = _NO_ROWS[n] if n in _NO_ROWS else _NO_ROWS.setdefault(n, np.zeros((0, n)))
     C_all, lo_all, hi_all = C_hard, lo_hard, hi_hard
     infos: list[LevelInfo] = []
     last = len(levels) - 1
     while last >= 0 and levels[last].empty:
         last -= 1
+    WAs = [lev.w[:, None] * lev.A if lev.A.shape[0] else lev.A for lev in levels]
+    space = _Stacked.try_build(WAs, last, n) or _Projected(n)
     moved = False
     for k, lev in enumerate(levels):
         if lev.empty:
@@ -181,69 +195,174 @@ def solve_cascade(
             continue
         me, mi = lev.A.shape[0], lev.C.shape[0]
         eps = damping + lev.mu
-        WA = lev.w[:, None] * lev.A if me else lev.A
-        Qk = None
-        N_free = None  # basis of the free space, when this level's closed form computed it
+        WA = WAs[k]
         x_try = x
-        if me:
+        if me and space.free(k):
             r = lev.w * (lev.b - lev.A @ x) if moved else lev.w * lev.b
-            MP = WA if P is None else WA @ P
-            # Damped least squares on an orthonormal basis of the level's projected row space:
-            # exactly J^T (J J^T + eps I)^-1 r inside the free space, without the squared
-            # conditioning of the normal equations in n variables.
-            if P is None and me >= n and (x_ne := _full_rank_step(WA, r, eps)) is not None:
-                # Rows spanning every direction (a posture task, typically): the row space is
-                # R^n and the normal equations are well conditioned, so solve them directly.
-                Qk = _eye(n)
-                x_try = x + x_ne
-            elif (
-                k == last
-                and P is not None
-                and me >= n - Q.shape[0] > 0
-                and (y := _full_rank_step(WA @ (N_free := _null_basis(Q)), r, eps)) is not None
-            ):
-                # The same for a last level (posture) that spans the whole free space: solve in
-                # the coordinates of an orthonormal basis of that space.
-                x_try = x + N_free @ y
-            else:
-                Qk = _row_basis(MP, 0.0 if P is None else float(np.abs(WA).max()))
-            if Qk is not None and Qk.shape[0] and x_try is x:
-                C = MP @ Qk.T
-                H = C.T @ C
-                H.flat[:: H.shape[0] + 1] += eps
-                x_try = x + Qk.T @ _posv(H, C.T @ r)
-        if (
-            shortcut
-            and (x_try >= lb).all()
-            and (x_try <= ub).all()
-            and _rows_ok(C_all, lo_all, hi_all, x_try)
-            and _rows_ok(lev.C, lev.lo, lev.hi, x_try)
+            step = space.candidate(k, WA, r, eps, k == last)
+            if step is not None:
+                x_try = x + step
+        if shortcut and _rows_hold(x_try, lb, ub, C_all, lo_all, hi_all) and (
+            mi == 0 or _rows_ok(lev.C, lev.lo, lev.hi, x_try)
         ):
             x_new = x_try
             info = LevelInfo("closed_form")
         else:
             x_new, info = _solve_level_qp(
-                lev, WA, eps, x, Q, C_all, lo_all, hi_all, lb, ub, backends[k], polish,
-                fallbacks[k] if fallbacks else None, N_free,
+                lev, WA, eps, x, space.basis(k), C_all, lo_all, hi_all, lb, ub, backends[k],
+                polish, fallbacks[k] if fallbacks else None,
             )  # fmt: skip
-        if Qk is not None and Qk.shape[0] and k < last:
-            # Freeze this level's row space for the levels below.
-            Q = np.vstack([Q, Qk]) if Q.shape[0] else Qk
-            P = (np.eye(n) if P is None else P) - Qk.T @ Qk
-            info.rank = Qk.shape[0]
-        if mi and k < last:
-            c = lev.C @ x_new
-            C_all = np.vstack([C_all, lev.C])
-            lo_all = np.concatenate([lo_all, np.minimum(lev.lo, c)])
-            hi_all = np.concatenate([hi_all, np.maximum(lev.hi, c)])
+        if k < last:
+            info.rank = space.freeze(k) if me else 0
+            if mi:
+                c = lev.C @ x_new
+                C_all = np.vstack([C_all, lev.C])
+                lo_all = np.concatenate([lo_all, np.minimum(lev.lo, c)])
+                hi_all = np.concatenate([hi_all, np.maximum(lev.hi, c)])
         x = x_new
         moved = True
         infos.append(info)
     return CascadeResult(np.minimum(np.maximum(x, lb), ub), infos)
 
 
-_NO_ROWS: dict[int, np.ndarray] = {}
+def _dls(M: np.ndarray, r: np.ndarray, eps: float, ref: float, Q: np.ndarray | None = None):
+    """Damped least squares ``min |M s - r|^2 + eps |s|^2`` with ``s`` in the row space of ``M``.
+
+    Returns ``(s, Qk)``: ``Qk`` (rank, d) orthonormal rows spanning that row space, or ``None``
+    when the rows span the whole free space (the complement of the orthonormal rows ``Q``) and
+    the normal equations, well conditioned, were solved directly. On the row basis the step is
+    exactly ``M^T (M M^T + eps I)^-1 r``, without the squared conditioning of the normal
+    equations in d variables. ``s`` is ``None`` when the rows have rank 0.
+    """
+    free = M.shape[1] if Q is None else M.shape[1] - Q.shape[0]
+    if M.shape[0] >= free and (s := _full_rank_step(M, r, eps, Q, ref)) is not None:
+        return s, None
+    Qk = _row_basis(M, ref)
+    if not Qk.shape[0]:
+        return None, Qk
+    C = M @ Qk.T
+    H = C.T @ C
+    H.flat[:: H.shape[0] + 1] += eps
+    return Qk.T @ _posv(H, C.T @ r), Qk
+
+
+class _Stacked:
+    """The free spaces of every level from one Householder QR of all non-last levels' rows.
+
+    ``[W_0 A_0; W_1 A_1; ...]^T = Q R`` in priority order: the columns of ``Q`` that belong to
+    level k span its rows projected on the complement of the levels above, which is exactly
+    the row basis the level freezes, and the columns after them span the free space below it.
+    One QR replaces a QR and two projections per level. Taken only when every level's block
+    has full row rank (its QR pivots above the rank threshold, as :func:`_row_basis` decides);
+    otherwise :class:`_Projected` handles the rank deficiencies level by level.
+    """
+
+    def __init__(self, Qf: np.ndarray, starts: list[int], ends: list[int]):
+        self.Qf, self.starts, self.ends = Qf, starts, ends
+
+    @classmethod
+    def try_build(cls, WAs: list[np.ndarray], last: int, n: int) -> _Stacked | None:
+        blocks = [WA for WA in WAs[:last] if WA.shape[0]]
+        m = sum(WA.shape[0] for WA in blocks)
+        if not blocks or m >= n:
+            return None
+        At = np.empty((n, m), order="F")
+        starts, ends = [], []
+        col = 0
+        for k in range(last + 1):
+            starts.append(col)
+            if k < last and WAs[k].shape[0]:
+                At[:, col : col + WAs[k].shape[0]] = WAs[k].T
+                col += WAs[k].shape[0]
+            ends.append(col)
+        qr, tau, _, info = _lapack.dgeqrf(At, lwork=64 * n, overwrite_a=True)
+        diag = np.abs(qr.diagonal())
+        for k in range(last):
+            a, b = starts[k], ends[k]
+            if b > a:
+                # Relative to the unprojected rows below the first block: a level that the
+                # levels above pin down shows round-off pivots, a rank deficiency.
+                ref = float(np.abs(WAs[k]).max()) if a else 0.0
+                seg = diag[a:b]
+                if seg.min() <= 1e3 * RANK_RTOL * max(seg.max(), ref):
+                    return None
+        full = np.zeros((n, n), order="F")
+        full[:, :m] = qr
+        Qf, _, _ = _lapack.dorgqr(full, tau, lwork=64 * n, overwrite_a=True)
+        return cls(Qf, starts, ends)
+
+    def free(self, k: int) -> int:
+        return self.Qf.shape[0] - self.starts[k]
+
+    def candidate(self, k, WA, r, eps, is_last):
+        a, b = self.starts[k], self.ends[k]
+        if not is_last:
+            Qk = self.Qf[:, a:b]
+            C = WA @ Qk
+            H = C.T @ C
+            H.flat[:: H.shape[0] + 1] += eps
+            return Qk @ _posv(H, C.T @ r)
+        # The last level: anything in the free space, in the coordinates of its basis N.
+        N = self.Qf[:, a:]
+        z, _ = _dls(WA @ N, r, eps, float(np.abs(WA).max()))
+        return None if z is None else N @ z
+
+    def basis(self, k: int) -> np.ndarray | None:
+        a = self.starts[k]
+        return self.Qf[:, a:] if a else None
+
+    def freeze(self, k: int) -> int:
+        return self.ends[k] - self.starts[k]
+
+
+class _Projected:
+    """The free space as the complement of frozen orthonormal rows ``Q``, level by level.
+
+    Each level's rows are projected on it (``W A - (W A Q^T) Q``, two thin products), and
+    its row basis (a rank-revealing QR, :func:`_row_basis`) joins ``Q`` when it freezes.
+    """
+
+    def __init__(self, n: int):
+        self.n = n
+        self.Q: np.ndarray | None = None  # (r, n); None: nothing frozen yet
+        self._pending: np.ndarray | None = None
+
+    def free(self, k: int) -> int:
+        return self.n if self.Q is None else self.n - self.Q.shape[0]
+
+    def candidate(self, k, WA, r, eps, is_last):
+        Q = self.Q
+        ref = 0.0 if Q is None else float(np.abs(WA).max())
+        MP = WA if Q is None else WA - (WA @ Q.T) @ Q
+        step, Qk = _dls(MP, r, eps, ref, Q)
+        if Qk is None and not is_last:
+            # Everything left is frozen: the complement of Q (or all of R^n).
+            Qk = _eye(self.n) if Q is None else _null_basis(Q).T
+        self._pending = Qk
+        return step
+
+    def basis(self, k: int) -> np.ndarray | None:
+        return None if self.Q is None else _null_basis(self.Q)
+
+    def freeze(self, k: int) -> int:
+        Qk, self._pending = self._pending, None
+        if Qk is None or not Qk.shape[0]:
+            return 0
+        self.Q = Qk if self.Q is None else np.vstack([self.Q, Qk])
+        return Qk.shape[0]
+
+
 _EMPTY = np.zeros(0)
+_EYES: dict[int, np.ndarray] = {}
+
+
+def _eye(n: int) -> np.ndarray:
+    """A cached, read-only identity (n, n)."""
+    if n not in _EYES:
+        eye = np.eye(n)
+        eye.flags.writeable = False
+        _EYES[n] = eye
+    return _EYES[n]
 
 
 def _null_basis(Q: np.ndarray) -> np.ndarray:
@@ -257,7 +376,7 @@ def _null_basis(Q: np.ndarray) -> np.ndarray:
 
 
 def _solve_level_qp(
-    lev, WA, eps, x, Q, C_all, lo_all, hi_all, lb, ub, backend, polish, fallback, N_free=None
+    lev, WA, eps, x, N, C_all, lo_all, hi_all, lb, ub, backend, polish, fallback
 ):
     """The level's QP, handed to the backend; falls back to ``x`` on failure.
 
@@ -272,12 +391,10 @@ def _solve_level_qp(
     n = x.shape[0]
     mi = lev.C.shape[0]
     me = WA.shape[0]
-    if Q.shape[0] == 0:
-        N = None
+    if N is None:
         d = n
         M = WA
     else:
-        N = _null_basis(Q) if N_free is None else N_free
         d = N.shape[1]
         if d == 0:
             return x, LevelInfo("no_freedom")
