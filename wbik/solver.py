@@ -6,6 +6,7 @@ cascade solves for the displacement ``dq = velocity * dt``.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -67,39 +68,24 @@ class StepResult:
         and the active box bounds, computed on first access.
     """
 
-    def __init__(
-        self,
-        velocity,
-        dq,
-        status,
-        violated,
-        levels,
-        solve_time,
-        rows,
-        bounds,
-        robot,
-        tol,
-        dq_cascade,
-    ):
+    def __init__(self, velocity, dq, status, violated, levels, solve_time, snapshot, bounds, robot, tol):
         self.velocity = velocity
         self.dq = dq
         self.status = status
         self.violated = violated
         self.levels = levels
         self.solve_time = solve_time
-        self._rows, self._bounds, self._robot, self._tol = rows, bounds, robot, tol
-        self._dq_cascade = dq_cascade
+        # Per row block: (level, block, J dq of the cascade, lo, hi), copies taken at the step.
+        self._snapshot, self._bounds, self._robot, self._tol = snapshot, bounds, robot, tol
         self._tasks = None
 
     @property
     def tasks(self) -> dict[str, TaskReport]:
         if self._tasks is None:
             self._tasks = {}
-            for k, level_rows in enumerate(self._rows):
-                for task, (J, lo, hi, _cost) in level_rows:
-                    self._tasks[task.name] = _report(
-                        task, k, J, lo, hi, self._dq_cascade, self._tol
-                    )
+            for k, block, Jx, lo, hi in self._snapshot:
+                for task, sl in zip(block.tasks, block.slices):
+                    self._tasks[task.name] = _report(task, k, Jx[sl], lo[sl], hi[sl], self._tol)
         return self._tasks
 
     @property
@@ -115,8 +101,7 @@ class StepResult:
         return f"StepResult(status={self.status!r}, violated={self.violated}, |v|={np.linalg.norm(self.velocity):.3g})"
 
 
-def _report(task, level, J, lo, hi, dq, tol) -> TaskReport:
-    Jx = J @ dq
+def _report(task, level, Jx, lo, hi, tol) -> TaskReport:
     residual = float(np.linalg.norm(np.maximum(lo - Jx, 0) + np.maximum(Jx - hi, 0)))
     g = task.gain if task.gain > 0 else 1.0
     if task.is_inequality:
@@ -129,47 +114,37 @@ def _report(task, level, J, lo, hi, dq, tol) -> TaskReport:
 class _Block:
     """Preallocated rows of some tasks (one level's equalities or inequalities).
 
-    ``fill`` asks each task for its rows and writes them into one stacked block; a block of a
-    single task hands that task's arrays through without a copy.
+    ``fill`` has each task write its rows in place (:meth:`~wbik.tasks.Task.fill_rows`) into
+    one stacked block; the per-row costs are constant and written once. For an equality block
+    ``hi is lo``.
     """
 
-    def __init__(self, tasks: list, n: int):
+    def __init__(self, tasks: list, n: int, equality: bool):
         self.tasks = tasks
         dims = [int(np.count_nonzero(t.mask)) for t in tasks]
         ends = np.cumsum([0, *dims])
         self.slices = [slice(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:])]
         m = int(ends[-1])
-        self.J, self.lo, self.hi, self.cost = (
-            np.zeros((m, n)),
-            np.zeros(m),
-            np.zeros(m),
-            np.zeros(m),
-        )
-        self.empty = (np.zeros((0, n)), _EMPTY, _EMPTY, _EMPTY)
+        self.m = m
+        self.equality = equality
+        self.J = np.zeros((m, n))
+        self.lo = np.zeros(m)
+        self.hi = self.lo if equality else np.zeros(m)
+        self.cost = np.concatenate([t._cost_m for t in tasks]) if tasks else _EMPTY
+        self._views = [(t, self.J[s], self.lo[s], self.hi[s]) for t, s in zip(tasks, self.slices)]
+        # Levenberg-Marquardt damping: (task, its target rows, its costs)
+        self.damped = [
+            (t, self.lo[s], self.cost[s]) for t, s in zip(tasks, self.slices) if t.lm_damping
+        ] if equality else []  # fmt: skip
 
-    def fill(self, configuration, dt, rows_out: list):
-        tasks = self.tasks
-        if not tasks:
-            return self.empty
-        if len(tasks) == 1:
-            row = tasks[0].compute_rows(configuration, dt)
-            rows_out.append((tasks[0], row))
-            return row
-        for task, sl in zip(tasks, self.slices):
-            row = task.compute_rows(configuration, dt)
-            self.J[sl], self.lo[sl], self.hi[sl], self.cost[sl] = row
-            rows_out.append((task, row))
-        return self.J, self.lo, self.hi, self.cost
+    def fill(self, configuration, dt) -> None:
+        for task, J, lo, hi in self._views:
+            task.fill_rows(configuration, dt, J, lo, hi)
 
-
-def _stack_rows(rows: list, n: int):
-    """Stack (J, lo, hi, cost) tuples into one block; returns J, lo, hi, cost."""
-    if not rows:
-        return np.zeros((0, n)), _EMPTY, _EMPTY, _EMPTY
-    if len(rows) == 1:
-        return rows[0]
-    J, lo, hi, cost = zip(*rows)
-    return np.vstack(J), np.concatenate(lo), np.concatenate(hi), np.concatenate(cost)
+    def snapshot(self, k: int, dq: np.ndarray):
+        """``(level, block, J dq, lo, hi)`` with copies, for the step's report."""
+        lo = self.lo.copy()
+        return k, self, self.J @ dq, lo, lo if self.equality else self.hi.copy()
 
 
 class Solver:
@@ -260,15 +235,28 @@ class Solver:
             task.bind(robot)
         self._robot = robot
         self._version = self.stack.version
+        n = robot.nv
         # Which tasks are equalities and which inequalities, per level, decided once, with
-        # preallocated row blocks that the tasks fill every step.
+        # preallocated row blocks that the tasks fill every step, and the levels' rows as views.
         self._plan = [
             ([t for t in level if not t.is_inequality], [t for t in level if t.is_inequality])
             for level in self.stack.levels
         ]
-        self._blocks = [(_Block(eq, robot.nv), _Block(ineq, robot.nv)) for eq, ineq in self._plan]
-        self._lb = np.empty(robot.nv)
-        self._ub = np.empty(robot.nv)
+        self._blocks = [(_Block(eq, n, True), _Block(ineq, n, False)) for eq, ineq in self._plan]
+        self._filled = [b for pair in self._blocks for b in pair if b.m]
+        self._numbered = [(k, b) for k, pair in enumerate(self._blocks) for b in pair if b.m]
+        no_rows = np.zeros((0, n))
+        self._levels = []
+        for k, (eq, ineq) in enumerate(self._blocks):
+            C, lo, hi, wc = (no_rows, _EMPTY, _EMPTY, _EMPTY) if k == 0 else (ineq.J, ineq.lo, ineq.hi, ineq.cost)
+            self._levels.append(LevelRows(eq.J, eq.lo, eq.cost, C, lo, hi, wc))
+        self._damped = [(lev, eq.damped) for lev, (eq, _) in zip(self._levels, self._blocks) if eq.damped]
+        self._lb = np.empty(n)
+        self._ub = np.empty(n)
+        while len(self._backends) < len(self._levels):
+            self._backends.append(make_backend(self.qp, self.eps))
+        while self.fallback and len(self._fallbacks) < len(self._levels):
+            self._fallbacks.append(make_backend(self.fallback, self.eps))
 
     def reset(self) -> None:
         """Forget the previous velocity and the backends' warm starts."""
@@ -288,76 +276,65 @@ class Solver:
         t0 = time.perf_counter()
         if not isinstance(configuration, Configuration):
             raise InvalidInputError("step: configuration must be a wbik.Configuration")
-        if not isinstance(dt, (int, float)) or not np.isfinite(dt) or dt <= 0:
+        if not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
             raise InvalidInputError(f"step: dt must be a finite number > 0 (seconds), got {dt!r}")
         if configuration.robot is not self._robot or self.stack.version != self._version:
             self._bind(configuration.robot)
-        n = configuration.model.nv
         notes: list[str] = []
         lb, ub = self._lb, self._ub
         lb.fill(-np.inf)
         ub.fill(np.inf)
         for limit in self.stack.limits:
             limit.apply(configuration, dt, lb, ub, self.v_prev, notes)
-
-        levels = []
-        all_rows: list[list] = []
-        hard_in = None
-        for k, (eq_block, in_block) in enumerate(self._blocks):
-            rows: list = []
-            A, b, _, w = eq_block.fill(configuration, dt, rows)
-            C, lo, hi, wc = in_block.fill(configuration, dt, rows)
-            all_rows.append(rows)
+        for block in self._filled:
+            block.fill(configuration, dt)
+        for lev, damped in self._damped:
             mu = 0.0
-            for task, row in rows:
-                if task.lm_damping and not task.is_inequality:
-                    we = row[3] * row[1]
-                    mu += task.lm_damping * float(we @ we)
-            if k == 0:
-                hard_in = (C, lo, hi)
-                C, lo, hi, wc = in_block.empty
-            levels.append(LevelRows(A, b, w, C, lo, hi, wc, mu))
+            for task, r, cost in damped:
+                we = cost * r
+                mu += task.lm_damping * float(we @ we)
+            lev.mu = mu
 
         # Hard inequality rows always admit dq = 0: from a violating state they only forbid
         # getting worse.
-        C_hard, lo_hard, hi_hard = hard_in
-        if C_hard.shape[0]:
-            if (lo_hard > _START_TOL).any() or (hi_hard < -_START_TOL).any():
-                for task, (_J, lo, hi, _c) in all_rows[0]:
-                    if task.is_inequality and ((lo > _START_TOL).any() or (hi < -_START_TOL).any()):
+        eq0, hard = self._blocks[0]
+        C_hard, lo_hard, hi_hard = hard.J, hard.lo, hard.hi
+        if hard.m:
+            if lo_hard.max() > _START_TOL or hi_hard.min() < -_START_TOL:
+                for task, sl in zip(hard.tasks, hard.slices):
+                    if (lo_hard[sl] > _START_TOL).any() or (hi_hard[sl] < -_START_TOL).any():
                         notes.append(f"{task.name} (violated at start, only moving back)")
             lo_hard = np.minimum(lo_hard, 0.0)
             hi_hard = np.maximum(hi_hard, 0.0)
-        while len(self._backends) < len(levels):
-            self._backends.append(make_backend(self.qp, self.eps))
-        while self.fallback and len(self._fallbacks) < len(levels):
-            self._fallbacks.append(make_backend(self.fallback, self.eps))
         result = solve_cascade(
-            levels, C_hard, lo_hard, hi_hard, lb, ub, self._backends,
+            self._levels, C_hard, lo_hard, hi_hard, lb, ub, self._backends,
             damping=self.damping, shortcut=self.shortcut, polish=self.polish,
             fallbacks=self._fallbacks if self.fallback else None,
         )  # fmt: skip
         dq = result.x
-        if not np.isfinite(dq).all():
+        if not math.isfinite(dq @ dq) and not np.isfinite(dq).all():
             # Never hand NaN to a control loop: name the task whose rows were not finite.
-            for level_rows in all_rows:
-                for task, (J, lo, hi, _c) in level_rows:
+            for block in self._filled:
+                for task, sl in zip(block.tasks, block.slices):
+                    J, lo, hi = block.J[sl], block.lo[sl], block.hi[sl]
                     if not np.isfinite(J).all() or np.isnan(lo).any() or np.isnan(hi).any():
                         raise InvalidInputError(f"task {task.name!r} produced non-finite rows")
-            dq = np.zeros(n)
+            dq = np.zeros(lb.shape[0])
             notes.append("non-finite solution replaced by zero motion")
-        dq_cascade = dq
+        snapshot = [block.snapshot(k, dq) for k, block in self._numbered]
         violated = notes
         status = "infeasible" if notes else "ok"
-        for task, (J, lo, _hi, _c) in all_rows[0]:
-            if not task.is_inequality:
-                res = J @ dq_cascade - lo
-                if float(res @ res) > self.tolerance**2:
-                    violated.append(task.name)
-                    status = "infeasible"
+        if eq0.m:
+            res = snapshot[0][2] - eq0.lo
+            if float(res @ res) > self.tolerance**2:
+                for task, sl in zip(eq0.tasks, eq0.slices):
+                    r = res[sl]
+                    if float(r @ r) > self.tolerance**2:
+                        violated.append(task.name)
+                        status = "infeasible"
         # Refine only a step that holds its hard tasks: an infeasible one is already the
         # least-violating motion within the bounds, which a correction would undo.
-        if self.contact_refinement and status == "ok" and (self._plan[0][0] or self._plan[0][1]):
+        if self.contact_refinement and status == "ok" and (eq0.m or hard.m):
             dq = self._refine_contacts(configuration, dq, dt, lb, ub)
         if status == "infeasible" and all(v.endswith(START_NOTES) for v in violated):
             # Only the state it started from was outside (a limit, a hard inequality such as
@@ -372,7 +349,7 @@ class Solver:
         self.v_prev = velocity
         out = StepResult(
             velocity, dq, status, violated, result.levels, time.perf_counter() - t0,
-            all_rows, (lb.copy(), ub.copy()), configuration.robot, self.tolerance, dq_cascade,
+            snapshot, (lb.copy(), ub.copy()), configuration.robot, self.tolerance,
         )  # fmt: skip
         if (self.strict if strict is None else strict) and status == "infeasible":
             raise InfeasibleError(

@@ -104,6 +104,8 @@ class Task:
             raise InvalidInputError(f"{type(self).__name__}: lower > upper")
         self._all_axes = bool(self.mask.all())
         self._cost_m = self.cost[self.mask]
+        # Every axis, equality: the tasks' in-place fill_rows applies as it stands.
+        self._plain = self._all_axes and self.lower is None and self.upper is None
 
     def _bound(self, value, what: str) -> np.ndarray:
         arr = np.broadcast_to(np.asarray(value, dtype=float), (self.dim,)).copy()
@@ -164,6 +166,33 @@ class Task:
         lo = np.full(e.shape, -np.inf) if self.lower is None else self.gain * (self.lower[m] - e)
         hi = np.full(e.shape, np.inf) if self.upper is None else self.gain * (self.upper[m] - e)
         return J, lo, hi, self._cost_m
+
+    def fill_rows(
+        self,
+        configuration: Configuration,
+        dt: float,
+        J: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+    ) -> None:
+        """Write :meth:`compute_rows`'s ``J``, ``lo`` and ``hi`` into the given arrays.
+
+        What a :class:`~wbik.Solver` calls every step, on views of its preallocated row blocks
+        (``hi is lo`` in an equality block). Tasks override it to write in place.
+        """
+        Jt, low, high, _ = self.compute_rows(configuration, dt)
+        J[...] = Jt
+        lo[...] = low
+        if hi is not lo:
+            hi[...] = high
+
+    def _fills_in_place(self, owner: type) -> bool:
+        """Whether ``owner``'s in-place :meth:`fill_rows` applies: every axis, an equality, and
+        ``owner``'s own error (a subclass computing another one takes the generic copy)."""
+        return (
+            self._plain
+            and type(self).compute_error_and_jacobian is owner.compute_error_and_jacobian
+        )
 
     def violation(self, configuration: Configuration) -> float:
         """How far the task is from holding: ``|e|`` (equality) or the band excess (inequality)."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
@@ -12,15 +14,15 @@ from wbik.tasks.base import Task, as_cost
 def as_se3(target, what: str) -> pin.SE3:
     """Accept a ``pinocchio.SE3`` or a 4x4 homogeneous matrix; reject non-finite values."""
     if isinstance(target, pin.SE3):
-        T = pin.SE3(target)
+        M = target.homogeneous
     else:
         M = np.asarray(target, dtype=float)
         if M.shape != (4, 4):
             raise InvalidInputError(f"{what}: target must be a pinocchio.SE3 or a 4x4 matrix")
-        T = pin.SE3(M[:3, :3], M[:3, 3])
-    if not (np.all(np.isfinite(T.rotation)) and np.all(np.isfinite(T.translation))):
+    # A finite sum is the cheap test; only when it is not are the entries looked at.
+    if not math.isfinite(M.sum()) and not np.isfinite(M).all():
         raise InvalidInputError(f"{what}: target pose has non-finite entries")
-    return T
+    return pin.SE3(target) if isinstance(target, pin.SE3) else pin.SE3(M[:3, :3], M[:3, 3])
 
 
 class FrameTask(Task):
@@ -89,6 +91,17 @@ class FrameTask(Task):
         )
         return pin.log6(T_tf).vector, pin.Jlog6(T_tf) @ J_local
 
+    def fill_rows(self, configuration, dt, J, lo, hi) -> None:
+        if not self._fills_in_place(FrameTask):
+            return super().fill_rows(configuration, dt, J, lo, hi)
+        if self.robot is not configuration.robot:
+            self.bind(configuration.robot)
+        data = configuration.data
+        T_tf = self._require_target().actInv(data.oMf[self._fid])
+        J_local = pin.getFrameJacobian(configuration.model, data, self._fid, pin.LOCAL)
+        np.matmul(pin.Jlog6(T_tf), J_local, out=J)
+        np.multiply(pin.log6(T_tf).vector, -self.gain, out=lo)
+
 
 class PositionTask(FrameTask):
     r"""Drive the position of ``frame`` to a target point.
@@ -132,6 +145,18 @@ class PositionTask(FrameTask):
         )
         return p - self._require_target(), J[:3]
 
+    def fill_rows(self, configuration, dt, J, lo, hi) -> None:
+        if not self._fills_in_place(PositionTask):
+            return Task.fill_rows(self, configuration, dt, J, lo, hi)
+        if self.robot is not configuration.robot:
+            self.bind(configuration.robot)
+        data = configuration.data
+        J[...] = pin.getFrameJacobian(
+            configuration.model, data, self._fid, pin.LOCAL_WORLD_ALIGNED
+        )[:3]
+        np.subtract(self._require_target(), data.oMf[self._fid].translation, out=lo)
+        lo *= self.gain  # -gain (p - p*)
+
 
 class OrientationTask(FrameTask):
     r"""Drive the orientation of ``frame`` to a target rotation.
@@ -167,3 +192,14 @@ class OrientationTask(FrameTask):
         R_tf = self._require_target().T @ configuration.data.oMf[self._fid].rotation
         J = pin.getFrameJacobian(configuration.model, configuration.data, self._fid, pin.LOCAL)
         return pin.log3(R_tf), pin.Jlog3(R_tf) @ J[3:]
+
+    def fill_rows(self, configuration, dt, J, lo, hi) -> None:
+        if not self._fills_in_place(OrientationTask):
+            return Task.fill_rows(self, configuration, dt, J, lo, hi)
+        if self.robot is not configuration.robot:
+            self.bind(configuration.robot)
+        data = configuration.data
+        R_tf = self._require_target().T @ data.oMf[self._fid].rotation
+        J_local = pin.getFrameJacobian(configuration.model, data, self._fid, pin.LOCAL)
+        np.matmul(pin.Jlog3(R_tf), J_local[3:], out=J)
+        np.multiply(pin.log3(R_tf), -self.gain, out=lo)

@@ -75,6 +75,17 @@ class PostureTask(Task):
         e = pin.difference(configuration.model, self.target, configuration.q)[self._sel]
         return e, self._J
 
+    def fill_rows(self, configuration, dt, J, lo, hi) -> None:
+        if (
+            not self._fills_in_place(PostureTask)
+            or self.target is None
+            or self.robot is not configuration.robot
+        ):
+            return super().fill_rows(configuration, dt, J, lo, hi)
+        J[...] = self._J
+        e = pin.difference(configuration.model, self.target, configuration.q)
+        np.multiply(e[self._sel], -self.gain, out=lo)
+
 
 class JointTask(PostureTask):
     """Drive named joints to given values (rad or m; a continuous joint takes its angle).
