@@ -173,3 +173,22 @@ def test_rows_are_minus_gain_error_masked(name):
     np.testing.assert_allclose(hi, lo, atol=0)
     np.testing.assert_allclose(cost, np.array([1.0, 2.0, 3.0, 0.5, 0.5, 0.5])[mask])
     np.testing.assert_allclose(J, fd_jacobian(task, robot, conf.q)[mask], atol=TOL)
+
+
+@pytest.mark.parametrize("kind", TASK_TYPES)
+@pytest.mark.parametrize("name", ROBOTS)
+def test_fill_rows_writes_what_compute_rows_returns(name, kind):
+    """The in-place fill a Solver calls (fast paths for frame, position, orientation, CoM and
+    posture tasks) writes the very rows of compute_rows, whose maths the tests above check."""
+    robot = wbik.load_robot(name)
+    rng = _rng("fill", name, kind)
+    conf = wbik.Configuration(robot, robot.random_configuration(rng))
+    task = make_task(kind, robot, conf, rng)
+    task.gain = float(rng.uniform(0.1, 1.0))
+    J, lo, hi, _ = task.compute_rows(conf, 0.01)
+    J_out, lo_out = np.full(J.shape, np.nan), np.full(lo.shape, np.nan)
+    hi_out = lo_out if not task.is_inequality else np.full(hi.shape, np.nan)
+    task.fill_rows(conf, 0.01, J_out, lo_out, hi_out)
+    np.testing.assert_allclose(J_out, J, atol=1e-15, rtol=0)
+    np.testing.assert_allclose(lo_out, lo, atol=1e-15, rtol=0)
+    np.testing.assert_allclose(hi_out, hi, atol=1e-15, rtol=0)

@@ -202,8 +202,10 @@ def solve_cascade(
             step = space.candidate(k, WA, r, eps, k == last)
             if step is not None:
                 x_try = x + step
-        if shortcut and _rows_hold(x_try, lb, ub, C_all, lo_all, hi_all) and (
-            mi == 0 or _rows_ok(lev.C, lev.lo, lev.hi, x_try)
+        if (
+            shortcut
+            and _rows_hold(x_try, lb, ub, C_all, lo_all, hi_all)
+            and (mi == 0 or _rows_ok(lev.C, lev.lo, lev.hi, x_try))
         ):
             x_new = x_try
             info = LevelInfo("closed_form")
@@ -375,9 +377,7 @@ def _null_basis(Q: np.ndarray) -> np.ndarray:
     return q[:, r:]
 
 
-def _solve_level_qp(
-    lev, WA, eps, x, N, C_all, lo_all, hi_all, lb, ub, backend, polish, fallback
-):
+def _solve_level_qp(lev, WA, eps, x, N, C_all, lo_all, hi_all, lb, ub, backend, polish, fallback):
     """The level's QP, handed to the backend; falls back to ``x`` on failure.
 
     Without levels above, the variables are ``(x, s)`` and the box goes to the backend as box

@@ -12,11 +12,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg import lapack as _lapack
 
 from wbik import _pose_ik
 from wbik.configuration import Configuration, check_vector
 from wbik.exceptions import InfeasibleError, InvalidInputError
-from wbik.hqp import LevelRows, _posv, solve_cascade
+from wbik.hqp import CascadeResult, LevelInfo, LevelRows, _posv, solve_cascade
 from wbik.qp import make_backend
 from wbik.stack import Stack
 
@@ -25,6 +26,16 @@ _EMPTY = np.zeros(0)
 START_NOTES = ("(start outside, moving back)", "(violated at start, only moving back)")
 #: A hard inequality counts as violated at the start beyond this (task units): below, rounding.
 _START_TOL = 1e-12
+
+
+_KERNEL_DONE = -1
+
+
+def _kernel():
+    """The compiled kernel module, imported (and numba with it) on first use."""
+    from wbik import _kernel as kernel
+
+    return kernel
 
 
 @dataclass
@@ -68,7 +79,9 @@ class StepResult:
         and the active box bounds, computed on first access.
     """
 
-    def __init__(self, velocity, dq, status, violated, levels, solve_time, snapshot, bounds, robot, tol):
+    def __init__(
+        self, velocity, dq, status, violated, levels, solve_time, snapshot, bounds, robot, tol
+    ):
         self.velocity = velocity
         self.dq = dq
         self.status = status
@@ -112,30 +125,28 @@ def _report(task, level, Jx, lo, hi, tol) -> TaskReport:
 
 
 class _Block:
-    """Preallocated rows of some tasks (one level's equalities or inequalities).
+    """Rows of some tasks (one level's equalities or inequalities), views into the solver's
+    preallocated row arrays.
 
-    ``fill`` has each task write its rows in place (:meth:`~wbik.tasks.Task.fill_rows`) into
-    one stacked block; the per-row costs are constant and written once. For an equality block
-    ``hi is lo``.
+    ``fill`` has each task write its rows in place (:meth:`~wbik.tasks.Task.fill_rows`); the
+    per-row costs are constant and written once. For an equality block ``hi is lo``.
     """
 
-    def __init__(self, tasks: list, n: int, equality: bool):
+    def __init__(self, tasks: list, J: np.ndarray, lo: np.ndarray, hi: np.ndarray, cost):
         self.tasks = tasks
         dims = [int(np.count_nonzero(t.mask)) for t in tasks]
         ends = np.cumsum([0, *dims])
         self.slices = [slice(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:])]
-        m = int(ends[-1])
-        self.m = m
-        self.equality = equality
-        self.J = np.zeros((m, n))
-        self.lo = np.zeros(m)
-        self.hi = self.lo if equality else np.zeros(m)
-        self.cost = np.concatenate([t._cost_m for t in tasks]) if tasks else _EMPTY
-        self._views = [(t, self.J[s], self.lo[s], self.hi[s]) for t, s in zip(tasks, self.slices)]
+        self.m = int(ends[-1])
+        self.equality = hi is lo
+        self.J, self.lo, self.hi, self.cost = J, lo, hi, cost
+        if tasks:
+            cost[:] = np.concatenate([t._cost_m for t in tasks])
+        self._views = [(t, J[s], lo[s], hi[s]) for t, s in zip(tasks, self.slices)]
         # Levenberg-Marquardt damping: (task, its target rows, its costs)
         self.damped = [
-            (t, self.lo[s], self.cost[s]) for t, s in zip(tasks, self.slices) if t.lm_damping
-        ] if equality else []  # fmt: skip
+            (t, lo[s], cost[s]) for t, s in zip(tasks, self.slices) if t.lm_damping
+        ] if self.equality else []  # fmt: skip
 
     def fill(self, configuration, dt) -> None:
         for task, J, lo, hi in self._views:
@@ -188,6 +199,10 @@ class Solver:
         solvers stall (``"osqp"`` when ``qp`` is qpOASES itself). The level's ``qp_status``
         names both. ``None`` to report the failure instead (the level then keeps the levels
         above's optimum: ``"degraded"``).
+    jit : bool
+        Take the compiled closed-form path (:mod:`wbik._kernel`, numba) when every level's
+        closed form holds, the common step: the same step as the NumPy cascade, without its
+        per-operation cost. Compiled on first use and cached on disk. Needs ``shortcut``.
     """
 
     def __init__(
@@ -203,6 +218,7 @@ class Solver:
         contact_refinement: bool = True,
         polish: bool = True,
         fallback: str | None = "casadi:qpoases",
+        jit: bool = True,
     ):
         if not isinstance(stack, Stack):
             raise InvalidInputError(f"Solver: expected a wbik.Stack, got {type(stack).__name__}")
@@ -221,6 +237,7 @@ class Solver:
         if fallback == qp:
             fallback = "osqp" if qp != "osqp" else None
         self.fallback = fallback
+        self.jit = bool(jit) and shortcut
         if self.fallback:
             make_backend(self.fallback, eps)
         self._fallbacks: list = []
@@ -236,21 +253,60 @@ class Solver:
         self._robot = robot
         self._version = self.stack.version
         n = robot.nv
-        # Which tasks are equalities and which inequalities, per level, decided once, with
-        # preallocated row blocks that the tasks fill every step, and the levels' rows as views.
+        # Which tasks are equalities and which inequalities, per level, decided once. Their
+        # rows live in two preallocated arrays (all levels' equalities, all inequalities, in
+        # level order: level 0's inequalities are the hard rows), which the tasks fill in
+        # place every step; blocks and levels are views into them.
         self._plan = [
             ([t for t in level if not t.is_inequality], [t for t in level if t.is_inequality])
             for level in self.stack.levels
         ]
-        self._blocks = [(_Block(eq, n, True), _Block(ineq, n, False)) for eq, ineq in self._plan]
+
+        def rows(tasks):
+            return sum(int(np.count_nonzero(t.mask)) for t in tasks)
+
+        eq_off = np.cumsum([0, *(rows(eq) for eq, _ in self._plan)])
+        in_off = np.cumsum([0, *(rows(ineq) for _, ineq in self._plan)])
+        self._eq = (np.zeros((eq_off[-1], n)), np.zeros(eq_off[-1]), np.zeros(eq_off[-1]))
+        self._in = (np.zeros((in_off[-1], n)), np.zeros(in_off[-1]), np.zeros(in_off[-1]))
+        self._in_cost = np.zeros(in_off[-1])
+        self._eq_off, self._in_off = eq_off.astype(np.int64), in_off.astype(np.int64)
+        Je, be, we = self._eq
+        Ji, li, hi_, wi = (*self._in, self._in_cost)
+        self._blocks = []
+        for k, (eq, ineq) in enumerate(self._plan):
+            e, i = slice(eq_off[k], eq_off[k + 1]), slice(in_off[k], in_off[k + 1])
+            b = be[e]  # one view for lo and hi: an equality block
+            self._blocks.append(
+                (_Block(eq, Je[e], b, b, we[e]), _Block(ineq, Ji[i], li[i], hi_[i], wi[i]))
+            )
         self._filled = [b for pair in self._blocks for b in pair if b.m]
         self._numbered = [(k, b) for k, pair in enumerate(self._blocks) for b in pair if b.m]
         no_rows = np.zeros((0, n))
         self._levels = []
         for k, (eq, ineq) in enumerate(self._blocks):
-            C, lo, hi, wc = (no_rows, _EMPTY, _EMPTY, _EMPTY) if k == 0 else (ineq.J, ineq.lo, ineq.hi, ineq.cost)
+            C, lo, hi, wc = (
+                (no_rows, _EMPTY, _EMPTY, _EMPTY)
+                if k == 0
+                else (ineq.J, ineq.lo, ineq.hi, ineq.cost)
+            )
             self._levels.append(LevelRows(eq.J, eq.lo, eq.cost, C, lo, hi, wc))
-        self._damped = [(lev, eq.damped) for lev, (eq, _) in zip(self._levels, self._blocks) if eq.damped]
+        self._damped = [
+            (k, eq.damped) for k, (eq, _) in enumerate(self._blocks) if eq.damped
+        ]  # fmt: skip
+        self._eps = np.zeros(len(self._levels))
+        # The compiled closed form (_closed_form) takes the equality rows above the last level
+        # as one weighted block whose QR LAPACK computes here, in preallocated buffers.
+        last = len(self._levels) - 1
+        while last >= 0 and self._levels[last].empty:
+            last -= 1
+        self._last = last
+        m = int(eq_off[last]) if last >= 0 else 0
+        self._m_above = m
+        self._w_above = we[:m, None]
+        self._WA_above = np.zeros((m, n))
+        self._Qfull = np.zeros((n, n), order="F")
+        self._qr_dummy = np.zeros((n, 0), order="F")
         self._lb = np.empty(n)
         self._ub = np.empty(n)
         while len(self._backends) < len(self._levels):
@@ -288,12 +344,12 @@ class Solver:
             limit.apply(configuration, dt, lb, ub, self.v_prev, notes)
         for block in self._filled:
             block.fill(configuration, dt)
-        for lev, damped in self._damped:
+        for k, damped in self._damped:
             mu = 0.0
             for task, r, cost in damped:
                 we = cost * r
                 mu += task.lm_damping * float(we @ we)
-            lev.mu = mu
+            self._levels[k].mu = mu
 
         # Hard inequality rows always admit dq = 0: from a violating state they only forbid
         # getting worse.
@@ -306,11 +362,13 @@ class Solver:
                         notes.append(f"{task.name} (violated at start, only moving back)")
             lo_hard = np.minimum(lo_hard, 0.0)
             hi_hard = np.maximum(hi_hard, 0.0)
-        result = solve_cascade(
-            self._levels, C_hard, lo_hard, hi_hard, lb, ub, self._backends,
-            damping=self.damping, shortcut=self.shortcut, polish=self.polish,
-            fallbacks=self._fallbacks if self.fallback else None,
-        )  # fmt: skip
+        result = self._closed_form(lb, ub) if self.jit else None
+        if result is None:
+            result = solve_cascade(
+                self._levels, C_hard, lo_hard, hi_hard, lb, ub, self._backends,
+                damping=self.damping, shortcut=self.shortcut, polish=self.polish,
+                fallbacks=self._fallbacks if self.fallback else None,
+            )  # fmt: skip
         dq = result.x
         if not math.isfinite(dq @ dq) and not np.isfinite(dq).all():
             # Never hand NaN to a control loop: name the task whose rows were not finite.
@@ -356,6 +414,33 @@ class Solver:
                 "hard constraints could not hold: " + "; ".join(violated), violated=violated
             )
         return out
+
+    def _closed_form(self, lb, ub) -> CascadeResult | None:
+        """The compiled closed-form cascade (:mod:`wbik._kernel`), or ``None`` when some level
+        needs more (a QP, rank-revealing pivots): then :func:`~wbik.hqp.solve_cascade` runs."""
+        eps = self._eps
+        for k, lev in enumerate(self._levels):
+            eps[k] = self.damping + lev.mu
+        m, n = self._m_above, lb.shape[0]
+        if m >= n:
+            return None
+        Q, qr = self._Qfull, self._qr_dummy
+        if m:
+            np.multiply(self._eq[0][:m], self._w_above, out=self._WA_above)
+            # In place: the transposed C-order block is Fortran-ordered, as LAPACK wants it.
+            qr, tau, _, info = _lapack.dgeqrf(self._WA_above.T, lwork=64 * n, overwrite_a=1)
+            Q[:, :m] = qr
+            Q, _, _ = _lapack.dorgqr(Q, tau, lwork=64 * n, overwrite_a=1)
+        code, x, ranks = _kernel().closed_form(
+            *self._eq, self._eq_off, *self._in, self._in_off, lb, ub, eps, self._last, Q, qr
+        )
+        if code != _KERNEL_DONE:
+            return None
+        infos = [
+            LevelInfo("empty") if lev.empty else LevelInfo("closed_form", rank=int(rank))
+            for lev, rank in zip(self._levels, ranks)
+        ]
+        return CascadeResult(np.minimum(np.maximum(x, lb), ub), infos)
 
     def _refine_contacts(self, configuration, dq, dt, lb, ub) -> np.ndarray:
         """One least-norm Gauss-Newton correction of the hard tasks at q + dq.

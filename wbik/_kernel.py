@@ -1,0 +1,200 @@
+"""The cascade's closed-form path, compiled (numba): one call per step instead of dozens.
+
+:func:`closed_form` computes what :func:`wbik.hqp.solve_cascade` computes when every level's
+damped least-squares solution is feasible and every level's rows are well conditioned (the
+common control step), with the same thresholds. It returns at the first level where that does
+not hold, and the solver then runs :func:`~wbik.hqp.solve_cascade` (QP levels, rank-deficient
+or pivoted rows) from the start: the answer never depends on whether this path was taken,
+only the time does (``tests/test_kernel.py`` compares the two).
+
+The maths is that of :class:`wbik.hqp._Stacked`: one Householder QR of every non-last level's
+weighted rows, ``[W_0 A_0; ...; W_{L-1} A_{L-1}]^T = Q R``; level k solves its damped least
+squares on its own columns of ``Q``; the last level works in the coordinates of the remaining
+columns (the free space), by Cholesky when its rows span it, else on its row basis.
+
+Compiled on first use and cached on disk (``cache=True``): a few seconds once per install.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from wbik.hqp import FEAS_TOL, RANK_RTOL
+
+#: Return codes besides a level index (the level where the closed form does not apply).
+DONE = -1
+
+
+@njit(cache=True)
+def _cholesky(H):
+    """In-place lower Cholesky factor of the SPD matrix ``H``; False when a pivot is <= 0."""
+    k = H.shape[0]
+    for j in range(k):
+        s = H[j, j]
+        for p in range(j):
+            s -= H[j, p] * H[j, p]
+        if s <= 0.0:
+            return False
+        d = np.sqrt(s)
+        H[j, j] = d
+        for i in range(j + 1, k):
+            t = H[i, j]
+            for p in range(j):
+                t -= H[i, p] * H[j, p]
+            H[i, j] = t / d
+    return True
+
+
+@njit(cache=True)
+def _cho_solve(L, b):
+    """Solve ``L L^T y = b`` with the lower factor ``L``."""
+    k = b.size
+    y = b.copy()
+    for i in range(k):
+        t = y[i]
+        for p in range(i):
+            t -= L[i, p] * y[p]
+        y[i] = t / L[i, i]
+    for i in range(k - 1, -1, -1):
+        t = y[i]
+        for p in range(i + 1, k):
+            t -= L[p, i] * y[p]
+        y[i] = t / L[i, i]
+    return y
+
+
+@njit(cache=True)
+def _dls_small(C, r, eps):
+    """``(C^T C + eps I)^-1 C^T r`` by Cholesky, for a full-column-rank ``C``."""
+    H = C.T @ C
+    for i in range(H.shape[0]):
+        H[i, i] += eps
+    if not _cholesky(H):
+        return np.zeros(0), False
+    return _cho_solve(H, C.T @ r), True
+
+
+@njit(cache=True)
+def _feasible(x, lb, ub, C, lo, hi, rows):
+    """Box exactly; the first ``rows`` rows of ``C`` to ``FEAS_TOL``."""
+    for i in range(x.size):
+        if x[i] < lb[i] or x[i] > ub[i]:
+            return False
+    for i in range(rows):
+        c = 0.0
+        for j in range(x.size):
+            c += C[i, j] * x[j]
+        if c < lo[i] - FEAS_TOL or c > hi[i] + FEAS_TOL:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _max_abs(A):
+    top = 0.0
+    for i in range(A.shape[0]):
+        for j in range(A.shape[1]):
+            v = abs(A[i, j])
+            if v > top:
+                top = v
+    return top
+
+
+@njit(cache=True)
+def closed_form(Jeq, beq, weq, eq_off, Jin, lo_in, hi_in, in_off, lb, ub, eps, last, Q, qr):
+    """The closed-form cascade; returns ``(code, x, ranks)``.
+
+    ``code`` is :data:`DONE` when every level was solved in closed form (``x`` is the step,
+    ``ranks[k]`` the rank each non-last level froze), else the index of the first level where
+    the closed form does not apply (``x`` is then meaningless).
+
+    Rows: the equality rows of level k are ``Jeq[eq_off[k]:eq_off[k+1]]`` with targets ``beq``
+    and costs ``weq``; its inequality rows are ``Jin[in_off[k]:in_off[k+1]]`` with bounds
+    ``lo_in``/``hi_in``, level 0's being the hard ones (clipped so that x = 0 holds them).
+    ``last`` is the last level with rows. With ``m = eq_off[last] > 0`` equality rows above
+    it, ``qr`` (n, m) holds LAPACK's Householder QR of their weighted transpose (R on and
+    above the diagonal) and ``Q`` (n, n) the completed orthogonal factor; else both are unused.
+    """
+    n = Jeq.shape[1]
+    L = eq_off.size - 1
+    ranks = np.zeros(L, dtype=np.int64)
+    x = np.zeros(n)
+    if last < 0:
+        return DONE, x, ranks
+    WA = np.empty_like(Jeq)
+    for i in range(Jeq.shape[0]):
+        for j in range(n):
+            WA[i, j] = weq[i] * Jeq[i, j]
+    wb = weq * beq
+    lo_w = lo_in.copy()  # inequality bounds, hard ones clipped, frozen ones widened
+    hi_w = hi_in.copy()
+    for i in range(in_off[0], in_off[1]):
+        lo_w[i] = min(lo_w[i], 0.0)
+        hi_w[i] = max(hi_w[i], 0.0)
+    m = eq_off[last]  # equality rows above the last level
+    for k in range(last):
+        a, b = eq_off[k], eq_off[k + 1]
+        if b > a:
+            # Rank of each level's block from its QR pivots, relative to its unprojected rows
+            # below the first block (as wbik.hqp._Stacked decides).
+            top = _max_abs(WA[a:b]) if a > 0 else 0.0
+            low = np.inf
+            for i in range(a, b):
+                v = abs(qr[i, i])
+                top = max(top, v)
+                low = min(low, v)
+            if low <= 1e3 * RANK_RTOL * top:
+                return k, x, ranks
+    for k in range(last + 1):
+        a, b = eq_off[k], eq_off[k + 1]
+        if b > a:
+            r = wb[a:b] - WA[a:b] @ x
+            if k < last:
+                Qk = Q[:, a:b]
+                y, ok = _dls_small(WA[a:b] @ Qk, r, eps[k])
+                if not ok:
+                    return k, x, ranks
+                x = x + Qk @ y
+                ranks[k] = b - a
+            else:
+                d = n - m
+                # The free space: the columns of Q after the frozen ones (all of R^n if none).
+                M = WA[a:b] @ Q[:, m:] if m > 0 else np.ascontiguousarray(WA[a:b])
+                ref = _max_abs(WA[a:b]) if m > 0 else 0.0
+                me = b - a
+                if me >= d:
+                    H = M.T @ M
+                    for i in range(d):
+                        H[i, i] += eps[k]
+                    if not _cholesky(H):
+                        return k, x, ranks
+                    low, high = np.inf, 0.0
+                    for i in range(d):
+                        low = min(low, H[i, i])
+                        high = max(high, H[i, i])
+                    if low * low <= 1e-6 * max(high * high, ref * ref):
+                        return k, x, ranks
+                    z = _cho_solve(H, M.T @ r)
+                else:
+                    Q1r, R1 = np.linalg.qr(np.ascontiguousarray(M.T))
+                    top, low = ref, np.inf
+                    for i in range(me):
+                        v = abs(R1[i, i])
+                        top = max(top, v)
+                        low = min(low, v)
+                    if low <= 1e3 * RANK_RTOL * top:
+                        return k, x, ranks
+                    y, ok = _dls_small(np.ascontiguousarray(R1.T), r, eps[k])
+                    if not ok:
+                        return k, x, ranks
+                    z = np.ascontiguousarray(Q1r) @ y
+                x = x + (Q[:, m:] @ z if m > 0 else z)
+        if not _feasible(x, lb, ub, Jin, lo_w, hi_w, in_off[k + 1]):
+            return k, x, ranks
+        if 0 < k < last:
+            for i in range(in_off[k], in_off[k + 1]):
+                c = Jin[i] @ x
+                lo_w[i] = min(lo_w[i], c)
+                hi_w[i] = max(hi_w[i], c)
+    return DONE, x, ranks
