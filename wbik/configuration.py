@@ -110,7 +110,8 @@ class Configuration:
     # ------------------------------------------------------------------ centre of mass
     def _ensure_com(self) -> None:
         if not self._com_ready:
-            pin.jacobianCenterOfMass(self.model, self.data, self.q, False)
+            # From the joint Jacobians _kinematics computed: no second kinematics pass.
+            pin.jacobianCenterOfMass(self.model, self.data, False)
             self._com_ready = True
 
     @property

@@ -19,6 +19,7 @@ from wbik.exceptions import InvalidInputError
 
 #: A coordinate counts as "outside its limit" beyond this (rad or m): below it, rounding.
 _OUTSIDE_TOL = 1e-12
+_MAX, _MIN = np.maximum.reduce, np.minimum.reduce
 
 
 class JointLimits:
@@ -39,13 +40,13 @@ class JointLimits:
 
     def apply(self, configuration, dt, lb, ub, v_prev, report):
         r = configuration.robot
-        q = configuration.q[r.limited_q]
+        q = configuration.q[r._limited_q_sel]
         lo = r.lower - q
         hi = r.upper - q
         if self.margin:
             lo += self.margin
             hi -= self.margin
-        if lo.size and (lo.max() > _OUTSIDE_TOL or hi.min() < -_OUTSIDE_TOL):
+        if lo.size and (_MAX(lo) > _OUTSIDE_TOL or _MIN(hi) < -_OUTSIDE_TOL):
             outside = (lo > _OUTSIDE_TOL) | (hi < -_OUTSIDE_TOL)
             names = r.model.names
             for i in np.flatnonzero(outside):
@@ -55,11 +56,15 @@ class JointLimits:
                     if r.model.joints[j].idx_q == r.limited_q[i]
                 )
                 report.append(f"joint limit {names[jid]} (start outside, moving back)")
-        idx = r.limited_v
+        idx = r._limited_v_sel
         np.minimum(lo, 0.0, out=lo)
         np.maximum(hi, 0.0, out=hi)
-        lb[idx] = np.maximum(lb[idx], lo)
-        ub[idx] = np.minimum(ub[idx], hi)
+        if isinstance(idx, slice):  # views: intersect in place
+            np.maximum(lb[idx], lo, out=lb[idx])
+            np.minimum(ub[idx], hi, out=ub[idx])
+        else:
+            lb[idx] = np.maximum(lb[idx], lo)
+            ub[idx] = np.minimum(ub[idx], hi)
 
 
 class VelocityLimits:

@@ -122,6 +122,9 @@ class Robot:
         self.limited_v = np.array(v_idx, dtype=int)
         self.lower = model.lowerPositionLimit[self.limited_q].copy()
         self.upper = model.upperPositionLimit[self.limited_q].copy()
+        # The same indices as slices where they are contiguous (views instead of copies).
+        self._limited_q_sel = _as_slice(self.limited_q)
+        self._limited_v_sel = _as_slice(self.limited_v)
         vmax = model.velocityLimit.copy()
         vmax[~np.isfinite(vmax) | (vmax <= 0) | (vmax >= _INFINITE)] = np.inf
         #: Velocity limit per tangent coordinate (nv,); ``inf`` where there is none.
@@ -547,3 +550,10 @@ def load_robot(name: str) -> Robot:
     )
     robot.spec = spec
     return robot
+
+
+def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
+    """``idx`` as a slice when it is a contiguous increasing run, else ``idx`` itself."""
+    if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        return slice(int(idx[0]), int(idx[0]) + idx.size)
+    return idx

@@ -31,13 +31,6 @@ _START_TOL = 1e-12
 _KERNEL_DONE = -1
 
 
-def _kernel():
-    """The compiled kernel module, imported (and numba with it) on first use."""
-    from wbik import _kernel as kernel
-
-    return kernel
-
-
 @dataclass
 class TaskReport:
     """One task after a step.
@@ -242,6 +235,7 @@ class Solver:
             make_backend(self.fallback, eps)
         self._fallbacks: list = []
         self._scratch: Configuration | None = None
+        self._kernel = None
         self._backends: list = []
         self._robot = None
         self._version = -1
@@ -295,12 +289,14 @@ class Solver:
             (k, eq.damped) for k, (eq, _) in enumerate(self._blocks) if eq.damped
         ]  # fmt: skip
         self._eps = np.zeros(len(self._levels))
+        self._refine_r = np.zeros(self._blocks[0][0].m)
         # The compiled closed form (_closed_form) takes the equality rows above the last level
         # as one weighted block whose QR LAPACK computes here, in preallocated buffers.
         last = len(self._levels) - 1
         while last >= 0 and self._levels[last].empty:
             last -= 1
         self._last = last
+        self._empty = [lev.empty for lev in self._levels]
         m = int(eq_off[last]) if last >= 0 else 0
         self._m_above = m
         self._w_above = we[:m, None]
@@ -415,15 +411,36 @@ class Solver:
             )
         return out
 
+    def _refine_from_placements(self, scratch, eq0, dq, lb, ub) -> np.ndarray | None:
+        """The correction of :meth:`_refine_contacts` when every hard task is an equality whose
+        error needs only the frame placements (feet held by frame tasks, typically): forward
+        kinematics at ``q + dq`` without Jacobians, and the step's own Jacobian rows at ``q``.
+        The error left is then O(|dq|^3) instead of O(|dq|^4), far below any contact
+        tolerance. ``None`` when some hard task needs the full evaluation."""
+        r = self._refine_r
+        pin.framesForwardKinematics(scratch.model, scratch.data, scratch.q)
+        scratch._com_ready = False
+        for task, sl in zip(eq0.tasks, eq0.slices):
+            e = task.placement_error(scratch) if task.gain > 0 else None
+            if e is None:
+                return None
+            np.negative(e if task._all_axes else e[task.mask], out=r[sl])
+        J = eq0.J
+        G = J @ J.T
+        G.flat[:: G.shape[0] + 1] += 1e-12
+        delta = J.T @ _posv(G, r)
+        return np.minimum(np.maximum(dq + delta, lb), ub)
+
     def _closed_form(self, lb, ub) -> CascadeResult | None:
         """The compiled closed-form cascade (:mod:`wbik._kernel`), or ``None`` when some level
         needs more (a QP, rank-revealing pivots): then :func:`~wbik.hqp.solve_cascade` runs."""
-        eps = self._eps
-        for k, lev in enumerate(self._levels):
-            eps[k] = self.damping + lev.mu
         m, n = self._m_above, lb.shape[0]
         if m >= n:
             return None
+        eps = self._eps
+        eps.fill(self.damping)
+        for k, _ in self._damped:
+            eps[k] += self._levels[k].mu
         Q, qr = self._Qfull, self._qr_dummy
         if m:
             np.multiply(self._eq[0][:m], self._w_above, out=self._WA_above)
@@ -431,14 +448,18 @@ class Solver:
             qr, tau, _, info = _lapack.dgeqrf(self._WA_above.T, lwork=64 * n, overwrite_a=1)
             Q[:, :m] = qr
             Q, _, _ = _lapack.dorgqr(Q, tau, lwork=64 * n, overwrite_a=1)
-        code, x, ranks = _kernel().closed_form(
+        if self._kernel is None:
+            from wbik import _kernel  # numba loads on the first step, not on `import wbik`
+
+            self._kernel = _kernel
+        code, x, ranks = self._kernel.closed_form(
             *self._eq, self._eq_off, *self._in, self._in_off, lb, ub, eps, self._last, Q, qr
         )
         if code != _KERNEL_DONE:
             return None
         infos = [
-            LevelInfo("empty") if lev.empty else LevelInfo("closed_form", rank=int(rank))
-            for lev, rank in zip(self._levels, ranks)
+            LevelInfo("empty") if empty else LevelInfo("closed_form", rank=rank)
+            for empty, rank in zip(self._empty, ranks.tolist())
         ]
         return CascadeResult(np.minimum(np.maximum(x, lb), ub), infos)
 
@@ -452,6 +473,11 @@ class Solver:
             self._scratch = Configuration(configuration.robot, configuration.q)
         scratch = self._scratch
         scratch.q = pin.integrate(configuration.model, configuration.q, dq)
+        eq0, hard = self._blocks[0]
+        if not hard.m:
+            fast = self._refine_from_placements(scratch, eq0, dq, lb, ub)
+            if fast is not None:
+                return fast
         scratch._kinematics()
         blocks_J, blocks_r = [], []
         eq_tasks, in_tasks = self._plan[0]

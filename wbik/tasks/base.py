@@ -186,6 +186,16 @@ class Task:
         if hi is not lo:
             hi[...] = high
 
+    def placement_error(self, configuration: Configuration) -> np.ndarray | None:
+        """The unmasked error from the frame placements and ``q`` alone, or ``None``.
+
+        After a step a solver corrects its hard tasks at ``q + dq`` with one Gauss-Newton
+        iteration; tasks that implement this let it run forward kinematics there without
+        Jacobians. ``None`` (the default) asks for the full kinematics and
+        :meth:`compute_rows`.
+        """
+        return None
+
     def _fills_in_place(self, owner: type) -> bool:
         """Whether ``owner``'s in-place :meth:`fill_rows` applies: every axis, an equality, and
         ``owner``'s own error (a subclass computing another one takes the generic copy)."""

@@ -103,6 +103,13 @@ class FrameTask(Task):
         np.multiply(pin.log6(T_tf).vector, -self.gain, out=lo)
 
 
+    def placement_error(self, configuration):
+        if type(self).compute_error_and_jacobian is not FrameTask.compute_error_and_jacobian:
+            return None
+        T_tf = self._require_target().actInv(configuration.data.oMf[self._fid])
+        return pin.log6(T_tf).vector
+
+
 class PositionTask(FrameTask):
     r"""Drive the position of ``frame`` to a target point.
 
@@ -158,6 +165,12 @@ class PositionTask(FrameTask):
         lo *= self.gain  # -gain (p - p*)
 
 
+    def placement_error(self, configuration):
+        if type(self).compute_error_and_jacobian is not PositionTask.compute_error_and_jacobian:
+            return None
+        return configuration.data.oMf[self._fid].translation - self._require_target()
+
+
 class OrientationTask(FrameTask):
     r"""Drive the orientation of ``frame`` to a target rotation.
 
@@ -203,3 +216,12 @@ class OrientationTask(FrameTask):
         J_local = pin.getFrameJacobian(configuration.model, data, self._fid, pin.LOCAL)
         np.matmul(pin.Jlog3(R_tf), J_local[3:], out=J)
         np.multiply(pin.log3(R_tf), -self.gain, out=lo)
+
+    def placement_error(self, configuration):
+        if (
+            type(self).compute_error_and_jacobian
+            is not OrientationTask.compute_error_and_jacobian
+        ):
+            return None
+        R_tf = self._require_target().T @ configuration.data.oMf[self._fid].rotation
+        return pin.log3(R_tf)

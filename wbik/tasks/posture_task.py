@@ -75,6 +75,13 @@ class PostureTask(Task):
         e = pin.difference(configuration.model, self.target, configuration.q)[self._sel]
         return e, self._J
 
+    def placement_error(self, configuration):
+        if self.target is None or type(self).compute_error_and_jacobian is not (
+            PostureTask.compute_error_and_jacobian
+        ):
+            return None
+        return pin.difference(configuration.model, self.target, configuration.q)[self._sel]
+
     def fill_rows(self, configuration, dt, J, lo, hi) -> None:
         if (
             not self._fills_in_place(PostureTask)
