@@ -24,9 +24,12 @@ from wbik.hqp import FEAS_TOL, RANK_RTOL
 
 #: Return codes besides a level index (the level where the closed form does not apply).
 DONE = -1
+#: Reassociation and fused multiply-add let the dot-product loops vectorise; NaN and inf keep
+#: their IEEE meaning (no "nnan"/"ninf"), which the solver's non-finite checks rely on.
+_FAST = {"reassoc", "contract"}
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FAST)
 def _cholesky(H):
     """In-place lower Cholesky factor of the SPD matrix ``H``; False when a pivot is <= 0."""
     k = H.shape[0]
@@ -46,7 +49,7 @@ def _cholesky(H):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FAST)
 def _cho_solve(L, b):
     """Solve ``L L^T y = b`` with the lower factor ``L``."""
     k = b.size
@@ -75,7 +78,7 @@ def _dls_small(C, r, eps):
     return _cho_solve(H, C.T @ r), True
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FAST)
 def _feasible(x, lb, ub, C, lo, hi, rows):
     """Box exactly; the first ``rows`` rows of ``C`` to ``FEAS_TOL``."""
     for i in range(x.size):
@@ -102,7 +105,7 @@ def _max_abs(A):
 
 
 @njit(cache=True)
-def closed_form(Jeq, beq, weq, eq_off, Jin, lo_in, hi_in, in_off, lb, ub, eps, last, Q, qr):
+def closed_form(Jeq, beq, weq, eq_off, Jin, lo_in, hi_in, in_off, lb, ub, eps, last, Qt, qr):
     """The closed-form cascade; returns ``(code, x, ranks)``.
 
     ``code`` is :data:`DONE` when every level was solved in closed form (``x`` is the step,
@@ -114,7 +117,8 @@ def closed_form(Jeq, beq, weq, eq_off, Jin, lo_in, hi_in, in_off, lb, ub, eps, l
     ``lo_in``/``hi_in``, level 0's being the hard ones (clipped so that x = 0 holds them).
     ``last`` is the last level with rows. With ``m = eq_off[last] > 0`` equality rows above
     it, ``qr`` (n, m) holds LAPACK's Householder QR of their weighted transpose (R on and
-    above the diagonal) and ``Q`` (n, n) the completed orthogonal factor; else both are unused.
+    above the diagonal) and ``Qt`` (n, n) the transpose of the completed orthogonal factor
+    (its rows are the basis vectors: row slices stay contiguous); else both are unused.
     """
     n = Jeq.shape[1]
     L = eq_off.size - 1
@@ -151,7 +155,7 @@ def closed_form(Jeq, beq, weq, eq_off, Jin, lo_in, hi_in, in_off, lb, ub, eps, l
         if b > a:
             r = wb[a:b] - WA[a:b] @ x
             if k < last:
-                Qk = Q[:, a:b]
+                Qk = Qt[a:b].T
                 y, ok = _dls_small(WA[a:b] @ Qk, r, eps[k])
                 if not ok:
                     return k, x, ranks
@@ -160,7 +164,7 @@ def closed_form(Jeq, beq, weq, eq_off, Jin, lo_in, hi_in, in_off, lb, ub, eps, l
             else:
                 d = n - m
                 # The free space: the columns of Q after the frozen ones (all of R^n if none).
-                M = WA[a:b] @ Q[:, m:] if m > 0 else np.ascontiguousarray(WA[a:b])
+                M = WA[a:b] @ Qt[m:].T if m > 0 else WA[a:b].copy()
                 ref = _max_abs(WA[a:b]) if m > 0 else 0.0
                 me = b - a
                 if me >= d:
@@ -189,7 +193,7 @@ def closed_form(Jeq, beq, weq, eq_off, Jin, lo_in, hi_in, in_off, lb, ub, eps, l
                     if not ok:
                         return k, x, ranks
                     z = np.ascontiguousarray(Q1r) @ y
-                x = x + (Q[:, m:] @ z if m > 0 else z)
+                x = x + (Qt[m:].T @ z if m > 0 else z)
         if not _feasible(x, lb, ub, Jin, lo_w, hi_w, in_off[k + 1]):
             return k, x, ranks
         if 0 < k < last:

@@ -453,7 +453,7 @@ class Solver:
 
             self._kernel = _kernel
         code, x, ranks = self._kernel.closed_form(
-            *self._eq, self._eq_off, *self._in, self._in_off, lb, ub, eps, self._last, Q, qr
+            *self._eq, self._eq_off, *self._in, self._in_off, lb, ub, eps, self._last, Q.T, qr
         )
         if code != _KERNEL_DONE:
             return None
