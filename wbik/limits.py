@@ -39,32 +39,57 @@ class JointLimits:
         self.margin = float(margin)
 
     def apply(self, configuration, dt, lb, ub, v_prev, report):
-        r = configuration.robot
-        q = configuration.q[r._limited_q_sel]
-        lo = r.lower - q
-        hi = r.upper - q
-        if self.margin:
-            lo += self.margin
-            hi -= self.margin
-        if lo.size and (_MAX(lo) > _OUTSIDE_TOL or _MIN(hi) < -_OUTSIDE_TOL):
-            outside = (lo > _OUTSIDE_TOL) | (hi < -_OUTSIDE_TOL)
-            names = r.model.names
-            for i in np.flatnonzero(outside):
-                jid = next(
-                    j
-                    for j in range(1, r.model.njoints)
-                    if r.model.joints[j].idx_q == r.limited_q[i]
-                )
-                report.append(f"joint limit {names[jid]} (start outside, moving back)")
-        idx = r._limited_v_sel
-        np.minimum(lo, 0.0, out=lo)
-        np.maximum(hi, 0.0, out=hi)
-        if isinstance(idx, slice):  # views: intersect in place
-            np.maximum(lb[idx], lo, out=lb[idx])
-            np.minimum(ub[idx], hi, out=ub[idx])
-        else:
-            lb[idx] = np.maximum(lb[idx], lo)
-            ub[idx] = np.minimum(ub[idx], hi)
+        _intersect_position_bounds(configuration, self.margin, lb, ub, report)
+
+
+def _intersect_position_bounds(configuration, margin, lb, ub, report) -> None:
+    """Intersect ``[lb, ub]`` with the position bounds, clipped so that they admit dq = 0."""
+    r = configuration.robot
+    if not r.limited_q.size:
+        return
+    q = configuration.q[r._limited_q_sel]
+    lo = r.lower - q
+    hi = r.upper - q
+    if margin:
+        lo += margin
+        hi -= margin
+    if _MAX(lo) > _OUTSIDE_TOL or _MIN(hi) < -_OUTSIDE_TOL:
+        outside = (lo > _OUTSIDE_TOL) | (hi < -_OUTSIDE_TOL)
+        names = r.model.names
+        for i in np.flatnonzero(outside):
+            jid = next(
+                j for j in range(1, r.model.njoints) if r.model.joints[j].idx_q == r.limited_q[i]
+            )
+            report.append(f"joint limit {names[jid]} (start outside, moving back)")
+    idx = r._limited_v_sel
+    np.minimum(lo, 0.0, out=lo)
+    np.maximum(hi, 0.0, out=hi)
+    if isinstance(idx, slice):  # views: intersect in place
+        np.maximum(lb[idx], lo, out=lb[idx])
+        np.minimum(ub[idx], hi, out=ub[idx])
+    else:
+        lb[idx] = np.maximum(lb[idx], lo)
+        ub[idx] = np.minimum(ub[idx], hi)
+
+
+def default_pair(limits) -> tuple[JointLimits, VelocityLimits] | None:
+    """The two limits when ``limits`` are one :class:`JointLimits` and one
+    :class:`VelocityLimits` (the default pair, any order), else ``None``."""
+    if len(limits) != 2:
+        return None
+    kinds = {type(lim): lim for lim in limits}
+    if set(kinds) != {JointLimits, VelocityLimits}:
+        return None
+    return kinds[JointLimits], kinds[VelocityLimits]
+
+
+def write_default_pair(configuration, dt, pair, lb, ub, report) -> None:
+    """``lb``, ``ub`` of the default pair in one pass: velocity bounds written, then the
+    position bounds intersected (what the two ``apply`` give from an unbounded box)."""
+    position, velocity = pair
+    np.multiply(configuration.robot.velocity_limit, velocity.scale * dt, out=ub)
+    np.negative(ub, out=lb)
+    _intersect_position_bounds(configuration, position.margin, lb, ub, report)
 
 
 class VelocityLimits:

@@ -18,6 +18,7 @@ from wbik import _pose_ik
 from wbik.configuration import Configuration, check_vector
 from wbik.exceptions import InfeasibleError, InvalidInputError
 from wbik.hqp import CascadeResult, LevelInfo, LevelRows, _posv, solve_cascade
+from wbik.limits import default_pair, write_default_pair
 from wbik.qp import make_backend
 from wbik.stack import Stack
 
@@ -305,6 +306,10 @@ class Solver:
         self._qr_dummy = np.zeros((n, 0), order="F")
         self._lb = np.empty(n)
         self._ub = np.empty(n)
+        # The default limit pair is written in one pass; the list is compared each step, so a
+        # limit added to it later takes the general path.
+        self._pair = default_pair(self.stack.limits)
+        self._pair_key = tuple(self.stack.limits)
         while len(self._backends) < len(self._levels):
             self._backends.append(make_backend(self.qp, self.eps))
         while self.fallback and len(self._fallbacks) < len(self._levels):
@@ -334,10 +339,14 @@ class Solver:
             self._bind(configuration.robot)
         notes: list[str] = []
         lb, ub = self._lb, self._ub
-        lb.fill(-np.inf)
-        ub.fill(np.inf)
-        for limit in self.stack.limits:
-            limit.apply(configuration, dt, lb, ub, self.v_prev, notes)
+        limits = self.stack.limits
+        if self._pair is not None and len(limits) == 2 and self._pair_key == tuple(limits):
+            write_default_pair(configuration, dt, self._pair, lb, ub, notes)
+        else:
+            lb.fill(-np.inf)
+            ub.fill(np.inf)
+            for limit in self.stack.limits:
+                limit.apply(configuration, dt, lb, ub, self.v_prev, notes)
         for block in self._filled:
             block.fill(configuration, dt)
         for k, damped in self._damped:

@@ -102,7 +102,6 @@ class FrameTask(Task):
         np.matmul(pin.Jlog6(T_tf), J_local, out=J)
         np.multiply(pin.log6(T_tf).vector, -self.gain, out=lo)
 
-
     def placement_error(self, configuration):
         if type(self).compute_error_and_jacobian is not FrameTask.compute_error_and_jacobian:
             return None
@@ -164,7 +163,6 @@ class PositionTask(FrameTask):
         np.subtract(self._require_target(), data.oMf[self._fid].translation, out=lo)
         lo *= self.gain  # -gain (p - p*)
 
-
     def placement_error(self, configuration):
         if type(self).compute_error_and_jacobian is not PositionTask.compute_error_and_jacobian:
             return None
@@ -218,10 +216,7 @@ class OrientationTask(FrameTask):
         np.multiply(pin.log3(R_tf), -self.gain, out=lo)
 
     def placement_error(self, configuration):
-        if (
-            type(self).compute_error_and_jacobian
-            is not OrientationTask.compute_error_and_jacobian
-        ):
+        if type(self).compute_error_and_jacobian is not OrientationTask.compute_error_and_jacobian:
             return None
         R_tf = self._require_target().T @ configuration.data.oMf[self._fid].rotation
         return pin.log3(R_tf)
