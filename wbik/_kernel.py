@@ -21,6 +21,7 @@ import numpy as np
 from numba import njit
 
 from wbik.hqp import FEAS_TOL, RANK_RTOL
+from wbik.limits import _OUTSIDE_TOL
 
 #: Return codes besides a level index (the level where the closed form does not apply).
 DONE = -1
@@ -79,12 +80,12 @@ def _dls_small(C, r, eps):
 
 
 @njit(cache=True, fastmath=_FAST)
-def _feasible(x, lb, ub, C, lo, hi, rows):
-    """Box exactly; the first ``rows`` rows of ``C`` to ``FEAS_TOL``."""
+def _feasible(x, lb, ub, C, lo, hi, start, stop):
+    """Box exactly; rows ``start:stop`` of ``C`` to ``FEAS_TOL``."""
     for i in range(x.size):
         if x[i] < lb[i] or x[i] > ub[i]:
             return False
-    for i in range(rows):
+    for i in range(start, stop):
         c = 0.0
         for j in range(x.size):
             c += C[i, j] * x[j]
@@ -105,38 +106,72 @@ def _max_abs(A):
 
 
 @njit(cache=True)
-def closed_form(Jeq, beq, weq, eq_off, Jin, lo_in, hi_in, in_off, lb, ub, eps, last, Qt, qr):
-    """The closed-form cascade; returns ``(code, x, ranks)``.
+def _default_box(q, box_lim, box_idx, vlim, params, lb, ub):
+    """The default limit pair into ``lb``, ``ub`` (as :func:`wbik.limits.write_default_pair`);
+    True when some joint starts outside its limits (the caller then names them)."""
+    vdt, margin = params[1], params[2]
+    for i in range(lb.size):
+        ub[i] = vlim[i] * vdt
+        lb[i] = -ub[i]
+    outside = False
+    for k in range(box_idx.shape[1]):
+        qk = q[box_idx[0, k]]
+        lo = box_lim[0, k] - qk + margin
+        hi = box_lim[1, k] - qk - margin
+        if lo > _OUTSIDE_TOL or hi < -_OUTSIDE_TOL:
+            outside = True
+        i = box_idx[1, k]
+        lb[i] = max(lb[i], min(lo, 0.0))
+        ub[i] = min(ub[i], max(hi, 0.0))
+    return outside
+
+
+@njit(cache=True)
+def closed_form(J, lo, hi, w, meta, eps, lb, ub, q, box_lim, box_idx, vlim, params, Qt, qr):
+    """The box (optionally) and the closed-form cascade; returns ``(code, x, ranks, outside)``.
 
     ``code`` is :data:`DONE` when every level was solved in closed form (``x`` is the step,
-    ``ranks[k]`` the rank each non-last level froze), else the index of the first level where
-    the closed form does not apply (``x`` is then meaningless).
+    clipped to the box, ``ranks[k]`` the rank each non-last level froze), else the index of the
+    first level where the closed form does not apply (``x`` is then meaningless).
 
-    Rows: the equality rows of level k are ``Jeq[eq_off[k]:eq_off[k+1]]`` with targets ``beq``
-    and costs ``weq``; its inequality rows are ``Jin[in_off[k]:in_off[k+1]]`` with bounds
-    ``lo_in``/``hi_in``, level 0's being the hard ones (clipped so that x = 0 holds them).
-    ``last`` is the last level with rows. With ``m = eq_off[last] > 0`` equality rows above
-    it, ``qr`` (n, m) holds LAPACK's Householder QR of their weighted transpose (R on and
-    above the diagonal) and ``Qt`` (n, n) the transpose of the completed orthogonal factor
-    (its rows are the basis vectors: row slices stay contiguous); else both are unused.
+    Rows: ``J``, ``lo``, ``hi``, ``w`` hold every level's equality rows (target ``lo``, cost
+    ``w``) then every level's inequality rows (bounds ``lo``, ``hi``). ``meta`` is
+    ``[L, last, eq_off[0..L], in_off[0..L]]`` (row offsets into ``J``), ``last`` the last level
+    with rows; level 0's inequality rows are the hard ones (clipped so that x = 0 holds them).
+    With ``params[0] == 1`` the default limit pair is written into ``lb``, ``ub`` first, from
+    ``q`` and the limited coordinates (``box_lim`` lower/upper, ``box_idx`` q/v indices,
+    ``vlim`` velocity limits, ``params[1:]`` = scale dt, margin); else ``lb``, ``ub`` are given.
+    With ``m = eq_off[last] > 0`` equality rows above the last level, ``qr`` (n, m) holds
+    LAPACK's Householder QR of their weighted transpose (R on and above the diagonal) and
+    ``Qt`` (n, n) the transpose of the completed orthogonal factor (its rows are the basis
+    vectors: row slices stay contiguous); else both are unused.
     """
-    n = Jeq.shape[1]
-    L = eq_off.size - 1
+    n = J.shape[1]
+    L = meta[0]
+    last = meta[1]
+    eq_off = meta[2 : 3 + L]
+    in_off = meta[3 + L : 4 + 2 * L]
+    outside = False
+    if params[0] != 0.0:
+        outside = _default_box(q, box_lim, box_idx, vlim, params, lb, ub)
     ranks = np.zeros(L, dtype=np.int64)
     x = np.zeros(n)
     if last < 0:
-        return DONE, x, ranks
-    WA = np.empty_like(Jeq)
-    for i in range(Jeq.shape[0]):
+        return DONE, x, ranks, outside
+    me_all = eq_off[L]
+    WA = np.empty((me_all, n))
+    for i in range(me_all):
         for j in range(n):
-            WA[i, j] = weq[i] * Jeq[i, j]
-    wb = weq * beq
-    lo_w = lo_in.copy()  # inequality bounds, hard ones clipped, frozen ones widened
-    hi_w = hi_in.copy()
+            WA[i, j] = w[i] * J[i, j]
+    wb = w[:me_all] * lo[:me_all]
+    lo_w = lo.copy()  # inequality bounds, hard ones clipped, frozen ones widened
+    hi_w = hi.copy()
     for i in range(in_off[0], in_off[1]):
         lo_w[i] = min(lo_w[i], 0.0)
         hi_w[i] = max(hi_w[i], 0.0)
     m = eq_off[last]  # equality rows above the last level
+    if m >= n:
+        return 0, x, ranks, outside
     for k in range(last):
         a, b = eq_off[k], eq_off[k + 1]
         if b > a:
@@ -149,7 +184,7 @@ def closed_form(Jeq, beq, weq, eq_off, Jin, lo_in, hi_in, in_off, lb, ub, eps, l
                 top = max(top, v)
                 low = min(low, v)
             if low <= 1e3 * RANK_RTOL * top:
-                return k, x, ranks
+                return k, x, ranks, outside
     for k in range(last + 1):
         a, b = eq_off[k], eq_off[k + 1]
         if b > a:
@@ -158,7 +193,7 @@ def closed_form(Jeq, beq, weq, eq_off, Jin, lo_in, hi_in, in_off, lb, ub, eps, l
                 Qk = Qt[a:b].T
                 y, ok = _dls_small(WA[a:b] @ Qk, r, eps[k])
                 if not ok:
-                    return k, x, ranks
+                    return k, x, ranks, outside
                 x = x + Qk @ y
                 ranks[k] = b - a
             else:
@@ -172,33 +207,26 @@ def closed_form(Jeq, beq, weq, eq_off, Jin, lo_in, hi_in, in_off, lb, ub, eps, l
                     for i in range(d):
                         H[i, i] += eps[k]
                     if not _cholesky(H):
-                        return k, x, ranks
+                        return k, x, ranks, outside
                     low, high = np.inf, 0.0
                     for i in range(d):
                         low = min(low, H[i, i])
                         high = max(high, H[i, i])
                     if low * low <= 1e-6 * max(high * high, ref * ref):
-                        return k, x, ranks
+                        return k, x, ranks, outside
                     z = _cho_solve(H, M.T @ r)
                 else:
-                    Q1r, R1 = np.linalg.qr(np.ascontiguousarray(M.T))
-                    top, low = ref, np.inf
-                    for i in range(me):
-                        v = abs(R1[i, i])
-                        top = max(top, v)
-                        low = min(low, v)
-                    if low <= 1e3 * RANK_RTOL * top:
-                        return k, x, ranks
-                    y, ok = _dls_small(np.ascontiguousarray(R1.T), r, eps[k])
-                    if not ok:
-                        return k, x, ranks
-                    z = np.ascontiguousarray(Q1r) @ y
+                    # Fewer rows than free directions: its row basis (rank-revealing) is the
+                    # NumPy cascade's job.
+                    return k, x, ranks, outside
                 x = x + (Qt[m:].T @ z if m > 0 else z)
-        if not _feasible(x, lb, ub, Jin, lo_w, hi_w, in_off[k + 1]):
-            return k, x, ranks
+        if not _feasible(x, lb, ub, J, lo_w, hi_w, in_off[0], in_off[k + 1]):
+            return k, x, ranks, outside
         if 0 < k < last:
             for i in range(in_off[k], in_off[k + 1]):
-                c = Jin[i] @ x
+                c = J[i] @ x
                 lo_w[i] = min(lo_w[i], c)
                 hi_w[i] = max(hi_w[i], c)
-    return DONE, x, ranks
+    for i in range(n):
+        x[i] = min(max(x[i], lb[i]), ub[i])
+    return DONE, x, ranks, outside

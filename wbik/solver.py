@@ -261,19 +261,19 @@ class Solver:
             return sum(int(np.count_nonzero(t.mask)) for t in tasks)
 
         eq_off = np.cumsum([0, *(rows(eq) for eq, _ in self._plan)])
-        in_off = np.cumsum([0, *(rows(ineq) for _, ineq in self._plan)])
-        self._eq = (np.zeros((eq_off[-1], n)), np.zeros(eq_off[-1]), np.zeros(eq_off[-1]))
-        self._in = (np.zeros((in_off[-1], n)), np.zeros(in_off[-1]), np.zeros(in_off[-1]))
-        self._in_cost = np.zeros(in_off[-1])
-        self._eq_off, self._in_off = eq_off.astype(np.int64), in_off.astype(np.int64)
-        Je, be, we = self._eq
-        Ji, li, hi_, wi = (*self._in, self._in_cost)
+        in_off = eq_off[-1] + np.cumsum([0, *(rows(ineq) for _, ineq in self._plan)])
+        total = int(in_off[-1])
+        # One array each for every level's rows: equalities first (target in lo), then
+        # inequalities (bounds lo, hi); costs in w. The compiled path takes them as they are.
+        self._rows = (np.zeros((total, n)), np.zeros(total), np.zeros(total), np.zeros(total))
+        L = len(self._plan)
+        J, lo, hi, w = self._rows
         self._blocks = []
         for k, (eq, ineq) in enumerate(self._plan):
             e, i = slice(eq_off[k], eq_off[k + 1]), slice(in_off[k], in_off[k + 1])
-            b = be[e]  # one view for lo and hi: an equality block
+            b = lo[e]  # one view for lo and hi: an equality block
             self._blocks.append(
-                (_Block(eq, Je[e], b, b, we[e]), _Block(ineq, Ji[i], li[i], hi_[i], wi[i]))
+                (_Block(eq, J[e], b, b, w[e]), _Block(ineq, J[i], lo[i], hi[i], w[i]))
             )
         self._filled = [b for pair in self._blocks for b in pair if b.m]
         self._numbered = [(k, b) for k, pair in enumerate(self._blocks) for b in pair if b.m]
@@ -298,12 +298,17 @@ class Solver:
             last -= 1
         self._last = last
         self._empty = [lev.empty for lev in self._levels]
+        self._meta = np.array([L, last, *eq_off, *in_off], dtype=np.int64)
         m = int(eq_off[last]) if last >= 0 else 0
         self._m_above = m
-        self._w_above = we[:m, None]
+        self._w_above = w[:m, None]
         self._WA_above = np.zeros((m, n))
         self._Qfull = np.zeros((n, n), order="F")
         self._qr_dummy = np.zeros((n, 0), order="F")
+        # The limited coordinates for the compiled default limit pair.
+        self._box_lim = np.vstack([robot.lower, robot.upper])
+        self._box_idx = np.vstack([robot.limited_q, robot.limited_v]).astype(np.int64)
+        self._box_params = np.zeros(3)
         self._lb = np.empty(n)
         self._ub = np.empty(n)
         # The default limit pair is written in one pass; the list is compared each step, so a
@@ -340,13 +345,15 @@ class Solver:
         notes: list[str] = []
         lb, ub = self._lb, self._ub
         limits = self.stack.limits
-        if self._pair is not None and len(limits) == 2 and self._pair_key == tuple(limits):
-            write_default_pair(configuration, dt, self._pair, lb, ub, notes)
-        else:
-            lb.fill(-np.inf)
-            ub.fill(np.inf)
-            for limit in self.stack.limits:
-                limit.apply(configuration, dt, lb, ub, self.v_prev, notes)
+        pair = self._pair is not None and len(limits) == 2 and self._pair_key == tuple(limits)
+        if not (self.jit and pair):  # else the compiled path writes the box
+            if pair:
+                write_default_pair(configuration, dt, self._pair, lb, ub, notes)
+            else:
+                lb.fill(-np.inf)
+                ub.fill(np.inf)
+                for limit in limits:
+                    limit.apply(configuration, dt, lb, ub, self.v_prev, notes)
         for block in self._filled:
             block.fill(configuration, dt)
         for k, damped in self._damped:
@@ -356,6 +363,7 @@ class Solver:
                 mu += task.lm_damping * float(we @ we)
             self._levels[k].mu = mu
 
+        result = self._closed_form(configuration, dt, lb, ub, pair, notes) if self.jit else None
         # Hard inequality rows always admit dq = 0: from a violating state they only forbid
         # getting worse.
         eq0, hard = self._blocks[0]
@@ -367,7 +375,6 @@ class Solver:
                         notes.append(f"{task.name} (violated at start, only moving back)")
             lo_hard = np.minimum(lo_hard, 0.0)
             hi_hard = np.maximum(hi_hard, 0.0)
-        result = self._closed_form(lb, ub) if self.jit else None
         if result is None:
             result = solve_cascade(
                 self._levels, C_hard, lo_hard, hi_hard, lb, ub, self._backends,
@@ -440,11 +447,16 @@ class Solver:
         delta = J.T @ _posv(G, r)
         return np.minimum(np.maximum(dq + delta, lb), ub)
 
-    def _closed_form(self, lb, ub) -> CascadeResult | None:
+    def _closed_form(self, configuration, dt, lb, ub, pair, notes) -> CascadeResult | None:
         """The compiled closed-form cascade (:mod:`wbik._kernel`), or ``None`` when some level
-        needs more (a QP, rank-revealing pivots): then :func:`~wbik.hqp.solve_cascade` runs."""
+        needs more (a QP, rank-revealing pivots): then :func:`~wbik.hqp.solve_cascade` runs.
+
+        With ``pair`` (the default limits) it also writes the box ``lb``, ``ub``; a joint
+        outside its limits is then named by the NumPy version, which writes the same box."""
         m, n = self._m_above, lb.shape[0]
         if m >= n:
+            if pair:
+                write_default_pair(configuration, dt, self._pair, lb, ub, notes)
             return None
         eps = self._eps
         eps.fill(self.damping)
@@ -452,7 +464,7 @@ class Solver:
             eps[k] += self._levels[k].mu
         Q, qr = self._Qfull, self._qr_dummy
         if m:
-            np.multiply(self._eq[0][:m], self._w_above, out=self._WA_above)
+            np.multiply(self._rows[0][:m], self._w_above, out=self._WA_above)
             # In place: the transposed C-order block is Fortran-ordered, as LAPACK wants it.
             qr, tau, _, info = _lapack.dgeqrf(self._WA_above.T, lwork=64 * n, overwrite_a=1)
             Q[:, :m] = qr
@@ -461,16 +473,27 @@ class Solver:
             from wbik import _kernel  # numba loads on the first step, not on `import wbik`
 
             self._kernel = _kernel
-        code, x, ranks = self._kernel.closed_form(
-            *self._eq, self._eq_off, *self._in, self._in_off, lb, ub, eps, self._last, Q.T, qr
-        )
+        params = self._box_params
+        if pair:
+            params[0] = 1.0
+            params[1] = self._pair[1].scale * dt
+            params[2] = self._pair[0].margin
+        else:
+            params[0] = 0.0
+        robot = configuration.robot
+        code, x, ranks, outside = self._kernel.closed_form(
+            *self._rows, self._meta, eps, lb, ub, configuration.q, self._box_lim,
+            self._box_idx, robot.velocity_limit, params, Q.T, qr,
+        )  # fmt: skip
+        if outside:
+            write_default_pair(configuration, dt, self._pair, lb, ub, notes)
         if code != _KERNEL_DONE:
             return None
         infos = [
             LevelInfo("empty") if empty else LevelInfo("closed_form", rank=rank)
             for empty, rank in zip(self._empty, ranks.tolist())
         ]
-        return CascadeResult(np.minimum(np.maximum(x, lb), ub), infos)
+        return CascadeResult(x, infos)
 
     def _refine_contacts(self, configuration, dq, dt, lb, ub) -> np.ndarray:
         """One least-norm Gauss-Newton correction of the hard tasks at q + dq.
