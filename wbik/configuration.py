@@ -16,6 +16,8 @@ Conventions
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
@@ -152,7 +154,11 @@ class Configuration:
 
     def integrate_inplace(self, v: np.ndarray, dt: float) -> None:
         """Move to ``integrate(v, dt)`` and update kinematics there."""
-        if not (isinstance(v, np.ndarray) and v.shape == (self.model.nv,) and np.isfinite(v).all()):
+        if not (
+            isinstance(v, np.ndarray)
+            and v.shape == (self.model.nv,)
+            and (math.isfinite(v @ v) or np.isfinite(v).all())
+        ):
             v = check_vector(v, self.model.nv, "v")
         # pin.integrate keeps quaternions and cos/sin pairs on the manifold: no re-validation.
         self.q = pin.integrate(self.model, self.q, v * float(dt))

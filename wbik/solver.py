@@ -298,6 +298,7 @@ class Solver:
             last -= 1
         self._last = last
         self._empty = [lev.empty for lev in self._levels]
+        self._last_ranks: list[int] | None = None
         self._meta = np.array([L, last, *eq_off, *in_off], dtype=np.int64)
         m = int(eq_off[last]) if last >= 0 else 0
         self._m_above = m
@@ -489,11 +490,14 @@ class Solver:
             write_default_pair(configuration, dt, self._pair, lb, ub, notes)
         if code != _KERNEL_DONE:
             return None
-        infos = [
-            LevelInfo("empty") if empty else LevelInfo("closed_form", rank=rank)
-            for empty, rank in zip(self._empty, ranks.tolist())
-        ]
-        return CascadeResult(x, infos)
+        ranks = ranks.tolist()
+        if ranks != self._last_ranks:  # the reports of a closed-form step, reused while equal
+            self._last_ranks = ranks
+            self._closed_infos = [
+                LevelInfo("empty") if empty else LevelInfo("closed_form", rank=rank)
+                for empty, rank in zip(self._empty, ranks)
+            ]
+        return CascadeResult(x, list(self._closed_infos))
 
     def _refine_contacts(self, configuration, dq, dt, lb, ub) -> np.ndarray:
         """One least-norm Gauss-Newton correction of the hard tasks at q + dq.

@@ -106,6 +106,7 @@ class Task:
         self._cost_m = self.cost[self.mask]
         # Every axis, equality: the tasks' in-place fill_rows applies as it stands.
         self._plain = self._all_axes and self.lower is None and self.upper is None
+        self._in_place: bool | None = None
 
     def _bound(self, value, what: str) -> np.ndarray:
         arr = np.broadcast_to(np.asarray(value, dtype=float), (self.dim,)).copy()
@@ -199,10 +200,13 @@ class Task:
     def _fills_in_place(self, owner: type) -> bool:
         """Whether ``owner``'s in-place :meth:`fill_rows` applies: every axis, an equality, and
         ``owner``'s own error (a subclass computing another one takes the generic copy)."""
-        return (
-            self._plain
-            and type(self).compute_error_and_jacobian is owner.compute_error_and_jacobian
-        )
+        ok = self._in_place
+        if ok is None:  # decided once: the class and the task's axes and bounds are fixed
+            ok = self._in_place = (
+                self._plain
+                and type(self).compute_error_and_jacobian is owner.compute_error_and_jacobian
+            )
+        return ok
 
     def violation(self, configuration: Configuration) -> float:
         """How far the task is from holding: ``|e|`` (equality) or the band excess (inequality)."""

@@ -51,6 +51,7 @@ class PostureTask(Task):
         self._finalize_dims()
         self._J = np.zeros((self.dim, robot.nv))
         self._J[np.arange(self.dim), self._idx] = 1.0
+        self._written = None  # the solver block view that holds these rows already
         if self.target is not None and self.target.shape != (robot.nq,):
             raise InvalidInputError(f"{self.name}: target must have shape ({robot.nq},)")
 
@@ -89,7 +90,9 @@ class PostureTask(Task):
             or self.robot is not configuration.robot
         ):
             return super().fill_rows(configuration, dt, J, lo, hi)
-        J[...] = self._J
+        if J is not self._written:  # the rows of the identity: written once per block
+            J[...] = self._J
+            self._written = J
         e = pin.difference(configuration.model, self.target, configuration.q)
         np.multiply(e[self._sel], -self.gain, out=lo)
 
