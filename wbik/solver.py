@@ -82,7 +82,7 @@ class StepResult:
         self.violated = violated
         self.levels = levels
         self.solve_time = solve_time
-        # Per row block: (level, block, J dq of the cascade, lo, hi), copies taken at the step.
+        # (numbered row blocks, J dq of the cascade, lo, hi): copies taken at the step.
         self._snapshot, self._bounds, self._robot, self._tol = snapshot, bounds, robot, tol
         self._tasks = None
 
@@ -90,9 +90,12 @@ class StepResult:
     def tasks(self) -> dict[str, TaskReport]:
         if self._tasks is None:
             self._tasks = {}
-            for k, block, Jx, lo, hi in self._snapshot:
-                for task, sl in zip(block.tasks, block.slices):
-                    self._tasks[task.name] = _report(task, k, Jx[sl], lo[sl], hi[sl], self._tol)
+            numbered, Jx, lo, hi = self._snapshot
+            for k, block in numbered:
+                # an equality block's bounds are its targets (lo) on both sides
+                bounds = lo if block.equality else hi
+                for task, sl in zip(block.tasks, block.rows):
+                    self._tasks[task.name] = _report(task, k, Jx[sl], lo[sl], bounds[sl], self._tol)
         return self._tasks
 
     @property
@@ -126,12 +129,14 @@ class _Block:
     per-row costs are constant and written once. For an equality block ``hi is lo``.
     """
 
-    def __init__(self, tasks: list, J: np.ndarray, lo: np.ndarray, hi: np.ndarray, cost):
+    def __init__(self, tasks: list, J: np.ndarray, lo: np.ndarray, hi: np.ndarray, cost, offset=0):
         self.tasks = tasks
         dims = [int(np.count_nonzero(t.mask)) for t in tasks]
         ends = np.cumsum([0, *dims])
         self.slices = [slice(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:])]
         self.m = int(ends[-1])
+        #: The tasks' rows in the solver's row arrays (``offset`` is the block's first row).
+        self.rows = [slice(s.start + offset, s.stop + offset) for s in self.slices]
         self.equality = hi is lo
         self.J, self.lo, self.hi, self.cost = J, lo, hi, cost
         if tasks:
@@ -145,11 +150,6 @@ class _Block:
     def fill(self, configuration, dt) -> None:
         for task, J, lo, hi in self._views:
             task.fill_rows(configuration, dt, J, lo, hi)
-
-    def snapshot(self, k: int, dq: np.ndarray):
-        """``(level, block, J dq, lo, hi)`` with copies, for the step's report."""
-        lo = self.lo.copy()
-        return k, self, self.J @ dq, lo, lo if self.equality else self.hi.copy()
 
 
 class Solver:
@@ -273,7 +273,10 @@ class Solver:
             e, i = slice(eq_off[k], eq_off[k + 1]), slice(in_off[k], in_off[k + 1])
             b = lo[e]  # one view for lo and hi: an equality block
             self._blocks.append(
-                (_Block(eq, J[e], b, b, w[e]), _Block(ineq, J[i], lo[i], hi[i], w[i]))
+                (
+                    _Block(eq, J[e], b, b, w[e], int(eq_off[k])),
+                    _Block(ineq, J[i], lo[i], hi[i], w[i], int(in_off[k])),
+                )
             )
         self._filled = [b for pair in self._blocks for b in pair if b.m]
         self._numbered = [(k, b) for k, pair in enumerate(self._blocks) for b in pair if b.m]
@@ -315,7 +318,7 @@ class Solver:
         # The default limit pair is written in one pass; the list is compared each step, so a
         # limit added to it later takes the general path.
         self._pair = default_pair(self.stack.limits)
-        self._pair_key = tuple(self.stack.limits)
+        self._pair_key = list(self.stack.limits)
         while len(self._backends) < len(self._levels):
             self._backends.append(make_backend(self.qp, self.eps))
         while self.fallback and len(self._fallbacks) < len(self._levels):
@@ -339,14 +342,17 @@ class Solver:
         t0 = time.perf_counter()
         if not isinstance(configuration, Configuration):
             raise InvalidInputError("step: configuration must be a wbik.Configuration")
-        if not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
-            raise InvalidInputError(f"step: dt must be a finite number > 0 (seconds), got {dt!r}")
+        if type(dt) is not float or not 0.0 < dt < math.inf:  # the common case, then the rest
+            if not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
+                raise InvalidInputError(
+                    f"step: dt must be a finite number > 0 (seconds), got {dt!r}"
+                )
         if configuration.robot is not self._robot or self.stack.version != self._version:
             self._bind(configuration.robot)
         notes: list[str] = []
         lb, ub = self._lb, self._ub
         limits = self.stack.limits
-        pair = self._pair is not None and len(limits) == 2 and self._pair_key == tuple(limits)
+        pair = self._pair is not None and limits == self._pair_key
         if not (self.jit and pair):  # else the compiled path writes the box
             if pair:
                 write_default_pair(configuration, dt, self._pair, lb, ub, notes)
@@ -392,11 +398,13 @@ class Solver:
                         raise InvalidInputError(f"task {task.name!r} produced non-finite rows")
             dq = np.zeros(lb.shape[0])
             notes.append("non-finite solution replaced by zero motion")
-        snapshot = [block.snapshot(k, dq) for k, block in self._numbered]
+        # The report's copy of the rows (J dq, targets, bounds): the arrays change next step.
+        J, lo, hi, _ = self._rows
+        snapshot = (J @ dq, lo.copy(), hi.copy())
         violated = notes
         status = "infeasible" if notes else "ok"
         if eq0.m:
-            res = snapshot[0][2] - eq0.lo
+            res = snapshot[0][: eq0.m] - eq0.lo
             if float(res @ res) > self.tolerance**2:
                 for task, sl in zip(eq0.tasks, eq0.slices):
                     r = res[sl]
@@ -416,6 +424,7 @@ class Solver:
                 violated.append(f"level {i} QP failed ({info.qp_status})")
                 if status in ("ok", "recovering"):
                     status = "degraded"
+        snapshot = (self._numbered, *snapshot)
         velocity = dq / dt
         self.v_prev = velocity
         out = StepResult(
