@@ -16,6 +16,7 @@ near singularities when the error is large.
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -219,6 +220,12 @@ class Task:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r}, gain={self.gain})"
+
+
+def all_finite(arr: np.ndarray) -> bool:
+    """Whether every entry of ``arr`` is finite: a finite sum decides in one reduction (most
+    calls, in a control loop); otherwise the entries are looked at."""
+    return math.isfinite(arr.sum()) or bool(np.isfinite(arr).all())
 
 
 def check_finite(value: np.ndarray, what: str) -> np.ndarray:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from wbik.exceptions import InvalidInputError
-from wbik.tasks.base import Task
+from wbik.tasks.base import Task, all_finite
 
 
 class CoMTask(Task):
@@ -27,7 +27,7 @@ class CoMTask(Task):
     def set_target(self, target) -> None:
         """Set the target CoM (3,) in the world [m]."""
         c = np.asarray(target, dtype=float)
-        if c.shape != (3,) or not np.all(np.isfinite(c)):
+        if c.shape != (3,) or not all_finite(c):
             raise InvalidInputError(f"{self.name}: target must be a finite (3,) point")
         self.target = c.copy()
 

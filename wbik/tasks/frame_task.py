@@ -8,7 +8,7 @@ import numpy as np
 import pinocchio as pin
 
 from wbik.exceptions import InvalidInputError
-from wbik.tasks.base import Task, as_cost
+from wbik.tasks.base import Task, all_finite, as_cost
 
 
 def as_se3(target, what: str) -> pin.SE3:
@@ -136,7 +136,7 @@ class PositionTask(FrameTask):
         if isinstance(target, pin.SE3):
             target = target.translation
         p = np.asarray(target, dtype=float)
-        if p.shape != (3,) or not np.all(np.isfinite(p)):
+        if p.shape != (3,) or not all_finite(p):
             raise InvalidInputError(f"{self.name}: target must be a finite (3,) point")
         self.target = p.copy()
 
@@ -189,7 +189,7 @@ class OrientationTask(FrameTask):
         if isinstance(target, pin.SE3):
             target = target.rotation
         R = np.asarray(target, dtype=float)
-        if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+        if R.shape != (3, 3) or not all_finite(R):
             raise InvalidInputError(f"{self.name}: target must be a finite 3x3 rotation")
         if np.abs(R.T @ R - np.eye(3)).max() > 1e-6:
             raise InvalidInputError(f"{self.name}: target is not a rotation matrix")

@@ -8,7 +8,7 @@ import numpy as np
 import pinocchio as pin
 
 from wbik.exceptions import InvalidInputError
-from wbik.tasks.base import Task
+from wbik.tasks.base import Task, all_finite
 
 
 class PostureTask(Task):
@@ -58,7 +58,7 @@ class PostureTask(Task):
     def set_target(self, q_target) -> None:
         """Set the target configuration (nq,)."""
         q = np.asarray(q_target, dtype=float)
-        if not np.all(np.isfinite(q)):
+        if not all_finite(q):
             raise InvalidInputError(f"{self.name}: target has non-finite entries")
         if self.robot is not None and q.shape != (self.robot.nq,):
             raise InvalidInputError(
