@@ -199,11 +199,16 @@ def closed_form(J, lo, hi, w, meta, eps, lb, ub, q, box_lim, box_idx, vlim, para
             else:
                 d = n - m
                 # The free space: the columns of Q after the frozen ones (all of R^n if none).
-                M = WA[a:b] @ Qt[m:].T if m > 0 else WA[a:b].copy()
                 ref = _max_abs(WA[a:b]) if m > 0 else 0.0
                 me = b - a
                 if me >= d:
-                    H = M.T @ M
+                    if m > 0:
+                        M = WA[a:b] @ Qt[m:].T
+                        H = M.T @ M
+                        rhs = M.T @ r
+                    else:  # no frozen rows: the level's own rows, no copy
+                        H = WA[a:b].T @ WA[a:b]
+                        rhs = WA[a:b].T @ r
                     for i in range(d):
                         H[i, i] += eps[k]
                     if not _cholesky(H):
@@ -214,7 +219,7 @@ def closed_form(J, lo, hi, w, meta, eps, lb, ub, q, box_lim, box_idx, vlim, para
                         high = max(high, H[i, i])
                     if low * low <= 1e-6 * max(high * high, ref * ref):
                         return k, x, ranks, outside
-                    z = _cho_solve(H, M.T @ r)
+                    z = _cho_solve(H, rhs)
                 else:
                     # Fewer rows than free directions: its row basis (rank-revealing) is the
                     # NumPy cascade's job.
