@@ -1245,6 +1245,8 @@ class CollisionScene:
         m, P, N = len(ks), np.array(pts + pts2), np.array(normals)
         NN = np.concatenate((N, N))
         A = np.concatenate((NN, _cross_rows(P, NN)), axis=1)
+        if hasattr(configuration, "_ensure_jacobians"):  # a solver's placements-only scratch
+            configuration._ensure_jacobians()
         J = ((A @ configuration.data.J).reshape(2, m, -1) * self._masks[:, ks]).sum(axis=0)
         return J, np.array(depth)
 

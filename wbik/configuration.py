@@ -87,6 +87,18 @@ class Configuration:
         pin.computeJointJacobians(self.model, self.data, self.q)
         pin.updateFramePlacements(self.model, self.data)
         self._com_ready = False
+        self._jacobians_ready = True
+
+    def _placements_only(self) -> None:
+        """Mark that only joint and frame placements are current (the caller ran
+        ``framesForwardKinematics``): Jacobians and CoM are computed when first asked for."""
+        self._com_ready = False
+        self._jacobians_ready = False
+
+    def _ensure_jacobians(self) -> None:
+        if not self._jacobians_ready:
+            pin.computeJointJacobians(self.model, self.data, self.q)
+            self._jacobians_ready = True
 
     # ------------------------------------------------------------------ frames
     def frame_pose(self, frame: str | int) -> pin.SE3:
@@ -112,6 +124,7 @@ class Configuration:
     # ------------------------------------------------------------------ centre of mass
     def _ensure_com(self) -> None:
         if not self._com_ready:
+            self._ensure_jacobians()
             # From the joint Jacobians _kinematics computed: no second kinematics pass.
             pin.jacobianCenterOfMass(self.model, self.data, False)
             self._com_ready = True

@@ -437,24 +437,34 @@ class Solver:
             )
         return out
 
-    def _refine_from_placements(self, scratch, eq0, dq, lb, ub) -> np.ndarray | None:
-        """The correction of :meth:`_refine_contacts` when every hard task is an equality whose
-        error needs only the frame placements (feet held by frame tasks, typically): forward
-        kinematics at ``q + dq`` without Jacobians, and the step's own Jacobian rows at ``q``.
-        The error left is then O(|dq|^3) instead of O(|dq|^4), far below any contact
-        tolerance. ``None`` when some hard task needs the full evaluation."""
+    def _refine_from_placements(self, scratch, eq0, hard, dq, dt, lb, ub) -> np.ndarray | None:
+        """The correction of :meth:`_refine_contacts` from forward kinematics at ``q + dq``
+        without Jacobians, when every hard equality task's error needs only the frame
+        placements (feet held by frame tasks, typically) and every hard inequality task has a
+        ``correction_rows`` (collision avoidance: it re-queries its pairs and asks for the
+        Jacobians only when a pair ended too deep). The equalities use the step's own
+        Jacobian rows at ``q``: the error left is O(|dq|^3) instead of O(|dq|^4), far below
+        any contact tolerance. ``None`` when some hard task needs the full evaluation."""
+        if not all(hasattr(t, "correction_rows") for t in hard.tasks):
+            return None
         r = self._refine_r
         pin.framesForwardKinematics(scratch.model, scratch.data, scratch.q)
-        scratch._com_ready = False
+        scratch._placements_only()
         for task, sl in zip(eq0.tasks, eq0.slices):
             e = task.placement_error(scratch) if task.gain > 0 else None
             if e is None:
                 return None
             np.negative(e if task._all_axes else e[task.mask], out=r[sl])
-        J = eq0.J
+        J, rhs = eq0.J, r
+        for task in hard.tasks:
+            Jc, rc = task.correction_rows(scratch, dt)
+            if rc.size:
+                J, rhs = np.vstack([J, Jc]), np.concatenate([rhs, rc])
+        if not rhs.size:
+            return dq
         G = J @ J.T
         G.flat[:: G.shape[0] + 1] += 1e-12
-        delta = J.T @ _posv(G, r)
+        delta = J.T @ _posv(G, rhs)
         return np.minimum(np.maximum(dq + delta, lb), ub)
 
     def _closed_form(self, configuration, dt, lb, ub, pair, notes) -> CascadeResult | None:
@@ -519,10 +529,9 @@ class Solver:
         scratch = self._scratch
         scratch.q = pin.integrate(configuration.model, configuration.q, dq)
         eq0, hard = self._blocks[0]
-        if not hard.m:
-            fast = self._refine_from_placements(scratch, eq0, dq, lb, ub)
-            if fast is not None:
-                return fast
+        fast = self._refine_from_placements(scratch, eq0, hard, dq, dt, lb, ub)
+        if fast is not None:
+            return fast
         scratch._kinematics()
         blocks_J, blocks_r = [], []
         eq_tasks, in_tasks = self._plan[0]
