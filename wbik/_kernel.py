@@ -235,3 +235,46 @@ def closed_form(J, lo, hi, w, meta, eps, lb, ub, q, box_lim, box_idx, vlim, para
     for i in range(n):
         x[i] = min(max(x[i], lb[i]), ub[i])
     return DONE, x, ranks, outside
+
+
+@njit(cache=True, fastmath=_FAST)
+def collision_rows(P, N, Jw, masks, idx, dist, damper, snap):
+    """Velocity-damper rows of the collision pairs ``idx`` (see
+    :meth:`wbik.collision.CollisionScene._rows_from_hits`); returns ``(J, lo, d)``.
+
+    Row of pair k: ``n . v(p2) - n . v(p1)`` with ``v(p) = J_lin + (p x n) . J_ang`` over the
+    columns that move only that body (``masks[1, k]``, ``-masks[0, k]`` signed); bound
+    ``lo = -beta (d - d_s) - (1 - beta) max(d - d_i, 0)``, 0 for a pair at ``d_s`` to ``snap``.
+    ``P`` (2m, 3): first witness points, then second; ``N`` (m, 3) normals; ``Jw`` Pinocchio's
+    WORLD joint Jacobians (6, nv); ``damper[k]`` = (d_s, d_i, beta).
+    """
+    m = idx.size
+    nv = Jw.shape[1]
+    J = np.zeros((m, nv))
+    lo = np.empty(m)
+    d = np.empty(m)
+    for r in range(m):
+        k = idx[r]
+        n0, n1, n2 = N[r, 0], N[r, 1], N[r, 2]
+        for s in range(2):
+            p0, p1, p2 = P[s * m + r, 0], P[s * m + r, 1], P[s * m + r, 2]
+            c0 = p1 * n2 - p2 * n1
+            c1 = p2 * n0 - p0 * n2
+            c2 = p0 * n1 - p1 * n0
+            for j in range(nv):
+                mk = masks[s, k, j]
+                if mk != 0.0:
+                    v = (
+                        n0 * Jw[0, j] + n1 * Jw[1, j] + n2 * Jw[2, j]
+                        + c0 * Jw[3, j] + c1 * Jw[4, j] + c2 * Jw[5, j]
+                    )  # fmt: skip
+                    J[r, j] += mk * v
+        dk = dist[k]
+        gap = dk - damper[k, 0]
+        beta = damper[k, 2]
+        low = (beta - 1.0) * max(dk - damper[k, 1], 0.0) - beta * gap
+        if -snap < gap < 0.0:  # at d_s up to round-off: hold, do not push
+            low = 0.0
+        lo[r] = low
+        d[r] = dk
+    return J, lo, d

@@ -1076,21 +1076,11 @@ class CollisionScene:
         \odot M_1` (the masks keep the columns that move only that body); bound: the damper's.
         """
         m = len(idx)
-        NN = np.concatenate((N, N))
-        A = np.concatenate((NN, _cross_rows(P, NN)), axis=1)  # [n, p x n]
-        JA = A @ data.J  # (2m, nv): n . velocity of each witness point if fixed to all joints
-        # Keep the columns that move only the second body (+) or only the first one (-).
-        J = (JA.reshape(2, m, -1) * self._masks[:, idx]).sum(axis=0)
-        d = self._dist[idx]
-        d_s, d_i, beta = self._damper[idx].T
-        gap = d - d_s
-        lo = d - d_i
-        np.maximum(lo, 0.0, out=lo)
-        lo *= beta - 1.0
-        lo -= beta * gap
-        if gap.min() < 0.0:
-            hold = (gap < 0.0) & (gap > -_SNAP)  # at d_s up to round-off: hold, do not push
-            lo[hold] = 0.0
+        from wbik import _kernel  # compiled (numba); imported with the first rows
+
+        J, lo, d = _kernel.collision_rows(
+            P, N, data.J, self._masks, idx, self._dist, self._damper, _SNAP
+        )
         if self._moving:
             lo -= dt * self._obstacle_approach(idx, P[m:], N)
         if max_tilt > 0:
