@@ -202,3 +202,20 @@ def test_manipulability_constraint_keeps_its_floor():
             ws.append(ref_w(robot, conf.q, PANDA_EE, "all"))
         assert min(ws) >= w_min - 1e-5, level
         assert statuses == {"ok"}
+
+
+def test_configuration_measures_leave_the_floating_base_out():
+    """On a humanoid the base columns would make every hand Jacobian full rank: by default the
+    measures use the limb columns, as ManipulabilityTask does; include_base=True keeps them."""
+    robot = wbik.load_robot("talos")
+    q = robot.random_configuration(np.random.default_rng(4))
+    conf = wbik.Configuration(robot, q)
+    ee = robot.frames["end_effectors"][0]
+    J = ref_jacobian(robot, q, ee)
+    limbs = np.linalg.svd(J[:, robot.base_nv :], compute_uv=False)
+    full = np.linalg.svd(J, compute_uv=False)
+    assert conf.manipulability(ee) == pytest.approx(np.prod(limbs), rel=1e-12)
+    assert conf.manipulability(ee, include_base=True) == pytest.approx(np.prod(full), rel=1e-12)
+    assert wbik.ManipulabilityTask(ee).manipulability(conf) == pytest.approx(np.prod(limbs))
+    with pytest.raises(wbik.InvalidInputError, match="rows must be one of"):
+        conf.manipulability(ee, "linear")

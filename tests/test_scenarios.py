@@ -20,7 +20,15 @@ import pinocchio as pin
 import pytest
 
 import wbik
-from wbik.scenario import Circle, Fixed, Line, ScenarioError, Waypoints, load_stack
+from wbik.scenario import (
+    Circle,
+    Fixed,
+    Line,
+    ScenarioError,
+    Waypoints,
+    load_stack,
+    resolve_scenario,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = wbik.scenario_names()
@@ -379,3 +387,15 @@ def test_example_runs_headless(example, tmp_path):
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert proc.stdout.strip()
+
+
+def test_collision_row_caps_from_toml(tmp_path):
+    """``max_rows``/``max_tilt`` reach the task: its rows number max_rows + 3 max_tilt."""
+    text = resolve_scenario("panda_obstacle").read_text()
+    capped = text.replace("xi = 0.5 ", "max_rows = 3\nmax_tilt = 1\nxi = 0.5 ")
+    sc = load_stack(_write(tmp_path, capped))
+    avoid = sc.stack["avoid"]
+    avoid.bind(wbik.load_robot("panda"))
+    assert (avoid.max_rows, avoid.max_tilt, avoid.dim) == (3, 1, 3 + 3 * 1)
+    err = _error(tmp_path, text.replace("xi = 0.5 ", "max_rows = -1\nxi = 0.5 "))
+    assert err.key == "tasks.avoid.max_rows" and "expected an integer >= 0" in str(err)

@@ -24,6 +24,7 @@ import pinocchio as pin
 from wbik.exceptions import InvalidInputError
 from wbik.robot import Robot
 
+_ROWS = {"all": slice(0, 6), "translation": slice(0, 3), "rotation": slice(3, 6)}
 _REFERENCES = {
     pin.LOCAL: pin.LOCAL,
     pin.WORLD: pin.WORLD,
@@ -143,20 +144,39 @@ class Configuration:
 
     # ------------------------------------------------------------------ singularity measures
     def jacobian_singular_values(
-        self, frame: str | int, rows: str = "all", reference=pin.LOCAL_WORLD_ALIGNED
+        self,
+        frame: str | int,
+        rows: str = "all",
+        reference=pin.LOCAL_WORLD_ALIGNED,
+        *,
+        include_base: bool = False,
     ) -> np.ndarray:
-        """Singular values of a frame Jacobian; ``rows`` is "all", "translation" or "rotation"."""
-        J = self.frame_jacobian(frame, reference)
-        J = {"all": J, "translation": J[:3], "rotation": J[3:]}[rows]
+        """Singular values of a frame Jacobian; ``rows`` is "all", "translation" or "rotation".
+
+        The columns of a floating or planar base are left out unless ``include_base``: the
+        base can move a frame in every direction, which would hide the limbs' singularities
+        (the same columns as :class:`~wbik.ManipulabilityTask`).
+        """
+        if rows not in _ROWS:
+            raise InvalidInputError(f"rows must be one of {sorted(_ROWS)}, got {rows!r}")
+        J = self.frame_jacobian(frame, reference)[_ROWS[rows]]
+        if not include_base and self.robot.base_nv:
+            J = J[:, self.robot.base_nv :]
         return np.linalg.svd(J, compute_uv=False)
 
-    def manipulability(self, frame: str | int, rows: str = "all") -> float:
-        """Yoshikawa's index ``sqrt(det(J J^T))`` of the frame Jacobian (rows selectable)."""
-        return float(np.prod(self.jacobian_singular_values(frame, rows)))
+    def manipulability(
+        self, frame: str | int, rows: str = "all", *, include_base: bool = False
+    ) -> float:
+        """Yoshikawa's index ``sqrt(det(J J^T))`` of the frame Jacobian (rows selectable, base
+        columns as in :meth:`jacobian_singular_values`)."""
+        s = self.jacobian_singular_values(frame, rows, include_base=include_base)
+        return float(np.prod(s))
 
-    def condition_number(self, frame: str | int, rows: str = "all") -> float:
+    def condition_number(
+        self, frame: str | int, rows: str = "all", *, include_base: bool = False
+    ) -> float:
         """Ratio of the largest to the smallest singular value (``inf`` at a singularity)."""
-        s = self.jacobian_singular_values(frame, rows)
+        s = self.jacobian_singular_values(frame, rows, include_base=include_base)
         return float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
 
     # ------------------------------------------------------------------ manifold

@@ -1142,7 +1142,7 @@ _TASK_KEYS: dict[str, tuple[str, ...]] = {
     "linear": ("type", "cost", "mask", "lower", "upper", "A", "b"),
     "collision": (
         "type", "cost", "obstacles", "links", "self_collision", "security_distance",
-        "influence_distance", "xi",
+        "influence_distance", "xi", "max_rows", "max_tilt",
     ),
 }  # fmt: skip
 _MOTIONS = ("fixed", "line", "circle", "waypoints")
@@ -1579,6 +1579,9 @@ class _Loader:
         for k, unit in (("security_distance", "m"), ("influence_distance", "m"), ("xi", "m/s")):
             if k in spec:
                 kw[k] = r.number(spec[k], key + (k,), minimum=0.0, unit=unit)
+        for k in ("max_rows", "max_tilt"):
+            if k in spec:
+                kw[k] = r.integer(spec[k], key + (k,), minimum=0)
         if "cost" in kw and np.ndim(kw["cost"]):
             raise r.error(key + ("cost",), "expected a number (slack cost, 1/m)")
         return CollisionAvoidanceTask(obstacles=obstacles, **kw)
