@@ -69,7 +69,9 @@ def main(argv: list[str] | None = None) -> int:
         heap_growth = tracemalloc.get_traced_memory()[0] - heap_start
         tracemalloc.stop()
     drift = max(float(np.linalg.norm(f.compute_error(conf))) for f in feet)
-    print(f"peak RSS after {window[0]} steps: {rss_early:.1f} MiB; after {args.steps}: {peak_rss_mib():.1f} MiB")
+    print(
+        f"peak RSS after {window[0]} steps: {rss_early:.1f} MiB; after {args.steps}: {peak_rss_mib():.1f} MiB"
+    )
     print(f"Python heap growth over steps {window[0]}-{window[1]}: {heap_growth / 1024:.1f} KiB")
     print(f"statuses {statuses}; foot error at the end {drift:.2e}")
     return 0
