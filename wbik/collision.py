@@ -459,6 +459,7 @@ def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a.take(i1, axis=1) * b.take(i2, axis=1) - a.take(i2, axis=1) * b.take(i1, axis=1)
 
 
+_NO_PAIRS = np.zeros(0, dtype=np.int64)
 _ROLL1 = np.array([1, 2, 0])
 _ROLL2 = np.array([2, 0, 1])
 #: How far the witness [m] and the normal [chord] may move on a tracked body before its tilt
@@ -842,6 +843,8 @@ class CollisionScene:
         self._low = np.full(n, -np.inf)  # lower bound on each pair's distance; -inf: query
         self._dist = np.full(n, np.nan)
         self._q_last: np.ndarray | None = None
+        #: Pair indices that got rows in the last :meth:`rows`, each once.
+        self.last_hits = _NO_PAIRS
         self._reach_dt: float | None = None
         self.queries = 0  # narrow-phase queries in the last step
         self.failures = 0  # queries that failed even when retried (pair left without a row)
@@ -1032,6 +1035,7 @@ class CollisionScene:
         self.queries = len(cand)
         self.cut = 0
         if not ks:
+            self.last_hits = _NO_PAIRS
             return self._no_rows
         idx = np.array(ks)
         P = np.array(pts + pts2)  # (2m, 3): first witness points, then second ones
@@ -1041,6 +1045,7 @@ class CollisionScene:
             order = np.argsort(dist[idx] - self.d_s[idx], kind="stable")[:max_rows]
             self.cut = m - max_rows
             idx, N, P = idx[order], N[order], P[np.concatenate((order, order + m))]
+        self.last_hits = idx  # the pairs with rows, each once (tilt rows repeat them)
         return self._rows_from_hits(data, idx, P, N, dt, max_tilt)
 
     def _retry(self, k: int):
@@ -1213,6 +1218,15 @@ class CollisionScene:
         """Rows ``J`` and targets ``d_s - d`` [m] of the pairs ``idx`` now deeper than the hold
         band inside ``d_s`` (see :meth:`CollisionAvoidanceTask.correction_rows`)."""
         gm, gd = self.geom_model, self.geom_data
+        if self._q_last is not None:
+            # The broad phase's motion bound, d(q + dq) >= d(q) - R |dq|: a pair that cannot
+            # have come within the hold band of d_s needs no query.
+            step = pin.difference(self.model, self._q_last, configuration.q)
+            np.abs(step, out=step)
+            reach = self._dist[idx] - self._R[idx] @ step
+            idx = idx[reach <= self.d_s[idx] - _SNAP]
+            if not idx.size:
+                return np.zeros((0, self.model.nv)), np.zeros(0)
         if self.obstacles:
             self._sync_obstacles()
         pin.updateGeometryPlacements(self.model, configuration.data, gm, gd)

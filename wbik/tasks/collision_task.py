@@ -301,7 +301,7 @@ class CollisionAvoidanceTask(Task):
         velocity limits. No tilt rows, no broad-phase update: a fraction of a step's cost.
         """
         scene = self._scene(configuration)
-        idx = np.unique(self._last[0])
+        idx = scene.last_hits
         if not idx.size:
             return np.zeros((0, configuration.model.nv)), np.zeros(0)
         return scene.correction_rows(configuration, idx)
