@@ -11,7 +11,8 @@ Figures (median per control step of dt = 10 ms, after a 10 % warm-up; "p95" in b
   ``add_avoid_self_collisions_constraint`` on the same UR5 pairs (its distance pass plus its
   constraint rows), on the URDF meshes and on their convex hulls (exported as STL).
 * ``step``: a whole wbik step (targets set, rows, cascade, integration) with and without the
-  self-collision rows as hard constraints; the ratio is with / without (the solver's post-step
+  self-collision rows as hard constraints, the two stepped in turn (lockstep, so that a drift
+  of the machine's speed hits both alike); the ratio is with / without (the solver's post-step
   refinement re-queries only the pairs that had rows, through
   :meth:`wbik.CollisionAvoidanceTask.correction_rows`).
 * ``manipulability``: :meth:`wbik.ManipulabilityTask.compute_rows` (index, analytic gradient,
@@ -109,17 +110,26 @@ def talos_case(collision: bool, qp: str, motion: str):
 
 def run_steps(case, steps: int) -> dict:
     """Time whole steps; record the configurations for the rows replay."""
-    robot, conf, stack, avoid, set_targets, solver = case
-    times, qs, statuses = [], [], {}
+    return run_pair([case], steps)[0]
+
+
+def run_pair(cases, steps: int) -> list[dict]:
+    """Time whole steps of several cases in lockstep (one step of each in turn), so that a
+    machine whose speed drifts during the run (a shared 2-core VM) affects their ratio less."""
+    outs = [{"times": [], "qs": [], "statuses": {}} for _ in cases]
     for i in range(steps):
-        t0 = time.perf_counter()
-        set_targets(i)
-        res = solver.step(conf, DT)
-        conf.integrate_inplace(res.velocity, DT)
-        times.append(time.perf_counter() - t0)
-        qs.append(conf.q.copy())
-        statuses[res.status] = statuses.get(res.status, 0) + 1
-    return {"times": stats(times), "statuses": statuses, "qs": qs}
+        for case, out in zip(cases, outs):
+            robot, conf, stack, avoid, set_targets, solver = case
+            t0 = time.perf_counter()
+            set_targets(i)
+            res = solver.step(conf, DT)
+            conf.integrate_inplace(res.velocity, DT)
+            out["times"].append(time.perf_counter() - t0)
+            out["qs"].append(conf.q.copy())
+            out["statuses"][res.status] = out["statuses"].get(res.status, 0) + 1
+    for out in outs:
+        out["times"] = stats(out["times"])
+    return outs
 
 
 def time_rows(robot, avoid, qs) -> dict:
@@ -315,8 +325,7 @@ def main(argv: list[str] | None = None) -> int:
     n, report = args.steps, {}
 
     # ---- UR5 self-collision: rows, steps, PlaCo
-    with_run = run_steps(ur5_case(True, args.qp), n)
-    without_run = run_steps(ur5_case(False, args.qp), n)
+    with_run, without_run = run_pair([ur5_case(True, args.qp), ur5_case(False, args.qp)], n)
     robot, _, _, avoid, _, _ = ur5_case(True, args.qp)
     rows = time_rows(robot, avoid, with_run["qs"])
     ur5 = {
@@ -350,8 +359,9 @@ def main(argv: list[str] | None = None) -> int:
 
     # ---- TALOS arm against torso: rows and steps (circle: rows present; across: rows bind)
     for motion in ("circle", "across"):
-        with_run = run_steps(talos_case(True, args.qp, motion), n)
-        without_run = run_steps(talos_case(False, args.qp, motion), n)
+        with_run, without_run = run_pair(
+            [talos_case(True, args.qp, motion), talos_case(False, args.qp, motion)], n
+        )
         robot, _, _, avoid, _, _ = talos_case(True, args.qp, motion)
         rows = time_rows(robot, avoid, with_run["qs"])
         ratio = with_run["times"]["p50"] / without_run["times"]["p50"]

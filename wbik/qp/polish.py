@@ -15,6 +15,7 @@ For ``min 1/2 x^T H x + g^T x  s.t.  l <= C x <= u`` a point is optimal iff it i
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import lapack as _lapack
 from scipy.optimize import nnls
 
 #: Distances to a bound under which a row is guessed active, tried in order.
@@ -73,15 +74,36 @@ def _solve_on_active(H, g, C, lo, hi, at_lo, at_hi) -> np.ndarray | None:
         Ca = C[rows]
         # A row active at both ends (lo == hi) is pinned to lo; otherwise to its active bound.
         ba = np.where(at_lo[rows], lo[rows], hi[rows])
-        U, s, Vt = np.linalg.svd(Ca, full_matrices=True)
-        rank = int(np.count_nonzero(s > 1e-10 * max(s[0], 1.0)))
-        x_p = Vt[:rank].T @ ((U[:, :rank].T @ ba) / s[:rank])
+        # Column-pivoted QR of the active rows (rank-revealing; dependent rows are checked by
+        # the residual below): Ca[perm] = R^T Q^T, so the first ``rank`` columns of Q span
+        # the rows and the others the null space in which the objective is minimised.
+        qr, perm, tau, _, info = _lapack.dgeqp3(Ca.T)
+        if info != 0:
+            raise np.linalg.LinAlgError("dgeqp3 failed")
+        k = min(Ca.shape)
+        diag = np.abs(qr.diagonal()[:k])
+        rank = int(np.count_nonzero(diag > 1e-10 * max(diag[0] if k else 0.0, 1.0)))
+        full = np.zeros((n, n), order="F")
+        full[:, :k] = qr[:, :k]
+        Q, _, info = _lapack.dorgqr(full, tau[:k])
+        if info != 0:
+            raise np.linalg.LinAlgError("dorgqr failed")
+        if rank:
+            y, info = _lapack.dtrtrs(qr[:rank, :rank], ba[perm[:rank] - 1], lower=0, trans=1)
+            if info != 0:
+                raise np.linalg.LinAlgError("dtrtrs failed")
+            x_p = Q[:, :rank] @ y
+        else:
+            x_p = np.zeros(n)
         if np.abs(Ca @ x_p - ba).max() > FEAS_TOL * (1.0 + np.abs(ba).max()):
             return None  # the guessed rows cannot all hold: wrong active set
-        Z = Vt[rank:].T
+        Z = Q[:, rank:]
         if Z.shape[1]:
-            grad = H @ x_p + g
-            x = x_p - Z @ np.linalg.solve(Z.T @ H @ Z, Z.T @ grad)
+            ZH = Z.T @ H
+            _, w, info = _lapack.dposv(ZH @ Z, ZH @ x_p + Z.T @ g)
+            if info != 0:
+                raise np.linalg.LinAlgError("reduced Hessian not positive definite")
+            x = x_p - Z @ w
         else:
             x = x_p
     c = C @ x
