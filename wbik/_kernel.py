@@ -278,3 +278,108 @@ def collision_rows(P, N, Jw, masks, idx, dist, damper, snap):
         lo[r] = low
         d[r] = dk
     return J, lo, d
+
+
+@njit(cache=True, fastmath=_FAST)
+def _tilt_reach(B, V, V2, a0, cnt, infl, slope, eps_p):
+    r"""Largest distance [m] to the witness of the tracked vertices that one step's rotation
+    could bring level, valid while the witness moves less than :data:`wbik.collision._TILT_EPS_P` and
+    the normal less than :data:`wbik.collision._TILT_EPS_N` on the tracked body (add the motion).
+
+    ``B = [n_l, p_l]`` (3, 2): normal towards the other body and witness, in the tracked
+    geometry's frame. A vertex v counts when its depth below the witness plane (its
+    inflation deducted) is at most :math:`(\theta + \epsilon_n)|v - p| + (\theta +
+    \epsilon_n + 1)\epsilon_p`: every vertex near for a witness and normal within
+    those tolerances is then counted, and its distance to the new witness is at most the
+    returned value plus the witness's displacement.
+
+    The pair's tracked vertices are ``V[a0:a0+cnt]`` (``V2`` their squared norms), ``infl``
+    their inflation, ``slope`` = theta + epsilon_n.
+    """
+    nl_pl = B[0, 0] * B[0, 1] + B[1, 0] * B[1, 1] + B[2, 0] * B[2, 1]
+    pl_pl = B[0, 1] * B[0, 1] + B[1, 1] * B[1, 1] + B[2, 1] * B[2, 1]
+    best = -1.0
+    for i in range(a0, a0 + cnt):
+        xn = V[i, 0] * B[0, 0] + V[i, 1] * B[1, 0] + V[i, 2] * B[2, 0]
+        xp = V[i, 0] * B[0, 1] + V[i, 1] * B[1, 1] + V[i, 2] * B[2, 1]
+        depth = (nl_pl - infl) - xn
+        dist2 = max(V2[i] - 2.0 * xp + pl_pl, 0.0)
+        if depth <= slope * np.sqrt(dist2) + (slope + 1.0) * eps_p + 1e-9 and dist2 > best:
+            best = dist2
+    return np.sqrt(best) if best >= 0.0 else 0.0
+
+
+@njit(cache=True, fastmath=_FAST)
+def tilt_rows(
+    need, idx, d, J, P, N, Rg, tg, which, theta, beta, d_s, relmask, Jw,
+    V, V2, start, count, infl, cache_B, cache_reach, cache_ok, max_tilt, eps_p, eps_n, signs,
+):  # fmt: skip
+    """The tilt rows of :meth:`wbik.collision.CollisionScene._tilt_rows` for the candidate
+    rows ``need`` (nearest first; ``Rg[q]``, ``tg[q]`` the pose of row ``need[q]``'s tracked
+    geometry). Updates ``J`` (each tilted row replaced by one of its four) and the per-pair
+    cache (``cache_B``, ``cache_reach``, ``cache_ok``); returns ``(extra rows, their rows)``.
+    """
+    m = idx.size
+    nv = J.shape[1]
+    extra = np.empty((3 * max_tilt, nv))
+    rows_of = np.empty(3 * max_tilt, dtype=np.int64)
+    t = 0
+    B = np.empty((3, 2))
+    n = np.empty(3)
+    p = np.empty(3)
+    for q in range(need.size):
+        if t >= 3 * max_tilt:
+            break
+        r = need[q]
+        k = idx[r]
+        s = 1.0 if which[k] == 1 else -1.0
+        base = r if which[k] == 1 else m + r
+        for i in range(3):
+            n[i] = s * N[r, i]
+            p[i] = P[base, i] - tg[q, i]
+        # Normal (towards the other body) and witness in the tracked geometry's frame.
+        for i in range(3):
+            B[i, 0] = Rg[q, 0, i] * n[0] + Rg[q, 1, i] * n[1] + Rg[q, 2, i] * n[2]
+            B[i, 1] = Rg[q, 0, i] * p[0] + Rg[q, 1, i] * p[1] + Rg[q, 2, i] * p[2]
+        dp = 0.0
+        hit = cache_ok[k]
+        if hit:
+            dn = 0.0
+            for i in range(3):
+                dn += (B[i, 0] - cache_B[k, i, 0]) ** 2
+                dp += (B[i, 1] - cache_B[k, i, 1]) ** 2
+            if dn > eps_n * eps_n or dp > eps_p * eps_p:
+                hit = False
+        if not hit:
+            cache_reach[k] = _tilt_reach(
+                B, V, V2, start[k], count[k], infl[k], theta[k] + eps_n, eps_p
+            )
+            cache_B[k] = B
+            cache_ok[k] = True
+            dp = 0.0
+        rho = cache_reach[k] + np.sqrt(dp)  # the witness moved by sqrt(dp) on the body
+        if rho < 1e-6:
+            continue
+        # A thin margin only: the worst tilt error rho theta must exceed what the step
+        # leaves, (1 - beta)(d - d_s), for the single witness row not to be enough.
+        if (1.0 - beta[k]) * (d[r] - d_s[k]) >= rho * theta[k]:
+            continue
+        # Orthonormal t1, t2 spanning the plane normal to n (Duff et al. 2017).
+        nx, ny, nz = n[0], n[1], n[2]
+        sg = 1.0 if nz >= 0.0 else -1.0
+        c = -1.0 / (sg + nz)
+        e = nx * ny * c
+        t1 = (rho * (1.0 + sg * nx * nx * c), rho * sg * e, -rho * sg * nx)
+        t2 = (rho * e, rho * (sg + ny * ny * c), -rho * ny)
+        for j in range(nv):
+            w = relmask[k, j]
+            a = (t1[0] * Jw[0, j] + t1[1] * Jw[1, j] + t1[2] * Jw[2, j]) * w
+            b = (t2[0] * Jw[0, j] + t2[1] * Jw[1, j] + t2[2] * Jw[2, j]) * w
+            jr = J[r, j]
+            J[r, j] = jr - a - b
+            for u in range(3):
+                extra[t + u, j] = signs[u, 0] * a + signs[u, 1] * b + jr
+        for u in range(3):
+            rows_of[t + u] = r
+        t += 3
+    return extra[:t], rows_of[:t]

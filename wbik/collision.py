@@ -463,7 +463,7 @@ _NO_PAIRS = np.zeros(0, dtype=np.int64)
 _ROLL1 = np.array([1, 2, 0])
 _ROLL2 = np.array([2, 0, 1])
 #: How far the witness [m] and the normal [chord] may move on a tracked body before its tilt
-#: reach is computed again (see :meth:`CollisionScene._tilt_reach`).
+#: reach is computed again (see :func:`wbik._kernel._tilt_reach`).
 _TILT_EPS_P = 0.005
 _TILT_EPS_N = 0.05
 #: Sign pairs (s1, s2) of the three tilt rows appended to the one replaced by (-1, -1).
@@ -940,7 +940,11 @@ class CollisionScene:
             with np.errstate(divide="ignore", invalid="ignore"):  # beta = 1: no margin left
                 under = self.d_s + gate / (1.0 - self._beta)
             self._tilt_under = np.where(self._tiltable, np.minimum(self.d_i, under), -np.inf)
-            self._tilt_cache: dict[int, tuple[np.ndarray, float]] = {}  # depends on theta
+            # Per-pair tilt reach cache (see _tilt_rows): it depends on theta.
+            npairs = len(self.d_s)
+            self._tilt_B = np.zeros((npairs, 3, 2))
+            self._tilt_reach_of = np.zeros(npairs)
+            self._tilt_ok = np.zeros(npairs, dtype=np.bool_)
             self._reach_dt = dt
         return self._reach_cache
 
@@ -1092,32 +1096,6 @@ class CollisionScene:
             return self._tilt_rows(data, idx, d, J, lo, P, N, max_tilt)
         return idx, d, J, lo
 
-    def _tilt_reach(self, k: int, B: np.ndarray) -> float:
-        r"""Largest distance [m] to the witness of the tracked vertices that one step's rotation
-        could bring level, valid while the witness moves less than :data:`_TILT_EPS_P` and
-        the normal less than :data:`_TILT_EPS_N` on the tracked body (add the motion).
-
-        ``B = [n_l, p_l]``: normal towards the other body and witness, in the tracked
-        geometry's frame. A vertex v counts when its depth below the witness plane (its
-        inflation deducted) is at most :math:`(\theta + \epsilon_n)|v - p| + (\theta +
-        \epsilon_n + 1)\epsilon_p`: every vertex near for a witness and normal within
-        those tolerances is then counted, and its distance to the new witness is at most the
-        returned value plus the witness's displacement.
-        """
-        a0 = self._tilt_start[k]
-        sl = slice(a0, a0 + self._tilt_count[k])
-        X = self._tilt_V[sl] @ B  # (k, 2): v . nl, v . pl
-        nl_pl, pl_pl = float(B[:, 0] @ B[:, 1]), float(B[:, 1] @ B[:, 1])
-        depth = (nl_pl - self._tilt_infl[k]) - X[:, 0]
-        dist2 = X[:, 1]
-        dist2 *= -2.0
-        dist2 += self._tilt_V2[sl]
-        dist2 += pl_pl
-        np.maximum(dist2, 0.0, out=dist2)
-        slope = self._theta[k] + _TILT_EPS_N
-        near = depth <= slope * np.sqrt(dist2) + (slope + 1.0) * _TILT_EPS_P + 1e-9
-        return math.sqrt(float(dist2[near].max())) if near.any() else 0.0
-
     def _tilt_rows(self, data, idx, d, J, lo, P, N, max_tilt):
         r"""Add the rows that also bound tilts, for near polytope pairs whose margin is thin.
 
@@ -1143,7 +1121,7 @@ class CollisionScene:
         the pair in one step at the velocity limits), and ``rho`` is the largest ``|v - p|``
         among those (an upper bound on the sideways offset). That reach is cached per pair
         and reused while the witness and the normal stay within :data:`_TILT_EPS_P` and
-        :data:`_TILT_EPS_N` on the tracked body (:meth:`_tilt_reach` counts every vertex that
+        :data:`_TILT_EPS_N` on the tracked body (:func:`wbik._kernel._tilt_reach` counts every vertex that
         could be near within those tolerances, and the witness's displacement is added).
 
         Gate: after a step that keeps the witness row, the distance is at least
@@ -1152,65 +1130,45 @@ class CollisionScene:
         the tracked body, then with their own ``rho``; the others, inside ``d_i``, get tilt
         rows, nearest first, up to ``max_tilt`` of them.
         """
-        m = len(idx)
         need = (d < self._tilt_under[idx]).nonzero()[0]
         if not need.size:
             return idx, d, J, lo
         if need.size > 1:
             gap = d[need] - self.d_s[idx[need]]
             need = need[np.argsort(gap, kind="stable")]
+        from wbik import _kernel  # compiled (numba)
+
         oMg = self.geom_data.oMg
-        Jw = data.J[3:]
-        extra: list[np.ndarray] = []
-        rows_of: list[int] = []
-        cache = self._tilt_cache
-        for r in need.tolist():
-            if len(rows_of) >= 3 * max_tilt:
+        geoms = self._tilt_geom[idx[need]].tolist()
+        extras, rows = [], []
+        left = max_tilt
+        # Candidates nearest first, a few at a time: the tracked bodies' poses are read from
+        # Pinocchio only for the pairs the gates can still reach.
+        for a in range(0, need.size, max_tilt):
+            if left <= 0:
                 break
-            k = int(idx[r])
-            g = int(self._tilt_geom[k])
-            n, p = (N[r], P[r]) if self._tilt_which[k] == 1 else (-N[r], P[m + r])
-            M = oMg[g]
-            # Normal (towards the other body) and witness in the tracked geometry's frame.
-            B = M.rotation.T @ np.array((n, p - M.translation)).T  # (3, 2): [nl, pl]
-            hit = cache.get(k)
-            if hit is not None:
-                moved = B - hit[0]
-                dn, dp = (moved * moved).sum(axis=0).tolist()
-                if dn > _TILT_EPS_N**2 or dp > _TILT_EPS_P**2:
-                    hit = None
-            if hit is None:
-                hit = (B, self._tilt_reach(k, B))
-                cache[k] = hit
-                dp = 0.0
-            rho = hit[1] + math.sqrt(dp)  # the witness moved by sqrt(dp) on the tracked body
-            if rho < 1e-6:
-                continue
-            # A thin margin only: the worst tilt error rho theta must exceed what the step
-            # leaves, (1 - beta)(d - d_s), for the single witness row not to be enough.
-            if (1.0 - self._beta[k]) * (d[r] - self.d_s[k]) >= rho * self._theta[k]:
-                continue
-            # Orthonormal t1, t2 spanning the plane normal to n (Duff et al. 2017).
-            nx, ny, nz = n.tolist()
-            sign = 1.0 if nz >= 0.0 else -1.0
-            c = -1.0 / (sign + nz)
-            e = nx * ny * c
-            T = np.array(
-                ((1.0 + sign * nx * nx * c, sign * e, -sign * nx), (e, sign + ny * ny * c, -ny))
-            )
-            T *= rho
-            ab = T @ (Jw * self._relmask[k])  # rho t . (omega_1 - omega_2), (2, nv)
-            Jr = J[r].copy()
-            J[r] -= ab[0] + ab[1]
-            extra.append(_TILT_SIGNS @ ab + Jr)
-            rows_of += [r, r, r]
-        if not rows_of:
+            chunk = geoms[a : a + max_tilt]
+            extra, rows_of = _kernel.tilt_rows(
+                need[a : a + max_tilt], idx, d, J, P, N,
+                np.array([oMg[g].rotation for g in chunk]),
+                np.array([oMg[g].translation for g in chunk]),
+                self._tilt_which, self._theta, self._beta, self.d_s, self._relmask, data.J[3:],
+                self._tilt_V, self._tilt_V2, self._tilt_start, self._tilt_count,
+                self._tilt_infl, self._tilt_B, self._tilt_reach_of, self._tilt_ok, left,
+                _TILT_EPS_P, _TILT_EPS_N, _TILT_SIGNS,
+            )  # fmt: skip
+            if rows_of.size:
+                extras.append(extra)
+                rows.append(rows_of)
+                left -= rows_of.size // 3
+        if not rows:
             return idx, d, J, lo
-        sel = np.array(rows_of)
+        extra = np.concatenate(extras) if len(extras) > 1 else extras[0]
+        sel = np.concatenate(rows) if len(rows) > 1 else rows[0]
         return (
             np.concatenate((idx, idx[sel])),
             np.concatenate((d, d[sel])),
-            np.concatenate((J, *extra)),
+            np.concatenate((J, extra)),
             np.concatenate((lo, lo[sel])),
         )
 
