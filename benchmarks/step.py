@@ -206,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
         "--qp",
         nargs="*",
         default=["proxqp", "daqp", "osqp"],
-        help="solvers, by their Pink names (wbik: qpsolvers:daqp for daqp)",
+        help="solvers, by their Pink names (wbik: its native backend for proxqp, osqp, daqp)",
     )
     args = parser.parse_args(argv)
     rows = []
@@ -218,7 +218,8 @@ def main(argv: list[str] | None = None) -> int:
             except Exception as exc:  # a missing or failing peer is reported, not fatal
                 placo_res = {"error": f"{type(exc).__name__}: {exc}"}
         for qp in args.qp:
-            wqp = qp if qp in ("proxqp", "osqp") else f"qpsolvers:{qp}"
+            # The same solver on both sides: wbik drives DAQP, ProxQP and OSQP natively.
+            wqp = qp if qp in ("proxqp", "osqp", "daqp") else f"qpsolvers:{qp}"
             w = wbik_case(robot, layout, wqp, args.steps)
             row = {"robot": robot, "stack": layout, "qp": qp, "wbik": w}
             if pink_ok:

@@ -24,13 +24,13 @@ from _wbik_helpers import box_bounds, random_se3_near, reference_cascade, run_fo
 import wbik
 
 BACKENDS = wbik.available_backends()
-#: Backends whose answers wbik relies on: ProxQP and OSQP (the defaults, driven natively and
-#: polished) and the exact active-set or interior-point solvers through qpsolvers. They must
-#: agree with the reference on every stack.
+#: Backends whose answers wbik relies on: ProxQP, OSQP and DAQP (driven natively; the first
+#: two polished) and the exact active-set or interior-point solvers through qpsolvers. They
+#: must agree with the reference on every stack.
 EXACT = [
     b
     for b in BACKENDS
-    if b in ("proxqp", "osqp")
+    if b in ("proxqp", "osqp", "daqp")
     or b.split(":")[-1] in ("quadprog", "daqp", "clarabel", "piqp")
     and b.startswith("qpsolvers:")
 ]

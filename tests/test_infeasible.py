@@ -19,7 +19,7 @@ from scipy.optimize import lsq_linear
 import wbik
 import wbik.solver
 
-BACKENDS = ["proxqp", "osqp", "qpsolvers:quadprog", "qpsolvers:daqp"]
+BACKENDS = ["proxqp", "osqp", "daqp", "qpsolvers:quadprog", "qpsolvers:daqp"]
 DT = 0.01
 
 

@@ -1,7 +1,8 @@
 """QP backends behind one interface, chosen by name.
 
-Names: ``"proxqp"``, ``"osqp"``, ``"qpsolvers:NAME"`` (any solver qpsolvers reaches) and
-``"casadi:NAME"`` (a CasADi conic plugin). :func:`available_backends` lists what is installed.
+Names: ``"proxqp"``, ``"osqp"``, ``"daqp"`` (its own API, when the daqp package is installed),
+``"qpsolvers:NAME"`` (any solver qpsolvers reaches) and ``"casadi:NAME"`` (a CasADi conic
+plugin). :func:`available_backends` lists what is installed.
 """
 
 from __future__ import annotations
@@ -33,6 +34,13 @@ def available_backends() -> tuple[str, ...]:
     except ImportError:
         pass
     try:
+        import daqp
+
+        if hasattr(daqp, "Model"):  # the reusable-workspace API (daqp 0.11) the backend drives
+            names.append("daqp")
+    except ImportError:
+        pass
+    try:
         import qpsolvers
 
         names += [f"qpsolvers:{s}" for s in qpsolvers.available_solvers]
@@ -61,6 +69,10 @@ def make_backend(name: str, eps: float = 1e-9) -> QPBackend:
         from wbik.qp.osqp_backend import OSQPBackend
 
         return OSQPBackend(eps)
+    if name == "daqp":
+        from wbik.qp.daqp_backend import DAQPBackend
+
+        return DAQPBackend(eps)
     kind, _, solver = name.partition(":")
     if kind == "qpsolvers":
         from wbik.qp.qpsolvers_backend import QPSolversBackend
