@@ -5,8 +5,10 @@
 Each case tracks a moving target (a 5 cm circle at 0.5 Hz) for ``--steps`` control steps of
 dt = 10 ms. A step is timed from the task targets being set to the configuration being
 integrated (kinematics update included) on both sides. Ratios are peer / wbik (above 1: wbik is
-faster). Pink runs one weighted level: the wbik column for the same stack is a one-level stack
-(``Stack(levels=[[...]])``), whose step equals Pink's. PlaCo runs its feet as hard tasks and the
+faster). In the ``-far`` layouts the circle is offset by 0.47 m: the hand chases it at the
+velocity limits, which bind, so every step solves a QP. Pink runs one weighted level: the wbik
+column for the same stack is a one-level stack (``Stack(levels=[[...]])``), whose step equals
+Pink's. PlaCo runs its feet as hard tasks and the
 rest soft, which is a two-level wbik stack. Stacks a peer cannot express are marked as such.
 """
 
@@ -15,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from functools import partial
 
 import numpy as np
 import pinocchio as pin
@@ -29,13 +32,21 @@ def circle(p0: np.ndarray, i: int) -> np.ndarray:
     return p0 + 0.05 * np.array([0.0, np.sin(np.pi * t), np.cos(np.pi * t) - 1.0])
 
 
+#: Offset [m] of the hand's circle in the "far" layouts: the hand chases it at the velocity
+#: limits, which bind, so every step needs a QP.
+FAR = np.array([0.3, 0.2, -0.3])
+
+
 def percentiles(samples: list[float]) -> dict[str, float]:
     us = np.asarray(samples) * 1e6
     return {k: float(np.percentile(us, p)) for k, p in (("p50", 50), ("p95", 95), ("p99", 99))}
 
 
 # --------------------------------------------------------------------------- wbik
-def wbik_case(robot_name: str, layout: str, qp: str, steps: int) -> dict:
+def make_wbik(robot_name: str, layout: str, qp: str):
+    """``(step(i), report())`` of the wbik case: one timed control step, then the figures."""
+    far = layout.endswith("-far")
+    layout = layout.removesuffix("-far")
     robot = wbik.load_robot(robot_name)
     conf = wbik.Configuration(robot)
     foot_cost = 10.0 if layout == "one-level" else 1.0  # weighted like Pink's feet when soft
@@ -68,12 +79,11 @@ def wbik_case(robot_name: str, layout: str, qp: str, steps: int) -> dict:
     else:
         raise ValueError(layout)
     solver = wbik.Solver(stack, qp)
-    p0 = conf.frame_pose(ee_frame).translation.copy()
+    p0 = conf.frame_pose(ee_frame).translation.copy() + (FAR if far else 0.0)
     target = conf.frame_pose(ee_frame)
-    times = []
     statuses = set()
-    for i in range(steps):
-        t0 = time.perf_counter()
+
+    def step(i: int) -> None:
         if isinstance(hand, wbik.PositionTask):
             hand.set_target(circle(p0, i))
         else:
@@ -81,18 +91,18 @@ def wbik_case(robot_name: str, layout: str, qp: str, steps: int) -> dict:
             hand.set_target(target)
         result = solver.step(conf, DT)
         conf.integrate_inplace(result.velocity, DT)
-        times.append(time.perf_counter() - t0)
         statuses.add(result.status)
-    err = float(np.linalg.norm(hand.compute_error(conf)[:3]))
-    return {
-        "times": percentiles(times[steps // 10 :]),
-        "status": sorted(statuses),
-        "hand_error": err,
-    }
+
+    def report() -> dict:
+        err = float(np.linalg.norm(hand.compute_error(conf)[:3]))
+        return {"status": sorted(statuses), "hand_error": err}
+
+    return step, report
 
 
 # --------------------------------------------------------------------------- Pink
-def pink_case(robot_name: str, qp: str, steps: int) -> dict:
+def make_pink(robot_name: str, qp: str, far: bool = False):
+    """``(step(i), report())`` of the same stack in Pink."""
     import pink
     from pink.tasks import ComTask, FrameTask, PostureTask
 
@@ -117,21 +127,23 @@ def pink_case(robot_name: str, qp: str, steps: int) -> dict:
     posture.set_target(robot.q_ref)
     tasks += [hand, posture]
     target = conf.get_transform_frame_to_world(ee_frame).copy()
-    p0 = target.translation.copy()
-    times = []
-    for i in range(steps):
-        t0 = time.perf_counter()
+    p0 = target.translation.copy() + (FAR if far else 0.0)
+
+    def step(i: int) -> None:
         target.translation = circle(p0, i)
         hand.set_target(target)
         v = pink.solve_ik(conf, tasks, DT, solver=qp, safety_break=False)
         conf.integrate_inplace(v, DT)
-        times.append(time.perf_counter() - t0)
-    err = float(np.linalg.norm(hand.compute_error(conf)[:3]))
-    return {"times": percentiles(times[steps // 10 :]), "hand_error": err}
+
+    def report() -> dict:
+        return {"hand_error": float(np.linalg.norm(hand.compute_error(conf)[:3]))}
+
+    return step, report
 
 
 # --------------------------------------------------------------------------- PlaCo
-def placo_case(robot_name: str, steps: int) -> dict:
+def make_placo(robot_name: str):
+    """``(step(i), report())`` of the stack in PlaCo (feet hard, the rest soft)."""
     import placo
 
     robot = wbik.load_robot(robot_name)
@@ -172,9 +184,8 @@ def placo_case(robot_name: str, steps: int) -> dict:
     joints.configure("posture", "soft", 1e-2)
     p0 = pr.get_T_world_frame(ee_frame)[:3, 3].copy()
     T = pr.get_T_world_frame(ee_frame).copy()
-    times = []
-    for i in range(steps):
-        t0 = time.perf_counter()
+
+    def step(i: int) -> None:
         if robot.family == "humanoid":
             hand.target_world = circle(p0, i)
         else:
@@ -182,8 +193,33 @@ def placo_case(robot_name: str, steps: int) -> dict:
             hand.T_world_frame = T
         solver.solve(True)
         pr.update_kinematics()
-        times.append(time.perf_counter() - t0)
-    return {"times": percentiles(times[steps // 10 :])}
+
+    return step, dict
+
+
+def lockstep(cases: dict, steps: int, block: int = 100) -> dict:
+    """Time ``steps`` control steps of each case, ``block`` steps of one case then of the next,
+    in turn: a drift of the machine's speed (a shared 2-core VM) affects every side of a ratio
+    alike, while each side runs warm as in a control loop (stepping the libraries one step
+    each in turn would time every step with cold caches). A case that raises is reported with
+    its error and dropped. The first 10 % of each case's steps are warm-up."""
+    times = {name: [] for name in cases}
+    errors = {}
+    for start in range(0, steps, block):
+        for name, (step, _report) in list(cases.items()):
+            for i in range(start, min(start + block, steps)):
+                t0 = time.perf_counter()
+                try:
+                    step(i)
+                except Exception as exc:  # a missing or failing peer is reported, not fatal
+                    errors[name] = {"error": f"{type(exc).__name__}: {exc}"}
+                    del cases[name]
+                    break
+                times[name].append(time.perf_counter() - t0)
+    out = dict(errors)
+    for name, (_step, report) in cases.items():
+        out[name] = {"times": percentiles(times[name][steps // 10 :]), **report()}
+    return out
 
 
 CASES = [
@@ -192,6 +228,7 @@ CASES = [
     ("panda", "one-level", True, True),
     ("talos", "one-level", True, False),
     ("g1", "one-level", True, False),
+    ("talos", "one-level-far", True, False),
     ("talos", "feet-hard", False, True),
     ("g1", "feet-hard", False, True),
     ("talos", "4-levels", False, False),
@@ -211,26 +248,30 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     rows = []
     for robot, layout, pink_ok, placo_ok in CASES:
-        placo_res = None
-        if placo_ok:
-            try:
-                placo_res = placo_case(robot, args.steps)
-            except Exception as exc:  # a missing or failing peer is reported, not fatal
-                placo_res = {"error": f"{type(exc).__name__}: {exc}"}
         for qp in args.qp:
             # The same solver on both sides: wbik drives DAQP, ProxQP and OSQP natively.
             wqp = qp if qp in ("proxqp", "osqp", "daqp") else f"qpsolvers:{qp}"
-            w = wbik_case(robot, layout, wqp, args.steps)
-            row = {"robot": robot, "stack": layout, "qp": qp, "wbik": w}
-            if pink_ok:
-                try:
-                    row["pink"] = pink_case(robot, qp, args.steps)
-                except Exception as exc:
-                    row["pink"] = {"error": f"{type(exc).__name__}: {exc}"}
-            else:
-                row["pink"] = {"error": "not expressible (Pink has no strict levels)"}
+            cases = {"wbik": make_wbik(robot, layout, wqp)}
+            makers = {
+                "pink": (pink_ok, partial(make_pink, robot, qp, layout.endswith("-far"))),
+                "placo": (placo_ok, partial(make_placo, robot)),
+            }
+            res = {}
+            for peer, (ok, make) in makers.items():
+                if ok:
+                    try:
+                        cases[peer] = make()
+                    except Exception as exc:  # a missing peer is reported, not fatal
+                        res[peer] = {"error": f"{type(exc).__name__}: {exc}"}
+            res.update(lockstep(cases, args.steps))
+            row = {"robot": robot, "stack": layout, "qp": qp, "wbik": res["wbik"]}
+            row["pink"] = (
+                res.get("pink")
+                if pink_ok
+                else {"error": "not expressible (Pink has no strict levels)"}
+            )
             row["placo"] = (
-                placo_res if placo_ok else {"error": "not expressible (PlaCo: two levels)"}
+                res.get("placo") if placo_ok else {"error": "not expressible (PlaCo: two levels)"}
             )
             rows.append(row)
             print(_format(row), flush=True)
@@ -242,7 +283,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _format(row: dict) -> str:
     w = row["wbik"]["times"]
-    out = f"{row['robot']:6s} {row['stack']:10s} {row['qp']:8s} wbik p50 {w['p50']:7.1f} p95 {w['p95']:7.1f} p99 {w['p99']:7.1f} us"
+    out = f"{row['robot']:6s} {row['stack']:13s} {row['qp']:8s} wbik p50 {w['p50']:7.1f} p95 {w['p95']:7.1f} p99 {w['p99']:7.1f} us"
     for peer in ("pink", "placo"):
         res = row[peer]
         if "times" in res:
