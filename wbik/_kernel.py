@@ -23,8 +23,11 @@ from numba import njit
 from wbik.hqp import FEAS_TOL, RANK_RTOL
 from wbik.limits import _OUTSIDE_TOL
 
-#: Return codes besides a level index (the level where the closed form does not apply).
+#: Return codes of :func:`closed_form` besides a level index k >= 0 (the level's rows need the
+#: NumPy cascade: rank-revealing pivots): every level solved, or ``INFEASIBLE - k`` when level
+#: k's closed-form solution leaves the box or its inequality rows (the level needs a QP).
 DONE = -1
+INFEASIBLE = -2
 #: Reassociation and fused multiply-add let the dot-product loops vectorise; NaN and inf keep
 #: their IEEE meaning (no "nnan"/"ninf"), which the solver's non-finite checks rely on.
 _FAST = {"reassoc", "contract"}
@@ -131,8 +134,9 @@ def closed_form(J, lo, hi, w, meta, eps, lb, ub, q, box_lim, box_idx, vlim, para
     """The box (optionally) and the closed-form cascade; returns ``(code, x, ranks, outside)``.
 
     ``code`` is :data:`DONE` when every level was solved in closed form (``x`` is the step,
-    clipped to the box, ``ranks[k]`` the rank each non-last level froze), else the index of the
-    first level where the closed form does not apply (``x`` is then meaningless).
+    clipped to the box, ``ranks[k]`` the rank each non-last level froze), ``INFEASIBLE - k``
+    when level k's closed-form solution is not feasible, else the index of the first level
+    whose rows this path does not handle (``x`` is then meaningless).
 
     Rows: ``J``, ``lo``, ``hi``, ``w`` hold every level's equality rows (target ``lo``, cost
     ``w``) then every level's inequality rows (bounds ``lo``, ``hi``). ``meta`` is
@@ -226,7 +230,7 @@ def closed_form(J, lo, hi, w, meta, eps, lb, ub, q, box_lim, box_idx, vlim, para
                     return k, x, ranks, outside
                 x = x + (Qt[m:].T @ z if m > 0 else z)
         if not _feasible(x, lb, ub, J, lo_w, hi_w, in_off[0], in_off[k + 1]):
-            return k, x, ranks, outside
+            return INFEASIBLE - k, x, ranks, outside
         if 0 < k < last:
             for i in range(in_off[k], in_off[k + 1]):
                 c = J[i] @ x

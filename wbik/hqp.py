@@ -168,11 +168,14 @@ def solve_cascade(
     shortcut: bool = True,
     polish: bool = True,
     fallbacks: list[QPBackend] | None = None,
+    qp_from: int | None = None,
 ) -> CascadeResult:
     """Solve the levels in order; returns the displacement and per-level information.
 
     ``lb <= 0 <= ub`` and ``lo_hard <= 0 <= hi_hard`` must hold, so that ``x = 0`` is feasible
-    for the hard constraints and every level's QP is feasible.
+    for the hard constraints and every level's QP is feasible. ``qp_from``: a level already
+    known to need its QP (the compiled closed form found its solution infeasible); when it is
+    the last level, or the stacked bases apply, its closed-form candidate is not recomputed.
 
     Each level's closed-form candidate lives in the free space left by the levels above: it
     solves its damped least squares on the orthonormal basis of its own projected row space,
@@ -197,13 +200,15 @@ def solve_cascade(
         eps = damping + lev.mu
         WA = WAs[k]
         x_try = x
-        if me and space.free(k):
+        known_qp = k == qp_from and (k == last or isinstance(space, _Stacked))
+        if me and space.free(k) and not known_qp:
             r = lev.w * (lev.b - lev.A @ x) if moved else lev.w * lev.b
             step = space.candidate(k, WA, r, eps, k == last)
             if step is not None:
                 x_try = x + step
         if (
             shortcut
+            and not known_qp
             and _rows_hold(x_try, lb, ub, C_all, lo_all, hi_all)
             and (mi == 0 or _rows_ok(lev.C, lev.lo, lev.hi, x_try))
         ):

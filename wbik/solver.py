@@ -370,6 +370,7 @@ class Solver:
                 mu += task.lm_damping * float(we @ we)
             self._levels[k].mu = mu
 
+        self._qp_from = None
         result = self._closed_form(configuration, dt, lb, ub, pair, notes) if self.jit else None
         # Hard inequality rows always admit dq = 0: from a violating state they only forbid
         # getting worse.
@@ -386,7 +387,7 @@ class Solver:
             result = solve_cascade(
                 self._levels, C_hard, lo_hard, hi_hard, lb, ub, self._backends,
                 damping=self.damping, shortcut=self.shortcut, polish=self.polish,
-                fallbacks=self._fallbacks if self.fallback else None,
+                fallbacks=self._fallbacks if self.fallback else None, qp_from=self._qp_from,
             )  # fmt: skip
         dq = result.x
         if not math.isfinite(dq @ dq) and not np.isfinite(dq).all():
@@ -508,6 +509,8 @@ class Solver:
         if outside:
             write_default_pair(configuration, dt, self._pair, lb, ub, notes)
         if code != _KERNEL_DONE:
+            # Level k's closed form is infeasible: the NumPy cascade goes straight to its QP.
+            self._qp_from = -2 - code if code <= -2 else None
             return None
         ranks = ranks.tolist()
         if ranks != self._last_ranks:  # the reports of a closed-form step, reused while equal
