@@ -1018,7 +1018,11 @@ class CollisionScene:
         pts: list[np.ndarray] = []
         pts2: list[np.ndarray] = []
         normals: list[np.ndarray] = []
-        for k in cand.tolist():
+        queried: list[int] = []
+        found: list[float] = []
+        cand_list = cand.tolist()
+        thr_list = thr[cand].tolist()  # Python floats: the loop compares scalars only
+        for k, t in zip(cand_list, thr_list):
             res = compute(gm, gd, k)
             if reqs is not None:
                 reqs[k].updateGuess(res)
@@ -1029,13 +1033,16 @@ class CollisionScene:
                     self.failures += 1
                     continue
                 d = res.min_distance
-            dist[k] = d
-            low[k] = d
-            if d < thr[k]:
+            queried.append(k)
+            found.append(d)
+            if d < t:
                 ks.append(k)
                 pts.append(res.getNearestPoint1())
                 pts2.append(res.getNearestPoint2())
                 normals.append(res.normal)
+        if queried:
+            dist[queried] = found
+            low[queried] = found
         self.queries = len(cand)
         self.cut = 0
         if not ks:
