@@ -11,8 +11,8 @@ Figures (median per control step of dt = 10 ms, after a 10 % warm-up; "p95" in b
   ``add_avoid_self_collisions_constraint`` on the same UR5 pairs (its distance pass plus its
   constraint rows), on the URDF meshes and on their convex hulls (exported as STL).
 * ``step``: a whole wbik step (targets set, rows, cascade, integration) with and without the
-  self-collision rows as hard constraints, the two stepped in turn (lockstep, so that a drift
-  of the machine's speed hits both alike); the ratio is with / without (the solver's post-step
+  self-collision rows as hard constraints, the two run in alternating blocks of 100 steps (a
+  drift of the machine's speed hits both alike); the ratio is with / without (the solver's post-step
   refinement re-queries only the pairs that had rows, through
   :meth:`wbik.CollisionAvoidanceTask.correction_rows`).
 * ``manipulability``: :meth:`wbik.ManipulabilityTask.compute_rows` (index, analytic gradient,
@@ -113,20 +113,22 @@ def run_steps(case, steps: int) -> dict:
     return run_pair([case], steps)[0]
 
 
-def run_pair(cases, steps: int) -> list[dict]:
-    """Time whole steps of several cases in lockstep (one step of each in turn), so that a
-    machine whose speed drifts during the run (a shared 2-core VM) affects their ratio less."""
+def run_pair(cases, steps: int, block: int = 100) -> list[dict]:
+    """Time whole steps of several cases in alternating blocks of ``block`` steps: a drift of
+    the machine's speed (a shared 2-core VM) hits them alike, and each runs warm as in a
+    control loop (alternating every step would time cold caches)."""
     outs = [{"times": [], "qs": [], "statuses": {}} for _ in cases]
-    for i in range(steps):
+    for start in range(0, steps, block):
         for case, out in zip(cases, outs):
             robot, conf, stack, avoid, set_targets, solver = case
-            t0 = time.perf_counter()
-            set_targets(i)
-            res = solver.step(conf, DT)
-            conf.integrate_inplace(res.velocity, DT)
-            out["times"].append(time.perf_counter() - t0)
-            out["qs"].append(conf.q.copy())
-            out["statuses"][res.status] = out["statuses"].get(res.status, 0) + 1
+            for i in range(start, min(start + block, steps)):
+                t0 = time.perf_counter()
+                set_targets(i)
+                res = solver.step(conf, DT)
+                conf.integrate_inplace(res.velocity, DT)
+                out["times"].append(time.perf_counter() - t0)
+                out["qs"].append(conf.q.copy())
+                out["statuses"][res.status] = out["statuses"].get(res.status, 0) + 1
     for out in outs:
         out["times"] = stats(out["times"])
     return outs
