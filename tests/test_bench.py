@@ -31,9 +31,9 @@ def test_bench_json_is_complete_and_consistent(tmp_path, capsys):
     argv += ["--steps", str(STEPS), "--json", str(out), "--quiet"]
     assert main(argv) == 0
     table = capsys.readouterr().out
-    assert "ur5_reach" in table and "qpsolvers:daqp" in table and "p99 us" in table
+    assert "ur5_reach" in table and "daqp" in table and "p99 us" in table
     data = json.loads(out.read_text())
-    assert data["backends"]["used"] == ["proxqp", "qpsolvers:daqp"]
+    assert data["backends"]["used"] == ["proxqp", "daqp"]
     assert data["backends"]["missing"] == {}
     runs = data["runs"]
     combos = {(r["scenario"], r["qp"], r["start"]) for r in runs}
@@ -67,7 +67,7 @@ def test_bench_json_is_complete_and_consistent(tmp_path, capsys):
     by = {(r["scenario"], r["qp"], r["start"]): r for r in runs}
     for sc in ("ur5_reach", "panda_circle"):
         a = by[(sc, "proxqp", "warm")]["levels"]["1"]["final_error"]
-        b = by[(sc, "qpsolvers:daqp", "cold")]["levels"]["1"]["final_error"]
+        b = by[(sc, "daqp", "cold")]["levels"]["1"]["final_error"]
         assert abs(a - b) <= 1e-6
 
 
@@ -136,7 +136,7 @@ def test_save_qps_and_replay_command(tmp_path, capsys):
     for r in data["results"].values():
         assert r["solved"] <= r["problems"] and r["success"] <= r["solved"]
         assert r["max_primal_residual"] >= 0 and r["max_cost_gap"] >= 0
-    assert data["results"]["qpsolvers:daqp"]["success"] == 15
+    assert data["results"]["daqp"]["success"] == 15
 
 
 def test_reach_ur5_200_targets_meets_the_solve_rate_goal():

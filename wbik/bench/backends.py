@@ -12,6 +12,7 @@ from wbik.qp import available_backends
 DEFAULT_BACKENDS = (
     "proxqp",
     "osqp",
+    "daqp",
     "qpsolvers:daqp",
     "qpsolvers:quadprog",
     "qpsolvers:piqp",
@@ -20,9 +21,9 @@ DEFAULT_BACKENDS = (
     "casadi:hpipm",
 )
 
-#: Short names accepted by ``--qp`` (``daqp`` is ``qpsolvers:daqp``, ...).
+#: Short names accepted by ``--qp`` (``quadprog`` is ``qpsolvers:quadprog``, ...; ``daqp`` is
+#: wbik's own DAQP backend, ``qpsolvers:daqp`` the same solver through qpsolvers).
 ALIASES = {
-    "daqp": "qpsolvers:daqp",
     "quadprog": "qpsolvers:quadprog",
     "piqp": "qpsolvers:piqp",
     "clarabel": "qpsolvers:clarabel",
@@ -72,6 +73,8 @@ def missing_reason(name: str) -> str:
         return "proxsuite is not installed (pip install proxsuite)"
     if name == "osqp":
         return "osqp is not installed (pip install osqp)"
+    if name == "daqp":
+        return "daqp >= 0.11 is not installed (pip install 'daqp>=0.11')"
     if kind == "qpsolvers" and solver:
         if not _has("qpsolvers"):
             return "qpsolvers is not installed (pip install qpsolvers)"

@@ -37,8 +37,8 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
         "--qp",
         action="append",
         metavar="A,B",
-        help="backends, comma-separated (default: proxqp, osqp, daqp, quadprog, piqp, "
-        "clarabel, qpoases, hpipm; short names allowed)",
+        help="backends, comma-separated (default: proxqp, osqp, daqp, qpsolvers:daqp, "
+        "quadprog, piqp, clarabel, qpoases, hpipm; short names allowed)",
     )
     p.add_argument("--start", default="warm,cold", help="warm, cold or warm,cold (default)")
     p.add_argument("--steps", type=int, metavar="N", help="control steps per run")
