@@ -174,7 +174,14 @@ def median_steps() -> list:
 
 def test_backends_available():
     # the issue's list: ProxQP and OSQP directly, the qpsolvers ones, CasADi plugins
-    for name in ("proxqp", "osqp", "qpsolvers:daqp", "qpsolvers:quadprog", "qpsolvers:proxqp"):
+    for name in (
+        "proxqp",
+        "osqp",
+        "daqp",
+        "qpsolvers:daqp",
+        "qpsolvers:quadprog",
+        "qpsolvers:proxqp",
+    ):
         assert name in BACKENDS
 
 
@@ -248,3 +255,45 @@ def test_compared_backend_fails_safely(backend):
     assert not problems, f"{backend}:\n" + "\n".join(problems)
     # Most stacks are solved right, so the comparison is meaningful.
     assert agreed >= N_STACKS // 2, f"{backend}: only {agreed}/{N_STACKS} stacks agree"
+
+
+@pytest.mark.parametrize("backend", EXACT)
+def test_backend_interface_with_equalities_rows_and_bounds(backend):
+    """The full backend interface (equality rows, two-sided rows, a box with infinite sides),
+    which the cascade itself never fills all at once, against the optimum that scipy's SLSQP
+    finds on the same small QP."""
+    from scipy.optimize import minimize
+
+    rng = np.random.default_rng(11)
+    n = 6
+    L = rng.normal(size=(n, n))
+    H = L @ L.T + 0.5 * np.eye(n)
+    g = rng.normal(size=n)
+    A = rng.normal(size=(2, n))
+    b = rng.normal(size=2) * 0.1
+    C = rng.normal(size=(3, n))
+    l, u = np.array([-0.2, -np.inf, -0.1]), np.array([0.2, 0.05, np.inf])
+    lb = np.array([-0.3, -np.inf, -0.3, -0.3, -np.inf, -0.3])
+    ub = np.array([0.3, 0.3, np.inf, 0.3, 0.3, 0.3])
+    sol = wbik.qp.make_backend(backend).solve(H, g, A, b, C, l, u, lb, ub)
+    assert sol.x is not None, sol.status
+
+    def rows(x):
+        c = C @ x
+        return np.concatenate([(u - c)[np.isfinite(u)], (c - l)[np.isfinite(l)]])
+
+    ref = minimize(
+        lambda x: 0.5 * x @ H @ x + g @ x,
+        np.zeros(n),
+        jac=lambda x: H @ x + g,
+        method="SLSQP",
+        bounds=[
+            (lo if np.isfinite(lo) else None, hi if np.isfinite(hi) else None)
+            for lo, hi in zip(lb, ub)
+        ],
+        constraints=[{"type": "eq", "fun": lambda x: A @ x - b}, {"type": "ineq", "fun": rows}],
+        options={"ftol": 1e-14, "maxiter": 500},
+    )
+    assert ref.success
+    np.testing.assert_allclose(sol.x, ref.x, atol=2e-6)
+    assert np.abs(A @ sol.x - b).max() < 1e-8
