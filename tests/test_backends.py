@@ -272,15 +272,15 @@ def test_backend_interface_with_equalities_rows_and_bounds(backend):
     A = rng.normal(size=(2, n))
     b = rng.normal(size=2) * 0.1
     C = rng.normal(size=(3, n))
-    l, u = np.array([-0.2, -np.inf, -0.1]), np.array([0.2, 0.05, np.inf])
+    lo, hi = np.array([-0.2, -np.inf, -0.1]), np.array([0.2, 0.05, np.inf])
     lb = np.array([-0.3, -np.inf, -0.3, -0.3, -np.inf, -0.3])
     ub = np.array([0.3, 0.3, np.inf, 0.3, 0.3, 0.3])
-    sol = wbik.qp.make_backend(backend).solve(H, g, A, b, C, l, u, lb, ub)
+    sol = wbik.qp.make_backend(backend).solve(H, g, A, b, C, lo, hi, lb, ub)
     assert sol.x is not None, sol.status
 
     def rows(x):
         c = C @ x
-        return np.concatenate([(u - c)[np.isfinite(u)], (c - l)[np.isfinite(l)]])
+        return np.concatenate([(hi - c)[np.isfinite(hi)], (c - lo)[np.isfinite(lo)]])
 
     ref = minimize(
         lambda x: 0.5 * x @ H @ x + g @ x,
