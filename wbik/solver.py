@@ -376,14 +376,14 @@ class Solver:
         # getting worse.
         eq0, hard = self._blocks[0]
         C_hard, lo_hard, hi_hard = hard.J, hard.lo, hard.hi
-        if hard.m:
-            if lo_hard.max() > _START_TOL or hi_hard.min() < -_START_TOL:
-                for task, sl in zip(hard.tasks, hard.slices):
-                    if (lo_hard[sl] > _START_TOL).any() or (hi_hard[sl] < -_START_TOL).any():
-                        notes.append(f"{task.name} (violated at start, only moving back)")
-            lo_hard = np.minimum(lo_hard, 0.0)
-            hi_hard = np.maximum(hi_hard, 0.0)
+        if hard.m and (lo_hard.max() > _START_TOL or hi_hard.min() < -_START_TOL):
+            for task, sl in zip(hard.tasks, hard.slices):
+                if (lo_hard[sl] > _START_TOL).any() or (hi_hard[sl] < -_START_TOL).any():
+                    notes.append(f"{task.name} (violated at start, only moving back)")
         if result is None:
+            if hard.m:
+                lo_hard = np.minimum(lo_hard, 0.0)
+                hi_hard = np.maximum(hi_hard, 0.0)
             result = solve_cascade(
                 self._levels, C_hard, lo_hard, hi_hard, lb, ub, self._backends,
                 damping=self.damping, shortcut=self.shortcut, polish=self.polish,

@@ -286,6 +286,20 @@ class CollisionAvoidanceTask(Task):
         self._last = (idx, d)
         return J, lo, self._hi, self._cost_m
 
+    def fill_rows(self, configuration, dt, J, lo, hi) -> None:
+        """:meth:`compute_rows` written straight into a solver's block (no padded copies)."""
+        if self.robot is not configuration.robot:
+            self.bind(configuration.robot)
+        scene = self._scene(configuration)
+        idx, d, Jr, lo_r = scene.rows(configuration, dt, self._pairs_cap, self._tilt_cap)
+        m = len(idx)
+        J[:m] = Jr
+        J[m:] = 0.0
+        lo[:m] = lo_r
+        lo[m:] = _PAD
+        hi[...] = np.inf
+        self._last = (idx, d)
+
     @property
     def cut(self) -> int:
         """Pairs in reach left without a row in the last step because of ``max_rows``."""
