@@ -510,16 +510,20 @@ def test_an_obstacle_velocity_widens_the_reach_of_its_pairs():
 
 
 def test_fill_rows_writes_the_rows_of_compute_rows():
-    """The solver's in-place fill gives compute_rows' padded rows, over a stale block."""
+    """The solver's in-place fill gives compute_rows' padded rows, over a stale block (two
+    identical tasks, as the distance queries warm-start from the previous call)."""
     robot = wbik.load_robot("ur5")
     conf = wbik.Configuration(robot)
     p = conf.frame_pose("tool0").translation
     ball = Obstacle.sphere(0.05, p + [0.0, 0.0, 0.09])
-    task = wbik.CollisionAvoidanceTask(self_collision=False, obstacles=[ball], max_rows=4)
-    J, lo, hi, _ = task.compute_rows(conf, 0.01)
+    tasks = [
+        wbik.CollisionAvoidanceTask(self_collision=False, obstacles=[ball], max_rows=4)
+        for _ in range(2)
+    ]
+    J, lo, hi, _ = tasks[0].compute_rows(conf, 0.01)
     assert (lo > -1.0).sum() >= 4  # rows to compare, and padding after them
     J_out, lo_out, hi_out = (np.full(a.shape, 7.0) for a in (J, lo, hi))
-    task.fill_rows(conf, 0.01, J_out, lo_out, hi_out)
+    tasks[1].fill_rows(conf, 0.01, J_out, lo_out, hi_out)
     np.testing.assert_array_equal(J_out, J)
     np.testing.assert_array_equal(lo_out, lo)
     np.testing.assert_array_equal(hi_out, hi)
