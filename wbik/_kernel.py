@@ -315,11 +315,11 @@ def _tilt_reach(B, V, V2, a0, cnt, infl, slope, eps_p):
 
 @njit(cache=True, fastmath=_FAST)
 def tilt_rows(
-    need, idx, d, J, P, N, Rg, tg, which, theta, beta, d_s, relmask, Jw,
+    need, idx, d, J, P, N, poses, which, theta, beta, d_s, relmask, Jw,
     V, V2, start, count, infl, cache_B, cache_reach, cache_ok, max_tilt, eps_p, eps_n, signs,
 ):  # fmt: skip
     """The tilt rows of :meth:`wbik.collision.CollisionScene._tilt_rows` for the candidate
-    rows ``need`` (nearest first; ``Rg[q]``, ``tg[q]`` the pose of row ``need[q]``'s tracked
+    rows ``need`` (nearest first; ``poses[q]`` the 4x4 pose of row ``need[q]``'s tracked
     geometry). Updates ``J`` (each tilted row replaced by one of its four) and the per-pair
     cache (``cache_B``, ``cache_reach``, ``cache_ok``); returns ``(extra rows, their rows)``.
     """
@@ -338,13 +338,14 @@ def tilt_rows(
         k = idx[r]
         s = 1.0 if which[k] == 1 else -1.0
         base = r if which[k] == 1 else m + r
+        T = poses[q]
         for i in range(3):
             n[i] = s * N[r, i]
-            p[i] = P[base, i] - tg[q, i]
+            p[i] = P[base, i] - T[i, 3]
         # Normal (towards the other body) and witness in the tracked geometry's frame.
         for i in range(3):
-            B[i, 0] = Rg[q, 0, i] * n[0] + Rg[q, 1, i] * n[1] + Rg[q, 2, i] * n[2]
-            B[i, 1] = Rg[q, 0, i] * p[0] + Rg[q, 1, i] * p[1] + Rg[q, 2, i] * p[2]
+            B[i, 0] = T[0, i] * n[0] + T[1, i] * n[1] + T[2, i] * n[2]
+            B[i, 1] = T[0, i] * p[0] + T[1, i] * p[1] + T[2, i] * p[2]
         dp = 0.0
         hit = cache_ok[k]
         if hit:

@@ -1154,11 +1154,9 @@ class CollisionScene:
         for a in range(0, need.size, max_tilt):
             if left <= 0:
                 break
-            chunk = geoms[a : a + max_tilt]
+            poses = np.array([oMg[g].homogeneous for g in geoms[a : a + max_tilt]])
             extra, rows_of = _kernel.tilt_rows(
-                need[a : a + max_tilt], idx, d, J, P, N,
-                np.array([oMg[g].rotation for g in chunk]),
-                np.array([oMg[g].translation for g in chunk]),
+                need[a : a + max_tilt], idx, d, J, P, N, poses,
                 self._tilt_which, self._theta, self._beta, self.d_s, self._relmask, data.J[3:],
                 self._tilt_V, self._tilt_V2, self._tilt_start, self._tilt_count,
                 self._tilt_infl, self._tilt_B, self._tilt_reach_of, self._tilt_ok, left,
