@@ -96,3 +96,11 @@ def test_humanoid_trajectories_same_steps(layout, kernel_calls):
         for c, r in zip(confs, (jit, ref)):
             c.integrate_inplace(r.velocity, 0.01)
     assert kernel_calls.count(_kernel.DONE) >= 90, kernel_calls[:20]
+
+
+def test_solver_reads_the_kernel_codes():
+    """The solver keeps the kernel's return codes as constants (no numba import on
+    ``import wbik``): they must be the kernel's."""
+    from wbik import solver
+
+    assert (solver._KERNEL_DONE, solver._KERNEL_INFEASIBLE) == (_kernel.DONE, _kernel.INFEASIBLE)

@@ -29,7 +29,8 @@ START_NOTES = ("(start outside, moving back)", "(violated at start, only moving 
 _START_TOL = 1e-12
 
 
-_KERNEL_DONE = -1
+#: wbik._kernel.DONE and .INFEASIBLE, kept here so that importing wbik does not import numba.
+_KERNEL_DONE, _KERNEL_INFEASIBLE = -1, -2
 
 
 @dataclass
@@ -510,7 +511,7 @@ class Solver:
             write_default_pair(configuration, dt, self._pair, lb, ub, notes)
         if code != _KERNEL_DONE:
             # Level k's closed form is infeasible: the NumPy cascade goes straight to its QP.
-            self._qp_from = -2 - code if code <= -2 else None
+            self._qp_from = _KERNEL_INFEASIBLE - code if code <= _KERNEL_INFEASIBLE else None
             return None
         ranks = ranks.tolist()
         if ranks != self._last_ranks:  # the reports of a closed-form step, reused while equal
