@@ -8,17 +8,21 @@ Decision variable: the displacement ``x = dq = v dt`` (nv,). Level k solves
          l_j' <= C_j x <= u_j'                         (inequality levels above, at their slack)
          hard rows and box bounds lb <= x <= ub
 
-The equality levels above are eliminated: the free space they leave is kept as an orthonormal
-basis ``N`` (n, d), shrunk level by level to the complement of each level's row space in it (a
-Householder QR of the level's rows in free coordinates, column-pivoted and rank-revealing when
-a pivot is small, with a relative threshold). Redundant rows and singular directions are so
-dropped instead of freezing a tolerance-sized residual, and lower levels never become
-infeasible through drift: ``Q x = Q x*_{k-1}`` above holds by construction, x = x*_{k-1} + N z.
+The equality levels above are eliminated. One Householder QR of every non-last level's weighted
+rows, stacked in priority order, gives each level's row basis in the free space the levels
+above leave (its own columns of Q) and the free space below it (the columns after them)
+(:class:`_Stacked`). When a level's block is rank deficient (redundant rows, a singular
+configuration, rows the levels above already pin down), the levels are projected one by one
+instead and each level's basis comes from a column-pivoted, rank-revealing QR with a relative
+threshold (:class:`_Projected`). Either way redundant rows and singular directions are dropped
+instead of freezing a tolerance-sized residual, and lower levels never become infeasible
+through drift: ``Q x = Q x*_{k-1}`` above holds by construction, x = x*_{k-1} + N z.
 
 When the level's equality least-squares solution inside the free space satisfies every bound
 and inequality row, it is the exact optimum of the QP above (a convex problem whose
 unconstrained minimiser is feasible), so the QP backend is skipped for that level
-(``shortcut=True``). Otherwise the backend solves the level, in the coordinates ``z``.
+(``shortcut=True``). Otherwise the backend solves the level, in the coordinates ``z``. The
+compiled path of :mod:`wbik._kernel` computes the same closed forms in one call.
 """
 
 from __future__ import annotations
