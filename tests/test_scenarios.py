@@ -32,7 +32,7 @@ from wbik.scenario import (
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = wbik.scenario_names()
-BACKENDS = ("proxqp", "osqp")
+BACKENDS = ("proxqp", "osqp", "daqp")
 
 
 # ---------------------------------------------------------------------- independent checks
