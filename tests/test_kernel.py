@@ -104,3 +104,32 @@ def test_solver_reads_the_kernel_codes():
     from wbik import solver
 
     assert (solver._KERNEL_DONE, solver._KERNEL_INFEASIBLE) == (_kernel.DONE, _kernel.INFEASIBLE)
+
+
+def test_warm_up_compiles_every_kernel_and_one_specialisation_serves_all_stacks():
+    """After wbik.warm_up each kernel is compiled once, and the stacks of the benchmark (one
+    level, feet hard, four levels, a one-row level above) reuse that machine code instead of
+    compiling another specialisation (seconds, in the middle of a control loop)."""
+    wbik.warm_up()
+    kernels = (_kernel.closed_form, _kernel.collision_rows, _kernel.tilt_rows)
+    before = [len(k.signatures) for k in kernels]
+    assert all(n >= 1 for n in before), before
+    robot = wbik.load_robot("talos")
+    conf = wbik.Configuration(robot)
+    feet = [wbik.FrameTask(f) for f in robot.frames["feet"]]
+    for foot in feet:
+        foot.set_target_from_configuration(conf)
+    hand = wbik.PositionTask(robot.frames["end_effectors"][0])
+    hand.set_target_from_configuration(conf)
+    posture = wbik.PostureTask(cost=0.1)
+    posture.set_target(robot.q_ref)
+    torso = wbik.OrientationTask(robot.frames["torso"][0])
+    torso.set_target_from_configuration(conf)
+    for stack in (
+        wbik.Stack([[*feet, hand, posture]]),
+        wbik.Stack(hard=feet, levels=[[hand, posture]]),
+        wbik.Stack(hard=feet, levels=[[hand], [torso], [posture]]),
+        wbik.Stack(hard=[wbik.JointTask({"arm_left_1_joint": 0.1})], levels=[[hand], [posture]]),
+    ):
+        wbik.Solver(stack).step(conf, 0.01)
+    assert [len(k.signatures) for k in kernels] == before

@@ -16,7 +16,7 @@ from wbik.limits import AccelerationLimits, JointLimits, VelocityLimits
 from wbik.qp import available_backends
 from wbik.robot import Robot, load_robot, robot_names
 from wbik.scenario import Scenario, ScenarioError, ScenarioResult, load_stack, scenario_names
-from wbik.solver import IKResult, Solver, StepResult, solve_ik
+from wbik.solver import IKResult, Solver, StepResult, solve_ik, warm_up
 from wbik.stack import Stack
 from wbik.tasks import (
     CollisionAvoidanceTask,
@@ -76,4 +76,5 @@ __all__ = [
     "robot_names",
     "scenario_names",
     "solve_ik",
+    "warm_up",
 ]

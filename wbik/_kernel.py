@@ -130,7 +130,7 @@ def _default_box(q, box_lim, box_idx, vlim, params, lb, ub):
 
 
 @njit(cache=True)
-def closed_form(J, lo, hi, w, meta, eps, lb, ub, q, box_lim, box_idx, vlim, params, Qt, qr):
+def closed_form(J, lo, hi, w, meta, eps, lb, ub, q, box_lim, box_idx, vlim, params, Qt, Rt):
     """The box (optionally) and the closed-form cascade; returns ``(code, x, ranks, outside)``.
 
     ``code`` is :data:`DONE` when every level was solved in closed form (``x`` is the step,
@@ -145,10 +145,11 @@ def closed_form(J, lo, hi, w, meta, eps, lb, ub, q, box_lim, box_idx, vlim, para
     With ``params[0] == 1`` the default limit pair is written into ``lb``, ``ub`` first, from
     ``q`` and the limited coordinates (``box_lim`` lower/upper, ``box_idx`` q/v indices,
     ``vlim`` velocity limits, ``params[1:]`` = scale dt, margin); else ``lb``, ``ub`` are given.
-    With ``m = eq_off[last] > 0`` equality rows above the last level, ``qr`` (n, m) holds
-    LAPACK's Householder QR of their weighted transpose (R on and above the diagonal) and
+    With ``m = eq_off[last] > 0`` equality rows above the last level, ``Rt`` (m, n) is the
+    transpose of LAPACK's Householder QR of their weighted transpose (R's diagonal is read) and
     ``Qt`` (n, n) the transpose of the completed orthogonal factor (its rows are the basis
-    vectors: row slices stay contiguous); else both are unused.
+    vectors: row slices stay contiguous); else both are unused. Both are passed C-ordered
+    whatever m, so that one compiled specialisation serves every stack.
     """
     n = J.shape[1]
     L = meta[0]
@@ -184,7 +185,7 @@ def closed_form(J, lo, hi, w, meta, eps, lb, ub, q, box_lim, box_idx, vlim, para
             top = _max_abs(WA[a:b]) if a > 0 else 0.0
             low = np.inf
             for i in range(a, b):
-                v = abs(qr[i, i])
+                v = abs(Rt[i, i])
                 top = max(top, v)
                 low = min(low, v)
             if low <= 1e3 * RANK_RTOL * top:

@@ -197,7 +197,8 @@ class Solver:
     jit : bool
         Take the compiled closed-form path (:mod:`wbik._kernel`, numba) when every level's
         closed form holds, the common step: the same step as the NumPy cascade, without its
-        per-operation cost. Compiled on first use and cached on disk. Needs ``shortcut``.
+        per-operation cost. Compiled on first use and cached on disk (:func:`warm_up` does it
+        up front). Needs ``shortcut``.
     """
 
     def __init__(
@@ -505,7 +506,7 @@ class Solver:
         robot = configuration.robot
         code, x, ranks, outside = self._kernel.closed_form(
             *self._rows, self._meta, eps, lb, ub, configuration.q, self._box_lim,
-            self._box_idx, robot.velocity_limit, params, Q.T, qr,
+            self._box_idx, robot.velocity_limit, params, Q.T, qr.T,
         )  # fmt: skip
         if outside:
             write_default_pair(configuration, dt, self._pair, lb, ub, notes)
@@ -694,3 +695,37 @@ def solve_ik(
         time.perf_counter() - t0,
         history,
     )
+
+
+def warm_up() -> float:
+    """Compile the compiled kernels (or load them from numba's disk cache); returns seconds.
+
+    Otherwise the first step of a :class:`Solver` (``jit=True``) and the first collision rows
+    pay it: a few seconds right after an install, a fraction of a second in later processes.
+    Call it before a real-time loop. It steps a TALOS posture and computes the collision rows
+    of the head camera 2.5 cm from a wall (which need tilt rows), so every kernel runs once.
+    """
+    import warnings
+
+    from wbik.collision import Obstacle, convex_collision_model
+    from wbik.robot import load_robot
+    from wbik.tasks import CollisionAvoidanceTask, PostureTask
+
+    t0 = time.perf_counter()
+    robot = load_robot("talos")
+    conf = Configuration(robot)
+    posture = PostureTask()
+    posture.set_target(robot.q_ref)
+    Solver(Stack([[posture]])).step(conf, 0.01)
+    camera = next(g for g in convex_collision_model(robot) if g.name == "rgbd_link_0")
+    M = conf.data.oMi[camera.parentJoint] * camera.placement
+    half = float(np.asarray(camera.geometry.halfSide)[0])
+    wall_pose = pin.SE3(M.rotation, M.act(np.array([half + 0.075, 0.0, 0.0])))
+    wall = Obstacle.box((0.1, 0.6, 0.6), wall_pose, name="warm-up wall")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        task = CollisionAvoidanceTask(
+            self_collision=False, obstacles=[wall], links="rgbd_link", security_distance=0.02
+        )
+        task.compute_rows(conf, 0.01)
+    return time.perf_counter() - t0
