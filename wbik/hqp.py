@@ -43,6 +43,7 @@ FEAS_TOL = 1e-12
 #: Relaxation (m, rad) of the frozen rows and bounds of a level QP below the first: negligible
 #: next to any tolerance, and the joint-limit box is restored exactly by the final clip.
 DEGENERACY_RELAX = 1e-12
+_ALL = np.logical_and.reduce  # .all() without the Python wrapper
 
 
 @dataclass
@@ -83,7 +84,7 @@ def _rows_ok(C: np.ndarray, lo: np.ndarray, hi: np.ndarray, x: np.ndarray) -> bo
     if C.shape[0] == 0:
         return True
     c = C @ x
-    return bool((c >= lo - FEAS_TOL).all() and (c <= hi + FEAS_TOL).all())
+    return bool(_ALL(c >= lo - FEAS_TOL) and _ALL(c <= hi + FEAS_TOL))
 
 
 def _posv(H: np.ndarray, rhs: np.ndarray) -> np.ndarray:
@@ -148,15 +149,7 @@ def _row_basis(MP: np.ndarray, ref: float = 0.0) -> np.ndarray:
 
 def _rows_hold(x, lb, ub, C, lo, hi) -> bool:
     """Whether ``x`` is inside the box and the rows ``lo <= C x <= hi`` (to ``FEAS_TOL``)."""
-    if not (_ALL(lb <= x) and _ALL(x <= ub)):
-        return False
-    if C.shape[0] == 0:
-        return True
-    c = C @ x
-    return bool(_ALL(c >= lo - FEAS_TOL) and _ALL(c <= hi + FEAS_TOL))
-
-
-_ALL = np.logical_and.reduce
+    return bool(_ALL(lb <= x) and _ALL(x <= ub)) and _rows_ok(C, lo, hi, x)
 
 
 def solve_cascade(
@@ -251,10 +244,15 @@ def _dls(M: np.ndarray, r: np.ndarray, eps: float, ref: float, Q: np.ndarray | N
     Qk = _row_basis(M, ref)
     if not Qk.shape[0]:
         return None, Qk
-    C = M @ Qk.T
+    return _dls_on(Qk.T, M, r, eps), Qk
+
+
+def _dls_on(B: np.ndarray, M: np.ndarray, r: np.ndarray, eps: float) -> np.ndarray:
+    """``B y`` with ``y = argmin |M B y - r|^2 + eps |y|^2``, for orthonormal columns ``B``."""
+    C = M @ B
     H = C.T @ C
     H.flat[:: H.shape[0] + 1] += eps
-    return Qk.T @ _posv(H, C.T @ r), Qk
+    return B @ _posv(H, C.T @ r)
 
 
 class _Stacked:
@@ -308,11 +306,7 @@ class _Stacked:
     def candidate(self, k, WA, r, eps, is_last):
         a, b = self.starts[k], self.ends[k]
         if not is_last:
-            Qk = self.Qf[:, a:b]
-            C = WA @ Qk
-            H = C.T @ C
-            H.flat[:: H.shape[0] + 1] += eps
-            return Qk @ _posv(H, C.T @ r)
+            return _dls_on(self.Qf[:, a:b], WA, r, eps)
         # The last level: anything in the free space, in the coordinates of its basis N.
         N = self.Qf[:, a:]
         z, _ = _dls(WA @ N, r, eps, float(np.abs(WA).max()))
