@@ -372,8 +372,9 @@ class Solver:
                 mu += task.lm_damping * float(we @ we)
             self._levels[k].mu = mu
 
-        self._qp_from = None
-        result = self._closed_form(configuration, dt, lb, ub, pair, notes) if self.jit else None
+        result, qp_from = (
+            self._closed_form(configuration, dt, lb, ub, pair, notes) if self.jit else (None, None)
+        )
         # Hard inequality rows always admit dq = 0: from a violating state they only forbid
         # getting worse.
         eq0, hard = self._blocks[0]
@@ -389,7 +390,7 @@ class Solver:
             result = solve_cascade(
                 self._levels, C_hard, lo_hard, hi_hard, lb, ub, self._backends,
                 damping=self.damping, shortcut=self.shortcut, polish=self.polish,
-                fallbacks=self._fallbacks if self.fallback else None, qp_from=self._qp_from,
+                fallbacks=self._fallbacks if self.fallback else None, qp_from=qp_from,
             )  # fmt: skip
         dq = result.x
         if not math.isfinite(dq @ dq) and not np.isfinite(dq).all():
@@ -465,14 +466,13 @@ class Solver:
                 J, rhs = np.vstack([J, Jc]), np.concatenate([rhs, rc])
         if not rhs.size:
             return dq
-        G = J @ J.T
-        G.flat[:: G.shape[0] + 1] += 1e-12
-        delta = J.T @ _posv(G, rhs)
-        return np.minimum(np.maximum(dq + delta, lb), ub)
+        return _least_norm_correction(J, rhs, dq, lb, ub)
 
-    def _closed_form(self, configuration, dt, lb, ub, pair, notes) -> CascadeResult | None:
-        """The compiled closed-form cascade (:mod:`wbik._kernel`), or ``None`` when some level
-        needs more (a QP, rank-revealing pivots): then :func:`~wbik.hqp.solve_cascade` runs.
+    def _closed_form(self, configuration, dt, lb, ub, pair, notes):
+        """The compiled closed-form cascade (:mod:`wbik._kernel`): ``(result, None)``, or
+        ``(None, k)`` when some level needs more (a QP, rank-revealing pivots) and
+        :func:`~wbik.hqp.solve_cascade` must run; ``k`` is the level whose closed form was
+        found infeasible (it goes straight to its QP), ``None`` if unknown.
 
         With ``pair`` (the default limits) it also writes the box ``lb``, ``ub``; a joint
         outside its limits is then named by the NumPy version, which writes the same box."""
@@ -480,7 +480,7 @@ class Solver:
         if m >= n:
             if pair:
                 write_default_pair(configuration, dt, self._pair, lb, ub, notes)
-            return None
+            return None, None
         eps = self._eps
         eps.fill(self.damping)
         for k, _ in self._damped:
@@ -511,9 +511,7 @@ class Solver:
         if outside:
             write_default_pair(configuration, dt, self._pair, lb, ub, notes)
         if code != _KERNEL_DONE:
-            # Level k's closed form is infeasible: the NumPy cascade goes straight to its QP.
-            self._qp_from = _KERNEL_INFEASIBLE - code if code <= _KERNEL_INFEASIBLE else None
-            return None
+            return None, (_KERNEL_INFEASIBLE - code if code <= _KERNEL_INFEASIBLE else None)
         ranks = ranks.tolist()
         if ranks != self._last_ranks:  # the reports of a closed-form step, reused while equal
             self._last_ranks = ranks
@@ -521,7 +519,7 @@ class Solver:
                 LevelInfo("empty") if empty else LevelInfo("closed_form", rank=rank)
                 for empty, rank in zip(self._empty, ranks)
             ]
-        return CascadeResult(x, list(self._closed_infos))
+        return CascadeResult(x, list(self._closed_infos)), None
 
     def _refine_contacts(self, configuration, dq, dt, lb, ub) -> np.ndarray:
         """One least-norm Gauss-Newton correction of the hard tasks at q + dq.
@@ -562,12 +560,14 @@ class Solver:
                     blocks_r.append(np.where(low, lo, hi)[bad] / task.gain)
         if not blocks_J:
             return dq
-        J = np.vstack(blocks_J)
-        r = np.concatenate(blocks_r)
-        G = J @ J.T
-        G.flat[:: G.shape[0] + 1] += 1e-12
-        delta = J.T @ _posv(G, r)
-        return np.minimum(np.maximum(dq + delta, lb), ub)
+        return _least_norm_correction(np.vstack(blocks_J), np.concatenate(blocks_r), dq, lb, ub)
+
+
+def _least_norm_correction(J, r, dq, lb, ub) -> np.ndarray:
+    """``dq + J^T (J J^T)^-1 r`` (least-norm Gauss-Newton correction), clipped to the box."""
+    G = J @ J.T
+    G.flat[:: G.shape[0] + 1] += 1e-12
+    return np.minimum(np.maximum(dq + J.T @ _posv(G, r), lb), ub)
 
 
 def _active_bounds(robot, dq, lb, ub, tol: float = 1e-9) -> list[str]:
