@@ -43,7 +43,7 @@ def percentiles(samples: list[float]) -> dict[str, float]:
 
 
 # --------------------------------------------------------------------------- wbik
-def make_wbik(robot_name: str, layout: str, qp: str):
+def make_wbik(robot_name: str, layout: str, qp: str, *, jit: bool = True):
     """``(step(i), report())`` of the wbik case: one timed control step, then the figures."""
     far = layout.endswith("-far")
     layout = layout.removesuffix("-far")
@@ -78,10 +78,10 @@ def make_wbik(robot_name: str, layout: str, qp: str):
         stack = wbik.Stack(hard=feet, levels=[[polygon, hand], [torso], [posture]])
     else:
         raise ValueError(layout)
-    solver = wbik.Solver(stack, qp)
+    solver = wbik.Solver(stack, qp, jit=jit)
     p0 = conf.frame_pose(ee_frame).translation.copy() + (FAR if far else 0.0)
     target = conf.frame_pose(ee_frame)
-    statuses = set()
+    statuses: dict[str, int] = {}
 
     def step(i: int) -> None:
         if isinstance(hand, wbik.PositionTask):
@@ -91,11 +91,12 @@ def make_wbik(robot_name: str, layout: str, qp: str):
             hand.set_target(target)
         result = solver.step(conf, DT)
         conf.integrate_inplace(result.velocity, DT)
-        statuses.add(result.status)
+        statuses[result.status] = statuses.get(result.status, 0) + 1
 
     def report() -> dict:
         err = float(np.linalg.norm(hand.compute_error(conf)[:3]))
-        return {"status": sorted(statuses), "hand_error": err}
+        feet_err = max((float(np.linalg.norm(f.compute_error(conf))) for f in feet), default=0.0)
+        return {"status": statuses, "hand_error": err, "foot_error": feet_err}
 
     return step, report
 
@@ -197,7 +198,7 @@ def make_placo(robot_name: str):
     return step, dict
 
 
-def lockstep(cases: dict, steps: int, block: int = 100) -> dict:
+def run_in_blocks(cases: dict, steps: int, block: int = 100) -> dict:
     """Time ``steps`` control steps of each case, ``block`` steps of one case then of the next,
     in turn: a drift of the machine's speed (a shared 2-core VM) affects every side of a ratio
     alike, while each side runs warm as in a control loop (stepping the libraries one step
@@ -263,7 +264,7 @@ def main(argv: list[str] | None = None) -> int:
                         cases[peer] = make()
                     except Exception as exc:  # a missing peer is reported, not fatal
                         res[peer] = {"error": f"{type(exc).__name__}: {exc}"}
-            res.update(lockstep(cases, args.steps))
+            res.update(run_in_blocks(cases, args.steps))
             row = {"robot": robot, "stack": layout, "qp": qp, "wbik": res["wbik"]}
             row["pink"] = (
                 res.get("pink")
