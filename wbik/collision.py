@@ -453,15 +453,7 @@ def velocity_damper_bound(d, d_s, d_i, xi, dt: float) -> np.ndarray:
     return np.where((gap < 0.0) & (gap > -_SNAP), 0.0, lo)
 
 
-def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross products of (m, 3) arrays (``np.cross`` costs ~30 us)."""
-    i1, i2 = _ROLL1, _ROLL2
-    return a.take(i1, axis=1) * b.take(i2, axis=1) - a.take(i2, axis=1) * b.take(i1, axis=1)
-
-
 _NO_PAIRS = np.zeros(0, dtype=np.int64)
-_ROLL1 = np.array([1, 2, 0])
-_ROLL2 = np.array([2, 0, 1])
 #: How far the witness [m] and the normal [chord] may move on a tracked body before its tilt
 #: reach is computed again (see :func:`wbik._kernel._tilt_reach`).
 _TILT_EPS_P = 0.005
@@ -1209,12 +1201,14 @@ class CollisionScene:
                 depth.append(short)
         if not ks:
             return np.zeros((0, self.model.nv)), np.zeros(0)
-        m, P, N = len(ks), np.array(pts + pts2), np.array(normals)
-        NN = np.concatenate((N, N))
-        A = np.concatenate((NN, _cross_rows(P, NN)), axis=1)
         if hasattr(configuration, "_ensure_jacobians"):  # a solver's placements-only scratch
             configuration._ensure_jacobians()
-        J = ((A @ configuration.data.J).reshape(2, m, -1) * self._masks[:, ks]).sum(axis=0)
+        from wbik import _kernel
+
+        J, _, _ = _kernel.collision_rows(  # the pairs' distance rows (their bounds unused)
+            np.array(pts + pts2), np.array(normals), configuration.data.J, self._masks,
+            np.array(ks), self._dist, self._damper, _SNAP,
+        )  # fmt: skip
         return J, np.array(depth)
 
     def exact_rows(self, configuration, dt: float = 1.0):

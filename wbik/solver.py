@@ -254,7 +254,7 @@ class Solver:
         # rows live in two preallocated arrays (all levels' equalities, all inequalities, in
         # level order: level 0's inequalities are the hard rows), which the tasks fill in
         # place every step; blocks and levels are views into them.
-        self._plan = [
+        plan = [
             ([t for t in level if not t.is_inequality], [t for t in level if t.is_inequality])
             for level in self.stack.levels
         ]
@@ -262,16 +262,16 @@ class Solver:
         def rows(tasks):
             return sum(int(np.count_nonzero(t.mask)) for t in tasks)
 
-        eq_off = np.cumsum([0, *(rows(eq) for eq, _ in self._plan)])
-        in_off = eq_off[-1] + np.cumsum([0, *(rows(ineq) for _, ineq in self._plan)])
+        eq_off = np.cumsum([0, *(rows(eq) for eq, _ in plan)])
+        in_off = eq_off[-1] + np.cumsum([0, *(rows(ineq) for _, ineq in plan)])
         total = int(in_off[-1])
         # One array each for every level's rows: equalities first (target in lo), then
         # inequalities (bounds lo, hi); costs in w. The compiled path takes them as they are.
         self._rows = (np.zeros((total, n)), np.zeros(total), np.zeros(total), np.zeros(total))
-        L = len(self._plan)
+        L = len(plan)
         J, lo, hi, w = self._rows
         self._blocks = []
-        for k, (eq, ineq) in enumerate(self._plan):
+        for k, (eq, ineq) in enumerate(plan):
             e, i = slice(eq_off[k], eq_off[k + 1]), slice(in_off[k], in_off[k + 1])
             b = lo[e]  # one view for lo and hi: an equality block
             self._blocks.append(
@@ -537,7 +537,7 @@ class Solver:
             return fast
         scratch._kinematics()
         blocks_J, blocks_r = [], []
-        eq_tasks, in_tasks = self._plan[0]
+        eq_tasks, in_tasks = eq0.tasks, hard.tasks
         for task in eq_tasks:
             if task.gain > 0:
                 J, r, _, _ = task.compute_rows(scratch, dt)
