@@ -20,10 +20,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
-from typing import TextIO
 
+from wbik._progress import ProgressBar
 from wbik.exceptions import WbikError
 
 #: The scenario ``wbik demo`` runs without an argument.
@@ -62,47 +61,6 @@ def _robots(args: argparse.Namespace) -> int:
     families = sorted({r[0] for r in rows})
     print(f"\n{len(rows)} robots in {len(families)} families ({', '.join(families)})")
     return 0
-
-
-class ProgressBar:
-    """A plain-text progress bar on ``stream``, shown only once a run has lasted ``delay`` s.
-
-    Call it as ``bar(done, total)`` after each step and :meth:`close` at the end.
-    """
-
-    def __init__(self, label: str, stream: TextIO | None = None, delay: float = 1.0):
-        self.label = label
-        self.stream = sys.stderr if stream is None else stream
-        self.delay = delay
-        self.start = time.perf_counter()
-        self.shown = False
-        self._last = 0.0
-        self._tty = bool(getattr(self.stream, "isatty", lambda: False)())
-
-    def __call__(self, done: int, total: int) -> None:
-        now = time.perf_counter()
-        elapsed = now - self.start
-        if elapsed < self.delay:
-            return
-        final = done >= total
-        period = 0.1 if self._tty else 1.0
-        if not final and now - self._last < period:
-            return
-        self._last = now
-        width = 30
-        filled = int(width * done / max(total, 1))
-        line = (
-            f"{self.label} [{'#' * filled}{'.' * (width - filled)}] "
-            f"{100 * done / max(total, 1):3.0f}% {done}/{total} steps {elapsed:.1f} s"
-        )
-        self.stream.write(("\r" if self._tty else "") + line + ("" if self._tty else "\n"))
-        self.stream.flush()
-        self.shown = True
-
-    def close(self) -> None:
-        if self.shown and self._tty:
-            self.stream.write("\n")
-            self.stream.flush()
 
 
 def _run_scenario(source: str, qp: str | None, duration: float | None):

@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import argparse
 import shlex
+from functools import partial
 
+from wbik._progress import ProgressBar
 from wbik.exceptions import InvalidInputError
 
 #: Words after ``wbik bench`` that select a mode instead of naming a scenario.
@@ -94,7 +96,7 @@ def bench(args: argparse.Namespace, argv: list[str] | None = None) -> int:
         raise InvalidInputError(f"--steps must be >= 1, got {args.steps}")
     quiet = args.quiet
     log = (lambda line: None) if quiet else report.log_line
-    factory = None if quiet else (lambda label: report.Progress(label))
+    factory = None if quiet else ProgressBar
     peers = None if args.peers is None else _names([args.peers])
     result = run_bench(
         args.scenario or None,
@@ -182,7 +184,7 @@ def reach(argv: list[str]) -> int:
     if unknown:
         raise InvalidInputError(f"unknown robot(s) {', '.join(unknown)}; see `wbik robots`")
     log = (lambda line: None) if args.quiet else report.log_line
-    factory = None if args.quiet else (lambda label: report.Progress(label, unit="targets"))
+    factory = None if args.quiet else partial(ProgressBar, unit="targets")
     result = run_reach(
         robots,
         targets=args.targets,

@@ -1,53 +1,17 @@
-"""Bench output: progress on stderr, terminal tables, JSON, a plot and the markdown page."""
+"""Bench output: terminal tables, JSON, a plot and the markdown page (progress bars:
+:class:`wbik._progress.ProgressBar`)."""
 
 from __future__ import annotations
 
 import json
 import math
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 
 # ------------------------------------------------------------------------- progress
-class Progress:
-    """A one-line progress indicator on ``stream`` (stderr), shown once a task lasts ``delay``.
-
-    Call it as ``progress(done, total)``; :meth:`close` ends the line.
-    """
-
-    def __init__(
-        self, label: str, unit: str = "steps", stream: TextIO | None = None, delay: float = 1.0
-    ):
-        self.label, self.unit = label, unit
-        self.stream = sys.stderr if stream is None else stream
-        self.delay = delay
-        self.start = time.perf_counter()
-        self._last = 0.0
-        self.shown = False
-        self._tty = bool(getattr(self.stream, "isatty", lambda: False)())
-
-    def __call__(self, done: int, total: int) -> None:
-        now = time.perf_counter()
-        if now - self.start < self.delay:
-            return
-        if done < total and now - self._last < (0.2 if self._tty else 2.0):
-            return
-        self._last = now
-        pct = 100.0 * done / max(total, 1)
-        line = f"{self.label}: {pct:3.0f}% {done}/{total} {self.unit} {now - self.start:.1f} s"
-        self.stream.write(("\r" + line) if self._tty else line + "\n")
-        self.stream.flush()
-        self.shown = True
-
-    def close(self) -> None:
-        if self.shown and self._tty:
-            self.stream.write("\n")
-            self.stream.flush()
-
-
 def log_line(line: str) -> None:
     """Print one progress line on stderr."""
     print(line, file=sys.stderr, flush=True)
