@@ -6,10 +6,13 @@
   "Joint limits as bounds"), not through ``wbik.limits``.
 * ``run_forked``: run a function over items in a forked child with a per-item timeout, so a QP
   backend that hangs in C code fails its test instead of hanging the suite.
+* ``cached_robot``, ``fk``: one loaded robot per name, and a frame pose by Pinocchio's own
+  forward kinematics on fresh data (the reference of the classical-IK tests).
 """
 
 from __future__ import annotations
 
+import functools
 import multiprocessing as mp
 import traceback
 
@@ -19,6 +22,18 @@ import pinocchio as pin
 import wbik
 
 FD_STEP = 1e-6
+
+
+@functools.cache
+def cached_robot(name: str):
+    return wbik.load_robot(name)
+
+
+def fk(robot, q, frame) -> pin.SE3:
+    """Pose of ``frame`` at ``q`` from ``framesForwardKinematics`` on fresh data (a copy)."""
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, q)
+    return pin.SE3(data.oMf[robot.model.getFrameId(frame)])
 
 
 def fd_jacobian(task, robot, q, h: float = FD_STEP) -> np.ndarray:

@@ -6,11 +6,10 @@ joint limits read from the model, and Rodrigues' formula against ``pin.exp3``.
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 import pinocchio as pin
 import pytest
+from _wbik_helpers import cached_robot as robot
 
 import wbik
 from wbik.classic import CCDIK, FABRIKIK
@@ -18,11 +17,6 @@ from wbik.classic.ccd import cross, rotate
 from wbik.exceptions import InvalidInputError
 
 TOL = 1e-4
-
-
-@functools.cache
-def robot(name: str):
-    return wbik.load_robot(name)
 
 
 def position(r, q, frame) -> np.ndarray:

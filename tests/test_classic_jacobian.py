@@ -8,27 +8,16 @@ secondary objectives, and Pinocchio's forward kinematics of the returned configu
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 import pinocchio as pin
 import pytest
+from _wbik_helpers import cached_robot as robot
+from _wbik_helpers import fk
 
 import wbik
 from wbik.classic import Chain, DampedLeastSquaresIK, NullSpaceIK, PseudoInverseIK, parse_target
 from wbik.classic.dls import damping_factor
 from wbik.exceptions import InvalidInputError
-
-
-@functools.cache
-def robot(name: str):
-    return wbik.load_robot(name)
-
-
-def fk(r, q, frame) -> pin.SE3:
-    data = r.model.createData()
-    pin.framesForwardKinematics(r.model, data, q)
-    return pin.SE3(data.oMf[r.frame_id(frame)])
 
 
 def pose_error(r, q, frame, target: pin.SE3) -> np.ndarray:

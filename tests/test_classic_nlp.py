@@ -7,30 +7,18 @@ Pinocchio's forward kinematics of the NLP's answers.
 
 from __future__ import annotations
 
-import functools
-
 import casadi as ca
 import numpy as np
 import pinocchio as pin
 import pytest
+from _wbik_helpers import cached_robot as robot
+from _wbik_helpers import fk
 
-import wbik
 from wbik.classic.casadi_fk import SymbolicKinematics, log3
 from wbik.classic.nlp import NLPIK
 from wbik.exceptions import InvalidInputError
 
 ARMS = ["ur5", "ur10", "panda", "xarm7", "kinova", "z1", "so100"]
-
-
-@functools.cache
-def robot(name: str):
-    return wbik.load_robot(name)
-
-
-def fk(r, q, frame) -> pin.SE3:
-    data = r.model.createData()
-    pin.framesForwardKinematics(r.model, data, q)
-    return pin.SE3(data.oMf[r.frame_id(frame)])
 
 
 @pytest.mark.parametrize("name", [*ARMS, "talos", "tiago"])
