@@ -190,6 +190,30 @@ def test_penetrating_pair_rows_follow_the_signed_distance():
     assert lo[0] > 0.0  # inside d_s the row asks to move out
 
 
+@pytest.mark.filterwarnings("ignore::wbik.collision.CollisionPairWarning")
+def test_one_witness_serves_both_bodies():
+    """The rows read one witness point per pair: they rely on coal's second witness being
+    ``p1 + d n`` (so ``p x n`` is the same on both bodies), apart or penetrating, for every
+    obstacle kind and for hull pairs. Checked against coal's own second witness."""
+    robot = wbik.load_robot("panda")
+    conf = wbik.Configuration(robot)
+    obstacles = _obstacles_near(conf.frame_pose("panda_hand").translation)
+    task = wbik.CollisionAvoidanceTask(obstacles=obstacles, links="all")
+    task.bind(robot)
+    scene = task.scene
+    rng = np.random.default_rng(3)
+    worst, penetrating = 0.0, 0
+    for _ in range(20):
+        q = pin.integrate(robot.model, robot.q_ref, rng.uniform(-0.6, 0.6, robot.nv))
+        conf.update(q)
+        for k in range(len(scene.pairs)):
+            d, p1, p2, n = scene.witness(conf, k)
+            worst = max(worst, float(np.abs(p2 - (p1 + d * n)).max()))
+            penetrating += d < 0.0
+    assert penetrating > 0
+    assert worst < 1e-12
+
+
 # ---------------------------------------------------------------------- pairs
 def test_far_pairs_add_no_rows_and_near_ones_do():
     robot = wbik.load_robot("ur5")

@@ -111,7 +111,10 @@ def test_warm_up_compiles_every_kernel_and_one_specialisation_serves_all_stacks(
     level, feet hard, four levels, a one-row level above) reuse that machine code instead of
     compiling another specialisation (seconds, in the middle of a control loop)."""
     wbik.warm_up()
-    kernels = (_kernel.closed_form, _kernel.collision_rows, _kernel.tilt_rows)
+    kernels = (
+        _kernel.closed_form, _kernel.collision_block, _kernel.distance_rows, _kernel.tilt_rows,
+        _kernel.advance_bounds, _kernel.may_be_under,
+    )  # fmt: skip
     before = [len(k.signatures) for k in kernels]
     assert all(n >= 1 for n in before), before
     robot = wbik.load_robot("talos")

@@ -243,46 +243,130 @@ def closed_form(J, lo, hi, w, meta, eps, lb, ub, q, box_lim, box_idx, vlim, para
 
 
 @njit(cache=True, fastmath=_FAST)
-def collision_rows(P, N, Jw, masks, idx, dist, damper, snap):
-    """Velocity-damper rows of the collision pairs ``idx`` (see
-    :meth:`wbik.collision.CollisionScene._rows_from_hits`); returns ``(J, lo, d)``.
+def distance_rows(idx, P, N, d, Jw, relmask, damper, snap, J, lo):
+    """Velocity-damper rows of the pairs ``idx``, written into ``J[:m]`` and ``lo[:m]``.
 
-    Row of pair k: ``n . v(p2) - n . v(p1)`` with ``v(p) = J_lin + (p x n) . J_ang`` over the
-    columns that move only that body (``masks[1, k]``, ``-masks[0, k]`` signed); bound
-    ``lo = -beta (d - d_s) - (1 - beta) max(d - d_i, 0)``, 0 for a pair at ``d_s`` to ``snap``.
-    ``P`` (2m, 3): first witness points, then second; ``N`` (m, 3) normals; ``Jw`` Pinocchio's
-    WORLD joint Jacobians (6, nv); ``damper[k]`` = (d_s, d_i, beta).
+    Row of pair k: ``n . v_2(p) - n . v_1(p)`` with ``n . v(p) = n . J_lin + (p x n) . J_ang``
+    over the columns that move only one of the bodies (``-relmask[k]`` signed: +1 second, -1
+    first). One witness point ``p`` serves both bodies: the other one is ``p + d n`` and a
+    shift along ``n`` leaves ``p x n`` unchanged. Bound ``lo = -beta (d - d_s) - (1 - beta)
+    max(d - d_i, 0)``, 0 for a pair at ``d_s`` to ``snap``. ``P``, ``N`` (m, 3): first witness
+    points and normals; ``d`` (m,) distances; ``Jw`` Pinocchio's WORLD joint Jacobians (6, nv);
+    ``damper[k]`` = (d_s, d_i, beta).
     """
-    m = idx.size
     nv = Jw.shape[1]
-    J = np.zeros((m, nv))
-    lo = np.empty(m)
-    d = np.empty(m)
-    for r in range(m):
+    for r in range(idx.size):
         k = idx[r]
         n0, n1, n2 = N[r, 0], N[r, 1], N[r, 2]
-        for s in range(2):
-            p0, p1, p2 = P[s * m + r, 0], P[s * m + r, 1], P[s * m + r, 2]
-            c0 = p1 * n2 - p2 * n1
-            c1 = p2 * n0 - p0 * n2
-            c2 = p0 * n1 - p1 * n0
-            for j in range(nv):
-                mk = masks[s, k, j]
-                if mk != 0.0:
-                    v = (
-                        n0 * Jw[0, j] + n1 * Jw[1, j] + n2 * Jw[2, j]
-                        + c0 * Jw[3, j] + c1 * Jw[4, j] + c2 * Jw[5, j]
-                    )  # fmt: skip
-                    J[r, j] += mk * v
-        dk = dist[k]
+        p0, p1, p2 = P[r, 0], P[r, 1], P[r, 2]
+        c0 = p1 * n2 - p2 * n1
+        c1 = p2 * n0 - p0 * n2
+        c2 = p0 * n1 - p1 * n0
+        for j in range(nv):
+            w = relmask[k, j]
+            if w != 0.0:
+                J[r, j] = -w * (
+                    n0 * Jw[0, j] + n1 * Jw[1, j] + n2 * Jw[2, j]
+                    + c0 * Jw[3, j] + c1 * Jw[4, j] + c2 * Jw[5, j]
+                )  # fmt: skip
+            else:
+                J[r, j] = 0.0
+        dk = d[r]
         gap = dk - damper[k, 0]
         beta = damper[k, 2]
         low = (beta - 1.0) * max(dk - damper[k, 1], 0.0) - beta * gap
         if -snap < gap < 0.0:  # at d_s up to round-off: hold, do not push
             low = 0.0
         lo[r] = low
-        d[r] = dk
-    return J, lo, d
+
+
+@njit(cache=True, fastmath=_FAST)
+def advance_bounds(low, R, step, thr, out):
+    """Lower the pairs' distance bounds by the motion bound ``R |step|``; write the pairs whose
+    bound is at most their threshold (they need a query) into ``out``; return their count."""
+    n, nv = R.shape
+    c = 0
+    for k in range(n):
+        s = 0.0
+        for j in range(nv):
+            s += R[k, j] * abs(step[j])
+        low[k] -= s
+        if low[k] <= thr[k]:
+            out[c] = k
+            c += 1
+    return c
+
+
+@njit(cache=True, fastmath=_FAST)
+def may_be_under(idx, dist, R, step, limit, out):
+    """Write into ``out`` the pairs of ``idx`` whose distance may have dropped to ``limit``
+    after ``step`` (``dist - R |step| <= limit``); return their count."""
+    nv = R.shape[1]
+    c = 0
+    for i in range(idx.size):
+        k = idx[i]
+        s = 0.0
+        for j in range(nv):
+            s += R[k, j] * abs(step[j])
+        if dist[k] - s <= limit[k]:
+            out[c] = k
+            c += 1
+    return c
+
+
+@njit(cache=True)
+def collision_block(
+    cand, D, P, N, thr, low, dist, d_s, Jw, relmask, damper, snap, max_rows, tilt_under,
+    J, lo, idx, d, Po, No, need,
+):  # fmt: skip
+    """The rows of one step from the queried pairs ``cand`` (distances ``D``; ``P``, ``N``: the
+    first witness point and the normal of each pair nearer than its threshold ``thr``, in
+    ``cand`` order). See :meth:`wbik.collision.CollisionScene.rows_into`.
+
+    Stores the distances in ``low`` and ``dist``; keeps at most ``max_rows`` pairs, the nearest
+    by ``d - d_s``; writes their rows into ``J``/``lo`` and their pair, distance, witness and
+    normal into ``idx``, ``d``, ``Po``, ``No``; writes the rows that are tilt candidates (``d <
+    tilt_under``) into ``need``, nearest first. Returns ``(rows, pairs cut, tilt candidates)``.
+    """
+    hits = np.empty(cand.size, dtype=np.int64)
+    h = 0
+    for i in range(cand.size):
+        k = cand[i]
+        x = D[i]
+        low[k] = x
+        dist[k] = x
+        if x < thr[k]:
+            hits[h] = k
+            h += 1
+    m = min(h, max_rows)
+    if h > max_rows:
+        gap = np.empty(h)
+        for i in range(h):
+            gap[i] = dist[hits[i]] - d_s[hits[i]]
+        order = np.argsort(gap, kind="mergesort")
+    else:
+        order = np.arange(h)
+    for r in range(m):
+        i = order[r]
+        k = hits[i]
+        idx[r] = k
+        d[r] = dist[k]
+        for a in range(3):
+            Po[r, a] = P[i, a]
+            No[r, a] = N[i, a]
+    distance_rows(idx[:m], Po, No, d, Jw, relmask, damper, snap, J, lo)
+    c = 0
+    gaps = np.empty(m)
+    for r in range(m):
+        k = idx[r]
+        if d[r] < tilt_under[k]:
+            need[c] = r
+            gaps[c] = d[r] - d_s[k]
+            c += 1
+    if c > 1:
+        sorted_need = need[:c][np.argsort(gaps[:c], kind="mergesort")]
+        need[:c] = sorted_need
+    return m, h - m, c
 
 
 @njit(cache=True, fastmath=_FAST)
@@ -316,19 +400,19 @@ def _tilt_reach(B, V, V2, a0, cnt, infl, slope, eps_p):
 
 @njit(cache=True, fastmath=_FAST)
 def tilt_rows(
-    need, idx, d, J, P, N, poses, which, theta, beta, d_s, relmask, Jw,
+    need, m, t, poses, idx, d, lo, J, P, N, which, theta, beta, d_s, relmask, Jw,
     V, V2, start, count, infl, cache_B, cache_reach, cache_ok, max_tilt, eps_p, eps_n, signs,
 ):  # fmt: skip
     """The tilt rows of :meth:`wbik.collision.CollisionScene._tilt_rows` for the candidate
     rows ``need`` (nearest first; ``poses[q]`` the 4x4 pose of row ``need[q]``'s tracked
-    geometry). Updates ``J`` (each tilted row replaced by one of its four) and the per-pair
-    cache (``cache_B``, ``cache_reach``, ``cache_ok``); returns ``(extra rows, their rows)``.
+    geometry), appended to the ``m`` witness rows after the ``t`` tilt rows already there.
+
+    Each tilted row of ``J`` is replaced by one of its four, the three others go to rows
+    ``m + t ...`` of ``J``, ``lo``, ``idx``, ``d`` (the same bound, pair and distance); the
+    per-pair cache (``cache_B``, ``cache_reach``, ``cache_ok``) is updated. Returns the new
+    ``t``, at most ``3 max_tilt``.
     """
-    m = idx.size
     nv = J.shape[1]
-    extra = np.empty((3 * max_tilt, nv))
-    rows_of = np.empty(3 * max_tilt, dtype=np.int64)
-    t = 0
     B = np.empty((3, 2))
     n = np.empty(3)
     p = np.empty(3)
@@ -338,11 +422,11 @@ def tilt_rows(
         r = need[q]
         k = idx[r]
         s = 1.0 if which[k] == 1 else -1.0
-        base = r if which[k] == 1 else m + r
+        shift = 0.0 if which[k] == 1 else d[r]  # the second witness is p + d n
         T = poses[q]
         for i in range(3):
             n[i] = s * N[r, i]
-            p[i] = P[base, i] - T[i, 3]
+            p[i] = P[r, i] + shift * N[r, i] - T[i, 3]
         # Normal (towards the other body) and witness in the tracked geometry's frame.
         for i in range(3):
             B[i, 0] = T[0, i] * n[0] + T[1, i] * n[1] + T[2, i] * n[2]
@@ -377,15 +461,18 @@ def tilt_rows(
         e = nx * ny * c
         t1 = (rho * (1.0 + sg * nx * nx * c), rho * sg * e, -rho * sg * nx)
         t2 = (rho * e, rho * (sg + ny * ny * c), -rho * ny)
+        row = m + t
         for j in range(nv):
             w = relmask[k, j]
-            a = (t1[0] * Jw[0, j] + t1[1] * Jw[1, j] + t1[2] * Jw[2, j]) * w
-            b = (t2[0] * Jw[0, j] + t2[1] * Jw[1, j] + t2[2] * Jw[2, j]) * w
+            a = (t1[0] * Jw[3, j] + t1[1] * Jw[4, j] + t1[2] * Jw[5, j]) * w
+            b = (t2[0] * Jw[3, j] + t2[1] * Jw[4, j] + t2[2] * Jw[5, j]) * w
             jr = J[r, j]
             J[r, j] = jr - a - b
             for u in range(3):
-                extra[t + u, j] = signs[u, 0] * a + signs[u, 1] * b + jr
+                J[row + u, j] = signs[u, 0] * a + signs[u, 1] * b + jr
         for u in range(3):
-            rows_of[t + u] = r
+            lo[row + u] = lo[r]
+            idx[row + u] = k
+            d[row + u] = d[r]
         t += 3
-    return extra[:t], rows_of[:t]
+    return t

@@ -724,6 +724,9 @@ class CollisionScene:
                 req.gjk_initial_guess = coal.GJKInitialGuess.CachedGuess
         self._all_pairs = np.arange(n)
         self._no_rows = (np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, model.nv)), np.zeros(0))
+        from wbik import _kernel  # compiled (numba): imported when the first scene is built
+
+        self._kernel = _kernel
         self.cut = 0
         groups = [self.groups[g] for _, _, g in self._pairs]
         self.d_s = np.array([g.security_distance for g in groups])
@@ -803,8 +806,16 @@ class CollisionScene:
             elif kind == "planar":
                 rot[jm.idx_v + 2] = 1.0
         self._rot_cols = (self._M1 + self._M2) * rot  # rotational coordinates moving a pair
-        self._masks = np.stack((-self._M1, self._M2))  # (2, n, nv): signed column masks
         self._relmask = self._M1 - self._M2  # omega_1 - omega_2 = Jw * relmask
+        # Per-step scratch of rows_into (pairs that got rows: witness, normal; candidates).
+        self._cand_buf = np.zeros(n, dtype=np.int64)
+        self._Po = np.zeros((n, 3))
+        self._No = np.zeros((n, 3))
+        self._need = np.zeros(n, dtype=np.int64)
+        self._idx_out = np.zeros(0, dtype=np.int64)
+        self._d_out = np.zeros(0)
+        self._inf_thr = np.full(n, np.inf)
+        self._hold = self.d_s - _SNAP  # correction_rows: pairs deeper than this get a row
         self._obstacle_version = [-1] * len(self.obstacles)
         self._obstacle_velocity_version = [o.velocity_version for o in self.obstacles]
         self._obstacle_pose = [o.pose for o in self.obstacles]
@@ -921,6 +932,7 @@ class CollisionScene:
                     theta[ks] += dt * spin
                     self._moving.append(o)
             self._reach_cache = np.maximum(self.d_i, self.d_s + reach)
+            self._thr_list = self._reach_cache.tolist()
             self._beta = np.minimum(1.0, self.xi * dt / (self.d_i - self.d_s))
             self._damper = np.column_stack((self.d_s, self.d_i, self._beta))
             # Most relative rotation of each pair's bodies in one step [rad].
@@ -947,14 +959,13 @@ class CollisionScene:
         if self.broad_phase == "spheres":
             return self._sphere_candidates(thr)
         q = configuration.q
-        if self._q_last is not None:
-            step = pin.difference(self.model, self._q_last, q)
-            np.abs(step, out=step)
-            np.subtract(self._low, self._R @ step, out=self._low)
-            self._q_last[:] = q
-        else:
+        if self._q_last is None:
             self._q_last = q.copy()
-        return (self._low <= thr).nonzero()[0]
+            return (self._low <= thr).nonzero()[0]
+        step = pin.difference(self.model, self._q_last, q)
+        self._q_last[:] = q
+        c = self._kernel.advance_bounds(self._low, self._R, step, thr, self._cand_buf)
+        return self._cand_buf[:c]
 
     def _sphere_candidates(self, thr: np.ndarray) -> np.ndarray:
         oMg = self.geom_data.oMg
@@ -991,6 +1002,27 @@ class CollisionScene:
         """
         if not self._built:
             self.build()
+        cap = len(self._pairs) if max_rows is None else min(max_rows, len(self._pairs))
+        J = np.empty((cap + 3 * max_tilt, self.model.nv))
+        lo = np.empty(cap + 3 * max_tilt)
+        t = self.rows_into(configuration, dt, J, lo, max_rows, max_tilt)
+        if not t:
+            return self._no_rows
+        return self._idx_out[:t].copy(), self._d_out[:t].copy(), J[:t], lo[:t]
+
+    def rows_into(
+        self, configuration, dt: float, J: np.ndarray, lo: np.ndarray,
+        max_rows: int | None = None, max_tilt: int = 0,
+    ) -> int:  # fmt: skip
+        """:meth:`rows` written into ``J[:t]`` and ``lo[:t]`` (C-ordered, at least ``max_rows +
+        3 max_tilt`` rows); returns ``t``. The rows' pairs and distances are then
+        ``last_index[:t]`` and ``last_distance[:t]`` (valid until the next call).
+
+        The hot path of :class:`wbik.CollisionAvoidanceTask`: one Python call per query, the
+        rest (bounds, the cut to ``max_rows``, rows, tilt rows) compiled.
+        """
+        if not self._built:
+            self.build()
         model, data = self.model, configuration.data
         gm, gd = self.geom_model, self.geom_data
         if self.obstacles:
@@ -1003,53 +1035,70 @@ class CollisionScene:
             cand = self._candidates(configuration, thr)
             if cand.size:  # the motion bound needs no placements: only queries do
                 pin.updateGeometryPlacements(model, data, gm, gd)
-        low, dist = self._low, self._dist
-        compute = pin.computeDistance
+        n = len(self._pairs)
+        if self._idx_out.size < J.shape[0]:
+            self._idx_out = np.zeros(J.shape[0], dtype=np.int64)
+            self._d_out = np.zeros(J.shape[0])
+        self.queries = cand.size
+        self.cut = 0
+        if not cand.size:
+            self.last_hits = _NO_PAIRS
+            return 0
+        compute, huge = pin.computeDistance, _HUGE
         reqs = self._reqs if self.warm_start == "cached" else None
-        ks: list[int] = []
-        pts: list[np.ndarray] = []
-        pts2: list[np.ndarray] = []
-        normals: list[np.ndarray] = []
-        queried: list[int] = []
+        thr_list = self._thr_list
         found: list[float] = []
+        pts: list[np.ndarray] = []
+        normals: list[np.ndarray] = []
+        failed: list[int] = []
         cand_list = cand.tolist()
-        thr_list = thr[cand].tolist()  # Python floats: the loop compares scalars only
-        for k, t in zip(cand_list, thr_list):
+        for k in cand_list:
             res = compute(gm, gd, k)
             if reqs is not None:
                 reqs[k].updateGuess(res)
             d = res.min_distance
-            if not -_HUGE < d < _HUGE:  # EPA gave up (seen deep in penetration): ask again
+            if not -huge < d < huge:  # EPA gave up (seen deep in penetration): ask again
                 res = self._retry(k)
                 if res is None:
-                    self.failures += 1
+                    failed.append(k)
                     continue
                 d = res.min_distance
-            queried.append(k)
             found.append(d)
-            if d < t:
-                ks.append(k)
+            if d < thr_list[k]:
                 pts.append(res.getNearestPoint1())
-                pts2.append(res.getNearestPoint2())
                 normals.append(res.normal)
-        if queried:
-            dist[queried] = found
-            low[queried] = found
-        self.queries = len(cand)
-        self.cut = 0
-        if not ks:
-            self.last_hits = _NO_PAIRS
-            return self._no_rows
-        idx = np.array(ks)
-        P = np.array(pts + pts2)  # (2m, 3): first witness points, then second ones
-        N = np.array(normals)
-        if max_rows is not None and len(ks) > max_rows:
-            m = len(ks)
-            order = np.argsort(dist[idx] - self.d_s[idx], kind="stable")[:max_rows]
-            self.cut = m - max_rows
-            idx, N, P = idx[order], N[order], P[np.concatenate((order, order + m))]
-        self.last_hits = idx  # the pairs with rows, each once (tilt rows repeat them)
-        return self._rows_from_hits(data, idx, P, N, dt, max_tilt)
+        if failed:  # left without a row; the bound stays low, so they are asked again
+            self.failures += len(failed)
+            cand = np.array([k for k in cand_list if k not in failed], dtype=np.int64)
+        if pts:
+            P, N = np.array(pts), np.array(normals)
+        else:
+            P = N = self._Po[:0]
+        m, self.cut, c = self._kernel.collision_block(
+            cand, np.array(found), P, N, thr, self._low, self._dist, self.d_s, data.J,
+            self._relmask, self._damper, _SNAP, n if max_rows is None else max_rows,
+            self._tilt_under, J, lo, self._idx_out, self._d_out, self._Po, self._No, self._need,
+        )  # fmt: skip
+        self.last_hits = self._idx_out[:m]  # the pairs with rows, each once (scratch)
+        if not m:
+            return 0
+        if self._moving:
+            idx = self.last_hits
+            p2 = self._Po[:m] + self._d_out[:m, None] * self._No[:m]
+            lo[:m] -= dt * self._obstacle_approach(idx, p2, self._No[:m])
+        if max_tilt > 0 and c:
+            return m + self._tilt_rows(data, m, c, J, lo, max_tilt)
+        return m
+
+    @property
+    def last_index(self) -> np.ndarray:
+        """Pair index of each row of the last :meth:`rows_into` (scratch: copy to keep)."""
+        return self._idx_out
+
+    @property
+    def last_distance(self) -> np.ndarray:
+        """Distance [m] of each row of the last :meth:`rows_into` (scratch: copy to keep)."""
+        return self._d_out
 
     def _retry(self, k: int):
         """A valid distance result for pair k after a failed query, or None.
@@ -1077,25 +1126,7 @@ class CollisionScene:
         )
         return out if -_HUGE < out.min_distance < _HUGE else None
 
-    def _rows_from_hits(self, data, idx, P, N, dt: float, max_tilt: int = 0):
-        r"""Rows and bounds of pairs ``idx`` from witness points ``P`` (2m, 3) and normals ``N``.
-
-        Row of pair k: :math:`[n;\ p_2 \times n]^T J^W \odot M_2 - [n;\ p_1 \times n]^T J^W
-        \odot M_1` (the masks keep the columns that move only that body); bound: the damper's.
-        """
-        m = len(idx)
-        from wbik import _kernel  # compiled (numba); imported with the first rows
-
-        J, lo, d = _kernel.collision_rows(
-            P, N, data.J, self._masks, idx, self._dist, self._damper, _SNAP
-        )
-        if self._moving:
-            lo -= dt * self._obstacle_approach(idx, P[m:], N)
-        if max_tilt > 0:
-            return self._tilt_rows(data, idx, d, J, lo, P, N, max_tilt)
-        return idx, d, J, lo
-
-    def _tilt_rows(self, data, idx, d, J, lo, P, N, max_tilt):
+    def _tilt_rows(self, data, m: int, c: int, J, lo, max_tilt: int) -> int:
         r"""Add the rows that also bound tilts, for near polytope pairs whose margin is thin.
 
         One witness row is exact to first order only while the same feature stays nearest. A
@@ -1128,46 +1159,28 @@ class CollisionScene:
         theta`` need no tilt rows; pairs are first screened with ``rho_max``, the diameter of
         the tracked body, then with their own ``rho``; the others, inside ``d_i``, get tilt
         rows, nearest first, up to ``max_tilt`` of them.
-        """
-        need = (d < self._tilt_under[idx]).nonzero()[0]
-        if not need.size:
-            return idx, d, J, lo
-        if need.size > 1:
-            gap = d[need] - self.d_s[idx[need]]
-            need = need[np.argsort(gap, kind="stable")]
-        from wbik import _kernel  # compiled (numba)
 
+        Here ``need[:c]`` holds those candidates (rows of the ``m`` witness rows), nearest
+        first; the tilt rows go after row ``m``. Returns how many were added.
+        """
         oMg = self.geom_data.oMg
-        geoms = self._tilt_geom[idx[need]].tolist()
-        extras, rows = [], []
-        left = max_tilt
+        need = self._need[:c]
+        geoms = self._tilt_geom[self._idx_out[need]].tolist()
+        t = 0
         # Candidates nearest first, a few at a time: the tracked bodies' poses are read from
         # Pinocchio only for the pairs the gates can still reach.
-        for a in range(0, need.size, max_tilt):
-            if left <= 0:
+        for a in range(0, c, max_tilt):
+            if t >= 3 * max_tilt:
                 break
             poses = np.array([oMg[g].homogeneous for g in geoms[a : a + max_tilt]])
-            extra, rows_of = _kernel.tilt_rows(
-                need[a : a + max_tilt], idx, d, J, P, N, poses,
-                self._tilt_which, self._theta, self._beta, self.d_s, self._relmask, data.J[3:],
-                self._tilt_V, self._tilt_V2, self._tilt_start, self._tilt_count,
-                self._tilt_infl, self._tilt_B, self._tilt_reach_of, self._tilt_ok, left,
-                _TILT_EPS_P, _TILT_EPS_N, _TILT_SIGNS,
+            t = self._kernel.tilt_rows(
+                need[a : a + max_tilt], m, t, poses, self._idx_out, self._d_out, lo, J,
+                self._Po, self._No, self._tilt_which, self._theta, self._beta, self.d_s,
+                self._relmask, data.J, self._tilt_V, self._tilt_V2, self._tilt_start,
+                self._tilt_count, self._tilt_infl, self._tilt_B, self._tilt_reach_of,
+                self._tilt_ok, max_tilt, _TILT_EPS_P, _TILT_EPS_N, _TILT_SIGNS,
             )  # fmt: skip
-            if rows_of.size:
-                extras.append(extra)
-                rows.append(rows_of)
-                left -= rows_of.size // 3
-        if not rows:
-            return idx, d, J, lo
-        extra = np.concatenate(extras) if len(extras) > 1 else extras[0]
-        sel = np.concatenate(rows) if len(rows) > 1 else rows[0]
-        return (
-            np.concatenate((idx, idx[sel])),
-            np.concatenate((d, d[sel])),
-            np.concatenate((J, extra)),
-            np.concatenate((lo, lo[sel])),
-        )
+        return t
 
     def correction_rows(self, configuration, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rows ``J`` and targets ``d_s - d`` [m] of the pairs ``idx`` now deeper than the hold
@@ -1177,39 +1190,38 @@ class CollisionScene:
             # The broad phase's motion bound, d(q + dq) >= d(q) - R |dq|: a pair that cannot
             # have come within the hold band of d_s needs no query.
             step = pin.difference(self.model, self._q_last, configuration.q)
-            np.abs(step, out=step)
-            reach = self._dist[idx] - self._R[idx] @ step
-            idx = idx[reach <= self.d_s[idx] - _SNAP]
-            if not idx.size:
-                return np.zeros((0, self.model.nv)), np.zeros(0)
+            c = self._kernel.may_be_under(
+                idx, self._dist, self._R, step, self._hold, self._cand_buf
+            )
+            if not c:
+                return self._no_rows[2], self._no_rows[1]
+            idx = self._cand_buf[:c]
         if self.obstacles:
             self._sync_obstacles()
         pin.updateGeometryPlacements(self.model, configuration.data, gm, gd)
-        ks, pts, pts2, normals, depth = [], [], [], [], []
+        ks, pts, normals, dists = [], [], [], []
         for k in idx.tolist():
             res = pin.computeDistance(gm, gd, k)
             if not -_HUGE < res.min_distance < _HUGE:
                 res = self._retry(k)
                 if res is None:
                     continue
-            short = self.d_s[k] - res.min_distance
-            if short > _SNAP:
+            if self.d_s[k] - res.min_distance > _SNAP:
                 ks.append(k)
                 pts.append(res.getNearestPoint1())
-                pts2.append(res.getNearestPoint2())
                 normals.append(res.normal)
-                depth.append(short)
+                dists.append(res.min_distance)
         if not ks:
             return np.zeros((0, self.model.nv)), np.zeros(0)
         if hasattr(configuration, "_ensure_jacobians"):  # a solver's placements-only scratch
             configuration._ensure_jacobians()
-        from wbik import _kernel
-
-        J, _, _ = _kernel.collision_rows(  # the pairs' distance rows (their bounds unused)
-            np.array(pts + pts2), np.array(normals), configuration.data.J, self._masks,
-            np.array(ks), self._dist, self._damper, _SNAP,
+        m = len(ks)
+        J, lo, d = np.empty((m, self.model.nv)), np.empty(m), np.array(dists)
+        self._kernel.distance_rows(  # the pairs' distance rows (their bounds unused)
+            np.array(ks), np.array(pts), np.array(normals), d, configuration.data.J,
+            self._relmask, self._damper, _SNAP, J, lo,
         )  # fmt: skip
-        return J, np.array(depth)
+        return J, self.d_s[ks] - d
 
     def exact_rows(self, configuration, dt: float = 1.0):
         """Rows of every pair (no broad phase, no reach gating, no cut; tests and reports).
@@ -1226,17 +1238,28 @@ class CollisionScene:
         n = len(self._pairs)
         if not n:
             return self._no_rows
-        P = np.empty((2 * n, 3))
+        P = np.empty((n, 3))
         N = np.empty((n, 3))
+        D = np.empty(n)
         for k in range(n):
             res = self._valid(k)
-            self._dist[k] = res.min_distance
+            D[k] = res.min_distance
             P[k] = res.getNearestPoint1()
-            P[n + k] = res.getNearestPoint2()
             N[k] = res.normal
+        J, lo = np.empty((n, self.model.nv)), np.empty(n)
+        # Own outputs: the last step's rows (rows_into's scratch) stay readable.
+        self._kernel.collision_block(
+            self._all_pairs, D, P, N, self._inf_thr, self._low, self._dist, self.d_s,
+            configuration.data.J, self._relmask, self._damper, _SNAP, n, self._tilt_under,
+            J, lo, np.empty(n, dtype=np.int64), np.empty(n), np.empty((n, 3)), np.empty((n, 3)),
+            np.empty(n, dtype=np.int64),
+        )  # fmt: skip
+        if self._moving:
+            p2 = P + D[:, None] * N
+            lo -= dt * self._obstacle_approach(self._all_pairs, p2, N)
         self._low[:] = -np.inf  # the broad phase starts over
         self._q_last = None
-        return self._rows_from_hits(configuration.data, self._all_pairs, P, N, dt)
+        return self._all_pairs.copy(), D, J, lo
 
     def _obstacle_approach(self, idx: np.ndarray, p2: np.ndarray, n: np.ndarray) -> np.ndarray:
         """n . (velocity of the obstacle's witness point) [m/s] for each row (0 for self pairs)."""

@@ -703,7 +703,8 @@ def warm_up() -> float:
     Otherwise the first step of a :class:`Solver` (``jit=True``) and the first collision rows
     pay it: a few seconds right after an install, a fraction of a second in later processes.
     Call it before a real-time loop. It steps a TALOS posture and computes the collision rows
-    of the head camera 2.5 cm from a wall (which need tilt rows), so every kernel runs once.
+    of the head camera 1.5 cm from a wall, inside its 2 cm security distance (tilt rows, the
+    broad phase's second step and a correction), so every kernel runs once.
     """
     import warnings
 
@@ -720,12 +721,14 @@ def warm_up() -> float:
     camera = next(g for g in convex_collision_model(robot) if g.name == "rgbd_link_0")
     M = conf.data.oMi[camera.parentJoint] * camera.placement
     half = float(np.asarray(camera.geometry.halfSide)[0])
-    wall_pose = pin.SE3(M.rotation, M.act(np.array([half + 0.075, 0.0, 0.0])))
+    wall_pose = pin.SE3(M.rotation, M.act(np.array([half + 0.065, 0.0, 0.0])))
     wall = Obstacle.box((0.1, 0.6, 0.6), wall_pose, name="warm-up wall")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         task = CollisionAvoidanceTask(
             self_collision=False, obstacles=[wall], links="rgbd_link", security_distance=0.02
         )
-        task.compute_rows(conf, 0.01)
+        for _ in range(2):
+            task.compute_rows(conf, 0.01)
+        task.correction_rows(conf, 0.01)
     return time.perf_counter() - t0

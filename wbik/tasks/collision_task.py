@@ -276,29 +276,28 @@ class CollisionAvoidanceTask(Task):
         later), everything else (geometry data, pair tables, broad-phase state) is persistent.
         """
         scene = self._scene(configuration)
-        idx, d, Jr, lo_r = scene.rows(configuration, dt, self._pairs_cap, self._tilt_cap)
-        m = len(idx)
         J = np.zeros((self.dim, configuration.model.nv))
         lo = np.full(self.dim, _PAD)
-        if m:
-            J[:m] = Jr
-            lo[:m] = lo_r
-        self._last = (idx, d)
+        self._fill(scene, configuration, dt, J, lo)
         return J, lo, self._hi, self._cost_m
 
     def fill_rows(self, configuration, dt, J, lo, hi) -> None:
         """:meth:`compute_rows` written straight into a solver's block (no padded copies)."""
-        if self.robot is not configuration.robot:
-            self.bind(configuration.robot)
         scene = self._scene(configuration)
-        idx, d, Jr, lo_r = scene.rows(configuration, dt, self._pairs_cap, self._tilt_cap)
-        m = len(idx)
-        J[:m] = Jr
-        J[m:] = 0.0
-        lo[:m] = lo_r
-        lo[m:] = _PAD
+        if not J.flags.c_contiguous:  # the compiled rows write C-ordered blocks
+            Jc = np.zeros(J.shape)
+            self._fill(scene, configuration, dt, Jc, lo)
+            J[...] = Jc
+        else:
+            self._fill(scene, configuration, dt, J, lo)
         hi[...] = np.inf
-        self._last = (idx, d)
+
+    def _fill(self, scene, configuration, dt, J, lo) -> None:
+        t = scene.rows_into(configuration, dt, J, lo, self._pairs_cap, self._tilt_cap)
+        J[t:] = 0.0
+        lo[t:] = _PAD
+        # Views of the scene's scratch, valid until its next rows (what active_pairs reads).
+        self._last = (scene.last_index[:t], scene.last_distance[:t])
 
     @property
     def cut(self) -> int:
