@@ -1048,8 +1048,7 @@ class CollisionScene:
         reqs = self._reqs if self.warm_start == "cached" else None
         thr_list = self._thr_list
         found: list[float] = []
-        pts: list[np.ndarray] = []
-        normals: list[np.ndarray] = []
+        pn: list[np.ndarray] = []  # witness point and normal of each pair nearer than thr
         failed: list[int] = []
         cand_list = cand.tolist()
         for k in cand_list:
@@ -1065,17 +1064,13 @@ class CollisionScene:
                 d = res.min_distance
             found.append(d)
             if d < thr_list[k]:
-                pts.append(res.getNearestPoint1())
-                normals.append(res.normal)
+                pn.append(res.getNearestPoint1())
+                pn.append(res.normal)
         if failed:  # left without a row; the bound stays low, so they are asked again
             self.failures += len(failed)
             cand = np.array([k for k in cand_list if k not in failed], dtype=np.int64)
-        if pts:
-            P, N = np.array(pts), np.array(normals)
-        else:
-            P = N = self._Po[:0]
         m, self.cut, c = self._kernel.collision_block(
-            cand, np.array(found), P, N, thr, self._low, self._dist, self.d_s, data.J,
+            cand, np.array(found), np.array(pn) if pn else self._Po[:0], thr, self._low, self._dist, self.d_s, data.J,
             self._relmask, self._damper, _SNAP, n if max_rows is None else max_rows,
             self._tilt_under, J, lo, self._idx_out, self._d_out, self._Po, self._No, self._need,
         )  # fmt: skip
@@ -1238,25 +1233,24 @@ class CollisionScene:
         n = len(self._pairs)
         if not n:
             return self._no_rows
-        P = np.empty((n, 3))
-        N = np.empty((n, 3))
+        PN = np.empty((2 * n, 3))
         D = np.empty(n)
         for k in range(n):
             res = self._valid(k)
             D[k] = res.min_distance
-            P[k] = res.getNearestPoint1()
-            N[k] = res.normal
+            PN[2 * k] = res.getNearestPoint1()
+            PN[2 * k + 1] = res.normal
         J, lo = np.empty((n, self.model.nv)), np.empty(n)
         # Own outputs: the last step's rows (rows_into's scratch) stay readable.
         self._kernel.collision_block(
-            self._all_pairs, D, P, N, self._inf_thr, self._low, self._dist, self.d_s,
+            self._all_pairs, D, PN, self._inf_thr, self._low, self._dist, self.d_s,
             configuration.data.J, self._relmask, self._damper, _SNAP, n, self._tilt_under,
             J, lo, np.empty(n, dtype=np.int64), np.empty(n), np.empty((n, 3)), np.empty((n, 3)),
             np.empty(n, dtype=np.int64),
         )  # fmt: skip
         if self._moving:
-            p2 = P + D[:, None] * N
-            lo -= dt * self._obstacle_approach(self._all_pairs, p2, N)
+            P, N = PN[0::2], PN[1::2]
+            lo -= dt * self._obstacle_approach(self._all_pairs, P + D[:, None] * N, N)
         self._low[:] = -np.inf  # the broad phase starts over
         self._q_last = None
         return self._all_pairs.copy(), D, J, lo

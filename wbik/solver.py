@@ -700,17 +700,18 @@ def solve_ik(
 def warm_up() -> float:
     """Compile the compiled kernels (or load them from numba's disk cache); returns seconds.
 
-    Otherwise the first step of a :class:`Solver` (``jit=True``) and the first collision rows
-    pay it: a few seconds right after an install, a fraction of a second in later processes.
-    Call it before a real-time loop. It steps a TALOS posture and computes the collision rows
-    of the head camera 1.5 cm from a wall, inside its 2 cm security distance (tilt rows, the
-    broad phase's second step and a correction), so every kernel runs once.
+    Otherwise the first step of a :class:`Solver` (``jit=True``), the first manipulability
+    rows and the first collision rows pay it: a few seconds right after an install, a
+    fraction of a second in later processes. Call it before a real-time loop. It steps a TALOS
+    posture, computes a manipulability task's rows and the collision rows of the head camera
+    1.5 cm from a wall, inside its 2 cm security distance (tilt rows, the broad phase's second
+    step and a correction), so every kernel runs once.
     """
     import warnings
 
     from wbik.collision import Obstacle, convex_collision_model
     from wbik.robot import load_robot
-    from wbik.tasks import CollisionAvoidanceTask, PostureTask
+    from wbik.tasks import CollisionAvoidanceTask, ManipulabilityTask, PostureTask
 
     t0 = time.perf_counter()
     robot = load_robot("talos")
@@ -718,6 +719,7 @@ def warm_up() -> float:
     posture = PostureTask()
     posture.set_target(robot.q_ref)
     Solver(Stack([[posture]])).step(conf, 0.01)
+    ManipulabilityTask(robot.frames["end_effectors"][0]).compute_rows(conf, 0.01)
     camera = next(g for g in convex_collision_model(robot) if g.name == "rgbd_link_0")
     M = conf.data.oMi[camera.parentJoint] * camera.placement
     half = float(np.asarray(camera.geometry.halfSide)[0])

@@ -37,7 +37,6 @@ from collections.abc import Sequence
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg import lapack as _lapack
 
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task
@@ -109,70 +108,36 @@ class ManipulabilityKernel:
         self._keep_all = len(self._keep) == self.k
         self.all_cols = self.k == self.nv
         A = ancestor_mask(model, self.active)
-        AT = A.T  # (AT)[i, j] = 1: joint(j) is joint(i) or above it
-        last = AT if reference == pin.WORLD else AT - 1.0
+        self._AT = np.ascontiguousarray(A.T)  # AT[i, j] = 1: joint(j) is joint(i) or above it
+        self._last = self._AT if reference == pin.WORLD else self._AT - 1.0
         self._sel = _ROWS[rows]
         self._m = self._sel.stop - self._sel.start
-        # The cross products each mode needs, on S = [J6; M] (rows 0-2: L, 3-5: W, 6-: M):
-        # (row offset of a, row offset of b, ancestor block, row offset of the multiplier).
-        terms = {
-            "all": [(0, 6, AT, 3), (3, 9, AT, 3), (3, 6, last, 0)],  # L x Ml, W x Ma, W x Ml
-            "translation": [(0, 6, AT, 3), (3, 6, last, 0)],  # L x Ml, W x Ml
-            "rotation": [(3, 6, AT, 3)],  # W x Ma
-        }[rows]
-        r1, r2 = np.array([1, 2, 0]), np.array([2, 0, 1])
-        self._nt = len(terms)
-        self._gather = np.concatenate(
-            [np.concatenate([t[0] + r1 for t in terms]), np.concatenate([t[1] + r2 for t in terms]),
-             np.concatenate([t[0] + r2 for t in terms]), np.concatenate([t[1] + r1 for t in terms])]
-        )  # fmt: skip
-        self._blocks = np.ascontiguousarray(np.stack([t[2] for t in terms]))
-        self._mult = np.concatenate([t[3] + np.arange(3) for t in terms])
+        self._grad = np.zeros(self.k)
+        from wbik import _kernel  # compiled (numba): imported when the first task binds
+
+        self._compiled = _kernel
 
     def jacobian(self, data) -> np.ndarray:
         """The (6, k) frame Jacobian on the frame's support columns."""
         J = pin.getFrameJacobian(self.model, data, self.frame_id, self.reference)
         return J if self.all_cols else J[:, self.active]
 
-    def weight_matrix(self, Jr: np.ndarray) -> tuple[float, np.ndarray]:
-        """Return ``(w, M)`` with ``dw = <M, dJr>_F`` for the selected rows ``Jr`` (m, k)."""
-        m, k = Jr.shape
-        if m <= k:
-            U, X, info = _lapack.dposv(Jr @ Jr.T, Jr)
-        else:
-            U, X, info = _lapack.dposv(Jr.T @ Jr, Jr.T)
-        d = U.diagonal().tolist()
-        if info == 0 and min(d) > _CHOL_RTOL * max(d):
-            w = math.prod(d)  # det(G) = prod(diag(U))^2 for G = U^T U
-            X *= w
-            return w, (X if m <= k else X.T)
-        # Near or at a singularity: the SVD form keeps M finite (no 1/sigma).
-        Us, s, Vt = np.linalg.svd(Jr, full_matrices=False)
-        sl = s.tolist()
-        c = [math.prod(sl[:i] + sl[i + 1 :]) for i in range(len(sl))]
-        return math.prod(sl), (Us * c) @ Vt
+    def gradient(self, data) -> tuple[float, np.ndarray]:
+        r"""``(w, grad)``, ``grad`` (k,) over the support columns :attr:`active` (compiled:
+        :func:`wbik._kernel.manipulability_gradient`; ``grad`` is its buffer, overwritten by
+        the next call).
 
-    def gradient_from(self, J6: np.ndarray) -> tuple[float, np.ndarray]:
-        r"""``(w, grad)`` from the (6, k) support Jacobian; ``grad`` has shape (k,).
-
-        With ``Z`` the column-wise cross products the mode needs (``L x Ml``, ``W x Ma``,
-        ``W x Ml``; one gather of ``[J6; M]``, one product), ``grad_j = W_j . sum_{i: j above i}
-        (L x Ml + W x Ma)_i + L_j . sum_i T_ji (W x Ml)_i``, with ``T = A^T`` (WORLD) or
-        ``A^T - 1`` (LOCAL_WORLD_ALIGNED: minus the sum over the i below j): one batched matmul
-        with the ancestor blocks, one product with ``[W; L]``, one sum.
+        The weight matrix ``M`` (``dw = <M, dJr>_F``) comes from a Cholesky solve of the
+        Gram matrix at full rank, from the SVD near a singularity; then ``grad_j = W_j .
+        sum_{i: j above i} (L x Ml + W x Ma)_i + L_j . sum_i T_ji (W x Ml)_i``, with ``T =
+        A^T`` (WORLD) or ``A^T - 1`` (LOCAL_WORLD_ALIGNED: minus the sum over the i below j).
         """
-        if self._keep_all:
-            w, M = self.weight_matrix(J6[self._sel])
-        else:
-            w, Mk = self.weight_matrix(J6[self._sel][:, self._keep])
-            M = np.zeros((self._m, self.k))
-            M[:, self._keep] = Mk
-        G = np.concatenate((J6, M)).take(self._gather, axis=0).reshape(4, -1, self.k)
-        Z = G[0] * G[1]
-        Z -= G[2] * G[3]
-        R = np.matmul(Z.reshape(self._nt, 3, self.k), self._blocks)
-        R *= J6.take(self._mult, axis=0).reshape(self._nt, 3, self.k)
-        return w, R.sum(axis=(0, 1))
+        J = pin.getFrameJacobian(self.model, data, self.frame_id, self.reference)
+        w = self._compiled.manipulability_gradient(
+            J, self.active, self._sel.start, self._m, self._keep, self._AT, self._last,
+            _CHOL_RTOL, self._grad,
+        )  # fmt: skip
+        return w, self._grad
 
     def value(self, data) -> float:
         """The index w alone."""
@@ -183,9 +148,7 @@ class ManipulabilityKernel:
 
     def evaluate(self, data) -> tuple[float, np.ndarray]:
         """``(w, grad)`` with ``grad`` over all nv tangent coordinates (zeros off the columns)."""
-        w, g = self.gradient_from(self.jacobian(data))
-        if self.all_cols:
-            return w, g
+        w, g = self.gradient(data)
         full = np.zeros(self.nv)
         full[self.active] = g
         return w, full
@@ -319,7 +282,7 @@ class ManipulabilityTask(Task):
         return self._kernel.value(configuration.data)
 
     def compute_error_and_jacobian(self, configuration):
-        w, g = self._kernel.gradient_from(self._kernel.jacobian(configuration.data))
+        w, g = self._kernel.gradient(configuration.data)
         if w <= 0.0:  # exactly singular: no direction of log w
             return np.zeros(self.dim), self._J
         scale = -self.alpha / w  # e = -alpha grad log w
@@ -327,8 +290,7 @@ class ManipulabilityTask(Task):
         if norm > self.max_step:
             scale *= self.max_step / norm
         if self._direct:
-            g *= scale
-            return g, self._J
+            return g * scale, self._J
         e = np.zeros(self.dim)
         e[self._rows_of] = g[self._grad_of] * scale
         return e, self._J
