@@ -493,6 +493,56 @@ def test_tilt_rows_bound_a_face_contact_where_one_witness_row_does_not():
     assert worst_witness < -5e-5  # one witness row misses a first-order drop
 
 
+def test_tilt_rows_read_the_placements_in_place_as_pinocchio_writes_them():
+    """The tilt rows read the tracked bodies' poses from a view of GeometryData.oMg's storage:
+    it must follow every placement update (against Pinocchio's own SE3 copies), and rows built
+    from a plain copy of the placements (the fallback) must be the same rows."""
+    from wbik.collision import _placement_rows
+
+    robot = wbik.load_robot("talos")
+    conf = wbik.Configuration(robot)
+    camera = next(g for g in convex_collision_model(robot) if g.name == "rgbd_link_0")
+    M = conf.data.oMi[camera.parentJoint] * camera.placement
+    half = np.asarray(camera.geometry.halfSide)
+    wall_pose = pin.SE3(M.rotation, M.act(np.array([half[0] + 0.075, 0.0, 0.0])))
+    wall = Obstacle.box((0.1, 0.6, 0.6), wall_pose, name="wall")
+    task = wbik.CollisionAvoidanceTask(obstacles=[wall], links="all", security_distance=D_S)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CollisionPairWarning)
+        task.bind(robot)
+    scene = task.scene
+    assert scene._placements is not None  # the view is available with this Pinocchio
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        q = pin.integrate(robot.model, robot.q_ref, rng.uniform(-0.5, 0.5, robot.nv))
+        conf.update(q)
+        pin.updateGeometryPlacements(robot.model, conf.data, scene.geom_model, scene.geom_data)
+        copies = np.array(
+            [
+                np.concatenate((g.rotation.ravel(order="F"), g.translation))
+                for g in scene.geom_data.oMg
+            ]
+        )
+        assert np.array_equal(scene._placements, copies)
+        assert np.array_equal(_placement_rows(scene.geom_data.oMg), copies)
+    # A twin scene reading a copy (the fallback) asks coal the same queries in the same order,
+    # so the same witnesses come back: the rows must be the same, tilt rows included.
+    twin = wbik.CollisionAvoidanceTask(obstacles=[wall], links="all", security_distance=D_S)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CollisionPairWarning)
+        twin.bind(robot)
+    twin.scene._placements = None
+    task.scene._reset_broad_phase()
+    tilted = 0
+    for i in range(5):
+        conf.update(pin.integrate(robot.model, robot.q_ref, np.full(robot.nv, 1e-3 * i)))
+        J_view, lo_view, _, _ = task.compute_rows(conf, 0.01)
+        J_copy, lo_copy, _, _ = twin.compute_rows(conf, 0.01)
+        assert np.array_equal(J_view, J_copy) and np.array_equal(lo_view, lo_copy)
+        tilted += len(task.active_pairs) < (lo_view > -1.0).sum()
+    assert tilted == 5  # every step had tilt rows (the camera's face contact)
+
+
 def test_correction_rows_bring_a_pair_back_to_the_security_distance():
     robot, conf, p0, wall = _panda_wall(0.12)
     stack, task = _wall_stack(wall, p0 + [0.4, 0.0, 0.0], avoid=True)

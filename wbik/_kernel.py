@@ -400,19 +400,21 @@ def _tilt_reach(B, V, V2, a0, cnt, infl, slope, eps_p):
 
 @njit(cache=True, fastmath=_FAST)
 def tilt_rows(
-    need, m, t, poses, idx, d, lo, J, P, N, which, theta, beta, d_s, relmask, Jw,
+    need, m, placements, geom, idx, d, lo, J, P, N, which, theta, beta, d_s, relmask, Jw,
     V, V2, start, count, infl, cache_B, cache_reach, cache_ok, max_tilt, eps_p, eps_n, signs,
 ):  # fmt: skip
     """The tilt rows of :meth:`wbik.collision.CollisionScene._tilt_rows` for the candidate
-    rows ``need`` (nearest first; ``poses[q]`` the 4x4 pose of row ``need[q]``'s tracked
-    geometry), appended to the ``m`` witness rows after the ``t`` tilt rows already there.
+    rows ``need`` (nearest first), appended after the ``m`` witness rows. The pose of pair k's
+    tracked geometry is row ``geom[k]`` of ``placements``: its rotation, column-major, then
+    its translation (the layout of Pinocchio's ``GeometryData.oMg``).
 
     Each tilted row of ``J`` is replaced by one of its four, the three others go to rows
     ``m + t ...`` of ``J``, ``lo``, ``idx``, ``d`` (the same bound, pair and distance); the
-    per-pair cache (``cache_B``, ``cache_reach``, ``cache_ok``) is updated. Returns the new
-    ``t``, at most ``3 max_tilt``.
+    per-pair cache (``cache_B``, ``cache_reach``, ``cache_ok``) is updated. Returns how many
+    tilt rows were added, at most ``3 max_tilt``.
     """
     nv = J.shape[1]
+    t = 0
     B = np.empty((3, 2))
     n = np.empty(3)
     p = np.empty(3)
@@ -423,14 +425,14 @@ def tilt_rows(
         k = idx[r]
         s = 1.0 if which[k] == 1 else -1.0
         shift = 0.0 if which[k] == 1 else d[r]  # the second witness is p + d n
-        T = poses[q]
+        T = placements[geom[k]]  # R[i, j] = T[3 j + i], translation T[9:12]
         for i in range(3):
             n[i] = s * N[r, i]
-            p[i] = P[r, i] + shift * N[r, i] - T[i, 3]
+            p[i] = P[r, i] + shift * N[r, i] - T[9 + i]
         # Normal (towards the other body) and witness in the tracked geometry's frame.
         for i in range(3):
-            B[i, 0] = T[0, i] * n[0] + T[1, i] * n[1] + T[2, i] * n[2]
-            B[i, 1] = T[0, i] * p[0] + T[1, i] * p[1] + T[2, i] * p[2]
+            B[i, 0] = T[3 * i] * n[0] + T[3 * i + 1] * n[1] + T[3 * i + 2] * n[2]
+            B[i, 1] = T[3 * i] * p[0] + T[3 * i + 1] * p[1] + T[3 * i + 2] * p[2]
         dp = 0.0
         hit = cache_ok[k]
         if hit:

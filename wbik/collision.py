@@ -816,6 +816,7 @@ class CollisionScene:
         self._d_out = np.zeros(0)
         self._inf_thr = np.full(n, np.inf)
         self._hold = self.d_s - _SNAP  # correction_rows: pairs deeper than this get a row
+        self._placements = _placement_view(model, gm, self.geom_data)
         self._obstacle_version = [-1] * len(self.obstacles)
         self._obstacle_velocity_version = [o.velocity_version for o in self.obstacles]
         self._obstacle_pose = [o.pose for o in self.obstacles]
@@ -1158,24 +1159,17 @@ class CollisionScene:
         Here ``need[:c]`` holds those candidates (rows of the ``m`` witness rows), nearest
         first; the tilt rows go after row ``m``. Returns how many were added.
         """
-        oMg = self.geom_data.oMg
-        need = self._need[:c]
-        geoms = self._tilt_geom[self._idx_out[need]].tolist()
-        t = 0
-        # Candidates nearest first, a few at a time: the tracked bodies' poses are read from
-        # Pinocchio only for the pairs the gates can still reach.
-        for a in range(0, c, max_tilt):
-            if t >= 3 * max_tilt:
-                break
-            poses = np.array([oMg[g].homogeneous for g in geoms[a : a + max_tilt]])
-            t = self._kernel.tilt_rows(
-                need[a : a + max_tilt], m, t, poses, self._idx_out, self._d_out, lo, J,
-                self._Po, self._No, self._tilt_which, self._theta, self._beta, self.d_s,
-                self._relmask, data.J, self._tilt_V, self._tilt_V2, self._tilt_start,
-                self._tilt_count, self._tilt_infl, self._tilt_B, self._tilt_reach_of,
-                self._tilt_ok, max_tilt, _TILT_EPS_P, _TILT_EPS_N, _TILT_SIGNS,
-            )  # fmt: skip
-        return t
+        table = self._placements
+        if table is None:  # oMg's storage could not be read in place: copy it
+            table = _placement_rows(self.geom_data.oMg)
+            table.flags.writeable = False  # the type the compiled rows know (the view's)
+        return self._kernel.tilt_rows(
+            self._need[:c], m, table, self._tilt_geom, self._idx_out, self._d_out, lo, J,
+            self._Po, self._No, self._tilt_which, self._theta, self._beta, self.d_s,
+            self._relmask, data.J, self._tilt_V, self._tilt_V2, self._tilt_start,
+            self._tilt_count, self._tilt_infl, self._tilt_B, self._tilt_reach_of,
+            self._tilt_ok, max_tilt, _TILT_EPS_P, _TILT_EPS_N, _TILT_SIGNS,
+        )  # fmt: skip
 
     def correction_rows(self, configuration, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rows ``J`` and targets ``d_s - d`` [m] of the pairs ``idx`` now deeper than the hold
@@ -1310,6 +1304,43 @@ class CollisionScene:
             np.array(res.getNearestPoint2()),
             np.array(res.normal),
         )
+
+
+def _placement_rows(oMg) -> np.ndarray:
+    """(n, 12) copy of the placements ``oMg``: each rotation column-major, then translation."""
+    return np.array(
+        [np.concatenate((M.rotation.ravel(order="F"), M.translation)) for M in oMg]
+    ).reshape(len(oMg), 12)
+
+
+def _placement_view(model, gm, gd) -> np.ndarray | None:
+    """A read-only (n, 12) view of ``gd.oMg``'s own storage, laid out as
+    :func:`_placement_rows` (so the compiled tilt rows read the tracked bodies' poses without
+    one Python call each), or None when Pinocchio's storage does not have that layout.
+
+    ``SE3.rotation`` is a view into the vector's element (Eigen, column-major 3x3, then the
+    translation): the layout is checked once against the copies, at a configuration with no
+    identity rotation; the view lives as long as ``gd`` (never resized after creation).
+    """
+    oMg = gd.oMg
+    n = len(oMg)
+    if n == 0:
+        return None
+    first = oMg[0].rotation
+    start = first.__array_interface__["data"][0]
+    trans = oMg[0].translation.__array_interface__["data"][0]
+    stride = oMg[1].rotation.__array_interface__["data"][0] - start if n > 1 else 96
+    if not first.flags.f_contiguous or trans - start != 72 or stride < 96 or stride % 8:
+        return None
+    table = np.lib.stride_tricks.as_strided(first, shape=(n, 12), strides=(stride, 8))
+    data = model.createData()
+    q = pin.integrate(model, pin.neutral(model), np.random.default_rng(7).uniform(-1, 1, model.nv))
+    pin.forwardKinematics(model, data, q)
+    pin.updateGeometryPlacements(model, data, gm, gd)
+    if not np.array_equal(table, _placement_rows(oMg)):
+        return None
+    table.flags.writeable = False
+    return table
 
 
 _KINDS = [
