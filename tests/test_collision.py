@@ -543,6 +543,55 @@ def test_tilt_rows_read_the_placements_in_place_as_pinocchio_writes_them():
     assert tilted == 5  # every step had tilt rows (the camera's face contact)
 
 
+@pytest.mark.filterwarnings("ignore::wbik.collision.CollisionPairWarning")  # TALOS: 1 near pair
+def test_queries_in_one_call_give_the_rows_of_one_query_per_pair():
+    """The scene queries its candidate pairs in one pinocchio.computeDistances (the active
+    pairs) and reads coal's results in place. A twin scene asking one pair at a time through
+    coal's accessors must get the same rows, step after step, while the candidate set (the
+    active pairs) changes both ways."""
+    from wbik import _kernel
+
+    robot = wbik.load_robot("talos")
+    conf = wbik.Configuration(robot)
+
+    def scene_task():
+        task = wbik.CollisionAvoidanceTask(self_collision=False, security_distance=D_S)
+        task.add_self_collision(TALOS_ARM, TALOS_BODY)
+        task.bind(robot)
+        return task
+
+    batch, each = scene_task(), scene_task()
+    assert batch.scene._results is not None  # the in-place views are available here
+    each.scene._results = None
+    rng = np.random.default_rng(4)
+    arm = [
+        robot.model.joints[robot.model.getJointId(f"arm_left_{i}_joint")].idx_v for i in (1, 2, 4)
+    ]
+    v = np.zeros(robot.nv)
+    v[arm] = [0.5, 1.0, -1.0]
+    switched_on = switched_off = 0
+    for i in range(80):
+        dq = v * 0.012 * (i if i < 40 else 80 - i) + rng.normal(0.0, 1e-3, robot.nv) * (i % 3 == 0)
+        conf.update(pin.integrate(robot.model, robot.q_ref, dq))
+        before = batch.scene._active.copy()
+        J_b, lo_b, _, _ = batch.compute_rows(conf, 0.01)
+        J_e, lo_e, _, _ = each.compute_rows(conf, 0.01)
+        assert np.array_equal(J_b, J_e) and np.array_equal(lo_b, lo_e), i
+        assert batch.scene.queries == each.scene.queries
+        switched_on += int((batch.scene._active & ~before).sum())
+        switched_off += int((before & ~batch.scene._active).sum())
+    assert switched_on > 3 and switched_off > 3
+    # A result coal could not compute sends the step back to one query per pair.
+    Dv = np.array([0.1, -np.finfo(float).max, 0.2])
+    NP = np.zeros((3, 3))
+    out, PN = np.zeros(3), np.zeros((6, 3))
+    cand = np.arange(3)
+    thr = np.full(3, 0.15)
+    assert _kernel.read_results(cand, Dv, NP, NP, thr, 1e6, out, PN) == -1
+    Dv[1] = 0.3
+    assert _kernel.read_results(cand, Dv, NP, NP, thr, 1e6, out, PN) == 1
+
+
 def test_correction_rows_bring_a_pair_back_to_the_security_distance():
     robot, conf, p0, wall = _panda_wall(0.12)
     stack, task = _wall_stack(wall, p0 + [0.4, 0.0, 0.0], avoid=True)

@@ -114,6 +114,7 @@ def test_warm_up_compiles_every_kernel_and_one_specialisation_serves_all_stacks(
     kernels = (
         _kernel.closed_form, _kernel.collision_block, _kernel.distance_rows, _kernel.tilt_rows,
         _kernel.advance_bounds, _kernel.may_be_under, _kernel.manipulability_gradient,
+        _kernel.activation_changes, _kernel.read_results,
     )  # fmt: skip
     before = [len(k.signatures) for k in kernels]
     assert all(n >= 1 for n in before), before

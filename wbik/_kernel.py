@@ -315,6 +315,47 @@ def may_be_under(idx, dist, R, step, limit, out):
 
 
 @njit(cache=True)
+def activation_changes(cand, active, on, off):
+    """Make ``active`` (bool, per pair) the set ``cand``; write the pairs switched on and off
+    into ``on`` and ``off``; return their counts."""
+    a = 0
+    b = 0
+    want = np.zeros(active.size, dtype=np.bool_)
+    for i in range(cand.size):
+        want[cand[i]] = True
+    for k in range(active.size):
+        if want[k] and not active[k]:
+            on[a] = k
+            a += 1
+        elif active[k] and not want[k]:
+            off[b] = k
+            b += 1
+        active[k] = want[k]
+    return a, b
+
+
+@njit(cache=True)
+def read_results(cand, Dv, Nv, Pv, thr, huge, D, PN):
+    """Distances of the pairs ``cand`` into ``D`` and, for those nearer than ``thr``, the
+    first witness point and the normal into ``PN`` (2 rows a pair), read from views of coal's
+    distance results. Returns the number of those pairs, or -1 when a distance is not valid
+    (coal's EPA gave up: the caller asks again pair by pair)."""
+    h = 0
+    for i in range(cand.size):
+        k = cand[i]
+        x = Dv[k]
+        if not -huge < x < huge:
+            return -1
+        D[i] = x
+        if x < thr[k]:
+            for a in range(3):
+                PN[2 * h, a] = Pv[k, a]
+                PN[2 * h + 1, a] = Nv[k, a]
+            h += 1
+    return h
+
+
+@njit(cache=True)
 def collision_block(
     cand, D, PN, thr, low, dist, d_s, Jw, relmask, damper, snap, max_rows, tilt_under,
     J, lo, idx, d, Po, No, need,

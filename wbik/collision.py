@@ -50,15 +50,20 @@ gives a Gauss-Newton correction of the pairs that ended inside ``d_s``.
 
 Distance queries
 ----------------
-Queries go through ``pinocchio.computeDistance`` on the persistent GeometryData, with GJK and
-EPA tolerances of :data:`GJK_TOLERANCE` (coal's default 1e-6 leaves ~1e-6 m noise on distances
-and, on cylinders, ~1e-3 on witness normals; 1e-9 costs nothing measurable on hulls). Its
-coal distance functors keep their GJK solver, whose support-function hint (the hill-climbing
-start on a hull) carries over between steps. ``warm_start="cached"`` also feeds coal's cached
-GJK direction back (``DistanceRequest.gjk_initial_guess = CachedGuess`` and
-``request.updateGuess(result)``); measured here it costs more from Python than it saves. A
-query that fails (coal's EPA returns ``-DBL_MAX`` now and then on penetrating cylinder/hull
-pairs) is repeated, then done afresh with ``coal.distance``.
+Queries run on the persistent GeometryData with GJK and EPA tolerances of
+:data:`GJK_TOLERANCE` (coal's default 1e-6 leaves ~1e-6 m noise on distances and, on
+cylinders, ~1e-3 on witness normals; 1e-9 costs nothing measurable on hulls). Its coal distance
+functors keep their GJK solver, whose support-function hint (the hill-climbing start on a hull)
+carries over between steps. A step's candidate pairs are made the active pairs and queried in
+one ``pinocchio.computeDistances`` call; the compiled rows then read each distance, normal and
+witness point in place, through read-only views of ``GeometryData.distanceResults`` whose
+offsets are found and checked against coal's accessors when the scene is built (the tilt rows
+read ``GeometryData.oMg`` the same way). Where such a check fails (another coal layout), or
+with ``warm_start="cached"`` (coal's cached GJK direction fed back with
+``request.updateGuess(result)``, one call per pair; measured here it costs more than it
+saves), each pair is queried through ``pinocchio.computeDistance`` and its accessors. A query
+that fails (coal's EPA returns ``-DBL_MAX`` now and then on penetrating cylinder/hull pairs)
+is repeated, then done afresh with ``coal.distance``.
 
 Broad phase
 -----------
@@ -75,6 +80,7 @@ the pair is provably far and costs no query, not even a placement update.
 
 from __future__ import annotations
 
+import ctypes
 import fnmatch
 import math
 import re
@@ -816,7 +822,17 @@ class CollisionScene:
         self._d_out = np.zeros(0)
         self._inf_thr = np.full(n, np.inf)
         self._hold = self.d_s - _SNAP  # correction_rows: pairs deeper than this get a row
-        self._placements = _placement_view(model, gm, self.geom_data)
+        _place_somewhere(model, gm, self.geom_data)  # no identity rotation: checks the views
+        self._placements = _placement_view(self.geom_data)
+        # Queries in one call (pinocchio.computeDistances over the active pairs), results read
+        # in place; None: one Python call per query (see _distance_views).
+        self._results = _distance_views(gm, self.geom_data, min(n, 8))
+        self._active = np.zeros(n, dtype=np.bool_)
+        self._on = np.zeros(n, dtype=np.int64)
+        self._off = np.zeros(n, dtype=np.int64)
+        self._found = np.zeros(n)
+        self._PN = np.zeros((2 * n, 3))
+        self.geom_data.deactivateAllCollisionPairs()
         self._obstacle_version = [-1] * len(self.obstacles)
         self._obstacle_velocity_version = [o.velocity_version for o in self.obstacles]
         self._obstacle_pose = [o.pose for o in self.obstacles]
@@ -1019,8 +1035,8 @@ class CollisionScene:
         3 max_tilt`` rows); returns ``t``. The rows' pairs and distances are then
         ``last_index[:t]`` and ``last_distance[:t]`` (valid until the next call).
 
-        The hot path of :class:`wbik.CollisionAvoidanceTask`: one Python call per query, the
-        rest (bounds, the cut to ``max_rows``, rows, tilt rows) compiled.
+        The hot path of :class:`wbik.CollisionAvoidanceTask`: one call for the queries (see the
+        module notes), the rest (bounds, the cut to ``max_rows``, rows, tilt rows) compiled.
         """
         if not self._built:
             self.build()
@@ -1045,35 +1061,17 @@ class CollisionScene:
         if not cand.size:
             self.last_hits = _NO_PAIRS
             return 0
-        compute, huge = pin.computeDistance, _HUGE
-        reqs = self._reqs if self.warm_start == "cached" else None
-        thr_list = self._thr_list
-        found: list[float] = []
-        pn: list[np.ndarray] = []  # witness point and normal of each pair nearer than thr
-        failed: list[int] = []
-        cand_list = cand.tolist()
-        for k in cand_list:
-            res = compute(gm, gd, k)
-            if reqs is not None:
-                reqs[k].updateGuess(res)
-            d = res.min_distance
-            if not -huge < d < huge:  # EPA gave up (seen deep in penetration): ask again
-                res = self._retry(k)
-                if res is None:
-                    failed.append(k)
-                    continue
-                d = res.min_distance
-            found.append(d)
-            if d < thr_list[k]:
-                pn.append(res.getNearestPoint1())
-                pn.append(res.normal)
-        if failed:  # left without a row; the bound stays low, so they are asked again
-            self.failures += len(failed)
-            cand = np.array([k for k in cand_list if k not in failed], dtype=np.int64)
+        h = -1
+        if self._results is not None and self.warm_start == "support":
+            h = self._query_all(cand, thr)
+        if h >= 0:
+            D, PN = self._found[: cand.size], self._PN[: 2 * h]
+        else:  # one query at a time (cached GJK guesses, or a query to repeat)
+            cand, D, PN = self._query_each(cand)
         m, self.cut, c = self._kernel.collision_block(
-            cand, np.array(found), np.array(pn) if pn else self._Po[:0], thr, self._low, self._dist, self.d_s, data.J,
-            self._relmask, self._damper, _SNAP, n if max_rows is None else max_rows,
-            self._tilt_under, J, lo, self._idx_out, self._d_out, self._Po, self._No, self._need,
+            cand, D, PN, thr, self._low, self._dist, self.d_s, data.J, self._relmask,
+            self._damper, _SNAP, n if max_rows is None else max_rows, self._tilt_under, J, lo,
+            self._idx_out, self._d_out, self._Po, self._No, self._need,
         )  # fmt: skip
         self.last_hits = self._idx_out[:m]  # the pairs with rows, each once (scratch)
         if not m:
@@ -1095,6 +1093,52 @@ class CollisionScene:
     def last_distance(self) -> np.ndarray:
         """Distance [m] of each row of the last :meth:`rows_into` (scratch: copy to keep)."""
         return self._d_out
+
+    def _query_all(self, cand: np.ndarray, thr: np.ndarray) -> int:
+        """Query the pairs ``cand`` in one call; their distances go to ``_found`` and the
+        witness point and normal of those nearer than ``thr`` to ``_PN``. Returns how many
+        those are, or -1 when a query must be repeated (see :meth:`_query_each`)."""
+        gd, kernel = self.geom_data, self._kernel
+        a, b = kernel.activation_changes(cand, self._active, self._on, self._off)
+        for k in self._on[:a].tolist():
+            gd.activateCollisionPair(k)
+        for k in self._off[:b].tolist():
+            gd.deactivateCollisionPair(k)
+        pin.computeDistances(self.geom_model, gd)
+        Dv, Nv, Pv = self._results
+        return kernel.read_results(cand, Dv, Nv, Pv, thr, _HUGE, self._found, self._PN)
+
+    def _query_each(self, cand: np.ndarray):
+        """``(cand, D, PN)`` from one query per pair: distances, and the first witness point and
+        normal (two rows of ``PN``) of each pair nearer than its threshold. A failed query is
+        repeated (:meth:`_retry`); a pair that keeps failing is left out (and counted in
+        :attr:`failures`): its bound stays low, so it is asked again next step."""
+        gm, gd = self.geom_model, self.geom_data
+        compute, huge, thr_list = pin.computeDistance, _HUGE, self._thr_list
+        reqs = self._reqs if self.warm_start == "cached" else None
+        found: list[float] = []
+        pn: list[np.ndarray] = []
+        failed: list[int] = []
+        cand_list = cand.tolist()
+        for k in cand_list:
+            res = compute(gm, gd, k)
+            if reqs is not None:
+                reqs[k].updateGuess(res)
+            d = res.min_distance
+            if not -huge < d < huge:  # EPA gave up (seen deep in penetration): ask again
+                res = self._retry(k)
+                if res is None:
+                    failed.append(k)
+                    continue
+                d = res.min_distance
+            found.append(d)
+            if d < thr_list[k]:
+                pn.append(res.getNearestPoint1())
+                pn.append(res.normal)
+        if failed:
+            self.failures += len(failed)
+            cand = np.array([k for k in cand_list if k not in failed], dtype=np.int64)
+        return cand, np.array(found), np.array(pn) if pn else self._Po[:0]
 
     def _retry(self, k: int):
         """A valid distance result for pair k after a failed query, or None.
@@ -1313,34 +1357,97 @@ def _placement_rows(oMg) -> np.ndarray:
     ).reshape(len(oMg), 12)
 
 
-def _placement_view(model, gm, gd) -> np.ndarray | None:
+def _place_somewhere(model, gm, gd) -> None:
+    """Geometry placements at a fixed configuration with no identity rotation (view checks)."""
+    data = model.createData()
+    q = pin.integrate(model, pin.neutral(model), np.random.default_rng(7).uniform(-1, 1, model.nv))
+    pin.forwardKinematics(model, data, q)
+    pin.updateGeometryPlacements(model, data, gm, gd)
+
+
+def _address(a: np.ndarray) -> int:
+    return a.__array_interface__["data"][0]
+
+
+def _strided(address: int, shape: tuple[int, ...], strides: tuple[int, ...]) -> np.ndarray:
+    """A read-only array over memory that Pinocchio owns (valid while its GeometryData lives).
+
+    Used only for layouts checked against Pinocchio's and coal's own accessors first.
+    """
+    span = (shape[0] - 1) * strides[0] + 8 * (shape[1] if len(shape) > 1 else 1)
+    raw = np.frombuffer((ctypes.c_char * span).from_address(address), dtype=np.float64)
+    view = np.lib.stride_tricks.as_strided(raw, shape=shape, strides=strides)
+    view.flags.writeable = False
+    return view
+
+
+def _placement_view(gd) -> np.ndarray | None:
     """A read-only (n, 12) view of ``gd.oMg``'s own storage, laid out as
     :func:`_placement_rows` (so the compiled tilt rows read the tracked bodies' poses without
     one Python call each), or None when Pinocchio's storage does not have that layout.
 
     ``SE3.rotation`` is a view into the vector's element (Eigen, column-major 3x3, then the
-    translation): the layout is checked once against the copies, at a configuration with no
-    identity rotation; the view lives as long as ``gd`` (never resized after creation).
+    translation): the layout is checked once against the copies, at placements with no
+    identity rotation (:func:`_place_somewhere`); ``gd`` never resizes the vector.
     """
     oMg = gd.oMg
     n = len(oMg)
     if n == 0:
         return None
     first = oMg[0].rotation
-    start = first.__array_interface__["data"][0]
-    trans = oMg[0].translation.__array_interface__["data"][0]
-    stride = oMg[1].rotation.__array_interface__["data"][0] - start if n > 1 else 96
-    if not first.flags.f_contiguous or trans - start != 72 or stride < 96 or stride % 8:
+    start = _address(first)
+    stride = _address(oMg[1].rotation) - start if n > 1 else 96
+    if not first.flags.f_contiguous or _address(oMg[0].translation) - start != 72 or stride % 8:
         return None
-    table = np.lib.stride_tricks.as_strided(first, shape=(n, 12), strides=(stride, 8))
-    data = model.createData()
-    q = pin.integrate(model, pin.neutral(model), np.random.default_rng(7).uniform(-1, 1, model.nv))
-    pin.forwardKinematics(model, data, q)
-    pin.updateGeometryPlacements(model, data, gm, gd)
-    if not np.array_equal(table, _placement_rows(oMg)):
+    table = _strided(start, (n, 12), (stride, 8))
+    return table if np.array_equal(table, _placement_rows(oMg)) else None
+
+
+def _distance_views(gm, gd, checks: int):
+    """``(D, N, P)``: read-only views (n,), (n, 3), (n, 3) of the distance, normal and first
+    witness point in ``gd.distanceResults`` (coal's DistanceResult, one per pair), or None.
+
+    ``DistanceResult.normal`` is a view into the vector's element; the distance and the
+    witness point are found next to it, and every offset is checked against coal's accessors
+    on ``checks`` queried pairs. Queries then run in one ``pinocchio.computeDistances`` over
+    the active pairs, and the compiled rows read the results in place.
+    """
+    n = len(gm.collisionPairs)
+    if n < 3 or checks < 1:  # the checks read interior elements only (in bounds either side)
         return None
-    table.flags.writeable = False
-    return table
+    results = gd.distanceResults
+    base = _address(results[0].normal)
+    stride = _address(results[1].normal) - base
+    if stride < 56 or stride % 8:
+        return None
+    picks = sorted(set(np.linspace(1, n - 2, min(n - 2, checks)).astype(int).tolist()))
+    queried = [(k, pin.computeDistance(gm, gd, k)) for k in picks]
+    if any(not -_HUGE < r.min_distance < _HUGE for _, r in queried):
+        return None
+
+    def offset(read) -> int | None:
+        """Offset (in doubles, from the normal) of the field that ``read`` returns."""
+        width = np.atleast_1d(read(queried[0][1])).size
+        for j in range(-(stride // 8) + 1, stride // 8 - width + 1):
+            if all(
+                np.array_equal(
+                    np.frombuffer((ctypes.c_double * width).from_address(
+                        base + k * stride + 8 * j), dtype=np.float64),
+                    np.atleast_1d(read(r)),
+                )
+                for k, r in queried
+            ):  # fmt: skip
+                return j
+        return None
+
+    j_d = offset(lambda r: r.min_distance)
+    j_p = offset(lambda r: r.getNearestPoint1())
+    if j_d is None or j_p is None or offset(lambda r: r.normal) != 0:
+        return None
+    D = _strided(base + 8 * j_d, (n,), (stride,))
+    N = _strided(base, (n, 3), (stride, 8))
+    P = _strided(base + 8 * j_p, (n, 3), (stride, 8))
+    return D, N, P
 
 
 _KINDS = [

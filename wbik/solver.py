@@ -703,9 +703,10 @@ def warm_up() -> float:
     Otherwise the first step of a :class:`Solver` (``jit=True``), the first manipulability
     rows and the first collision rows pay it: a few seconds right after an install, a
     fraction of a second in later processes. Call it before a real-time loop. It steps a TALOS
-    posture, computes a manipulability task's rows and the collision rows of the head camera
-    1.5 cm from a wall, inside its 2 cm security distance (tilt rows, the broad phase's second
-    step and a correction), so every kernel runs once.
+    posture, computes a manipulability task's rows and the collision rows of every link
+    against a wall 1.5 cm from the head camera, inside its 2 cm security distance (queries in
+    one call, tilt rows, the broad phase's second step, a correction), so every kernel runs
+    once.
     """
     import warnings
 
@@ -728,7 +729,7 @@ def warm_up() -> float:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         task = CollisionAvoidanceTask(
-            self_collision=False, obstacles=[wall], links="rgbd_link", security_distance=0.02
+            self_collision=False, obstacles=[wall], links="all", security_distance=0.02
         )
         for _ in range(2):
             task.compute_rows(conf, 0.01)
