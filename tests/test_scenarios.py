@@ -399,3 +399,72 @@ def test_collision_row_caps_from_toml(tmp_path):
     assert (avoid.max_rows, avoid.max_tilt, avoid.dim) == (3, 1, 3 + 3 * 1)
     err = _error(tmp_path, text.replace("xi = 0.5 ", "max_rows = -1\nxi = 0.5 "))
     assert err.key == "tasks.avoid.max_rows" and "expected an integer >= 0" in str(err)
+
+
+MANIPULABILITY = """
+name = "panda_dexterity"
+robot = "panda"
+duration = 0.2
+dt = 0.01
+hard = ["floor_w"]
+levels = [["hand"], ["dexterity"], ["posture"]]
+
+[tasks.hand]
+type = "position"
+frame = "panda_hand_tcp"
+
+[tasks.floor_w]
+type = "manipulability_constraint"
+frame = "panda_hand_tcp"
+w_min = 0.01
+rows = "translation"
+
+[tasks.dexterity]
+type = "manipulability"
+frame = "panda_hand_tcp"
+rows = "all"
+alpha = 0.02
+max_step = 0.03
+joints = ["panda_joint1", "panda_joint2", "panda_joint3", "panda_joint4"]
+
+[tasks.posture]
+type = "posture"
+cost = 0.01
+"""
+
+
+def test_manipulability_tasks_from_toml(tmp_path):
+    """The two manipulability types build the tasks the Python API builds: same rows at the
+    same configuration; bad values are named by their key."""
+    sc = load_stack(_write(tmp_path, MANIPULABILITY))
+    robot = wbik.load_robot("panda")
+    conf = wbik.Configuration(robot, robot.q_ref)
+    joints = ["panda_joint1", "panda_joint2", "panda_joint3", "panda_joint4"]
+    refs = {
+        "dexterity": wbik.ManipulabilityTask(
+            "panda_hand_tcp", "all", alpha=0.02, max_step=0.03, joints=joints
+        ),
+        "floor_w": wbik.ManipulabilityConstraint("panda_hand_tcp", 0.01, "translation"),
+    }
+    for name, ref in refs.items():
+        task = sc.stack[name]
+        assert type(task) is type(ref)
+        ref.bind(robot)
+        task.bind(robot)
+        for got, want in zip(task.compute_rows(conf, 0.01), ref.compute_rows(conf, 0.01)):
+            assert np.array_equal(np.asarray(got), np.asarray(want))
+    res = sc.run()
+    first, last = (wbik.Configuration(robot, res.q[i]) for i in (0, -1))
+    w = refs["dexterity"]._kernel.value
+    assert w(last.data) > 1.01 * w(first.data)  # the dexterity level raised the index
+    assert (
+        np.abs(res.errors["hand"]).max() < 1e-5
+    )  # under the hand: it holds its point (to 2nd order)
+    err = _error(tmp_path, MANIPULABILITY.replace('rows = "all"', 'rows = "full"'))
+    assert err.key == "tasks.dexterity.rows" and "translation" in str(err)
+    err = _error(tmp_path, MANIPULABILITY.replace("w_min = 0.01\n", ""))
+    assert err.key == "tasks.floor_w" and "w_min" in str(err)
+    err = _error(tmp_path, MANIPULABILITY.replace("max_step = 0.03", "max_step = 0"))
+    assert err.key == "tasks.dexterity.max_step"
+    err = _error(tmp_path, MANIPULABILITY.replace('"panda_joint4"]', '"panda_joint9"]'))
+    assert err.key == "tasks.dexterity.joints[3]" and "unknown joint" in str(err)

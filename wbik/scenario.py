@@ -61,6 +61,8 @@ from wbik.tasks import (
     FrameTask,
     JointTask,
     LinearTask,
+    ManipulabilityConstraint,
+    ManipulabilityTask,
     OrientationTask,
     PositionTask,
     PostureTask,
@@ -1144,6 +1146,8 @@ _TASK_KEYS: dict[str, tuple[str, ...]] = {
         "type", "cost", "obstacles", "links", "self_collision", "security_distance",
         "influence_distance", "xi", "max_rows", "max_tilt",
     ),
+    "manipulability": ("type", "cost", "gain", "frame", "rows", "alpha", "max_step", "joints"),
+    "manipulability_constraint": ("type", "cost", "gain", "frame", "w_min", "rows", "joints"),
 }  # fmt: skip
 _MOTIONS = ("fixed", "line", "circle", "waypoints")
 _MOTION_KEYS = {
@@ -1548,7 +1552,31 @@ class _Loader:
             return LinearTask(np.array(rows), b, **kw)
         if kind == "collision":
             return self._collision(spec, key, kw)
+        if kind in ("manipulability", "manipulability_constraint"):
+            return self._manipulability(kind, spec, key, kw)
         raise AssertionError(kind)  # pragma: no cover
+
+    def _manipulability(self, kind: str, spec: dict, key: KeyPath, kw: dict) -> Task:
+        r = self.r
+        frame = self._frame(r.get(spec, "frame", key), key + ("frame",))
+        if "rows" in spec:
+            kw["rows"] = r.string(spec["rows"], key + ("rows",), ["all", "translation", "rotation"])
+        if "joints" in spec:
+            names = r.names(spec["joints"], key + ("joints",), "joint names")
+            for i, j in enumerate(names):
+                self._joint(j, key + ("joints", i))
+            kw["joints"] = names
+        if kind == "manipulability_constraint":
+            units = 'm^3, or 1 for rows = "rotation"'
+            w_min = r.number(r.get(spec, "w_min", key), key + ("w_min",), minimum=0.0, unit=units)
+            return ManipulabilityConstraint(frame, w_min, **kw)
+        if "alpha" in spec:
+            kw["alpha"] = r.number(spec["alpha"], key + ("alpha",), minimum=0.0, unit="rad^2")
+        if "max_step" in spec:
+            kw["max_step"] = r.number(
+                spec["max_step"], key + ("max_step",), positive=True, unit="rad"
+            )
+        return ManipulabilityTask(frame, **kw)
 
     def _collision(self, spec: dict, key: KeyPath, kw: dict) -> Task:
         r = self.r
@@ -1595,7 +1623,10 @@ class _Loader:
         raw = spec.get("target")
         if kind == "posture":
             return self._posture_target(task, raw, tkey)
-        if kind in ("joint", "damping", "linear", "com_polygon", "collision"):
+        if kind in (
+            "joint", "damping", "linear", "com_polygon", "collision", "manipulability",
+            "manipulability_constraint",
+        ):  # fmt: skip
             return None
         if kind in ("position", "com") and task.is_inequality and raw is None:
             task.set_target(np.zeros(3))  # bounds are then world coordinates
