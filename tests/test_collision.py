@@ -650,3 +650,13 @@ def test_fill_rows_writes_the_rows_of_compute_rows():
     np.testing.assert_array_equal(J_out, J)
     np.testing.assert_array_equal(lo_out, lo)
     np.testing.assert_array_equal(hi_out, hi)
+    # A block in Fortran order gets the same rows (through a C-ordered copy); a short block is
+    # refused before the compiled rows write into it.
+    J_f = np.asfortranarray(np.full(J.shape, 7.0))
+    tasks[1].scene._reset_broad_phase()
+    tasks[0].scene._reset_broad_phase()
+    J, lo, hi, _ = tasks[0].compute_rows(conf, 0.01)
+    tasks[1].fill_rows(conf, 0.01, J_f, lo_out, hi_out)
+    np.testing.assert_array_equal(J_f, J)
+    with pytest.raises(wbik.InvalidInputError, match=r"J must be \(\d+ or more, 6\)"):
+        tasks[1].scene.rows_into(conf, 0.01, J_out[:2], lo_out[:2], max_rows=4, max_tilt=1)

@@ -1040,6 +1040,19 @@ class CollisionScene:
         """
         if not self._built:
             self.build()
+        n = len(self._pairs)
+        need = (n if max_rows is None else min(max_rows, n)) + 3 * max_tilt
+        if (
+            J.ndim != 2
+            or J.shape[0] < need
+            or J.shape[1] != self.model.nv
+            or lo.shape != J.shape[:1]
+        ):
+            # The compiled rows write without bounds checks: refuse a short block up front.
+            raise InvalidInputError(
+                f"rows_into: J must be ({need} or more, {self.model.nv}) and lo its rows, got "
+                f"J {J.shape} and lo {lo.shape}"
+            )
         model, data = self.model, configuration.data
         gm, gd = self.geom_model, self.geom_data
         if self.obstacles:
@@ -1052,7 +1065,6 @@ class CollisionScene:
             cand = self._candidates(configuration, thr)
             if cand.size:  # the motion bound needs no placements: only queries do
                 pin.updateGeometryPlacements(model, data, gm, gd)
-        n = len(self._pairs)
         if self._idx_out.size < J.shape[0]:
             self._idx_out = np.zeros(J.shape[0], dtype=np.int64)
             self._d_out = np.zeros(J.shape[0])
