@@ -1381,6 +1381,13 @@ def _address(a: np.ndarray) -> int:
     return a.__array_interface__["data"][0]
 
 
+def _in_place(items, i: int, field: str) -> bool:
+    """Whether ``items[i].field`` is a view of Pinocchio's or coal's own memory (the same
+    address on each read, owning no data) rather than a copy."""
+    a, b = getattr(items[i], field), getattr(items[i], field)
+    return not a.flags.owndata and not b.flags.owndata and _address(a) == _address(b)
+
+
 def _strided(address: int, shape: tuple[int, ...], strides: tuple[int, ...]) -> np.ndarray:
     """A read-only array over memory that Pinocchio owns (valid while its GeometryData lives).
 
@@ -1406,10 +1413,15 @@ def _placement_view(gd) -> np.ndarray | None:
     n = len(oMg)
     if n == 0:
         return None
+    if not all(_in_place(oMg, i, f) for i in range(min(n, 2)) for f in ("rotation", "translation")):
+        return None
     first = oMg[0].rotation
     start = _address(first)
     stride = _address(oMg[1].rotation) - start if n > 1 else 96
-    if not first.flags.f_contiguous or _address(oMg[0].translation) - start != 72 or stride % 8:
+    if (
+        not first.flags.f_contiguous or _address(oMg[0].translation) - start != 72
+        or not 96 <= stride <= 4096 or stride % 8
+    ):  # fmt: skip
         return None
     table = _strided(start, (n, 12), (stride, 8))
     return table if np.array_equal(table, _placement_rows(oMg)) else None
@@ -1428,9 +1440,11 @@ def _distance_views(gm, gd, checks: int):
     if n < 3 or checks < 1:  # the checks read interior elements only (in bounds either side)
         return None
     results = gd.distanceResults
+    if not all(_in_place(results, i, "normal") for i in (0, 1)):
+        return None
     base = _address(results[0].normal)
     stride = _address(results[1].normal) - base
-    if stride < 56 or stride % 8:
+    if not 56 <= stride <= 4096 or stride % 8:
         return None
     picks = sorted(set(np.linspace(1, n - 2, min(n - 2, checks)).astype(int).tolist()))
     queried = [(k, pin.computeDistance(gm, gd, k)) for k in picks]
