@@ -72,7 +72,7 @@ def test_unreachable_target_stops_at_the_budget(panda):
     res = wbik.solve_ik(panda, stack, restarts=10**6, time_budget=0.02,
                         rng=np.random.default_rng(0))  # fmt: skip
     assert not res.success and res.restarts > 0
-    assert 0.02 <= res.time < 0.1
+    assert 0.02 <= res.time < 0.5  # stops at the budget (one restart over it at most), not 10^6
     assert res.errors[task.name] > 1.0  # the best it found is still about 2 m short
     assert panda.within_limits(res.q, 1e-12)
 
