@@ -1,10 +1,13 @@
 """Memory over a long control loop: the 4-level TALOS stack of benchmarks/step.py (ProxQP).
 
-    python benchmarks/memory.py [--steps 100000] [--no-jit]
+    python benchmarks/memory.py [--steps 100000] [--no-jit] [--collision]
 
 Prints the peak resident set size after 10% of the steps and at the end (flat memory: the
 same figure), and the growth of the Python heap over a window of 10,000 steps measured with
-tracemalloc (per-step allocations that are never freed would show there).
+tracemalloc (per-step allocations that are never freed would show there). ``--collision``
+soaks the TALOS circle of benchmarks/collision.py instead (left arm against torso and base,
+self-collision rows hard) and also reports the smallest margin over the security distance,
+measured every 100 steps with exact queries of every pair.
 """
 
 from __future__ import annotations
@@ -29,8 +32,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--steps", type=int, default=100_000)
     parser.add_argument("--no-jit", action="store_true", help="NumPy cascade only (jit=False)")
+    parser.add_argument("--collision", action="store_true", help="the TALOS collision circle")
     args = parser.parse_args(argv)
-    step, report = make_wbik("talos", "4-levels", "proxqp", jit=not args.no_jit)
+    if args.collision:
+        step, report = collision_soak(jit=not args.no_jit)
+    else:
+        step, report = make_wbik("talos", "4-levels", "proxqp", jit=not args.no_jit)
     window = (args.steps // 10, min(args.steps, args.steps // 10 + 10_000))
     t0 = time.perf_counter()
     for i in range(args.steps):
@@ -52,8 +59,42 @@ def main(argv: list[str] | None = None) -> int:
         f"peak RSS after {window[0]} steps: {rss_early:.1f} MiB; after {args.steps}: {peak_rss_mib():.1f} MiB"
     )
     print(f"Python heap growth over steps {window[0]}-{window[1]}: {heap_growth / 1024:.1f} KiB")
-    print(f"statuses {figures['status']}; foot error at the end {figures['foot_error']:.2e}")
+    line = f"statuses {figures['status']}; foot error at the end {figures['foot_error']:.2e}"
+    if "margin" in figures:
+        line += f"; smallest margin over d_s {figures['margin'] * 1e3:.3f} mm"
+    print(line)
     return 0
+
+
+def collision_soak(jit: bool = True):
+    """``(step(i), report())`` of the TALOS collision circle (benchmarks/collision.py)."""
+    import numpy as np
+    import pinocchio as pin
+
+    from benchmarks.collision import DT, talos_case
+
+    robot, conf, _, avoid, set_targets, solver = talos_case(True, "proxqp", "circle")
+    solver.jit = jit
+    status: dict[str, int] = {}
+    margin = [np.inf]
+    feet = [conf.frame_pose(f) for f in robot.frames["feet"]]
+
+    def step(i: int) -> None:
+        set_targets(i)
+        res = solver.step(conf, DT)
+        conf.integrate_inplace(res.velocity, DT)
+        status[res.status] = status.get(res.status, 0) + 1
+        if i % 100 == 0:
+            margin[0] = min(margin[0], float((avoid.distances(conf) - avoid.scene.d_s).min()))
+
+    def report() -> dict:
+        err = max(
+            float(np.abs(pin.log6(t.actInv(conf.frame_pose(f))).vector).max())
+            for f, t in zip(robot.frames["feet"], feet)
+        )
+        return {"status": status, "foot_error": err, "margin": margin[0]}
+
+    return step, report
 
 
 if __name__ == "__main__":
