@@ -660,3 +660,50 @@ def test_fill_rows_writes_the_rows_of_compute_rows():
     np.testing.assert_array_equal(J_f, J)
     with pytest.raises(wbik.InvalidInputError, match=r"J must be \(\d+ or more, 6\)"):
         tasks[1].scene.rows_into(conf, 0.01, J_out[:2], lo_out[:2], max_rows=4, max_tilt=1)
+
+
+def _shelf_press(limits=None, steps: int = 150):
+    """The README's example: the Panda hand driven to a target 35 cm below, through a shelf."""
+    robot = wbik.load_robot("panda")
+    conf = wbik.Configuration(robot)
+    hand = wbik.PositionTask("panda_hand_tcp")
+    hand.set_target(conf.frame_pose("panda_hand_tcp").translation + [0.0, 0.0, -0.35])
+    shelf = Obstacle.box([0.4, 0.4, 0.02], pin.SE3(np.eye(3), np.array([0.31, 0.0, 0.3])))
+    avoid = wbik.CollisionAvoidanceTask(
+        obstacles=[shelf], security_distance=D_S, influence_distance=0.10
+    )
+    posture = wbik.PostureTask(cost=1e-2)
+    posture.set_target(robot.q_ref)
+    stack = wbik.Stack(hard=[avoid], levels=[[hand], [posture]], limits=limits)
+    solver = wbik.Solver(stack)
+    avoid.bind(robot)
+    ref = Reference(robot, avoid.pairs, [shelf])
+    v, d = [], []
+    for _ in range(steps):
+        res = solver.step(conf, 0.01)
+        conf.integrate_inplace(res.velocity, 0.01)
+        v.append(res.velocity.copy())
+        d.append(ref(conf.q).min())
+    return np.array(v), np.array(d)
+
+
+def reversals(v: np.ndarray, swing: float = 0.5) -> int:
+    """Joint velocity swings of more than ``swing`` rad/s that reverse at the next step."""
+    a = np.diff(v, axis=0)
+    return int(((a[1:] * a[:-1] < 0) & (np.abs(a[1:]) > swing) & (np.abs(a[:-1]) > swing)).sum())
+
+
+def test_a_hand_pressed_on_an_obstacle_comes_to_rest_smoothly_with_acceleration_limits():
+    """A target beyond an obstacle asks every step for far more than the box allows, so each
+    step's answer is a vertex of the box and the distance rows: without an acceleration limit
+    the Panda's wrist swings between opposite velocity limits while its fingers take turns on
+    the shelf (about a hundred reversals here, for a quarter of a second). The limit that the
+    README's example adds keeps the approach smooth; the hand rests at d_s either way."""
+    v, d = _shelf_press()
+    assert reversals(v) > 20  # what the limit is for (and proof that `reversals` sees it)
+    assert d.min() >= D_S - 1e-4 and np.abs(v[-1]).max() < 1e-2
+    limits = [wbik.JointLimits(), wbik.VelocityLimits(), wbik.AccelerationLimits(50.0)]
+    v, d = _shelf_press(limits)
+    assert reversals(v) == 0
+    assert np.abs(np.diff(v, axis=0)).max() <= 50.0 * 0.01 + 1e-9  # rad/s per step
+    assert d.min() >= D_S - 1e-4 and np.abs(v[-1]).max() < 1e-2
