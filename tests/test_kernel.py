@@ -137,3 +137,14 @@ def test_warm_up_compiles_every_kernel_and_one_specialisation_serves_all_stacks(
     ):
         wbik.Solver(stack).step(conf, 0.01)
     assert [len(k.signatures) for k in kernels] == before
+
+
+def test_stable_order_is_numpys_stable_argsort():
+    """The collision rows' cut and tilt order use a compiled insertion sort: it must order as
+    ``np.argsort(kind="stable")`` does, ties (equal gaps) included."""
+    rng = np.random.default_rng(0)
+    for n in range(40):
+        keys = rng.integers(0, 5, size=n + 3).astype(float)  # many ties; entries past n ignored
+        np.testing.assert_array_equal(
+            _kernel._stable_order(keys, n), np.argsort(keys[:n], kind="stable")
+        )

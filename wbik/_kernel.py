@@ -356,6 +356,21 @@ def read_results(cand, Dv, Nv, Pv, thr, huge, D, PN):
 
 
 @njit(cache=True)
+def _stable_order(keys, n):
+    """Indices of ``keys[:n]`` in increasing order, ties in index order (an insertion sort:
+    the few dozen rows of a step, and much quicker to compile than ``np.argsort``)."""
+    order = np.arange(n)
+    for i in range(1, n):
+        j = order[i]
+        a = i - 1
+        while a >= 0 and keys[order[a]] > keys[j]:
+            order[a + 1] = order[a]
+            a -= 1
+        order[a + 1] = j
+    return order
+
+
+@njit(cache=True)
 def collision_block(
     cand, D, PN, thr, low, dist, d_s, Jw, relmask, damper, snap, max_rows, tilt_under,
     J, lo, idx, d, Po, No, need,
@@ -384,7 +399,7 @@ def collision_block(
         gap = np.empty(h)
         for i in range(h):
             gap[i] = dist[hits[i]] - d_s[hits[i]]
-        order = np.argsort(gap, kind="mergesort")
+        order = _stable_order(gap, h)
     else:
         order = np.arange(h)
     for r in range(m):
@@ -405,7 +420,7 @@ def collision_block(
             gaps[c] = d[r] - d_s[k]
             c += 1
     if c > 1:
-        sorted_need = need[:c][np.argsort(gaps[:c], kind="mergesort")]
+        sorted_need = need[:c][_stable_order(gaps, c)]
         need[:c] = sorted_need
     return m, h - m, c
 
