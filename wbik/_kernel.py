@@ -1,4 +1,13 @@
-"""The cascade's closed-form path, compiled (numba): one call per step instead of dozens.
+"""The hot paths, compiled (numba): one call per step instead of dozens.
+
+* :func:`closed_form`: the cascade's closed-form path (below).
+* Collision rows (:mod:`wbik.collision`): :func:`advance_bounds` (the broad phase),
+  :func:`activation_changes` and :func:`read_results` (the queries' active pairs and their
+  results, read in place), :func:`collision_block` (distances, the cut to ``max_rows``, the
+  rows and bounds through :func:`distance_rows`, the tilt candidates), :func:`tilt_rows`, and
+  :func:`may_be_under` (the screen of the post-step correction).
+* :func:`manipulability_gradient`: Yoshikawa's index and its gradient
+  (:mod:`wbik.tasks.manipulability_task`).
 
 :func:`closed_form` computes what :func:`wbik.hqp.solve_cascade` computes when every level's
 damped least-squares solution is feasible and every level's rows are well conditioned (the
@@ -12,7 +21,8 @@ weighted rows, ``[W_0 A_0; ...; W_{L-1} A_{L-1}]^T = Q R``; level k solves its d
 squares on its own columns of ``Q``; the last level works in the coordinates of the remaining
 columns (the free space), by Cholesky when its rows span it, else on its row basis.
 
-Compiled on first use and cached on disk (``cache=True``): a few seconds once per install.
+Compiled on first use and cached on disk (``cache=True``): seconds once per install
+(:func:`wbik.warm_up` compiles them all up front).
 """
 
 from __future__ import annotations
