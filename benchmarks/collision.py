@@ -8,8 +8,9 @@ Figures (median per control step of dt = 10 ms, after a 10 % warm-up; "p95" in b
   queries, witness rows, bounds) along a closed-loop motion, replayed: UR5 self-collision
   (16 pairs once the SRDF and adjacency filters ran) and TALOS's left arm against its torso and
   base (23 pairs). PlaCo's figure is the difference of its solve time with and without
-  ``add_avoid_self_collisions_constraint`` on the same UR5 pairs (its distance pass plus its
-  constraint rows), on the URDF meshes and on their convex hulls (exported as STL).
+  ``add_avoid_self_collisions_constraint`` on the same pairs (its distance pass plus its
+  constraint rows; UR5, and the TALOS circle with the same feet, CoM, hand and posture tasks),
+  on the URDF meshes and on their convex hulls (exported as STL).
 * ``step``: a whole wbik step (targets set, rows, cascade, integration) with and without the
   self-collision rows as hard constraints, the two run in alternating blocks of 100 steps (a
   drift of the machine's speed hits both alike); the ratio is with / without (the solver's post-step
@@ -274,6 +275,60 @@ def placo_ur5(steps: int, pairs, hull_dir: Path | None) -> dict:
     return out
 
 
+def placo_talos(steps: int, pairs, hull_dir: Path | None) -> dict:
+    """PlaCo on the TALOS circle (feet hard; CoM, left hand on its circle and posture soft):
+    solve time with and without its self-collision constraint on the same link pairs."""
+    import pinocchio as pin
+    import placo
+
+    out = {}
+    for with_collision in (False, True):
+        robot, pr = _placo_robot("talos", hull_dir)
+        if with_collision:
+            path = Path(tempfile.mkdtemp()) / "pairs.json"
+            path.write_text(json.dumps(pairs))
+            pr.load_collision_pairs(str(path))
+        model = robot.model
+        for name in pr.joint_names():
+            if model.existJointName(name):
+                j = model.joints[model.getJointId(name)]
+                pr.set_joint(name, float(robot.q_ref[j.idx_q]))
+        base = pin.XYZQUATToSE3(robot.q_ref[:7])
+        pr.set_T_world_fbase(base.homogeneous)
+        pr.update_kinematics()
+        solver = placo.KinematicsSolver(pr)
+        solver.dt = DT
+        solver.enable_velocity_limits(True)
+        for foot in robot.frames["feet"]:
+            solver.add_frame_task(foot, pr.get_T_world_frame(foot)).configure(
+                foot, "hard", 1.0, 1.0
+            )
+        solver.add_com_task(pr.com_world()).configure("com", "soft", 1.0)
+        p0 = pr.get_T_world_frame("gripper_left_joint")[:3, 3].copy()
+        hand = solver.add_position_task("gripper_left_joint", p0.copy())
+        hand.configure("hand", "soft", 1.0)
+        joints = solver.add_joints_task()
+        joints.set_joints({n: pr.get_joint(n) for n in pr.joint_names()})
+        joints.configure("posture", "soft", 1e-1)
+        if with_collision:
+            avoid = solver.add_avoid_self_collisions_constraint()
+            avoid.configure("self", "hard", 1.0)
+            avoid.self_collisions_margin = 0.02
+            avoid.self_collisions_trigger = 0.10
+        times = []
+        for i in range(steps):
+            t0 = time.perf_counter()
+            hand.target_world = circle(p0, i)
+            solver.solve(True)
+            pr.update_kinematics()
+            times.append(time.perf_counter() - t0)
+        out["with" if with_collision else "without"] = stats(times)
+        if with_collision:
+            out["pairs"] = len(pr.distances())
+    out["collision_cost"] = out["with"]["p50"] - out["without"]["p50"]
+    return out
+
+
 def placo_manipulability(name: str, steps: int) -> dict:
     import placo
 
@@ -378,6 +433,23 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  step without   {_fmt(without_run['times'])}")
         print(f"  step with      {_fmt(with_run['times'])}   ratio {ratio:.2f}  "
               f"{with_run['statuses']}")  # fmt: skip
+        if motion == "circle" and not args.no_placo:
+            pairs = sorted({(p.first_link, p.second_link) for p in avoid.pairs})
+            for label, hull in (("meshes", False), ("convex hulls", True)):
+                try:
+                    with tempfile.TemporaryDirectory() as tmp:
+                        res = placo_talos(n, [list(p) for p in pairs], Path(tmp) if hull else None)
+                    report[f"talos_{motion}"][f"placo_{label}"] = res
+                    cost = res["collision_cost"]
+                    print(f"  PlaCo {label:12s}: {res['pairs']} pairs, step without "
+                          f"{res['without']['p50']:.1f} us, with {res['with']['p50']:.1f} us: "
+                          f"collision {cost:.1f} us ({cost / rows['times']['p50']:.1f}x wbik's "
+                          f"rows)")  # fmt: skip
+                except Exception as exc:  # a missing or failing peer is reported, not fatal
+                    report[f"talos_{motion}"][f"placo_{label}"] = {
+                        "error": f"{type(exc).__name__}: {exc}"
+                    }
+                    print(f"  PlaCo {label}: {type(exc).__name__}: {exc}")
 
     # ---- manipulability
     for name in ("panda", "xarm7"):
