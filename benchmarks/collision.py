@@ -224,85 +224,97 @@ def _write_stl(hull, path: Path) -> None:
     path.write_text("\n".join(lines))
 
 
-def placo_ur5(steps: int, pairs, hull_dir: Path | None) -> dict:
-    """PlaCo on the UR5 circle: solve time with and without its self-collision constraint."""
+def _placo_at_reference(robot, pr) -> None:
+    """Put PlaCo's robot at wbik's reference posture (1-DoF joints, and a floating base)."""
+    import pinocchio as pin
+
+    model = robot.model
+    for name in pr.joint_names():
+        if model.existJointName(name):
+            j = model.joints[model.getJointId(name)]
+            if j.nq == 1:
+                pr.set_joint(name, float(robot.q_ref[j.idx_q]))
+    if robot.base_nv == 6:
+        pr.set_T_world_fbase(pin.XYZQUATToSE3(robot.q_ref[:7]).homogeneous)
+    pr.update_kinematics()
+
+
+def _placo_collision_cost(
+    name: str, steps: int, pairs, hull_dir: Path | None, setup, trigger: float,
+    time_distances: bool = False,
+) -> dict:  # fmt: skip
+    """PlaCo's solve time with and without ``add_avoid_self_collisions_constraint`` on the link
+    ``pairs`` (margin 2 cm, ``trigger`` [m]); ``setup(robot, pr, solver)`` adds the tasks and
+    returns ``move(i)``, which sets step i's targets."""
     import placo
 
     out = {}
     for with_collision in (False, True):
-        robot, pr = _placo_robot("ur5", hull_dir)
+        robot, pr = _placo_robot(name, hull_dir)
         if with_collision:
             path = Path(tempfile.mkdtemp()) / "pairs.json"
             path.write_text(json.dumps(pairs))
             pr.load_collision_pairs(str(path))
-        for name in robot.joint_names:
-            j = robot.model.joints[robot.model.getJointId(name)]
-            pr.set_joint(name, float(robot.q_ref[j.idx_q]))
-        pr.update_kinematics()
+        _placo_at_reference(robot, pr)
         solver = placo.KinematicsSolver(pr)
         solver.dt = DT
-        solver.mask_fbase(True)
         solver.enable_velocity_limits(True)
-        T = pr.get_T_world_frame("tool0").copy()
-        tool = solver.add_frame_task("tool0", T)
-        tool.configure("tool", "soft", 1.0, 0.5)
-        joints = solver.add_joints_task()
-        joints.set_joints({n: pr.get_joint(n) for n in pr.joint_names()})
-        joints.configure("posture", "soft", 1e-2)
+        move = setup(robot, pr, solver)
         if with_collision:
             avoid = solver.add_avoid_self_collisions_constraint()
             avoid.configure("self", "hard", 1.0)
             avoid.self_collisions_margin = 0.02
-            avoid.self_collisions_trigger = 0.08
-        p0 = T[:3, 3].copy()
+            avoid.self_collisions_trigger = trigger
         times, dist_times = [], []
         for i in range(steps):
             t0 = time.perf_counter()
-            T[:3, 3] = circle(p0, i)
-            tool.T_world_frame = T
+            move(i)
             solver.solve(True)
             pr.update_kinematics()
             times.append(time.perf_counter() - t0)
-            if with_collision and i % 10 == 0:
+            if time_distances and with_collision and i % 10 == 0:
                 t0 = time.perf_counter()
                 pr.distances()
                 dist_times.append(time.perf_counter() - t0)
         out["with" if with_collision else "without"] = stats(times)
         if with_collision:
             out["pairs"] = len(pr.distances())
-            out["distances_only"] = {"p50": float(np.median(dist_times) * 1e6)}
+            if time_distances:
+                out["distances_only"] = {"p50": float(np.median(dist_times) * 1e6)}
     out["collision_cost"] = out["with"]["p50"] - out["without"]["p50"]
     return out
+
+
+def placo_ur5(steps: int, pairs, hull_dir: Path | None) -> dict:
+    """PlaCo on the UR5 circle: solve time with and without its self-collision constraint."""
+
+    def setup(robot, pr, solver):
+        solver.mask_fbase(True)
+        T = pr.get_T_world_frame("tool0").copy()
+        tool = solver.add_frame_task("tool0", T)
+        tool.configure("tool", "soft", 1.0, 0.5)
+        joints = solver.add_joints_task()
+        joints.set_joints({n: pr.get_joint(n) for n in pr.joint_names()})
+        joints.configure("posture", "soft", 1e-2)
+        p0 = T[:3, 3].copy()
+
+        def move(i: int) -> None:
+            T[:3, 3] = circle(p0, i)
+            tool.T_world_frame = T
+
+        return move
+
+    return _placo_collision_cost("ur5", steps, pairs, hull_dir, setup, 0.08, time_distances=True)
 
 
 def placo_talos(steps: int, pairs, hull_dir: Path | None) -> dict:
     """PlaCo on the TALOS circle (feet hard; CoM, left hand on its circle and posture soft):
     solve time with and without its self-collision constraint on the same link pairs."""
-    import pinocchio as pin
-    import placo
 
-    out = {}
-    for with_collision in (False, True):
-        robot, pr = _placo_robot("talos", hull_dir)
-        if with_collision:
-            path = Path(tempfile.mkdtemp()) / "pairs.json"
-            path.write_text(json.dumps(pairs))
-            pr.load_collision_pairs(str(path))
-        model = robot.model
-        for name in pr.joint_names():
-            if model.existJointName(name):
-                j = model.joints[model.getJointId(name)]
-                pr.set_joint(name, float(robot.q_ref[j.idx_q]))
-        base = pin.XYZQUATToSE3(robot.q_ref[:7])
-        pr.set_T_world_fbase(base.homogeneous)
-        pr.update_kinematics()
-        solver = placo.KinematicsSolver(pr)
-        solver.dt = DT
-        solver.enable_velocity_limits(True)
+    def setup(robot, pr, solver):
         for foot in robot.frames["feet"]:
-            solver.add_frame_task(foot, pr.get_T_world_frame(foot)).configure(
-                foot, "hard", 1.0, 1.0
-            )
+            task = solver.add_frame_task(foot, pr.get_T_world_frame(foot))
+            task.configure(foot, "hard", 1.0, 1.0)
         solver.add_com_task(pr.com_world()).configure("com", "soft", 1.0)
         p0 = pr.get_T_world_frame("gripper_left_joint")[:3, 3].copy()
         hand = solver.add_position_task("gripper_left_joint", p0.copy())
@@ -310,23 +322,13 @@ def placo_talos(steps: int, pairs, hull_dir: Path | None) -> dict:
         joints = solver.add_joints_task()
         joints.set_joints({n: pr.get_joint(n) for n in pr.joint_names()})
         joints.configure("posture", "soft", 1e-1)
-        if with_collision:
-            avoid = solver.add_avoid_self_collisions_constraint()
-            avoid.configure("self", "hard", 1.0)
-            avoid.self_collisions_margin = 0.02
-            avoid.self_collisions_trigger = 0.10
-        times = []
-        for i in range(steps):
-            t0 = time.perf_counter()
+
+        def move(i: int) -> None:
             hand.target_world = circle(p0, i)
-            solver.solve(True)
-            pr.update_kinematics()
-            times.append(time.perf_counter() - t0)
-        out["with" if with_collision else "without"] = stats(times)
-        if with_collision:
-            out["pairs"] = len(pr.distances())
-    out["collision_cost"] = out["with"]["p50"] - out["without"]["p50"]
-    return out
+
+        return move
+
+    return _placo_collision_cost("talos", steps, pairs, hull_dir, setup, 0.10)
 
 
 def placo_manipulability(name: str, steps: int) -> dict:
@@ -337,11 +339,7 @@ def placo_manipulability(name: str, steps: int) -> dict:
     ee = robot.frames["end_effectors"][0]
     for with_task in (False, True):
         robot, pr = _placo_robot(name)
-        for jn in robot.joint_names:
-            j = robot.model.joints[robot.model.getJointId(jn)]
-            if j.nq == 1:
-                pr.set_joint(jn, float(robot.q_ref[j.idx_q]))
-        pr.update_kinematics()
+        _placo_at_reference(robot, pr)
         solver = placo.KinematicsSolver(pr)
         solver.dt = DT
         solver.mask_fbase(True)
