@@ -69,15 +69,14 @@ def main(argv: list[str] | None = None) -> int:
 def collision_soak(jit: bool = True):
     """``(step(i), report())`` of the TALOS collision circle (benchmarks/collision.py)."""
     import numpy as np
-    import pinocchio as pin
 
     from benchmarks.collision import DT, talos_case
 
-    robot, conf, _, avoid, set_targets, solver = talos_case(True, "proxqp", "circle")
+    _, conf, stack, avoid, set_targets, solver = talos_case(True, "proxqp", "circle")
     solver.jit = jit
     status: dict[str, int] = {}
     margin = [np.inf]
-    feet = [conf.frame_pose(f) for f in robot.frames["feet"]]
+    feet = [t for t in stack.hard if t is not avoid]  # the feet's frame tasks
 
     def step(i: int) -> None:
         set_targets(i)
@@ -88,10 +87,7 @@ def collision_soak(jit: bool = True):
             margin[0] = min(margin[0], float((avoid.distances(conf) - avoid.scene.d_s).min()))
 
     def report() -> dict:
-        err = max(
-            float(np.abs(pin.log6(t.actInv(conf.frame_pose(f))).vector).max())
-            for f, t in zip(robot.frames["feet"], feet)
-        )
+        err = max(float(np.linalg.norm(f.compute_error(conf))) for f in feet)  # as step.py's
         return {"status": status, "foot_error": err, "margin": margin[0]}
 
     return step, report
