@@ -1041,16 +1041,16 @@ class CollisionScene:
         if not self._built:
             self.build()
         n = len(self._pairs)
-        need = (n if max_rows is None else min(max_rows, n)) + 3 * max_tilt
+        rows_needed = (n if max_rows is None else min(max_rows, n)) + 3 * max_tilt
         if (
             J.ndim != 2
-            or J.shape[0] < need
+            or J.shape[0] < rows_needed
             or J.shape[1] != self.model.nv
             or lo.shape != J.shape[:1]
         ):
             # The compiled rows write without bounds checks: refuse a short block up front.
             raise InvalidInputError(
-                f"rows_into: J must be ({need} or more, {self.model.nv}) and lo its rows, got "
+                f"rows_into: J must be ({rows_needed} or more, {self.model.nv}) and lo its rows, got "
                 f"J {J.shape} and lo {lo.shape}"
             )
         model, data = self.model, configuration.data

@@ -283,14 +283,13 @@ class CollisionAvoidanceTask(Task):
 
     def fill_rows(self, configuration, dt, J, lo, hi) -> None:
         """:meth:`compute_rows` written straight into a solver's block (no padded copies)."""
-        if self.robot is not configuration.robot or self._dirty or self.scene is None:
-            self.bind(configuration.robot)
+        scene = self._scene(configuration)
         if not J.flags.c_contiguous:  # the compiled rows write C-ordered blocks
             Jc = np.zeros(J.shape)
-            self._fill(self.scene, configuration, dt, Jc, lo)
+            self._fill(scene, configuration, dt, Jc, lo)
             J[...] = Jc
         else:
-            self._fill(self.scene, configuration, dt, J, lo)
+            self._fill(scene, configuration, dt, J, lo)
         hi[...] = np.inf
 
     def _fill(self, scene, configuration, dt, J, lo) -> None:
