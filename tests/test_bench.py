@@ -52,8 +52,9 @@ def test_bench_json_is_complete_and_consistent(tmp_path, capsys):
         assert sum(v["calls"] for v in q["per_level"].values()) == q["calls"]
         assert sum(v["failures"] for v in q["per_level"].values()) == q["failures"]
         assert q["per_step"] == pytest.approx(q["calls"] / STEPS)
-        # shortcut off: the backend solved the first level at every step
-        assert q["per_level"]["1"]["calls"] == STEPS
+        # shortcut off: the backend solved the first level at every step (a cold retry of an
+        # answer that failed its certificate is one call more)
+        assert q["per_level"]["1"]["calls"] >= STEPS
         # violations are non-negative and the maximum is the largest component
         hv = r["hard_violation"]
         parts = [hv["position_limit"], hv["velocity_limit"], hv["hard_tasks"]]

@@ -33,6 +33,7 @@ import numpy as np
 from scipy.linalg import lapack as _lapack
 
 from wbik.qp.base import QPBackend
+from wbik.qp.certify import certify
 from wbik.qp.polish import polish as _polish
 
 #: Relative threshold (on the pivoted-QR diagonal, close to the singular values) under which a
@@ -134,14 +135,16 @@ def _row_basis(MP: np.ndarray, ref: float = 0.0) -> np.ndarray:
         return np.zeros((0, n))
     qr, tau, _, _ = _lapack.dgeqrf(MP.T)
     diag = np.abs(qr.diagonal()[:k])
+    # Without pivoting the diagonal need not show the rows' size (a zero first row gives a zero
+    # diagonal whatever follows): only a clean diagonal is trusted, the pivoted QR decides else.
     top = max(diag.max(), ref)
-    if top == 0.0:
-        return np.zeros((0, n))
-    if m <= n and diag.min() > 1e3 * RANK_RTOL * top:
+    if m <= n and top > 0.0 and diag.min() > 1e3 * RANK_RTOL * top:
         q, _, _ = _lapack.dorgqr(qr[:, :k], tau[:k])
         return q.T
     qr, _, tau, _, _ = _lapack.dgeqp3(MP.T)
     diag = np.abs(qr.diagonal()[:k])
+    if diag[0] == 0.0:
+        return np.zeros((0, n))
     rank = int(np.count_nonzero(diag > RANK_RTOL * max(diag[0], ref)))
     q, _, _ = _lapack.dorgqr(qr[:, :k], tau[:k])
     return q[:, :rank].T
@@ -486,21 +489,56 @@ def _solve_level_qp(lev, WA, eps, x, N, C_all, lo_all, hi_all, lb, ub, backend, 
 
 
 def _solve_and_polish(backend, qp, polish):
-    """(z or None, status, iterations) of one backend on ``qp``, polished when asked."""
+    """(z or None, status, iterations): ``backend``'s answer to ``qp`` once it is certified.
+
+    Every answer is checked (:func:`wbik.qp.certify.certify`: feasibility of every row and
+    bound, and the KKT conditions, with the backend's multipliers when it returns them) before
+    it is used; a backend's "solved" is never taken on trust. An answer that fails is polished
+    (:mod:`wbik.qp.polish`: the exact optimum of the active set guessed from it, kept only
+    under its own KKT certificate); a warm-started backend whose answer fails both is asked
+    again cold, as a warm start from another step's active set can end on a wrong point that
+    its stopping test accepts. ``None`` when no certified point came out.
+    """
+    status, iterations = "", 0
+    for warm in (True, False) if backend.warm_starts else (True,):
+        sol = backend.solve(*qp, warm=warm)
+        tried = sol.status if warm else f"cold: {sol.status}"
+        status = tried if not status else f"{status}; {tried}"
+        iterations += sol.iterations
+        z = _certified(qp, sol, polish, backend.exact)
+        if z is not None:
+            return z, status if z is sol.x else status + "+polished", iterations
+    return None, status + " (uncertified)", iterations
+
+
+def _certified(qp, sol, polish, exact):
+    """A certified point from ``sol``, or ``None``.
+
+    An active-set backend's answer is checked first (its KKT certificate is cheap and usually
+    holds); an iterative backend's answer is polished first (its point is the optimum only to
+    its tolerance, the polished one exactly) and kept as it is only when polishing fails and
+    its own certificate holds.
+    """
+    if exact and sol.x is not None and certify(qp, sol.x, sol.duals).ok:
+        return sol.x
+    start = sol.x if sol.x is not None else sol.candidate
+    if polish and start is not None and np.isfinite(start).all():
+        z = _polish_from(qp, sol, start)
+        if z is not None:
+            return z
+    if not exact and sol.x is not None and certify(qp, sol.x, sol.duals).ok:
+        return sol.x
+    return None
+
+
+def _polish_from(qp, sol, start):
     H, g, _A, _b, C, lo, hi, box_lo, box_hi = qp
-    sol = backend.solve(*qp)
-    z, status = sol.x, sol.status
-    start = z if z is not None else sol.candidate
-    if polish and start is not None and (z is None or not backend.exact):
-        box = np.isfinite(box_lo) | np.isfinite(box_hi)
-        if box.any():
-            C = np.vstack([C, np.eye(H.shape[0])[box]])
-            lo = np.concatenate([lo, box_lo[box]])
-            hi = np.concatenate([hi, box_hi[box]])
-        z_pol = _polish(H, g, C, lo, hi, start)
-        if z_pol is not None:
-            status = status + "+polished" if z is not None else f"polished ({status})"
-            z = z_pol
-    if z is not None and not np.isfinite(z).all():
-        z = None
-    return z, status, sol.iterations
+    box = np.isfinite(box_lo) | np.isfinite(box_hi)
+    duals = None
+    if sol.duals is not None:
+        duals = np.concatenate([sol.duals[1], sol.duals[2][box]])
+    if box.any():
+        C = np.vstack([C, np.eye(H.shape[0])[box]])
+        lo = np.concatenate([lo, box_lo[box]])
+        hi = np.concatenate([hi, box_hi[box]])
+    return _polish(H, g, C, lo, hi, start, duals)

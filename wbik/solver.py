@@ -17,14 +17,17 @@ from scipy.linalg import lapack as _lapack
 from wbik import _pose_ik
 from wbik.configuration import Configuration, check_vector
 from wbik.exceptions import InfeasibleError, InvalidInputError
-from wbik.hqp import CascadeResult, LevelInfo, LevelRows, _posv, solve_cascade
+from wbik.hqp import CascadeResult, LevelInfo, LevelRows, solve_cascade
 from wbik.limits import default_pair, write_default_pair
 from wbik.qp import make_backend
+from wbik.refinement import ContactRefinement
 from wbik.stack import Stack
 
 _EMPTY = np.zeros(0)
 #: Endings of the ``violated`` notes that describe the start state, not the step.
 START_NOTES = ("(start outside, moving back)", "(violated at start, only moving back)")
+#: How far (rad or m) a solve_ik answer may be outside a joint limit: rounding only.
+LIMIT_TOL = 1e-9
 #: A hard inequality counts as violated at the start beyond this (task units): below, rounding.
 _START_TOL = 1e-12
 
@@ -91,12 +94,19 @@ class StepResult:
     def tasks(self) -> dict[str, TaskReport]:
         if self._tasks is None:
             self._tasks = {}
-            numbered, Jx, lo, hi = self._snapshot
+            numbered, Jx, lo, hi, measured = self._snapshot
             for k, block in numbered:
                 # an equality block's bounds are its targets (lo) on both sides
                 bounds = lo if block.equality else hi
                 for task, sl in zip(block.tasks, block.rows):
-                    self._tasks[task.name] = _report(task, k, Jx[sl], lo[sl], bounds[sl], self._tol)
+                    report = _report(task, k, Jx[sl], lo[sl], bounds[sl], self._tol)
+                    if measured and task.name in measured:
+                        # Refined hard equality: the error measured at q + dq, not linearised.
+                        residual = measured[task.name]
+                        report = TaskReport(
+                            report.name, k, report.error, residual, residual <= self._tol
+                        )
+                    self._tasks[task.name] = report
         return self._tasks
 
     @property
@@ -213,7 +223,7 @@ class Solver:
         eps: float = 1e-9,
         contact_refinement: bool = True,
         polish: bool = True,
-        fallback: str | None = "casadi:qpoases",
+        fallback: str | None = "daqp",
         jit: bool = True,
     ):
         if not isinstance(stack, Stack):
@@ -295,7 +305,7 @@ class Solver:
             (k, eq.damped) for k, (eq, _) in enumerate(self._blocks) if eq.damped
         ]  # fmt: skip
         self._eps = np.zeros(len(self._levels))
-        self._refine_r = np.zeros(self._blocks[0][0].m)
+        self._refinement = ContactRefinement(*self._blocks[0])
         # The compiled closed form (_closed_form) takes the equality rows above the last level
         # as one weighted block whose QR LAPACK computes here, in preallocated buffers.
         last = len(self._levels) - 1
@@ -402,27 +412,37 @@ class Solver:
                         raise InvalidInputError(f"task {task.name!r} produced non-finite rows")
             dq = np.zeros(lb.shape[0])
             notes.append("non-finite solution replaced by zero motion")
-        # The report's copy of the rows (J dq, targets, bounds): the arrays change next step.
-        J, lo, hi, _ = self._rows
-        snapshot = (J @ dq, lo.copy(), hi.copy())
         violated = notes
         status = "infeasible" if notes else "ok"
+        J, lo, hi, _ = self._rows
         if eq0.m:
-            res = snapshot[0][: eq0.m] - eq0.lo
+            res = J[: eq0.m] @ dq - eq0.lo
             if float(res @ res) > self.tolerance**2:
                 for task, sl in zip(eq0.tasks, eq0.slices):
                     r = res[sl]
                     if float(r @ r) > self.tolerance**2:
                         violated.append(task.name)
                         status = "infeasible"
-        # Refine only a step that holds its hard tasks: an infeasible one is already the
-        # least-violating motion within the bounds, which a correction would undo.
-        if self.contact_refinement and status == "ok" and (eq0.m or hard.m):
-            dq = self._refine_contacts(configuration, dq, dt, lb, ub)
         if status == "infeasible" and all(v.endswith(START_NOTES) for v in violated):
             # Only the state it started from was outside (a limit, a hard inequality such as
             # a collision pair inside d_s): the step holds everything and moves back.
             status = "recovering"
+        measured = None
+        # Refine only a step that holds its hard tasks: an infeasible one is already the
+        # least-violating motion within the bounds, which a correction would undo.
+        if self.contact_refinement and status in ("ok", "recovering") and (eq0.m or hard.m):
+            refined = self._refinement.apply(configuration, dq, dt, lb, ub, self.tolerance)
+            dq, measured = refined.dq, refined.residuals
+            # What the returned step leaves: a hard task off its target at q + dq by more than
+            # the tolerance (a large step's second-order error, a pair pushed inside d_s) is
+            # not held, whatever the linearised rows said.
+            for name, value in (*refined.residuals.items(), *refined.excess.items()):
+                if value > self.tolerance:
+                    violated.append(f"{name} (off by {value:.3g} after the step)")
+                    status = "infeasible"
+        # The report's copy of the rows (J dq of the returned step, targets, bounds): the
+        # arrays change next step.
+        snapshot = (J @ dq, lo.copy(), hi.copy(), measured)
         for i, info in enumerate(result.levels):
             if info.method == "qp_failed":
                 violated.append(f"level {i} QP failed ({info.qp_status})")
@@ -440,33 +460,6 @@ class Solver:
                 "hard constraints could not hold: " + "; ".join(violated), violated=violated
             )
         return out
-
-    def _refine_from_placements(self, scratch, eq0, hard, dq, dt, lb, ub) -> np.ndarray | None:
-        """The correction of :meth:`_refine_contacts` from forward kinematics at ``q + dq``
-        without Jacobians, when every hard equality task's error needs only the frame
-        placements (feet held by frame tasks, typically) and every hard inequality task has a
-        ``correction_rows`` (collision avoidance: it re-queries its pairs and asks for the
-        Jacobians only when a pair ended too deep). The equalities use the step's own
-        Jacobian rows at ``q``: the error left is O(|dq|^3) instead of O(|dq|^4), far below
-        any contact tolerance. ``None`` when some hard task needs the full evaluation."""
-        if not all(hasattr(t, "correction_rows") for t in hard.tasks):
-            return None
-        r = self._refine_r
-        pin.framesForwardKinematics(scratch.model, scratch.data, scratch.q)
-        scratch._placements_only()
-        for task, sl in zip(eq0.tasks, eq0.slices):
-            e = task.placement_error(scratch) if task.gain > 0 else None
-            if e is None:
-                return None
-            np.negative(e if task._all_axes else e[task.mask], out=r[sl])
-        J, rhs = eq0.J, r
-        for task in hard.tasks:
-            Jc, rc = task.correction_rows(scratch, dt)
-            if rc.size:
-                J, rhs = np.vstack([J, Jc]), np.concatenate([rhs, rc])
-        if not rhs.size:
-            return dq
-        return _least_norm_correction(J, rhs, dq, lb, ub)
 
     def _closed_form(self, configuration, dt, lb, ub, pair, notes):
         """The compiled closed-form cascade (:mod:`wbik._kernel`): ``(result, None)``, or
@@ -521,54 +514,6 @@ class Solver:
             ]
         return CascadeResult(x, list(self._closed_infos)), None
 
-    def _refine_contacts(self, configuration, dq, dt, lb, ub) -> np.ndarray:
-        """One least-norm Gauss-Newton correction of the hard tasks at q + dq.
-
-        Hard equality tasks are brought back to zero error; hard inequality rows that the
-        linearised step left outside their band are brought back to its edge.
-        """
-        if self._scratch is None or self._scratch.robot is not configuration.robot:
-            self._scratch = Configuration(configuration.robot, configuration.q)
-        scratch = self._scratch
-        scratch.q = pin.integrate(configuration.model, configuration.q, dq)
-        eq0, hard = self._blocks[0]
-        fast = self._refine_from_placements(scratch, eq0, hard, dq, dt, lb, ub)
-        if fast is not None:
-            return fast
-        scratch._kinematics()
-        blocks_J, blocks_r = [], []
-        eq_tasks, in_tasks = eq0.tasks, hard.tasks
-        for task in eq_tasks:
-            if task.gain > 0:
-                J, r, _, _ = task.compute_rows(scratch, dt)
-                blocks_J.append(J)
-                blocks_r.append(r / task.gain)  # J delta = -e+
-        for task in in_tasks:
-            if hasattr(task, "correction_rows"):
-                # Tasks with a cheaper exact correction (collision avoidance re-queries only
-                # the pairs that had rows) give it directly: rows J delta = r.
-                J, r = task.correction_rows(scratch, dt)
-                if r.size:
-                    blocks_J.append(J)
-                    blocks_r.append(r)
-            elif task.gain > 0:
-                J, lo, hi, _ = task.compute_rows(scratch, dt)
-                low, high = lo > _START_TOL, hi < -_START_TOL
-                if low.any() or high.any():
-                    bad = low | high
-                    blocks_J.append(J[bad])
-                    blocks_r.append(np.where(low, lo, hi)[bad] / task.gain)
-        if not blocks_J:
-            return dq
-        return _least_norm_correction(np.vstack(blocks_J), np.concatenate(blocks_r), dq, lb, ub)
-
-
-def _least_norm_correction(J, r, dq, lb, ub) -> np.ndarray:
-    """``dq + J^T (J J^T)^-1 r`` (least-norm Gauss-Newton correction), clipped to the box."""
-    G = J @ J.T
-    G.flat[:: G.shape[0] + 1] += 1e-12
-    return np.minimum(np.maximum(dq + J.T @ _posv(G, r), lb), ub)
-
 
 def _active_bounds(robot, dq, lb, ub, tol: float = 1e-9) -> list[str]:
     names = []
@@ -598,6 +543,14 @@ class IKResult:
     history: list[float] = field(default_factory=list)
 
 
+def _limit_excess(robot, q: np.ndarray) -> float:
+    """How far (rad or m) the limited coordinates of ``q`` are outside their limits, at most."""
+    if not robot.limited_q.size:
+        return 0.0
+    qs = q[robot.limited_q]
+    return float(max(np.max(robot.lower - qs), np.max(qs - robot.upper), 0.0))
+
+
 def _target_error(task, configuration) -> float:
     e = task.compute_error(configuration)[task.mask]
     return float(np.max(np.abs(e))) if e.size else 0.0
@@ -621,7 +574,10 @@ def solve_ik(
     """Iterate steps towards static targets (global IK).
 
     Success when every target task's error is at most ``tolerance`` on every axis (the
-    TRAC-IK criterion: metres and radians). ``targets`` defaults to the stack's frame, position,
+    TRAC-IK criterion: metres and radians) at a configuration inside the joint limits (a
+    start outside them is first projected inside; ``errors["joint limits"]`` gives what is left
+    outside when that failed). Raises :class:`~wbik.InvalidInputError` when there are no
+    targets. ``targets`` defaults to the stack's frame, position,
     orientation, relative-frame, CoM and joint tasks. After ``max_iterations`` without success
     or on stagnation, up to ``restarts`` new starts are drawn inside the limits, while the
     ``time_budget`` (s) lasts. The best configuration found is returned either way.
@@ -643,6 +599,11 @@ def solve_ik(
             for t in stack.tasks
             if isinstance(t, (FrameTask, CoMTask, JointTask)) and not t.is_inequality
         ]
+    if not targets:
+        raise InvalidInputError(
+            "solve_ik: no targets (the stack has no frame, position, orientation, CoM or joint "
+            "equality task, or targets=[] was given): success would mean nothing"
+        )
     pose_plan = _pose_ik.plan(robot, stack, targets)
     if pose_plan is not None:
         q_start = robot.q_ref if q0 is None else np.asarray(q0, dtype=float)
@@ -655,6 +616,12 @@ def solve_ik(
         return IKResult(*out)
     solver = Solver(stack, qp, damping=damping)
     configuration = Configuration(robot, robot.q_ref if q0 is None else q0)
+    if _limit_excess(robot, configuration.q) > 0.0:
+        # A start outside the limits is projected inside (as the pose loop does): the steps
+        # only allow motion back in, nothing would push it there.
+        q = configuration.q.copy()
+        q[robot.limited_q] = np.clip(q[robot.limited_q], robot.lower, robot.upper)
+        configuration.update(q)
     best_q, best_err = configuration.q.copy(), np.inf
     history: list[float] = []
     iterations = 0
@@ -668,6 +635,11 @@ def solve_ik(
         for _ in range(max_iterations):
             err = max((_target_error(t, configuration) for t in targets), default=0.0)
             history.append(err)
+            # A configuration outside the joint limits is no solution, however near the
+            # targets: its excess counts as error, and the steps move it back inside.
+            excess = _limit_excess(robot, configuration.q)
+            if excess > LIMIT_TOL:
+                err = max(err, excess, 2.0 * tolerance)
             if err < best_err:
                 best_q, best_err = configuration.q.copy(), err
             if err <= tolerance or out_of_time():
@@ -686,6 +658,9 @@ def solve_ik(
         configuration.update(robot.random_configuration(rng))
     configuration.update(best_q)
     errors = {t.name: _target_error(t, configuration) for t in targets}
+    excess = _limit_excess(robot, best_q)
+    if excess > LIMIT_TOL:
+        errors["joint limits"] = excess
     return IKResult(
         best_q,
         best_err <= tolerance,

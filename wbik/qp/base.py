@@ -23,13 +23,16 @@ class QPSolution:
     """Result of one QP solve: ``x`` is ``None`` when the backend found no solution.
 
     ``candidate`` is the backend's last iterate when it stopped without a solution (``None``
-    when it has none): polishing may still certify a point near it.
+    when it has none): polishing may still certify a point near it. ``duals`` are the
+    multipliers ``(y, z, zb)`` of the equality rows, inequality rows and box, in the sign
+    convention of :mod:`wbik.qp.certify`, when the backend returns them (``None`` otherwise).
     """
 
     x: np.ndarray | None
     status: str
     iterations: int = 0
     candidate: np.ndarray | None = None
+    duals: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @property
     def ok(self) -> bool:
@@ -43,6 +46,9 @@ class QPBackend:
     #: An active-set backend returns the exact optimum of the active set it finds: polishing
     #: its answers would only repeat the work (it still polishes a failed solve's last iterate).
     exact = False
+    #: Whether :meth:`solve` starts from the previous answer when ``warm`` (a cold retry then
+    #: differs from the first try).
+    warm_starts = True
 
     def __init__(self, eps: float = 1e-9, max_iter: int = 10000):
         self.eps = eps

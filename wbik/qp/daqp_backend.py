@@ -16,6 +16,9 @@ from wbik.qp.base import QPBackend, QPSolution
 
 #: DAQP's constraint flags: an equality is an active constraint that may not leave the set.
 _EQUALITY = 1 | 4
+#: Tikhonov term (relative to H's largest diagonal entry) of the retry after a false
+#: infeasibility.
+_RETRY_REGULARISATION = 1e-10
 _EXITS = {
     1: "solved",
     2: "solved (soft)",
@@ -33,6 +36,7 @@ class DAQPBackend(QPBackend):
 
     name = "daqp"
     exact = True
+    warm_starts = False
 
     def __init__(self, eps: float = 1e-9, max_iter: int = 10000):
         super().__init__(eps, max_iter)
@@ -73,10 +77,32 @@ class DAQPBackend(QPBackend):
                 bupper, blower, sense,
             )  # fmt: skip
             x, _fval, flag, info = model.solve()
+            if flag in (-1, -2):
+                # A Hessian definite only by the cascade's 1e-12 floor can make DAQP report a
+                # feasible QP infeasible (or cycle): a 1e-10 Tikhonov term, relative to H, stops
+                # it; the answer is certified against the unregularised QP by the caller.
+                Hr = np.array(H, dtype=float)
+                Hr.flat[:: n + 1] += _RETRY_REGULARISATION * max(float(Hr.diagonal().max()), 1.0)
+                model = self._daqp.Model()
+                model.settings = self._settings
+                model.setup(
+                    Hr, np.ascontiguousarray(g),
+                    np.ascontiguousarray(rows) if rows.shape[0] else np.zeros((0, n)),
+                    bupper, blower, sense,
+                )  # fmt: skip
+                x, _fval, flag, info = model.solve()
         except Exception as exc:  # a backend error is a failed solve, never a crash
             return QPSolution(None, f"error: {type(exc).__name__}: {exc}")
         status = _EXITS.get(int(flag), f"exit {int(flag)}")
         iterations = int(info.get("iterations", 0)) if isinstance(info, dict) else 0
         if flag < 1 or x is None or not np.isfinite(x).all():
             return QPSolution(None, status, iterations)
-        return QPSolution(np.asarray(x, dtype=float), status, iterations)
+        duals = None
+        lam = info.get("lam") if isinstance(info, dict) else None
+        if lam is not None and len(lam) == bupper.shape[0]:
+            lam = np.asarray(lam, dtype=float)  # [box (when given), C rows, A rows]
+            nb = n if boxed else 0
+            mi = C.shape[0]
+            zb = lam[:n] if boxed else np.zeros(n)
+            duals = (lam[nb + mi :], lam[nb : nb + mi], zb)
+        return QPSolution(np.asarray(x, dtype=float), status, iterations, duals=duals)

@@ -20,6 +20,8 @@ from scipy.optimize import nnls
 
 #: Distances to a bound under which a row is guessed active, tried in order.
 ACTIVE_TOLS = (1e-7, 1e-5)
+#: Multipliers above this share of the largest one mark a row active (the dual guess).
+DUAL_ACTIVE_RTOL = 1e-6
 #: Feasibility slack and relative KKT residual a polished point must meet.
 FEAS_TOL = 1e-10
 KKT_RTOL = 1e-9
@@ -32,6 +34,7 @@ def polish(
     lo: np.ndarray,
     hi: np.ndarray,
     x: np.ndarray,
+    duals: np.ndarray | None = None,
 ) -> np.ndarray | None:
     """Exact optimum on the active set guessed from ``x``, or ``None`` if not certified.
 
@@ -44,6 +47,9 @@ def polish(
         identity rows).
     x : (n,)
         The backend's approximate solution.
+    duals : (m,) or None
+        The backend's multipliers of the rows (positive at ``hi``, negative at ``lo``), when
+        it has them: the rows they push on are tried as the active set first.
     """
     if not np.isfinite(x).all():
         return None
@@ -53,6 +59,17 @@ def polish(
         except np.linalg.LinAlgError:
             return None
     r = C @ x
+    if duals is not None and duals.shape == lo.shape and np.isfinite(duals).all():
+        # The multipliers often name the active set where the point, 1e-4 off, cannot.
+        big = DUAL_ACTIVE_RTOL * max(float(np.abs(duals).max(initial=0.0)), 1e-300)
+        at_lo = np.isfinite(lo) & (duals < -big)
+        at_hi = np.isfinite(hi) & (duals > big)
+        try:
+            x_star = _solve_on_active(H, g, C, lo, hi, at_lo, at_hi)
+        except np.linalg.LinAlgError:
+            x_star = None
+        if x_star is not None:
+            return x_star
     for tol in ACTIVE_TOLS:
         at_lo = np.isfinite(lo) & (r - lo <= tol * (1.0 + np.abs(lo)))
         at_hi = np.isfinite(hi) & (hi - r <= tol * (1.0 + np.abs(hi)))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 from proxsuite import proxqp
 
 from wbik.qp.base import QPBackend, QPSolution
@@ -63,11 +64,15 @@ class ProxQPBackend(QPBackend):
             res = self._qp.results
         status = res.info.status
         solved = status in _SOLVED
+        z = res.z
+        # z holds the inequality rows' multipliers, then the box's (when a box was given).
+        duals = (res.y.copy(), z[:n_in].copy(), z[n_in:].copy() if z.size > n_in else np.zeros(n))
         return QPSolution(
             res.x.copy() if solved else None,
             str(status).rsplit(".", 1)[-1],
             int(res.info.iter),
             None if solved else res.x.copy(),
+            duals,
         )
 
     def _init(self, args, shape) -> None:

@@ -1,0 +1,178 @@
+"""Contact refinement: one checked Gauss-Newton correction of the hard tasks after a step.
+
+The cascade solves the linearised tasks, so a hard equality task held exactly at ``q`` (a foot
+on the ground) is off by O(|dq|^2) at ``q ⊕ dq``, and the error drifts over a motion. After the
+cascade, each hard equality task is evaluated at ``q ⊕ dq`` against its one-step target
+``(1 - gain) e(q)`` (what its rows ``J dq = -gain e`` ask for), hard inequality rows that the
+step left outside their band give their excess, and the correction ``delta`` solves
+
+    min |J delta - r|^2 + mu |delta|^2     s.t.  lb - dq <= delta <= ub - dq
+
+(repeated, at most three times, while a hard task is off by more than the solver's
+tolerance; the least-norm Gauss-Newton step when it fits in the joint box, else a box-constrained least
+squares solved by DAQP and certified). The corrected step is evaluated again and kept only
+when it leaves the hard tasks no worse than the uncorrected one: a correction can never make
+a contact or a collision pair worse than the plain step. The report's residuals of the hard
+equality tasks are the errors measured at the returned configuration.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from wbik.configuration import Configuration
+from wbik.qp import make_backend
+from wbik.qp.certify import certify
+
+#: Tikhonov term of the box-constrained correction (relative to the largest diagonal entry of
+#: J^T J): makes the QP definite and picks the smallest correction among equal fits.
+CORRECTION_REGULARISATION = 1e-10
+#: Gauss-Newton corrections at most per step (one suffices for control-rate steps).
+MAX_ITERATIONS = 3
+#: Band (task units) below which a hard inequality row counts as inside: rounding.
+_BAND_TOL = 1e-12
+
+
+@dataclass
+class Refined:
+    """What :meth:`ContactRefinement.apply` returns.
+
+    ``dq`` is the step to return; ``residuals`` the measured error of each hard equality task
+    at ``q ⊕ dq`` against its one-step target, and ``excess`` the largest distance of each hard
+    inequality task's rows outside their band at ``q ⊕ dq`` (task units; only tasks outside);
+    ``corrected`` whether the correction was kept.
+    """
+
+    dq: np.ndarray
+    residuals: dict[str, float]
+    excess: dict[str, float]
+    corrected: bool
+
+    @property
+    def worst(self) -> float:
+        """The largest residual or excess."""
+        return max(max(self.residuals.values(), default=0.0), max(self.excess.values(), default=0.0))
+
+
+class ContactRefinement:
+    """The post-step correction of one solver's hard tasks (level 0).
+
+    Parameters
+    ----------
+    eq_block, ineq_block
+        The solver's level-0 row blocks (their tasks, rows at ``q`` and row slices).
+    """
+
+    def __init__(self, eq_block, ineq_block):
+        self.eq, self.ineq = eq_block, ineq_block
+        self._scratch: Configuration | None = None
+        self._qp = None
+        # Frame placements suffice (no Jacobians at q ⊕ dq) when every equality task's error
+        # reads only placements (``placement_error`` not None) and every inequality task has
+        # its own correction rows; the first step that finds otherwise turns it off.
+        self._placements = all(hasattr(t, "correction_rows") for t in ineq_block.tasks)
+
+    def apply(self, configuration: Configuration, dq, dt, lb, ub, tolerance: float) -> Refined:
+        """The checked correction of ``dq`` (the cascade's step at ``configuration``): up to
+        :data:`MAX_ITERATIONS` corrections while a hard task is off by more than
+        ``tolerance``, each kept only when it leaves the hard tasks better off."""
+        if self._scratch is None or self._scratch.robot is not configuration.robot:
+            self._scratch = Configuration(configuration.robot, configuration.q)
+        eq = self.eq
+        # The one-step targets (1 - gain) e(q), from the rows J dq = -gain e at q.
+        targets = []
+        for task, sl in zip(eq.tasks, eq.slices):
+            if task.gain > 0:
+                targets.append((task, sl, (task.gain - 1.0) / task.gain * eq.lo[sl]))
+        J, r, residuals, excess = self._defects(configuration, dq, dt, targets)
+        best = Refined(dq, residuals, excess, False)
+        for _ in range(MAX_ITERATIONS):
+            if not r.size or best.worst <= tolerance:
+                break
+            delta = self._correction(J, r, lb - best.dq, ub - best.dq)
+            if delta is None:
+                break
+            J, r, res_new, exc_new = self._defects(configuration, best.dq + delta, dt, targets)
+            refined = Refined(best.dq + delta, res_new, exc_new, True)
+            if not refined.worst < best.worst:  # strictly better, NaN-safe
+                break
+            best = refined
+        return best
+
+    def _defects(self, configuration, dq, dt, targets):
+        """Rows ``(J, r)`` of the correction at ``q ⊕ dq``, each hard equality task's measured
+        residual and the largest hard-inequality excess."""
+        s = self._scratch
+        s.q = pin.integrate(configuration.model, configuration.q, dq)
+        blocks_J, blocks_r = [], []
+        residuals: dict[str, float] = {}
+        errors = []
+        if self._placements:
+            pin.framesForwardKinematics(s.model, s.data, s.q)
+            s._placements_only()
+            errors = [task.placement_error(s) for task, _, _ in targets]
+            if any(e is None for e in errors):
+                self._placements = False
+        if not self._placements:
+            s._kinematics()
+        for i, (task, sl, target) in enumerate(targets):
+            if self._placements:
+                e = errors[i][task.mask]
+                J_t = self.eq.J[sl]  # the step's own rows at q: the error left is O(|dq|^3)
+            else:
+                J_t, lo, _, _ = task.compute_rows(s, dt)
+                e = -lo / task.gain
+            d = target - e
+            residuals[task.name] = float(np.linalg.norm(d))
+            blocks_J.append(J_t)
+            blocks_r.append(d)
+        excess: dict[str, float] = {}
+        for task in self.ineq.tasks:
+            if hasattr(task, "correction_rows"):
+                # Collision avoidance re-queries only the pairs that had rows: J delta = r.
+                J_t, r_t = task.correction_rows(s, dt)
+                if r_t.size:
+                    excess[task.name] = float(r_t.max())
+                    blocks_J.append(J_t)
+                    blocks_r.append(r_t)
+            elif task.gain > 0:
+                J_t, lo, hi, _ = task.compute_rows(s, dt)
+                low, high = lo > _BAND_TOL, hi < -_BAND_TOL
+                if low.any() or high.any():
+                    bad = low | high
+                    out = np.where(low, lo, hi)[bad] / task.gain
+                    excess[task.name] = float(np.abs(out).max())
+                    blocks_J.append(J_t[bad])
+                    blocks_r.append(out)
+        if not blocks_J:
+            return None, np.zeros(0), residuals, excess
+        return np.vstack(blocks_J), np.concatenate(blocks_r), residuals, excess
+
+    def _correction(self, J, r, lo, hi) -> np.ndarray | None:
+        """``argmin |J d - r|^2 + mu |d|^2`` over ``lo <= d <= hi`` (``lo <= 0 <= hi``)."""
+        G = J @ J.T
+        G.flat[:: G.shape[0] + 1] += 1e-12 * max(float(G.diagonal().max()), 1.0)
+        try:
+            delta = J.T @ np.linalg.solve(G, r)
+        except np.linalg.LinAlgError:
+            delta = np.linalg.lstsq(J, r, rcond=None)[0]
+        if np.isfinite(delta).all() and (delta >= lo).all() and (delta <= hi).all():
+            return delta
+        # The least-norm correction leaves the box: clipping it would break the rows it
+        # corrects (a foot pushed off its target), so solve the bounded least squares.
+        if self._qp is None:
+            self._qp = make_backend("daqp")
+        n = J.shape[1]
+        H = J.T @ J
+        H.flat[:: n + 1] += CORRECTION_REGULARISATION * max(float(H.diagonal().max()), 1.0)
+        g = -J.T @ r
+        qp = (H, g, np.zeros((0, n)), np.zeros(0), np.zeros((0, n)), np.zeros(0), np.zeros(0),
+              np.minimum(lo, 0.0), np.maximum(hi, 0.0))  # fmt: skip
+        sol = self._qp.solve(*qp)
+        if sol.x is None or not certify(qp, sol.x, sol.duals).ok:
+            return None
+        return np.minimum(np.maximum(sol.x, lo), hi)
+
