@@ -515,9 +515,9 @@ def _certified(qp, sol, polish, exact):
     """A certified point from ``sol``, or ``None``.
 
     An active-set backend's answer is checked first (its KKT certificate is cheap and usually
-    holds); an iterative backend's answer is polished first (its point is the optimum only to
-    its tolerance, the polished one exactly) and kept as it is only when polishing fails and
-    its own certificate holds.
+    holds); an iterative backend's answer is polished (its point is the optimum only to its
+    tolerance, the polished one exactly), and kept as it is only without polishing, when its
+    own certificate holds.
     """
     if exact and sol.x is not None and certify(qp, sol.x, sol.duals).ok:
         return sol.x
@@ -526,7 +526,10 @@ def _certified(qp, sol, polish, exact):
         z = _polish_from(qp, sol, start)
         if z is not None:
             return z
-    if not exact and sol.x is not None and certify(qp, sol.x, sol.duals).ok:
+    if not exact and not polish and sol.x is not None and certify(qp, sol.x, sol.duals).ok:
+        # Raw answers only when asked for: one certified to a tolerance is not unique along
+        # directions the level hardly weighs, so two runs could differ there (the polished
+        # point, or the exact fallback's, is the same every time).
         return sol.x
     return None
 

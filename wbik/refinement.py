@@ -76,9 +76,10 @@ class ContactRefinement:
         self._placements = all(hasattr(t, "correction_rows") for t in ineq_block.tasks)
 
     def apply(self, configuration: Configuration, dq, dt, lb, ub, tolerance: float) -> Refined:
-        """The checked correction of ``dq`` (the cascade's step at ``configuration``): up to
-        :data:`MAX_ITERATIONS` corrections while a hard task is off by more than
-        ``tolerance``, each kept only when it leaves the hard tasks better off."""
+        """The checked correction of ``dq`` (the cascade's step at ``configuration``): one
+        correction when a hard task is off at all, up to :data:`MAX_ITERATIONS` while one is
+        off by more than ``tolerance``, each kept only when it leaves the hard tasks better
+        off."""
         if self._scratch is None or self._scratch.robot is not configuration.robot:
             self._scratch = Configuration(configuration.robot, configuration.q)
         eq = self.eq
@@ -89,8 +90,10 @@ class ContactRefinement:
                 targets.append((task, sl, (task.gain - 1.0) / task.gain * eq.lo[sl]))
         J, r, residuals, excess = self._defects(configuration, dq, dt, targets)
         best = Refined(dq, residuals, excess, False)
-        for _ in range(MAX_ITERATIONS):
-            if not r.size or best.worst <= tolerance:
+        for i in range(MAX_ITERATIONS):
+            # One correction whenever a hard task is off at all (a next step that starts
+            # outside a band only moves back); more only while one is off beyond tolerance.
+            if not r.size or best.worst <= (tolerance if i else 0.0):
                 break
             delta = self._correction(J, r, lb - best.dq, ub - best.dq)
             if delta is None:

@@ -73,7 +73,8 @@ class StepResult:
     solve_time : float
         Wall time of the step [s].
     tasks, active
-        Per-task reports (residuals of the linearised cascade, before the contact refinement)
+        Per-task reports, computed from the returned ``dq`` (after the contact refinement:
+        the hard equality tasks' residuals are then their errors measured at ``q + dq``),
         and the active box bounds, computed on first access.
     """
 
@@ -187,23 +188,25 @@ class Solver:
     eps : float
         Tolerance handed to iterative backends, default 1e-9.
     contact_refinement : bool
-        After the cascade, correct the step by one Gauss-Newton iteration of the hard equality
-        tasks evaluated at the integrated configuration (least-norm correction). The linearised
-        step leaves a second-order error (|dq|^2) on contacts that drifts over a motion; the
-        correction removes it at the cost of one extra kinematics pass. On by default; it acts
-        only when level 0 holds equality tasks.
+        After the cascade, evaluate the hard tasks at the integrated configuration and correct
+        the step by Gauss-Newton iterations (at most three, each kept only when it leaves the
+        hard tasks better off; box-constrained, never clipped: :mod:`wbik.refinement`). The
+        linearised step leaves a second-order error (|dq|^2) on contacts that drifts over a
+        motion; the correction removes it at the cost of a kinematics pass or two. The report
+        then gives the hard equality tasks' errors *measured* at ``q + dq``, and a hard task
+        still off by more than ``tolerance`` after it makes the step ``"infeasible"`` (named
+        in ``violated``). On by default; it acts only when level 0 holds tasks.
     polish : bool
-        Refine each level's QP solution on its active set and keep it when a KKT certificate
-        holds (see :mod:`wbik.qp.polish`): first-order backends then reach active-set accuracy
-        on degenerate vertices, and a false "infeasible" from a backend is recovered. On by
-        default; turn off to compare backends' raw answers.
+        Refine an iterative backend's answer on its active set (see :mod:`wbik.qp.polish`),
+        which makes it exact. Whatever this setting, every answer must pass a KKT certificate
+        (:mod:`wbik.qp.certify`: the level's rows and bounds hold, and it is optimal) before it
+        is used; an answer that fails is asked again cold, then handed to ``fallback``. Turn
+        off to see how often backends' raw answers certify.
     fallback : str or None
-        Backend that solves a level again when ``qp`` gives up on it (no solution, iteration
-        limit, a false infeasibility): by default qpOASES through CasADi (a core dependency),
-        an active-set solver that is exact on the degenerate vertices where first-order
-        solvers stall (``"osqp"`` when ``qp`` is qpOASES itself). The level's ``qp_status``
-        names both. ``None`` to report the failure instead (the level then keeps the levels
-        above's optimum: ``"degraded"``).
+        Backend that solves a level again when ``qp``'s answer could not be certified: by
+        default DAQP, an exact dual active-set solver (``"osqp"`` when ``qp`` is DAQP itself).
+        The level's ``qp_status`` names both. ``None`` to report the failure instead (the
+        level then keeps the levels above's optimum: ``"degraded"``).
     jit : bool
         Take the compiled closed-form path (:mod:`wbik._kernel`, numba) when every level's
         closed form holds, the common step: the same step as the NumPy cascade, without its
