@@ -24,7 +24,7 @@ def _hypothesis_profiles() -> None:
 
     from hypothesis import settings
 
-    settings.register_profile("ci", max_examples=30, derandomize=True, print_blob=True)
+    settings.register_profile("ci", max_examples=150, derandomize=True, print_blob=True)
     settings.register_profile("long", max_examples=10_000, print_blob=True)
     settings.load_profile(os.environ.get("WBIK_HYPOTHESIS_PROFILE", "ci"))
 

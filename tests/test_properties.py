@@ -10,7 +10,8 @@ Properties of one step from a random state:
 - level k's optimum equals what the levels 1..k alone give (strict priorities: the levels
   below never degrade it), checked against each task's own Jacobian and error;
 - every backend reaches the exact active-set solver's (DAQP) level optima;
-- the same inputs give the same output, and the inputs are not mutated.
+- the same inputs give the same output (every level's optimum; the velocity itself with the
+  backends that are deterministic), and the inputs are not mutated.
 """
 
 from __future__ import annotations
@@ -25,11 +26,11 @@ from hypothesis import strategies as st
 import wbik
 
 ROBOTS = ("ur5", "panda", "z1", "tiago", "talos", "g1")
-BACKENDS = tuple(
-    b
-    for b in wbik.available_backends()
-    if b in ("proxqp", "osqp", "daqp", "qpsolvers:quadprog", "qpsolvers:proxqp", "casadi:qpoases")
-)
+BACKENDS = wbik.available_backends()
+#: Backends whose answer to a given QP is the same every run (ProxQP's iterates vary by about
+#: 1e-11 between two solves of the same QP in one process, with the memory alignment of its
+#: buffers; along directions no level weighs, the cascade's answer may then differ too).
+DETERMINISTIC = ("daqp", "qpsolvers:quadprog", "qpsolvers:daqp", "casadi:qpoases")
 #: Level optima agree to this (squared task units, relative to 1 + the optimum).
 OPT_TOL = 1e-6
 
@@ -157,9 +158,12 @@ def test_a_step_is_finite_within_limits_and_repeatable(problem):
     if robot.within_limits(q_before):
         assert robot.within_limits(q_next, 1e-9), (name, backend)
     again = _step(problem)[2]
-    assert np.array_equal(again.velocity, res.velocity) or (
-        np.abs(again.velocity - res.velocity).max() <= 1e-9 * (1 + np.abs(res.velocity).max())
-    )
+    assert again.status == res.status
+    for tasks in built:  # every level's optimum, to rounding
+        a, b = _objective(tasks, conf, res.dq), _objective(tasks, conf, again.dq)
+        assert abs(a - b) <= 1e-9 * (1 + a), (backend, a, b)
+    if backend in DETERMINISTIC:
+        assert np.array_equal(again.velocity, res.velocity), backend
 
 
 @PROFILE

@@ -245,3 +245,60 @@ def test_solve_ik_success_means_inside_the_limits():
     assert out.success  # the CoM task leaves room to move the joint back in
     with pytest.raises(wbik.InvalidInputError, match="no targets"):
         wbik.solve_ik(robot, stack, q0, targets=[])
+
+
+@pytest.mark.parametrize("qp", [b for b in CASADI if b != "casadi:qpoases"])
+def test_casadi_answers_never_slide_the_feet(qp):
+    """Item 5: the README's TALOS stack (feet hard, CoM polygon, hand, torso, posture) through
+    CasADi plugins whose answers can violate the frozen rows: the feet do not move (Pinocchio's
+    placements against the targets), because such answers are caught and re-solved."""
+    robot = wbik.load_robot("talos")
+    conf = wbik.Configuration(robot)
+    feet = [wbik.FrameTask(f) for f in robot.frames["feet"]]
+    for foot in feet:
+        foot.set_target_from_configuration(conf)
+    com = wbik.CoMPolygonTask(robot.frames["feet"], foot_size=(0.2, 0.1), margin=0.02)
+    hand = wbik.PositionTask("gripper_left_joint")
+    hand.set_target(conf.frame_pose("gripper_left_joint").translation + [0.1, 0.0, 0.1])
+    torso = wbik.OrientationTask("torso_2_link")
+    torso.set_target_from_configuration(conf)
+    posture = wbik.PostureTask(cost=0.1)
+    posture.set_target(robot.q_ref)
+    stack = wbik.Stack(hard=feet, levels=[[com, hand], [torso], [posture]])
+    solver = wbik.Solver(stack, qp=qp, shortcut=False)
+    targets = [conf.frame_pose(f.frame).copy() for f in feet]
+    for _ in range(15):
+        res = solver.step(conf, DT)
+        conf.integrate_inplace(res.velocity, DT)
+        assert res.status == "ok", res.violated
+    data = robot.model.createData()
+    pin.framesForwardKinematics(robot.model, data, conf.q)
+    for foot, T in zip(feet, targets):
+        fid = robot.model.getFrameId(foot.frame)
+        assert np.linalg.norm(pin.log6(T.actInv(data.oMf[fid])).vector) < 1e-9
+
+
+def test_a_level_without_authority_freezes_nothing():
+    """Found by the property suite: a level on a fixed frame (zero Jacobian) has rank 0; it
+    froze the whole free space (its damped pivots passed for full rank), so the hand level
+    below it could not move. The hand's optimum must be the one without that level."""
+    robot = wbik.load_robot("panda")
+    q = np.array([0.79363819, -0.81163996, -2.65987482, -3.02218404, 1.81527573, 3.42358853, 0.61791167])
+    conf = wbik.Configuration(robot, q)
+
+    def frame_task(frame, reach):
+        task = wbik.FrameTask(frame)
+        pose = conf.frame_pose(frame)
+        task.set_target(pose * pin.exp6(pin.Motion(np.full(6, reach))))
+        return task
+
+    def hand_objective(with_fixed_level):
+        link1, hand = frame_task("panda_link1", 0.3), frame_task("panda_hand", 0.05)
+        levels = [[link1], [frame_task("panda_link0", 0.1)], [hand]] if with_fixed_level else [[link1], [hand]]
+        res = wbik.Solver(wbik.Stack(levels=levels), qp="daqp").step(conf, 0.1)
+        return _weighted_residual(hand, conf, res.dq), res
+
+    with_fixed, res = hand_objective(True)
+    without, _ = hand_objective(False)
+    assert res.levels[2].rank == 0
+    assert with_fixed == pytest.approx(without, rel=1e-9, abs=1e-12)

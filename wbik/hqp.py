@@ -117,7 +117,9 @@ def _full_rank_step(
         return None
     d = c.diagonal()
     low = d.min()
-    return x if low * low > 1e-6 * max(d.max() ** 2, ref * ref) else None
+    # The pivots must show the rows, not the damping: rows that are all zero (a fixed frame)
+    # have pivots sqrt(eps) only, and would otherwise pass for full rank and freeze everything.
+    return x if low * low - eps > 1e-6 * max(d.max() ** 2, ref * ref) else None
 
 
 def _row_basis(MP: np.ndarray, ref: float = 0.0) -> np.ndarray:

@@ -16,9 +16,12 @@ from wbik.qp.base import QPBackend, QPSolution
 
 #: DAQP's constraint flags: an equality is an active constraint that may not leave the set.
 _EQUALITY = 1 | 4
-#: Tikhonov term (relative to H's largest diagonal entry) of the retry after a false
-#: infeasibility.
-_RETRY_REGULARISATION = 1e-10
+#: The retries after a false infeasibility, in order: DAQP's default tolerances, then a
+#: Tikhonov term (relative to H's largest diagonal entry) with them.
+_RETRIES = (
+    ({"primal_tol": 1e-6, "eta_prox": 1e-6}, 0.0),
+    ({"primal_tol": 1e-6, "eta_prox": 1e-6}, 1e-5),
+)
 _EXITS = {
     1: "solved",
     2: "solved (soft)",
@@ -77,14 +80,18 @@ class DAQPBackend(QPBackend):
                 bupper, blower, sense,
             )  # fmt: skip
             x, _fval, flag, info = model.solve()
-            if flag in (-1, -2):
-                # A Hessian definite only by the cascade's 1e-12 floor can make DAQP report a
-                # feasible QP infeasible (or cycle): a 1e-10 Tikhonov term, relative to H, stops
-                # it; the answer is certified against the unregularised QP by the caller.
+            for settings, reg in _RETRIES:
+                if flag not in (-1, -2):
+                    break
+                # A Hessian definite only by the cascade's 1e-12 floor, or rows that are nearly
+                # dependent (a joint box seen from a level's free space), can make DAQP report a
+                # feasible QP infeasible or cycle: DAQP's own tolerances, then a Tikhonov term
+                # relative to H, stop it. The caller certifies (and polishes) the answer
+                # against the QP as it was given.
                 Hr = np.array(H, dtype=float)
-                Hr.flat[:: n + 1] += _RETRY_REGULARISATION * max(float(Hr.diagonal().max()), 1.0)
+                Hr.flat[:: n + 1] += reg * max(float(Hr.diagonal().max()), 1.0)
                 model = self._daqp.Model()
-                model.settings = self._settings
+                model.settings = dict(self._settings, **settings)
                 model.setup(
                     Hr, np.ascontiguousarray(g),
                     np.ascontiguousarray(rows) if rows.shape[0] else np.zeros((0, n)),
