@@ -21,6 +21,7 @@ import math
 import numpy as np
 import pinocchio as pin
 
+from wbik._checks import check_dt, check_vector
 from wbik.exceptions import InvalidInputError
 from wbik.robot import Robot
 
@@ -33,17 +34,6 @@ _REFERENCES = {
     "world": pin.WORLD,
     "local_world_aligned": pin.LOCAL_WORLD_ALIGNED,
 }
-
-
-def check_vector(x: np.ndarray, size: int, what: str) -> np.ndarray:
-    """Return ``x`` as a float vector of ``size``, or raise naming ``what``."""
-    arr = np.asarray(x, dtype=float)
-    if arr.shape != (size,):
-        raise InvalidInputError(f"{what} must have shape ({size},), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        bad = np.flatnonzero(~np.isfinite(arr))
-        raise InvalidInputError(f"{what} has non-finite entries at indices {bad.tolist()}")
-    return arr
 
 
 class Configuration:
@@ -181,12 +171,20 @@ class Configuration:
 
     # ------------------------------------------------------------------ manifold
     def integrate(self, v: np.ndarray, dt: float) -> np.ndarray:
-        """Configuration reached from ``q`` after velocity ``v`` for ``dt`` seconds (new array)."""
+        """Configuration reached from ``q`` after velocity ``v`` for ``dt`` seconds (new array).
+
+        ``v`` (nv,) must be finite; ``dt`` a real number > 0 and finite (NumPy scalars
+        accepted, ``bool`` rejected: see :func:`wbik._checks.check_dt`).
+        """
+        dt = check_dt(dt, "integrate: dt")
         v = check_vector(v, self.model.nv, "v")
-        return pin.integrate(self.model, self.q, v * float(dt))
+        return pin.integrate(self.model, self.q, v * dt)
 
     def integrate_inplace(self, v: np.ndarray, dt: float) -> None:
-        """Move to ``integrate(v, dt)`` and update kinematics there."""
+        """Move to ``integrate(v, dt)`` and update kinematics there (same checks of ``v`` and
+        ``dt``, O(1) in the common case: this runs in control loops)."""
+        if type(dt) is not float or not 0.0 < dt < math.inf:
+            dt = check_dt(dt, "integrate_inplace: dt")
         if not (
             isinstance(v, np.ndarray)
             and v.shape == (self.model.nv,)
@@ -194,7 +192,7 @@ class Configuration:
         ):
             v = check_vector(v, self.model.nv, "v")
         # pin.integrate keeps quaternions and cos/sin pairs on the manifold: no re-validation.
-        self.q = pin.integrate(self.model, self.q, v * float(dt))
+        self.q = pin.integrate(self.model, self.q, v * dt)
         self._kinematics()
 
     def difference(self, q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:

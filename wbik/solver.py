@@ -1,7 +1,9 @@
 """The step API: ``Solver(stack, qp=...).step(configuration, dt)`` and ``solve_ik``.
 
 Units: ``dt`` in seconds; the returned ``velocity`` (nv,) in m/s and rad/s; internally the
-cascade solves for the displacement ``dq = velocity * dt``.
+cascade solves for the displacement ``dq = velocity * dt``. ``dt`` is any real number, finite
+and > 0 (``float``, ``int``, NumPy scalars such as ``np.float32``); ``bool``, NaN, inf and
+values <= 0 raise :class:`~wbik.InvalidInputError` (:func:`wbik._checks.check_dt`).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import pinocchio as pin
 from scipy.linalg import lapack as _lapack
 
 from wbik import _pose_ik
+from wbik._checks import check_dt
 from wbik.configuration import Configuration, check_vector
 from wbik.exceptions import InfeasibleError, InvalidInputError
 from wbik.hqp import CascadeResult, LevelInfo, LevelRows, _posv, solve_cascade
@@ -345,10 +348,7 @@ class Solver:
         if not isinstance(configuration, Configuration):
             raise InvalidInputError("step: configuration must be a wbik.Configuration")
         if type(dt) is not float or not 0.0 < dt < math.inf:  # the common case, then the rest
-            if not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
-                raise InvalidInputError(
-                    f"step: dt must be a finite number > 0 (seconds), got {dt!r}"
-                )
+            dt = check_dt(dt, "step: dt")
         if configuration.robot is not self._robot or self.stack.version != self._version:
             self._bind(configuration.robot)
         notes: list[str] = []

@@ -1,0 +1,133 @@
+"""Validation of user input, shared by every module: one definition of "a time step", "a
+finite number", "a vector of size n", "a rotation matrix", each raising
+:class:`~wbik.InvalidInputError` with a message that names the argument and the value.
+
+The checks that run in control loops (:func:`check_dt` in ``Solver.step`` and
+``Configuration.integrate_inplace``, :func:`check_rotation` in ``set_target``) try the common
+valid case first with scalar operations and only diagnose when it fails.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+
+import numpy as np
+
+from wbik.exceptions import InvalidInputError
+
+#: A rotation matrix ``R`` is accepted when every entry of ``R^T R - I`` is at most this and
+#: ``det R > 0`` (a proper rotation; reflections and scaled rotations are rejected).
+ROTATION_TOL = 1e-6
+
+
+def check_dt(dt, what: str = "dt") -> float:
+    """``dt`` as a float: a real number of seconds, finite and > 0.
+
+    Any real number is accepted (``float``, ``int``, NumPy scalars such as ``np.float32(0.01)``
+    or ``np.int64(1)``); ``bool`` is rejected (``True`` is not one second), as are NaN, inf and
+    values <= 0. The common case (a Python float in range) costs one type test and one chained
+    comparison.
+    """
+    if type(dt) is float and 0.0 < dt < math.inf:
+        return dt
+    if isinstance(dt, (bool, np.bool_)) or not isinstance(dt, numbers.Real):
+        raise InvalidInputError(
+            f"{what} must be a real number of seconds > 0, got {type(dt).__name__} {dt!r}"
+        )
+    x = float(dt)
+    if not 0.0 < x < math.inf:
+        raise InvalidInputError(f"{what} must be finite and > 0 (seconds), got {dt!r}")
+    return x
+
+
+def check_number(
+    value,
+    what: str,
+    *,
+    minimum: float | None = None,
+    maximum: float | None = None,
+    positive: bool = False,
+    finite: bool = True,
+) -> float:
+    """``value`` as a float, or raise naming ``what`` and the value.
+
+    A real number (Python or NumPy scalar, or a 0-d array), never a ``bool``; never NaN; finite
+    unless ``finite=False``; ``> 0`` with ``positive``; within ``[minimum, maximum]`` when given.
+    """
+    if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "fiu":
+        value = value.item()
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise InvalidInputError(f"{what} must be a number, got {type(value).__name__} {value!r}")
+    x = float(value)
+    conds = []
+    if finite:
+        conds.append("finite")
+    if positive:
+        conds.append("> 0")
+    if minimum is not None:
+        conds.append(f">= {minimum:g}")
+    if maximum is not None:
+        conds.append(f"<= {maximum:g}")
+    expected = " and ".join(conds) or "a number"
+    if not math.isfinite(x) and (finite or math.isnan(x)):
+        raise InvalidInputError(f"{what} is non-finite ({value!r}); it must be {expected}")
+    if (
+        (positive and not x > 0)
+        or (minimum is not None and not x >= minimum)
+        or (maximum is not None and not x <= maximum)
+    ):
+        raise InvalidInputError(f"{what} must be {expected}, got {value!r}")
+    return x
+
+
+def all_finite(arr: np.ndarray) -> bool:
+    """Whether every entry of ``arr`` is finite: a finite sum decides in one reduction (most
+    calls, in a control loop); otherwise the entries are looked at."""
+    return math.isfinite(arr.sum()) or bool(np.isfinite(arr).all())
+
+
+def check_vector(x: np.ndarray, size: int, what: str) -> np.ndarray:
+    """Return ``x`` as a float vector of ``size``, or raise naming ``what``."""
+    try:
+        arr = np.asarray(x, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidInputError(f"{what} must be an array of {size} numbers, got {x!r}") from None
+    if arr.shape != (size,):
+        raise InvalidInputError(f"{what} must have shape ({size},), got {arr.shape}")
+    if not all_finite(arr):
+        bad = np.flatnonzero(~np.isfinite(arr))
+        raise InvalidInputError(
+            f"{what} has non-finite entries at indices {bad.tolist()}: {arr[bad].tolist()}"
+        )
+    return arr
+
+
+def check_rotation(R: np.ndarray, what: str) -> None:
+    """Raise unless ``R`` (3x3, finite) is a proper rotation matrix: ``|R^T R - I| <= 1e-6``
+    entry-wise and ``det R > 0`` (a reflection, det -1, or a scaled rotation such as ``3 R``
+    is not a rotation). About a microsecond for a valid ``R`` (scalar arithmetic)."""
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = np.asarray(R, dtype=float).tolist()
+    if not math.isfinite(a0 + a1 + a2 + b0 + b1 + b2 + c0 + c1 + c2) and not all_finite(
+        np.asarray(R, dtype=float)
+    ):
+        raise InvalidInputError(f"{what} has non-finite entries")
+    # R^T R - I, from the column dot products
+    err = max(
+        abs(a0 * a0 + b0 * b0 + c0 * c0 - 1.0),
+        abs(a1 * a1 + b1 * b1 + c1 * c1 - 1.0),
+        abs(a2 * a2 + b2 * b2 + c2 * c2 - 1.0),
+        abs(a0 * a1 + b0 * b1 + c0 * c1),
+        abs(a0 * a2 + b0 * b2 + c0 * c2),
+        abs(a1 * a2 + b1 * b2 + c1 * c2),
+    )
+    det = a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0)
+    if not err <= ROTATION_TOL:  # NaN fails this too
+        raise InvalidInputError(
+            f"{what} is not a rotation matrix: max |R^T R - I| = {err:.3g} > {ROTATION_TOL:g} "
+            f"(det R = {det:.6g})"
+        )
+    if not det > 0:
+        raise InvalidInputError(
+            f"{what} is a reflection, not a rotation: det R = {det:.6g} (a rotation has det +1)"
+        )
