@@ -93,6 +93,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from wbik._checks import check_number, check_vector
 from wbik.exceptions import InvalidInputError
 
 
@@ -322,10 +323,16 @@ class Obstacle:
 
     @classmethod
     def halfspace(cls, normal, offset: float, **kwargs) -> Obstacle:
-        """The solid half-space ``{x : n . x <= offset}`` (n normalised; offset in m)."""
-        n = np.asarray(normal, dtype=float)
-        if n.shape != (3,) or not np.isfinite(n).all() or np.linalg.norm(n) == 0:
+        """The solid half-space ``{x : n . x <= offset}`` (n normalised; offset in m).
+
+        ``normal`` must be a finite non-zero (3,) vector and ``offset`` a finite number
+        (:class:`~wbik.InvalidInputError` otherwise: a NaN offset would make every distance
+        NaN).
+        """
+        n = check_vector(normal, 3, "halfspace normal")
+        if np.linalg.norm(n) == 0:
             raise InvalidInputError("halfspace normal must be a finite non-zero (3,) vector")
+        offset = check_number(offset, "halfspace offset (m)")
         norm = float(np.linalg.norm(n))
         kwargs.setdefault("name", "halfspace")
         return cls(coal.Halfspace(n / norm, float(offset) / norm), None, **kwargs)
@@ -338,13 +345,13 @@ class Obstacle:
 
     @classmethod
     def wall(cls, point, normal, **kwargs) -> Obstacle:
-        """A wall through ``point`` whose ``normal`` points to the free side."""
-        n = np.asarray(normal, dtype=float)
-        if n.shape != (3,) or np.linalg.norm(n) == 0:
+        """A wall through ``point`` whose ``normal`` points to the free side (both finite)."""
+        n = check_vector(normal, 3, "wall normal")
+        if np.linalg.norm(n) == 0:
             raise InvalidInputError("wall normal must be a non-zero (3,) vector")
         n = n / np.linalg.norm(n)
         kwargs.setdefault("name", "wall")
-        return cls.halfspace(-n, float(-n @ np.asarray(point, dtype=float)), **kwargs)
+        return cls.halfspace(-n, float(-n @ check_vector(point, 3, "wall point")), **kwargs)
 
     @classmethod
     def convex(cls, points, pose=None, **kwargs) -> Obstacle:
@@ -393,8 +400,7 @@ class Obstacle:
 
 
 def _positive(x: float, what: str) -> None:
-    if not np.isfinite(x) or x <= 0:
-        raise InvalidInputError(f"{what} must be finite and > 0, got {x}")
+    check_number(x, what, positive=True)
 
 
 # ----------------------------------------------------------------------------- groups, pairs

@@ -51,7 +51,7 @@ class Configuration:
         self.robot = robot
         self.model = robot.model
         self.data = robot.model.createData()
-        self.q = np.array(robot.q_ref if q is None else q, dtype=float)
+        self.q = check_vector(robot.q_ref if q is None else q, robot.model.nq, "q").copy()
         self._com_ready = False
         self.update(self.q)
 

@@ -17,7 +17,7 @@ import pinocchio as pin
 from scipy.linalg import lapack as _lapack
 
 from wbik import _pose_ik
-from wbik._checks import check_dt
+from wbik._checks import check_dt, check_number
 from wbik.configuration import Configuration, check_vector
 from wbik.exceptions import InfeasibleError, InvalidInputError
 from wbik.hqp import CascadeResult, LevelInfo, LevelRows, _posv, solve_cascade
@@ -176,9 +176,10 @@ class Solver:
         Raise :class:`~wbik.InfeasibleError` when hard constraints cannot hold, instead of
         returning the least-violating motion with ``status == "infeasible"``.
     tolerance : float
-        Residual under which a hard task counts as held (task units), default 1e-6.
+        Residual under which a hard task counts as held (task units), default 1e-6; finite
+        and > 0.
     eps : float
-        Tolerance handed to iterative backends, default 1e-9.
+        Tolerance handed to iterative backends, default 1e-9; finite and > 0.
     contact_refinement : bool
         After the cascade, correct the step by one Gauss-Newton iteration of the hard equality
         tasks evaluated at the integrated configuration (least-norm correction). The linearised
@@ -221,13 +222,14 @@ class Solver:
     ):
         if not isinstance(stack, Stack):
             raise InvalidInputError(f"Solver: expected a wbik.Stack, got {type(stack).__name__}")
-        if not np.isfinite(damping) or damping < 0:
-            raise InvalidInputError("Solver: damping must be finite and >= 0")
+        damping = check_number(damping, "Solver: damping", minimum=0.0)
+        tolerance = check_number(tolerance, "Solver: tolerance", positive=True)
+        eps = check_number(eps, "Solver: eps", positive=True)
         self.stack = stack
         self.qp = qp
         self.eps = eps
         make_backend(qp, eps)  # fail now, with the list of available backends
-        self.damping = float(damping)
+        self.damping = damping
         self.shortcut = shortcut
         self.strict = strict
         self.tolerance = tolerance

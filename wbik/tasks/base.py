@@ -16,11 +16,11 @@ near singularities when the error is large.
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from wbik._checks import check_number
 from wbik.exceptions import InvalidInputError
 
 if TYPE_CHECKING:
@@ -30,11 +30,13 @@ if TYPE_CHECKING:
 
 def as_cost(value: float | np.ndarray, dim: int, what: str) -> np.ndarray:
     """Broadcast a scalar or per-axis cost to (dim,), checking it is finite and >= 0."""
-    arr = (
-        np.broadcast_to(np.asarray(value, dtype=float), (dim,)).copy()
-        if np.ndim(value) == 0
-        else (np.asarray(value, dtype=float).copy())
-    )
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidInputError(
+            f"{what} must be a number or an array of numbers, got {value!r}"
+        ) from None
+    arr = np.broadcast_to(arr, (dim,)).copy() if arr.ndim == 0 else arr.copy()
     if arr.shape != (dim,):
         raise InvalidInputError(f"{what} must be a scalar or have shape ({dim},), got {arr.shape}")
     if not np.all(np.isfinite(arr)) or np.any(arr < 0):
@@ -50,12 +52,15 @@ class Task:
     cost : float or array
         Per-axis cost (scalar broadcast to all axes).
     gain : float
-        Fraction of the error corrected per step, in [0, 1] (1: dead-beat).
+        Fraction of the error corrected per step, in [0, 1] (1: dead-beat). With ``gain = 0``
+        an inequality's finite bound becomes a row bound of 0 (the error may not move toward
+        it) and an infinite bound stays infinite (an open side, never ``0 * inf = NaN``).
     mask : array of bool, optional
         Axes kept (default all).
     lower, upper : float or array, optional
         Make the task one-sided or a band: ``lower <= e(q) <= upper`` is kept instead of
-        ``e(q) = 0``. Use ``-inf`` / ``inf`` for an open side.
+        ``e(q) = 0``. Use ``-inf`` / ``inf`` for an open side; NaN, ``lower = +inf`` and
+        ``upper = -inf`` (a band nothing satisfies) are rejected.
     lm_damping : float
         Levenberg-Marquardt damping scale (unitless), 0 by default.
     name : str, optional
@@ -75,12 +80,9 @@ class Task:
         lm_damping: float = 0.0,
         name: str | None = None,
     ):
-        if not np.isfinite(gain) or not 0.0 <= gain <= 1.0:
-            raise InvalidInputError(f"{type(self).__name__}: gain must be in [0, 1], got {gain}")
-        if not np.isfinite(lm_damping) or lm_damping < 0:
-            raise InvalidInputError(f"{type(self).__name__}: lm_damping must be >= 0")
-        self.gain = float(gain)
-        self.lm_damping = float(lm_damping)
+        cls = type(self).__name__
+        self.gain = check_number(gain, f"{cls}: gain", minimum=0.0, maximum=1.0)
+        self.lm_damping = check_number(lm_damping, f"{cls}: lm_damping", minimum=0.0)
         self._raw = (cost, mask, lower, upper)
         if self.dim:
             self._finalize_dims()
@@ -102,17 +104,44 @@ class Task:
         self.lower = None if lower is None else self._bound(lower, "lower")
         self.upper = None if upper is None else self._bound(upper, "upper")
         if self.lower is not None and self.upper is not None and np.any(self.lower > self.upper):
-            raise InvalidInputError(f"{type(self).__name__}: lower > upper")
+            raise InvalidInputError(
+                f"{self._label()}: lower > upper (lower {self.lower.tolist()}, "
+                f"upper {self.upper.tolist()})"
+            )
+        # Masked indices of the open (infinite) sides: they stay infinite in the rows whatever
+        # the gain (gain * (inf - e) is NaN for gain = 0).
+        self._open_lo, self._open_hi = (
+            None if b is None else np.flatnonzero(np.isinf(b[self.mask]))
+            for b in (self.lower, self.upper)
+        )
         self._all_axes = bool(self.mask.all())
         self._cost_m = self.cost[self.mask]
         # Every axis, equality: the tasks' in-place fill_rows applies as it stands.
         self._plain = self._all_axes and self.lower is None and self.upper is None
         self._in_place: bool | None = None
 
+    def _label(self) -> str:
+        """The task's name for messages (its class before the name is set)."""
+        return getattr(self, "name", None) or type(self).__name__
+
     def _bound(self, value, what: str) -> np.ndarray:
-        arr = np.broadcast_to(np.asarray(value, dtype=float), (self.dim,)).copy()
+        try:
+            arr = np.broadcast_to(np.asarray(value, dtype=float), (self.dim,)).copy()
+        except (TypeError, ValueError):
+            raise InvalidInputError(
+                f"{self._label()}: {what} must be a number or an array of {self.dim}, "
+                f"got {value!r}"
+            ) from None
         if np.any(np.isnan(arr)):
-            raise InvalidInputError(f"{type(self).__name__}: {what} bound has NaN")
+            raise InvalidInputError(f"{self._label()}: {what} bound has NaN: {arr.tolist()}")
+        empty = np.isposinf(arr) if what == "lower" else np.isneginf(arr)
+        if empty.any():
+            open_side = "-inf" if what == "lower" else "inf"
+            raise InvalidInputError(
+                f"{self._label()}: {what} = {arr[empty][0]} at axes "
+                f"{np.flatnonzero(empty).tolist()} leaves nothing feasible (an open side is "
+                f"{open_side})"
+            )
         return arr
 
     def default_name(self) -> str:
@@ -165,8 +194,8 @@ class Task:
         if not self.is_inequality:
             r = -self.gain * e
             return J, r, r, self._cost_m
-        lo = np.full(e.shape, -np.inf) if self.lower is None else self.gain * (self.lower[m] - e)
-        hi = np.full(e.shape, np.inf) if self.upper is None else self.gain * (self.upper[m] - e)
+        lo = _scaled(self.gain, self.lower, m, self._open_lo, e, -np.inf)
+        hi = _scaled(self.gain, self.upper, m, self._open_hi, e, np.inf)
         return J, lo, hi, self._cost_m
 
     def fill_rows(
@@ -222,14 +251,17 @@ class Task:
         return f"{type(self).__name__}(name={self.name!r}, gain={self.gain})"
 
 
-def all_finite(arr: np.ndarray) -> bool:
-    """Whether every entry of ``arr`` is finite: a finite sum decides in one reduction (most
-    calls, in a control loop); otherwise the entries are looked at."""
-    return math.isfinite(arr.sum()) or bool(np.isfinite(arr).all())
-
-
-def check_finite(value: np.ndarray, what: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if not np.all(np.isfinite(arr)):
-        raise InvalidInputError(f"{what} has non-finite entries")
-    return arr
+def _scaled(gain: float, bound, mask, open_idx, e: np.ndarray, missing: float) -> np.ndarray:
+    """Row bounds ``gain * (bound - e)`` of an inequality task, with the open (infinite) sides
+    left infinite whatever the gain (``0 * inf`` would be NaN for ``gain = 0``); ``missing``
+    fills a side without bound."""
+    if bound is None:
+        return np.full(e.shape, missing)
+    b = bound[mask]
+    if not open_idx.size:
+        return gain * (b - e)
+    d = b - e
+    d[open_idx] = 0.0
+    d *= gain
+    d[open_idx] = b[open_idx]
+    return d

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from wbik._checks import check_number, check_vector
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task
 
@@ -42,6 +43,25 @@ class CoMPolygonTask(Task):
     held by their own (hard) tasks, so the Jacobian is that of the CoM with the half-planes
     fixed. It is recomputed only when a contact frame has moved by more than
     ``recompute_tolerance`` (m) since the last time (feet held by hard tasks drift far less).
+
+    Parameters
+    ----------
+    contacts : list of str
+        Frames in contact (at least one).
+    foot_size : (2,) array
+        Sole length and width [m], finite and > 0.
+    margin : float
+        How far inside the polygon the CoM stays [m]; finite (negative grows the polygon).
+    recompute_tolerance : float
+        Contact motion [m] that triggers a new polygon, finite and >= 0.
+    **kwargs
+        :class:`~wbik.tasks.Task` arguments (``cost``, ``gain``, ``name``, ...).
+
+    Raises
+    ------
+    InvalidInputError
+        On an empty ``contacts``, a non-finite or non-positive ``foot_size``, a non-finite
+        ``margin`` or ``recompute_tolerance``.
     """
 
     def __init__(
@@ -53,14 +73,23 @@ class CoMPolygonTask(Task):
         recompute_tolerance: float = 1e-6,
         **kwargs,
     ):
-        if not contacts:
-            raise InvalidInputError("CoMPolygonTask needs at least one contact frame")
+        if not contacts or isinstance(contacts, str):
+            raise InvalidInputError(
+                f"CoMPolygonTask needs a list of contact frames (at least one), got {contacts!r}"
+            )
         self.contacts = list(contacts)
-        self.foot_size = np.asarray(foot_size, dtype=float)
-        if self.foot_size.shape != (2,) or np.any(self.foot_size <= 0):
-            raise InvalidInputError("CoMPolygonTask: foot_size must be (length, width) > 0")
-        self.margin = float(margin)
-        self.recompute_tolerance = float(recompute_tolerance)
+        self.foot_size = check_vector(foot_size, 2, "CoMPolygonTask: foot_size (length, width)")
+        if np.any(self.foot_size <= 0):
+            raise InvalidInputError(
+                f"CoMPolygonTask: foot_size (length, width) must be > 0 (m), got "
+                f"{self.foot_size.tolist()}"
+            )
+        # The margin may be negative (a polygon grown beyond the soles), never NaN or infinite:
+        # a NaN margin would make every row NaN and drop the constraint.
+        self.margin = check_number(margin, "CoMPolygonTask: margin (m)")
+        self.recompute_tolerance = check_number(
+            recompute_tolerance, "CoMPolygonTask: recompute_tolerance (m)", minimum=0.0
+        )
         self._cache_key: np.ndarray | None = None
         self._cache: tuple[np.ndarray, np.ndarray] | None = None
         self.dim = 4 * len(self.contacts)

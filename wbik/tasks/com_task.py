@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from wbik._checks import all_finite
 from wbik.exceptions import InvalidInputError
-from wbik.tasks.base import Task, all_finite
+from wbik.tasks.base import Task
 
 
 class CoMTask(Task):

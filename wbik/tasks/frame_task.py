@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pinocchio as pin
 
+from wbik._checks import all_finite
 from wbik.exceptions import InvalidInputError
-from wbik.tasks.base import Task, all_finite, as_cost
+from wbik.tasks.base import Task, as_cost
 
 
 def as_se3(target, what: str) -> pin.SE3:

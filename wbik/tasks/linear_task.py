@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from wbik._checks import check_vector
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task
 
@@ -15,16 +16,20 @@ class LinearTask(Task):
     """
 
     def __init__(self, A, b=None, *, lower=None, upper=None, **kwargs):
-        A = np.atleast_2d(np.asarray(A, dtype=float))
-        if A.ndim != 2 or not np.all(np.isfinite(A)):
-            raise InvalidInputError("LinearTask: A must be a finite 2-D array")
+        try:
+            A = np.atleast_2d(np.asarray(A, dtype=float))
+        except (TypeError, ValueError):
+            raise InvalidInputError(f"LinearTask: A must be a 2-D array of numbers, got {A!r}")
+        if A.ndim != 2 or A.shape[0] == 0 or not np.all(np.isfinite(A)):
+            raise InvalidInputError(
+                f"LinearTask: A must be a finite 2-D array with at least one row, got shape "
+                f"{A.shape}"
+            )
         self.dim = A.shape[0]
         self.A = A
         if b is None and lower is None and upper is None:
             raise InvalidInputError("LinearTask needs b (equality) or lower/upper (band)")
-        self.b = None if b is None else np.asarray(b, dtype=float).reshape(self.dim)
-        if self.b is not None and not np.all(np.isfinite(self.b)):
-            raise InvalidInputError("LinearTask: b has non-finite entries")
+        self.b = None if b is None else check_vector(b, self.dim, "LinearTask: b")
         super().__init__(lower=lower, upper=upper, **kwargs)
 
     def bind(self, robot) -> None:
@@ -35,7 +40,8 @@ class LinearTask(Task):
         super().bind(robot)
 
     def set_target(self, b) -> None:
-        self.b = np.asarray(b, dtype=float).reshape(self.dim)
+        """Set the right-hand side ``b`` (dim,), finite."""
+        self.b = check_vector(b, self.dim, f"{self.name}: b").copy()
 
     def set_target_from_configuration(self, configuration) -> None:
         pass

@@ -7,8 +7,9 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import pinocchio as pin
 
+from wbik._checks import all_finite, check_number
 from wbik.exceptions import InvalidInputError
-from wbik.tasks.base import Task, all_finite
+from wbik.tasks.base import Task
 
 
 class PostureTask(Task):
@@ -106,10 +107,20 @@ class JointTask(PostureTask):
     def __init__(self, targets: Mapping[str, float], **kwargs):
         if not targets:
             raise InvalidInputError("JointTask needs at least one joint")
-        self.values = {k: float(v) for k, v in targets.items()}
-        if not all(np.isfinite(v) for v in self.values.values()):
-            raise InvalidInputError("JointTask: non-finite joint value")
+        self.values = self._values(targets, "JointTask")
         super().__init__(joints=list(self.values), **kwargs)
+
+    @staticmethod
+    def _values(targets: Mapping[str, float], what: str) -> dict[str, float]:
+        """``{joint: finite float}`` (rad or m), or raise naming the joint and the value."""
+        if not isinstance(targets, Mapping):
+            raise InvalidInputError(
+                f"{what}: targets must be a mapping {{joint name: value}}, got {targets!r}"
+            )
+        return {
+            k: check_number(v, f"{what}: the value of joint {k!r} (rad or m)")
+            for k, v in targets.items()
+        }
 
     def default_name(self) -> str:
         return f"JointTask({', '.join(self.values)})"
@@ -129,9 +140,10 @@ class JointTask(PostureTask):
 
     def set_target(self, targets: Mapping[str, float]) -> None:  # type: ignore[override]
         """Set new values for (some of) the task's joints."""
-        unknown = set(targets) - set(self.values)
+        values = self._values(targets, self.name)
+        unknown = set(values) - set(self.values)
         if unknown:
             raise InvalidInputError(f"{self.name}: joints {sorted(unknown)} are not in this task")
-        self.values.update({k: float(v) for k, v in targets.items()})
+        self.values.update(values)
         if self.robot is not None:
             self.bind(self.robot)
