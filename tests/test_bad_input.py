@@ -221,3 +221,127 @@ def test_gain_zero_keeps_an_infinite_bound_infinite(qp):
     dz = conf.frame_jacobian("tool0", pin.LOCAL_WORLD_ALIGNED)[2] @ res.dq
     assert dz <= 1e-9  # the z row (gain 0: no motion up) holds
     assert np.linalg.norm(res.dq) > 1e-4  # and the reach moved in x
+
+
+# ====================================================================== 8: geometry
+def _q_with(robot, joint, values):
+    q = robot.q_ref.copy()
+    j = robot.model.joints[robot.joint_id(joint)]
+    start = j.idx_q + (2 if j.shortname() == "JointModelPlanar" else 0)
+    start += 3 if j.shortname() == "JointModelFreeFlyer" else 0
+    q[start : start + len(values)] = values
+    return q
+
+
+@pytest.mark.parametrize(
+    "robot_name, joint, values, norm",
+    [
+        ("tiago", "root_joint", [2.0, 0.0], "2"),  # planar base (cos, sin): det R = 4
+        ("tiago", "root_joint", [3.0, 4.0], "5"),  # det R = 25
+        ("kinova", "j2s6s200_joint_1", [3.0, 4.0], "5"),  # a continuous joint
+        ("pr2", "l_wrist_roll_joint", [0.0, 0.5], "0.5"),
+        ("talos", "root_joint", [0.0, 0.0, 0.0, 2.0], "2"),  # free-flyer quaternion
+        ("talos", "root_joint", [0.0, 0.0, 0.0, 0.0], "0"),
+    ],
+)
+def test_configuration_rejects_non_unit_quaternions_and_cos_sin(robot_name, joint, values, norm):
+    robot = cached_robot(robot_name)
+    q = _q_with(robot, joint, values)
+    fragments = (repr(joint), f"norm {norm}", "unit norm")
+    _raises(lambda: wbik.Configuration(robot, q), *fragments)
+    conf = wbik.Configuration(robot)
+    _raises(lambda: conf.update(q), *fragments)
+    np.testing.assert_array_equal(conf.q, robot.q_ref)  # unchanged
+    _raises(lambda: conf.difference(robot.q_ref, q), *fragments)
+    posture = wbik.PostureTask()
+    posture.bind(robot)
+    _raises(lambda: posture.set_target(q), *fragments)
+
+
+@pytest.mark.parametrize("robot_name", ["tiago", "kinova", "pr2", "talos"])
+def test_configurations_on_the_manifold_are_accepted(robot_name):
+    robot = cached_robot(robot_name)
+    rng = np.random.default_rng(3)
+    conf = wbik.Configuration(robot)
+    for _ in range(5):
+        conf.update(robot.random_configuration(rng))
+    v = rng.normal(size=robot.nv)
+    for _ in range(1000):  # integration keeps the unit pieces unit: no false alarm later
+        conf.integrate_inplace(v, 0.01)
+    conf.update(conf.q.copy())
+    # within 1e-6 (relative) is accepted
+    q = robot.q_ref.copy()
+    _, _, start, size = wbik.configuration.unit_norm_groups(robot.model)[0]
+    q[start : start + size] *= 1.0 + 5e-7
+    wbik.Configuration(robot, q)
+    q[start : start + size] *= 1.0 + 5e-6
+    _raises(lambda: wbik.Configuration(robot, q), "unit norm")
+
+
+def _reflection():
+    return np.diag([1.0, 1.0, -1.0])
+
+
+def _scaled():
+    return 3.0 * pin.rpy.rpyToMatrix(0.1, 0.2, 0.3)
+
+
+def _shear():
+    R = np.eye(3)
+    R[0, 1] = 1e-3
+    return R
+
+
+@pytest.mark.parametrize(
+    "make_task",
+    [
+        lambda: wbik.FrameTask("tool0"),
+        lambda: wbik.RelativeFrameTask("tool0", "base_link"),
+    ],
+    ids=["FrameTask", "RelativeFrameTask"],
+)
+@pytest.mark.parametrize(
+    "rotation, fragment",
+    [(_reflection, "reflection"), (_scaled, "not a rotation"), (_shear, "not a rotation")],
+)
+@pytest.mark.parametrize("as_se3", [True, False], ids=["SE3", "4x4"])
+def test_pose_targets_must_be_rotations(make_task, rotation, fragment, as_se3):
+    task = make_task()
+    R, p = rotation(), np.array([0.3, 0.1, 0.4])
+    M = np.eye(4)
+    M[:3, :3], M[:3, 3] = R, p
+    target = pin.SE3(R, p) if as_se3 else M
+    _raises(lambda: task.set_target(target), task.name, fragment)
+    assert task.target is None
+    good = pin.SE3(pin.rpy.rpyToMatrix(0.1, 0.2, 0.3), p)
+    task.set_target(good if as_se3 else good.homogeneous)
+    np.testing.assert_allclose(task.target.homogeneous, good.homogeneous)
+
+
+@pytest.mark.parametrize(
+    "rotation, fragment",
+    [(_reflection, "reflection"), (_scaled, "not a rotation"), (_shear, "not a rotation")],
+)
+def test_orientation_targets_must_be_rotations(rotation, fragment):
+    task = wbik.OrientationTask("tool0")
+    _raises(lambda: task.set_target(rotation()), task.name, fragment, "det")
+    _raises(lambda: task.set_target(pin.SE3(rotation(), np.zeros(3))), fragment)
+    assert task.target is None
+
+
+def test_obstacle_poses_must_be_rotations():
+    _raises(lambda: Obstacle.box((0.1, 0.1, 0.1), np.diag([1.0, 1.0, -1.0, 1.0])), "reflection")
+    ball = Obstacle.sphere(0.1, pin.SE3.Identity())
+    _raises(lambda: ball.set_pose(pin.SE3(_scaled(), np.zeros(3))), "not a rotation")
+    ball.set_pose(pin.SE3(pin.rpy.rpyToMatrix(0.1, 0.2, 0.3), np.zeros(3)))
+
+
+def test_a_reflected_target_is_not_reported_as_reached():
+    """The issue's case: the reflection of the current orientation was accepted and a step
+    toward it said ``ok``; it is now refused before any step."""
+    robot = cached_robot("ur5")
+    conf = wbik.Configuration(robot)
+    task = wbik.FrameTask("tool0")
+    T = conf.frame_pose("tool0")
+    mirrored = pin.SE3(T.rotation @ _reflection(), T.translation)
+    _raises(lambda: task.set_target(mirrored), "reflection", "det R = -1")

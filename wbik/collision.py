@@ -93,7 +93,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from wbik._checks import check_number, check_vector
+from wbik._checks import check_number, check_rotation, check_vector
 from wbik.exceptions import InvalidInputError
 
 
@@ -248,6 +248,7 @@ def _as_pose(pose, what: str) -> pin.SE3:
             raise InvalidInputError(f"{what}: pose must be an SE3, a 4x4 matrix or a (3,) point")
     if not (np.isfinite(T.rotation).all() and np.isfinite(T.translation).all()):
         raise InvalidInputError(f"{what}: pose has non-finite entries")
+    check_rotation(T.rotation, f"{what}: the pose's rotation")
     return T
 
 

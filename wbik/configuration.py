@@ -25,6 +25,59 @@ from wbik._checks import check_dt, check_vector
 from wbik.exceptions import InvalidInputError
 from wbik.robot import Robot
 
+#: A unit quaternion or a unit (cos, sin) pair in q is accepted when its norm is within this of
+#: 1 (relative): further off it would scale the robot (Pinocchio reads it as it is).
+UNIT_NORM_TOL = 1e-6
+
+
+def unit_norm_groups(model: pin.Model) -> list[tuple[str, str, int, int]]:
+    """The pieces of q that must have unit norm: ``(joint name, kind, idx_q, size)`` for every
+    quaternion (free flyer xyzw in ``q[idx+3 : idx+7]``, spherical joint) and every (cos, sin)
+    pair (continuous joint, planar base in ``q[idx+2 : idx+4]``)."""
+    groups = []
+    for jid in range(1, model.njoints):
+        joint = model.joints[jid]
+        kind = joint.shortname()
+        name = model.names[jid]
+        if kind == "JointModelFreeFlyer":
+            groups.append((name, "free-flyer quaternion", joint.idx_q + 3, 4))
+        elif kind == "JointModelSpherical":
+            groups.append((name, "spherical-joint quaternion", joint.idx_q, 4))
+        elif kind == "JointModelPlanar":
+            groups.append((name, "planar (cos, sin)", joint.idx_q + 2, 2))
+        elif joint.nq == 2 and joint.nv == 1:  # continuous (JointModelRUB*)
+            groups.append((name, "continuous-joint (cos, sin)", joint.idx_q, 2))
+    return groups
+
+
+def _unit_index(model: pin.Model):
+    """``(groups, gather, starts)``: the groups of :func:`unit_norm_groups`, the indices of their
+    entries in q, and where each group starts in that gather (for ``np.add.reduceat``)."""
+    groups = unit_norm_groups(model)
+    gather = np.array([i for _, _, start, size in groups for i in range(start, start + size)])
+    starts = np.cumsum([0] + [size for *_, size in groups[:-1]]) if groups else np.zeros(0)
+    return groups, gather.astype(int), np.asarray(starts, dtype=int)
+
+
+def check_q(q, index, nq: int, what: str = "q") -> np.ndarray:
+    """``q`` as a float vector of ``nq``, finite, with the unit-norm pieces of ``index``
+    (:func:`_unit_index` of the model) of unit norm to ``UNIT_NORM_TOL``; else raise naming
+    ``what``, the index range, the joint and the norm found."""
+    q = check_vector(q, nq, what)
+    groups, gather, starts = index
+    if groups:
+        norms = np.sqrt(np.add.reduceat(q[gather] ** 2, starts))
+        bad = np.abs(norms - 1.0) > UNIT_NORM_TOL
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            name, kind, start, size = groups[k]
+            raise InvalidInputError(
+                f"{what}[{start}:{start + size}] = {q[start : start + size].tolist()}: the "
+                f"{kind} of joint {name!r} must have unit norm, got norm {norms[k]:.6g}"
+            )
+    return q
+
+
 _ROWS = {"all": slice(0, 6), "translation": slice(0, 3), "rotation": slice(3, 6)}
 _REFERENCES = {
     pin.LOCAL: pin.LOCAL,
@@ -57,16 +110,19 @@ class Configuration:
 
     # ------------------------------------------------------------------ state
     def check_configuration(self, q: np.ndarray) -> np.ndarray:
-        """Validate ``q``: shape (nq,), finite, unit base quaternion, unit cos/sin pairs."""
-        q = check_vector(q, self.model.nq, "q")
-        robot = self.robot
-        if robot.base == "free_flyer":
-            norm = np.linalg.norm(q[3:7])
-            if abs(norm - 1.0) > 1e-6:
-                raise InvalidInputError(
-                    f"q: base quaternion q[3:7] must have unit norm, got norm {norm:.6g}"
-                )
-        return q
+        """Validate ``q``: shape (nq,), finite, and every quaternion (free-flyer base, spherical
+        joint) and (cos, sin) pair (planar base, continuous joint) of unit norm to within
+        ``UNIT_NORM_TOL`` (relative): a pair such as (2, 0) would scale the robot.
+
+        Raises
+        ------
+        InvalidInputError
+            Naming the index range, the joint and the norm found.
+        """
+        index = getattr(self, "_unit_idx", None)
+        if index is None:
+            index = self._unit_idx = _unit_index(self.model)
+        return check_q(q, index, self.model.nq, "q")
 
     def update(self, q: np.ndarray | None = None) -> None:
         """Run forward kinematics at ``q`` (joint placements, joint Jacobians, frame poses)."""

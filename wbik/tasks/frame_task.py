@@ -7,22 +7,30 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from wbik._checks import all_finite
+from wbik._checks import all_finite, check_rotation
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task, as_cost
 
 
 def as_se3(target, what: str) -> pin.SE3:
-    """Accept a ``pinocchio.SE3`` or a 4x4 homogeneous matrix; reject non-finite values."""
+    """Accept a ``pinocchio.SE3`` or a 4x4 homogeneous matrix whose rotation block is a proper
+    rotation (:func:`wbik._checks.check_rotation`: no reflection, no scaling); reject
+    non-finite values."""
     if isinstance(target, pin.SE3):
         M = target.homogeneous
     else:
-        M = np.asarray(target, dtype=float)
-        if M.shape != (4, 4):
-            raise InvalidInputError(f"{what}: target must be a pinocchio.SE3 or a 4x4 matrix")
+        try:
+            M = np.asarray(target, dtype=float)
+        except (TypeError, ValueError):
+            M = None
+        if M is None or M.shape != (4, 4):
+            raise InvalidInputError(
+                f"{what}: target must be a pinocchio.SE3 or a 4x4 matrix, got {target!r}"
+            )
     # A finite sum is the cheap test; only when it is not are the entries looked at.
     if not math.isfinite(M.sum()) and not np.isfinite(M).all():
         raise InvalidInputError(f"{what}: target pose has non-finite entries")
+    check_rotation(M[:3, :3], f"{what}: the target's rotation")
     return pin.SE3(target) if isinstance(target, pin.SE3) else pin.SE3(M[:3, :3], M[:3, 3])
 
 
@@ -72,7 +80,11 @@ class FrameTask(Task):
         self._fid = robot.frame_id(self.frame)
 
     def set_target(self, target) -> None:
-        """Set the target pose (``pinocchio.SE3`` or 4x4 matrix) in the world."""
+        """Set the target pose (``pinocchio.SE3`` or 4x4 matrix) in the world.
+
+        Raises :class:`~wbik.InvalidInputError` when it is not finite or its rotation is not a
+        rotation (``|R^T R - I| > 1e-6`` or ``det R < 0``).
+        """
         self.target = as_se3(target, self.name)
 
     def set_target_from_configuration(self, configuration) -> None:
@@ -186,14 +198,19 @@ class OrientationTask(FrameTask):
         self._fid = -1
 
     def set_target(self, target) -> None:
-        """Set the target rotation (3x3 matrix, or the rotation of an SE3)."""
+        """Set the target rotation (3x3 matrix, or the rotation of an SE3).
+
+        Raises :class:`~wbik.InvalidInputError` unless it is a finite proper rotation
+        (``|R^T R - I| <= 1e-6``, ``det R > 0``: reflections and scaled rotations rejected).
+        """
         if isinstance(target, pin.SE3):
             target = target.rotation
         R = np.asarray(target, dtype=float)
         if R.shape != (3, 3) or not all_finite(R):
-            raise InvalidInputError(f"{self.name}: target must be a finite 3x3 rotation")
-        if np.abs(R.T @ R - np.eye(3)).max() > 1e-6:
-            raise InvalidInputError(f"{self.name}: target is not a rotation matrix")
+            raise InvalidInputError(
+                f"{self.name}: target must be a finite 3x3 rotation, got {np.asarray(target)!r}"
+            )
+        check_rotation(R, f"{self.name}: target")
         self.target = R.copy()
 
     def set_target_from_configuration(self, configuration) -> None:

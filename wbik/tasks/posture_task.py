@@ -8,6 +8,7 @@ import numpy as np
 import pinocchio as pin
 
 from wbik._checks import all_finite, check_number
+from wbik.configuration import _unit_index, check_q
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task
 
@@ -53,18 +54,27 @@ class PostureTask(Task):
         self._J = np.zeros((self.dim, robot.nv))
         self._J[np.arange(self.dim), self._idx] = 1.0
         self._written = None  # the solver block view that holds these rows already
-        if self.target is not None and self.target.shape != (robot.nq,):
-            raise InvalidInputError(f"{self.name}: target must have shape ({robot.nq},)")
+        self._unit_idx = _unit_index(robot.model)
+        if self.target is not None:
+            check_q(self.target, self._unit_idx, robot.nq, f"{self.name}: target")
 
     def set_target(self, q_target) -> None:
-        """Set the target configuration (nq,)."""
-        q = np.asarray(q_target, dtype=float)
-        if not all_finite(q):
-            raise InvalidInputError(f"{self.name}: target has non-finite entries")
-        if self.robot is not None and q.shape != (self.robot.nq,):
-            raise InvalidInputError(
-                f"{self.name}: target must have shape ({self.robot.nq},), got {q.shape}"
-            )
+        """Set the target configuration (nq,): finite, with unit quaternions and (cos, sin)
+        pairs as in :meth:`wbik.Configuration.check_configuration` (checked here once the task
+        is bound to a robot, else when it is bound)."""
+        if self.robot is not None:
+            q = check_q(q_target, self._unit_idx, self.robot.nq, f"{self.name}: target")
+        else:
+            q = np.asarray(q_target, dtype=float)
+            if q.ndim != 1:
+                raise InvalidInputError(
+                    f"{self.name}: target must be a vector (nq,), got shape {q.shape}"
+                )
+            if not all_finite(q):
+                raise InvalidInputError(
+                    f"{self.name}: target has non-finite entries at indices "
+                    f"{np.flatnonzero(~np.isfinite(q)).tolist()}"
+                )
         self.target = q.copy()
 
     def set_target_from_configuration(self, configuration) -> None:
