@@ -18,7 +18,7 @@ from _wbik_helpers import cached_robot
 import wbik
 from wbik import InvalidInputError
 from wbik.collision import Obstacle
-from wbik.qp import available_backends
+from wbik.qp import available_backends, make_backend
 
 NAN, INF = float("nan"), float("inf")
 
@@ -345,3 +345,129 @@ def test_a_reflected_target_is_not_reported_as_reached():
     T = conf.frame_pose("tool0")
     mirrored = pin.SE3(T.rotation @ _reflection(), T.translation)
     _raises(lambda: task.set_target(mirrored), "reflection", "det R = -1")
+
+
+# ====================================================================== 9: crashes
+def test_a_task_without_rows_is_refused_before_any_step():
+    """A hard task with an all-False mask next to a hard inequality crashed the contact
+    refinement (_flapack.error); it is refused when made, naming the task."""
+    _raises(
+        lambda: wbik.PositionTask("tool0", mask=[False] * 3), "PositionTask(tool0)", "no axis"
+    )
+    _raises(lambda: wbik.FrameTask("tool0", mask=[False] * 6, name="foot"), "foot", "no rows")
+    _raises(lambda: wbik.LinearTask(np.zeros((0, 6)), np.zeros(0)), "at least one row")
+    robot = cached_robot("ur5")
+    conf = wbik.Configuration(robot)
+    empty = wbik.PostureTask(joints=[], name="no joints")
+    solver = wbik.Solver(wbik.Stack([[empty]]))
+    _raises(lambda: solver.step(conf, 0.01), "no joints", "no rows")
+    # a task whose mask was emptied afterwards is refused by the stack, by name
+    task = wbik.PositionTask("tool0", name="emptied")
+    task.mask = np.zeros(3, dtype=bool)
+    _raises(lambda: wbik.Stack(hard=[task]), "Stack.add", "'emptied'", "no rows")
+
+
+def test_hard_inequality_next_to_a_masked_task_now_steps():
+    robot = cached_robot("ur5")
+    conf = wbik.Configuration(robot)
+    foot = wbik.PositionTask("tool0", mask=[True, False, False], name="x only")
+    foot.set_target_from_configuration(conf)
+    box = wbik.PositionTask.inside_box("tool0", [-5.0] * 3, [5.0] * 3)
+    res = wbik.Solver(wbik.Stack([[_posture(robot)]], hard=[foot, box])).step(conf, 0.01)
+    assert res.status == "ok"
+
+
+def _nonconvex_qp(n=3):
+    H = -np.eye(n)
+    return (
+        H, np.ones(n), np.zeros((0, n)), np.zeros(0), np.ones((1, n)), np.array([-1.0]),
+        np.array([1.0]), -np.ones(n), np.ones(n),
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("name", available_backends())
+def test_backends_never_raise_on_a_nonconvex_qp(name):
+    """osqp raised OSQPException out of Solver.step on a non-convex level; every backend now
+    returns a QPSolution (a failed one names the exception) and stays usable."""
+    backend = make_backend(name)
+    sol = backend.solve(*_nonconvex_qp())
+    assert isinstance(sol, wbik.qp.QPSolution)
+    if sol.x is None:
+        assert sol.status
+    if name in ("osqp", "qpsolvers:osqp"):
+        assert sol.x is None and "OSQPException" in sol.status, sol.status
+    # the next, convex, QP is solved
+    H, g, A, b, C, l, u, lb, ub = _nonconvex_qp()  # noqa: E741
+    good = backend.solve(-H, g, A, b, C, l, u, lb, ub, warm=False)
+    if name not in ("casadi:highs",):  # HiGHS's QP solver may give up within its time limit
+        assert good.ok, (name, good.status)
+        np.testing.assert_allclose(good.x, -np.ones(3) / 3, atol=1e-5)
+
+
+def test_limits_are_checked_by_the_stack():
+    task = _posture(cached_robot("ur5"))
+    _raises(lambda: wbik.Stack([[task]], limits=["foo"]), "limits[0]", "'foo'", "apply")
+    _raises(
+        lambda: wbik.Stack([[task]], limits=wbik.JointLimits()),
+        "limits must be a list",
+        "did you mean limits=[limit]?",
+    )
+    assert wbik.Stack([[task]], limits=[wbik.JointLimits()]).limits[0].margin == 0.0
+
+
+def test_levels_and_hard_shapes_are_explained():
+    task = wbik.PositionTask("tool0")
+    message = _raises(lambda: wbik.Stack(levels=[task]))
+    assert message == (
+        "levels must be a list of lists of tasks; got a PositionTask at levels[0]; "
+        "did you mean levels=[[task]]?"
+    )
+    _raises(lambda: wbik.Stack(levels=task), "got a PositionTask;", "levels=[[task]]")
+    _raises(lambda: wbik.Stack(hard=task), "hard must be a list of tasks", "hard=[task]")
+    _raises(lambda: wbik.Stack(levels=[[task, "posture"]]), "a str at levels[0][1]")
+    _raises(lambda: wbik.Stack(hard=[task, 3]), "an int at hard[1]")
+
+
+@pytest.mark.parametrize("frame", [10**6, 22, -1, -22, 1.0, True, None])
+def test_integer_frame_ids_must_be_in_range(frame):
+    robot = cached_robot("ur5")
+    conf = wbik.Configuration(robot)
+    assert robot.model.nframes == 22
+    _raises(lambda: conf.frame_pose(frame), "frame", repr(frame) if frame is None else "")
+    _raises(lambda: conf.frame_jacobian(frame), "frame")
+    if isinstance(frame, int) and not isinstance(frame, bool):
+        _raises(lambda: conf.frame_pose(frame), f"frame id {frame}", "22 frames")
+
+
+def test_integer_frame_ids_in_range_work():
+    robot = cached_robot("ur5")
+    conf = wbik.Configuration(robot)
+    fid = robot.frame_id("tool0")
+    for ident in (fid, np.int64(fid)):
+        np.testing.assert_array_equal(
+            conf.frame_pose(ident).homogeneous, conf.frame_pose("tool0").homogeneous
+        )
+        np.testing.assert_array_equal(conf.frame_jacobian(ident), conf.frame_jacobian("tool0"))
+
+
+def test_task_names_do_not_change_when_another_stack_is_built():
+    robot = cached_robot("ur5")
+    conf = wbik.Configuration(robot)
+    first = wbik.PositionTask("tool0")
+    first.set_target_from_configuration(conf)
+    wbik.Stack([[first]])
+    assert first.name == "PositionTask(tool0)"
+    second = wbik.PositionTask("tool0")
+    # two equal names in one stack: refused, naming it, and nothing renamed
+    _raises(lambda: wbik.Stack([[second], [first]]), "'PositionTask(tool0)'", "name=")
+    assert first.name == second.name == "PositionTask(tool0)"
+    # one task in two stacks keeps its name, and each stack reports it under that name
+    other = wbik.Stack([[first], [_posture(robot)]])
+    assert first.name == "PositionTask(tool0)"
+    res = wbik.Solver(other).step(conf, 0.01)
+    assert "PositionTask(tool0)" in res.tasks and other["PositionTask(tool0)"] is first
+    # a box and a target on the same frame have different default names
+    box = wbik.PositionTask.inside_box("tool0", [-1.0] * 3, [1.0] * 3)
+    assert box.name == "PositionTask.inside_box(tool0)"
+    both = wbik.Stack([[first], [box]])
+    assert [t.name for t in both.tasks] == ["PositionTask(tool0)", "PositionTask.inside_box(tool0)"]

@@ -148,10 +148,30 @@ class Configuration:
             self._jacobians_ready = True
 
     # ------------------------------------------------------------------ frames
+    def _frame_index(self, frame: str | int) -> int:
+        """Frame id of a name, or an integer id checked to be in ``[0, nframes)``."""
+        if isinstance(frame, str):
+            return self.robot.frame_id(frame)
+        n = self.model.nframes
+        if isinstance(frame, (bool, np.bool_)) or not isinstance(frame, (int, np.integer)):
+            raise InvalidInputError(
+                f"frame must be a frame name or an integer id, got {type(frame).__name__} "
+                f"{frame!r}"
+            )
+        if not 0 <= frame < n:
+            raise InvalidInputError(
+                f"frame id {int(frame)} is out of range: robot {self.robot.name!r} has {n} "
+                f"frames (ids 0 to {n - 1})"
+            )
+        return int(frame)
+
     def frame_pose(self, frame: str | int) -> pin.SE3:
-        """Pose of ``frame`` in the world (``pinocchio.SE3``, a copy)."""
-        fid = self.robot.frame_id(frame) if isinstance(frame, str) else frame
-        return pin.SE3(self.data.oMf[fid])
+        """Pose of ``frame`` in the world (``pinocchio.SE3``, a copy).
+
+        ``frame`` is a name or an integer frame id in ``[0, nframes)`` (negative ids are not
+        counted from the end).
+        """
+        return pin.SE3(self.data.oMf[self._frame_index(frame)])
 
     def frame_jacobian(self, frame: str | int, reference=pin.LOCAL) -> np.ndarray:
         """Jacobian (6, nv) of ``frame``'s spatial velocity ``[linear; angular]``.
@@ -159,7 +179,7 @@ class Configuration:
         ``reference`` is ``pin.LOCAL``, ``pin.WORLD`` or ``pin.LOCAL_WORLD_ALIGNED`` (or their
         lower-case names); there is no default-by-accident: LOCAL is stated here.
         """
-        fid = self.robot.frame_id(frame) if isinstance(frame, str) else frame
+        fid = self._frame_index(frame)
         try:
             rf = _REFERENCES[reference]
         except (KeyError, TypeError):

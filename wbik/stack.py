@@ -25,6 +25,24 @@ class Stack:
         Level-0 tasks (hard constraints: contacts, CoM in polygon, ...).
     limits : list, optional
         Box limits on dq; default ``[JointLimits(), VelocityLimits()]``. Pass ``[]`` for none.
+        Each must be a limit object (:class:`~wbik.JointLimits`, :class:`~wbik.VelocityLimits`,
+        :class:`~wbik.AccelerationLimits`, or any object with an
+        ``apply(configuration, dt, lb, ub, v_prev, report)`` method).
+
+    Raises
+    ------
+    InvalidInputError
+        At construction, before any step: ``levels`` not a list of lists of tasks (a bare task
+        where a level belongs is named, with the fix), ``hard`` not a list of tasks, a limit
+        that is not a limit object, a task whose mask keeps no axis (it would have no rows), a
+        task added twice, or two tasks with the same name.
+
+    Notes
+    -----
+    Task names identify tasks in reports (``StepResult.tasks``) and in ``stack[name]``, so
+    they must be unique within a stack: a second task with a taken name is refused (give it a
+    ``name=``). A stack never renames a task: a task's name does not change because it is
+    also in another stack.
 
     Examples
     --------
@@ -39,10 +57,12 @@ class Stack:
         hard: Iterable[Task] = (),
         limits: Sequence | None = None,
     ):
+        levels = _task_lists(levels)
+        hard = _tasks_of(hard, "hard", "hard=[task]")
         self.levels: list[list[Task]] = [[]]
         #: Incremented on every change, so solvers know when to rebind.
         self.version = 0
-        self.limits = default_limits() if limits is None else list(limits)
+        self.limits = default_limits() if limits is None else _check_limits(limits)
         for task in hard:
             self.add(task, level=0)
         for k, tasks in enumerate(levels, start=1):
@@ -50,19 +70,31 @@ class Stack:
                 self.add(task, level=k)
 
     def add(self, task: Task, level: int) -> Task:
-        """Add ``task`` at ``level`` (0 is hard). Returns the task."""
+        """Add ``task`` at ``level`` (0 is hard). Returns the task.
+
+        Raises :class:`~wbik.InvalidInputError` when ``task`` is not a task, is already in the
+        stack, has no rows (a mask that keeps no axis), or has the name of a task already in
+        the stack (names are never changed: pass ``name=`` to one of them).
+        """
         if not isinstance(task, Task):
             raise InvalidInputError(f"Stack.add: expected a wbik task, got {type(task).__name__}")
-        if not isinstance(level, int) or level < 0:
+        if isinstance(level, bool) or not isinstance(level, int) or level < 0:
             raise InvalidInputError(f"Stack.add: level must be an int >= 0, got {level!r}")
         if any(task is t for t in self.tasks):
             raise InvalidInputError(f"Stack.add: task {task.name!r} is already in the stack")
-        names = {t.name for t in self.tasks}
-        if task.name in names:
-            base, i = task.name, 2
-            while f"{base}#{i}" in names:
-                i += 1
-            task.name = f"{base}#{i}"
+        mask = getattr(task, "mask", None)  # tasks whose size is known before binding
+        if mask is not None and not mask.any():
+            raise InvalidInputError(
+                f"Stack.add: task {task.name!r} has no rows (its mask {mask.tolist()} keeps no "
+                "axis)"
+            )
+        for k, other in ((k, t) for k, lv in enumerate(self.levels) for t in lv):
+            if other.name == task.name:
+                raise InvalidInputError(
+                    f"Stack.add: a task named {task.name!r} is already in the stack (level "
+                    f"{k}); task names must be unique in a stack: give one of them a name=, "
+                    f"e.g. {type(task).__name__}(..., name={task.name + ' 2'!r})"
+                )
         while len(self.levels) <= level:
             self.levels.append([])
         self.levels[level].append(task)
@@ -103,3 +135,60 @@ class Stack:
             lines.append(f"  {tag}: {', '.join(t.name for t in level) or '-'}")
         lines.append(f"  limits: {', '.join(type(lim).__name__ for lim in self.limits)})")
         return "\n".join(lines)
+
+
+def _kind(value) -> str:
+    name = type(value).__name__
+    return f"{'an' if name[0].lower() in 'aeiou' else 'a'} {name}"
+
+
+def _tasks_of(value, what: str, hint: str) -> list:
+    """``value`` as a list of tasks, or raise naming ``what`` and the first non-task."""
+    if isinstance(value, Task):
+        raise InvalidInputError(
+            f"{what} must be a list of tasks; got {_kind(value)}; did you mean {hint}?"
+        )
+    if isinstance(value, (str, bytes)) or not isinstance(value, Iterable):
+        raise InvalidInputError(f"{what} must be a list of tasks; got {_kind(value)} {value!r}")
+    tasks = list(value)
+    for i, task in enumerate(tasks):
+        if not isinstance(task, Task):
+            raise InvalidInputError(
+                f"{what} must be a list of tasks; got {_kind(task)} at {what}[{i}]"
+            )
+    return tasks
+
+
+def _task_lists(levels) -> list[list[Task]]:
+    """``levels`` as a list of lists of tasks, or raise saying where it is not one."""
+    expected = "levels must be a list of lists of tasks"
+    if isinstance(levels, Task):
+        raise InvalidInputError(f"{expected}; got {_kind(levels)}; did you mean levels=[[task]]?")
+    if isinstance(levels, (str, bytes)) or not isinstance(levels, Iterable):
+        raise InvalidInputError(f"{expected}; got {_kind(levels)} {levels!r}")
+    out = []
+    for k, level in enumerate(levels):
+        if isinstance(level, Task):
+            raise InvalidInputError(
+                f"{expected}; got {_kind(level)} at levels[{k}]; did you mean levels=[[task]]?"
+            )
+        out.append(_tasks_of(level, f"levels[{k}]", "levels=[[task]]"))
+    return out
+
+
+def _check_limits(limits) -> list:
+    """``limits`` as a list of limit objects (anything with a callable ``apply``)."""
+    if isinstance(limits, (str, bytes)) or not isinstance(limits, Iterable):
+        hint = "; did you mean limits=[limit]?" if callable(getattr(limits, "apply", None)) else ""
+        raise InvalidInputError(
+            f"limits must be a list of limit objects; got {_kind(limits)}{hint}"
+        )
+    limits = list(limits)
+    for i, limit in enumerate(limits):
+        if not callable(getattr(limit, "apply", None)):
+            raise InvalidInputError(
+                f"limits[{i}] must be a limit object (JointLimits, VelocityLimits, "
+                "AccelerationLimits, or one with an apply(configuration, dt, lb, ub, v_prev, "
+                f"report) method); got {_kind(limit)} {limit!r}"
+            )
+    return limits

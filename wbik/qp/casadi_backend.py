@@ -41,6 +41,16 @@ class CasadiBackend(QPBackend):
         self._last = None
 
     def solve(self, H, g, A, b, C, l, u, lb, ub, warm=True):  # noqa: E741
+        """Solve; never raises: a CasADi or plugin error (at creation or at the call) is a
+        failed solve, ``x = None``, its status naming the exception; the next solve builds the
+        solver afresh."""
+        try:
+            return self._solve(H, g, A, b, C, l, u, lb, ub, warm)
+        except Exception as exc:  # a backend error is a failed solve, never a crash
+            self.reset()
+            return QPSolution(None, f"error: {type(exc).__name__}: {exc}")
+
+    def _solve(self, H, g, A, b, C, l, u, lb, ub, warm):  # noqa: E741
         n = H.shape[0]
         M = np.vstack([A, C])
         if M.shape[0] == 0:
@@ -62,11 +72,8 @@ class CasadiBackend(QPBackend):
         )
         if warm and self._last is not None:
             args["x0"] = self._last
-        try:
-            with QuietStdout():
-                sol = self._solver(**args)
-        except RuntimeError as exc:
-            return QPSolution(None, f"error: {exc}")
+        with QuietStdout():
+            sol = self._solver(**args)
         stats = self._solver.stats()
         x = np.asarray(sol["x"], dtype=float).ravel()
         if not stats.get("success", False) or not np.all(np.isfinite(x)):

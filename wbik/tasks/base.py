@@ -64,7 +64,14 @@ class Task:
     lm_damping : float
         Levenberg-Marquardt damping scale (unitless), 0 by default.
     name : str, optional
-        Name used in reports (default: class name and frame).
+        Name used in reports (default: class name and frame). It never changes once the task
+        is made; a :class:`~wbik.Stack` refuses two tasks of the same name.
+
+    Raises
+    ------
+    InvalidInputError
+        A non-finite or out-of-range cost, gain or damping, NaN bounds, ``lower > upper``, or a
+        ``mask`` that keeps no axis (the task would have no rows).
     """
 
     dim: int = 0
@@ -84,9 +91,9 @@ class Task:
         self.gain = check_number(gain, f"{cls}: gain", minimum=0.0, maximum=1.0)
         self.lm_damping = check_number(lm_damping, f"{cls}: lm_damping", minimum=0.0)
         self._raw = (cost, mask, lower, upper)
+        self.name = name or self.default_name()
         if self.dim:
             self._finalize_dims()
-        self.name = name or self.default_name()
         self.robot: Robot | None = None
 
     def _finalize_dims(self) -> None:
@@ -100,6 +107,11 @@ class Task:
             if self.mask.shape != (self.dim,):
                 raise InvalidInputError(
                     f"{type(self).__name__}: mask must have shape ({self.dim},), got {self.mask.shape}"
+                )
+            if not self.mask.any():
+                raise InvalidInputError(
+                    f"{self._label()}: mask {self.mask.tolist()} keeps no axis: the task would "
+                    "have no rows (leave the task out instead)"
                 )
         self.lower = None if lower is None else self._bound(lower, "lower")
         self.upper = None if upper is None else self._bound(upper, "upper")

@@ -139,7 +139,12 @@ class PositionTask(FrameTask):
 
     @classmethod
     def inside_box(cls, frame: str, lower, upper, **kwargs) -> PositionTask:
-        """An inequality task keeping ``frame``'s origin inside the world box [lower, upper] (m)."""
+        """An inequality task keeping ``frame``'s origin inside the world box [lower, upper] (m).
+
+        Its default name, ``PositionTask.inside_box(frame)``, differs from a position target's
+        on the same frame, so both can be in one stack (names are unique in a stack).
+        """
+        kwargs.setdefault("name", f"{cls.__name__}.inside_box({frame})")
         task = cls(frame, lower=lower, upper=upper, **kwargs)
         task.target = np.zeros(3)
         return task

@@ -46,6 +46,10 @@ class PostureTask(Task):
                 )
             j = robot.model.joints[jid]
             idx += range(j.idx_v, j.idx_v + j.nv)
+        if not idx:
+            raise InvalidInputError(
+                f"{self.name}: no joint to drive (joints={names!r}): the task would have no rows"
+            )
         self._idx = np.array(idx, dtype=int)
         contiguous = len(idx) and idx == list(range(idx[0], idx[0] + len(idx)))
         self._sel = slice(idx[0], idx[0] + len(idx)) if contiguous else self._idx
