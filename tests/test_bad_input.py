@@ -471,3 +471,46 @@ def test_task_names_do_not_change_when_another_stack_is_built():
     assert box.name == "PositionTask.inside_box(tool0)"
     both = wbik.Stack([[first], [box]])
     assert [t.name for t in both.tasks] == ["PositionTask(tool0)", "PositionTask.inside_box(tool0)"]
+
+
+# ====================================================================== 11: bounded QPs
+ITERATIVE = ["proxqp", "osqp", "piqp", "clarabel", "daqp"]
+
+
+def _box_qp(seed=1, n=12, m=30):
+    rng = np.random.default_rng(seed)
+    M = rng.normal(size=(n, n))
+    C = rng.normal(size=(m, n))
+    return (
+        M @ M.T + 1e-3 * np.eye(n), rng.normal(size=n) * 10, rng.normal(size=(2, n)),
+        np.zeros(2), C, -np.abs(rng.normal(size=m)) * 0.1, np.abs(rng.normal(size=m)) * 0.1,
+        -np.ones(n), np.ones(n),
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("solver", ITERATIVE)
+def test_qpsolvers_backends_pass_an_iteration_bound(solver):
+    """qpsolvers:proxqp ran one QP for over 20 s on ProxQP's defaults (10,000 outer
+    iterations); every iterative solver behind qpsolvers now gets its bound, and a bound of 1
+    iteration does stop it."""
+    name = f"qpsolvers:{solver}"
+    if name not in available_backends():
+        pytest.skip(f"{name} not installed")
+    from wbik.qp.qpsolvers_backend import MAX_ITER, QPSolversBackend, solver_options
+
+    key, default = MAX_ITER[solver]
+    assert solver_options(solver, 1e-9)[key] == default
+    assert make_backend(name).max_iter == default
+    qp = _box_qp()
+    solved = QPSolversBackend(solver).solve(*qp, warm=False)
+    assert solved.ok, solved.status
+    stopped = QPSolversBackend(solver, max_iter=1).solve(*qp, warm=False)
+    assert stopped.x is None, f"{name} ignored its iteration bound"
+    if solver == "proxqp":
+        assert default <= 100  # outer iterations: each may take 1,500 inner ones
+
+
+def test_casadi_proxqp_is_bounded_too():
+    from wbik.qp.casadi_backend import _OPTIONS
+
+    assert _OPTIONS["proxqp"]["proxqp"]["max_iter"] <= 100

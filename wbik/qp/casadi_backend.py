@@ -10,7 +10,10 @@ from wbik.qp.base import QPBackend, QPSolution, QuietStdout
 _OPTIONS = {
     "qpoases": {"printLevel": "none", "sparse": False},
     "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9, "polish": True}},
-    "proxqp": {"proxqp": {"eps_abs": 1e-9}},
+    # ProxQP's default is 10,000 outer iterations of up to 1,500 inner ones (CasADi has no
+    # max_iter_in): bound the outer ones as qpsolvers' ProxQP is (the others' defaults are
+    # bounded: qpOASES 5 (n + m) working-set changes, OSQP 4,000, DAQP and qrqp 1,000).
+    "proxqp": {"proxqp": {"eps_abs": 1e-9, "max_iter": 50}},
     "highs": {
         "highs": {
             "output_flag": False,

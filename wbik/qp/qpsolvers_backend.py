@@ -1,4 +1,11 @@
-"""Any solver that qpsolvers reaches (daqp, quadprog, piqp, clarabel, ...), rebuilt each call."""
+"""Any solver that qpsolvers reaches (daqp, quadprog, piqp, clarabel, ...), rebuilt each call.
+
+Every iterative solver gets an explicit iteration bound (:data:`MAX_ITER`, passed under the
+solver's own keyword: qpsolvers forwards keyword arguments to the solver), so that no QP runs
+unbounded: ProxQP's own default, for one, is 10,000 outer iterations of up to 1,500 inner ones
+each (seconds to minutes on a degenerate vertex). A solver that stops at its bound returns no
+solution, which the cascade reports as a failed level (and hands to the solver's fallback).
+"""
 
 from __future__ import annotations
 
@@ -10,28 +17,53 @@ import qpsolvers
 from wbik.qp.base import QPBackend, QPSolution, QuietStdout
 
 
+#: Iteration bound per solver, and the keyword that carries it. ProxQP: outer iterations
+#: (ProxQP through qpsolvers has no ``max_iter_in``: proxsuite's ``dense.solve`` takes only
+#: ``max_iter``, so each outer iteration may take up to 1,500 inner ones; the IK QPs need at
+#: most about 20 outer iterations, and 50 bound a stalled QP to about 75,000 Newton steps
+#: instead of 15 million). The others: their iteration counts (OSQP first order, PIQP and
+#: Clarabel interior point, DAQP active set). quadprog's active set ends in finitely many steps
+#: and takes no bound.
+MAX_ITER = {
+    "proxqp": ("max_iter", 50),
+    "osqp": ("max_iter", 20000),
+    "piqp": ("max_iter", 250),
+    "clarabel": ("max_iter", 200),
+    "daqp": ("iter_limit", 1000),
+}
+
+
 def _tolerances(solver: str, eps: float) -> dict:
     """Solver-specific keyword arguments that tighten iterative solvers to ``eps``."""
     if solver in ("proxqp", "piqp"):
         return {"eps_abs": eps, "eps_rel": 0.0}
     if solver == "osqp":
-        return {
-            "eps_abs": eps,
-            "eps_rel": eps,
-            "polishing": True,
-            "max_iter": 20000,
-            "verbose": False,
-        }
+        return {"eps_abs": eps, "eps_rel": eps, "polishing": True, "verbose": False}
     if solver == "clarabel":
         return {"tol_gap_abs": eps, "tol_gap_rel": eps, "tol_feas": eps}
     return {}
 
 
-class QPSolversBackend(QPBackend):
-    """``qpsolvers.solve_qp`` with the named solver, warm-started from the last solution."""
+def solver_options(solver: str, eps: float, max_iter: int | None = None) -> dict:
+    """The keyword arguments handed to ``qpsolvers.solve_qp`` for ``solver``: its tolerances
+    (:func:`_tolerances`) and its iteration bound (``max_iter``, default :data:`MAX_ITER`)."""
+    options = _tolerances(solver, eps)
+    if solver in MAX_ITER:
+        key, default = MAX_ITER[solver]
+        options[key] = default if max_iter is None else int(max_iter)
+    return options
 
-    def __init__(self, solver: str, eps: float = 1e-9, max_iter: int = 10000):
-        super().__init__(eps, max_iter)
+
+class QPSolversBackend(QPBackend):
+    """``qpsolvers.solve_qp`` with the named solver, warm-started from the last solution.
+
+    ``max_iter`` overrides the solver's iteration bound (:data:`MAX_ITER`, in the solver's own
+    unit: ProxQP's outer iterations, DAQP's active-set iterations, ...).
+    """
+
+    def __init__(self, solver: str, eps: float = 1e-9, max_iter: int | None = None):
+        default = MAX_ITER.get(solver, (None, None))[1]
+        super().__init__(eps, default if max_iter is None else int(max_iter))
         self.solver = solver
         self.name = f"qpsolvers:{solver}"
         self.exact = solver in ("quadprog", "qpoases")  # daqp stops at ~1e-7: polished
@@ -69,7 +101,7 @@ class QPSolversBackend(QPBackend):
                     box_ub,
                     solver=self.solver,
                     initvals=init,
-                    **_tolerances(self.solver, self.eps),
+                    **solver_options(self.solver, self.eps, self.max_iter),
                 )
             except Exception as exc:  # a backend error is a failed solve, never a crash
                 return QPSolution(None, f"error: {type(exc).__name__}: {exc}")
