@@ -10,15 +10,21 @@ location and the exit code 2 of ``wbik run``).
 
 from __future__ import annotations
 
+import math
+import textwrap
+from pathlib import Path
+
 import numpy as np
 import pinocchio as pin
 import pytest
 from _wbik_helpers import cached_robot
 
 import wbik
-from wbik import InvalidInputError
+from wbik import InvalidInputError, WbikError
+from wbik.cli import main
 from wbik.collision import Obstacle
 from wbik.qp import available_backends, make_backend
+from wbik.scenario import MAX_STEPS, ScenarioError, load_stack
 
 NAN, INF = float("nan"), float("inf")
 
@@ -514,3 +520,155 @@ def test_casadi_proxqp_is_bounded_too():
     from wbik.qp.casadi_backend import _OPTIONS
 
     assert _OPTIONS["proxqp"]["proxqp"]["max_iter"] <= 100
+
+
+# ====================================================================== 12: scenario files
+ARM = """\
+robot = "ur5"
+duration = 0.05
+dt = 0.01
+hard = []
+levels = [["tool"], ["posture"]]
+
+[tasks.tool]
+type = "position"
+frame = "tool0"
+
+[tasks.posture]
+type = "posture"
+cost = 0.01
+"""
+
+BASE = """\
+robot = "ROBOT"
+duration = 0.05
+dt = 0.01
+hard = []
+levels = [["posture"]]
+
+[initial]
+joints = { root_joint = VALUES }
+
+[tasks.posture]
+type = "posture"
+"""
+
+COLLISION = """\
+robot = "panda"
+duration = 0.05
+dt = 0.01
+hard = ["avoid"]
+levels = [["posture"]]
+
+[[obstacles]]
+name = "box"
+size = [0.3, 0.1, 0.3]
+position = [0.31, 0.225, 0.2]
+
+[tasks.avoid]
+type = "collision"
+obstacles = ["box"]
+self_collision = false
+max_rows = 1000000000
+
+[tasks.posture]
+type = "posture"
+"""
+
+SCENARIO_CASES = {
+    "duration inf": (ARM.replace("duration = 0.05", "duration = inf"), 2, "duration", "inf"),
+    "duration 1e12": (
+        ARM.replace("duration = 0.05", "duration = 1e12"), 2, "duration", "1e+14 steps"
+    ),
+    "dt 1e-300": (ARM.replace("dt = 0.01", "dt = 1e-300"), 3, "dt", f"{MAX_STEPS:,} steps"),
+    "dt nan": (ARM.replace("dt = 0.01", "dt = nan"), 3, "dt", "finite"),
+    "circle radius inf": (
+        ARM.replace(
+            'frame = "tool0"\n',
+            'frame = "tool0"\ntarget = { motion = "circle", radius = inf, period = 1.0 }\n',
+        ),
+        10, "tasks.tool.target.radius", "finite",
+    ),
+    "lower inf": (ARM.replace('frame = "tool0"\n', 'frame = "tool0"\nlower = inf\n'), 10,
+                  "tasks.tool.lower", "nothing feasible"),
+    "upper -inf": (ARM.replace('frame = "tool0"\n', 'frame = "tool0"\nupper = -inf\n'), 10,
+                   "tasks.tool.upper", "nothing feasible"),
+    "gain inf": (
+        ARM.replace('frame = "tool0"\n', 'frame = "tool0"\ngain = inf\n'), 10,
+        "tasks.tool.gain", "finite",
+    ),
+    "zero quaternion": (
+        BASE.replace("ROBOT", "talos").replace("VALUES", "[0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0]"),
+        8, "initial.joints.root_joint", "norm 0",
+    ),
+    "planar (2, 0)": (
+        BASE.replace("ROBOT", "tiago").replace("VALUES", "[0.0, 0.0, 2.0, 0.0]"),
+        8, "initial.joints.root_joint", "planar (cos, sin)",
+    ),
+    "max_rows 1e9": (COLLISION, 16, "tasks.avoid.max_rows", "<= 10,000"),
+    "solver eps 0": (ARM + "\n[solver]\neps = 0.0\n", 16, "solver.eps", "> 0"),
+}  # fmt: skip
+
+
+def _write(tmp_path, text, name="case.toml"):
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+@pytest.mark.parametrize("case", list(SCENARIO_CASES))
+def test_scenario_errors_are_located(case, tmp_path):
+    text, line, key, fragment = SCENARIO_CASES[case]
+    path = _write(tmp_path, text)
+    with pytest.raises(ScenarioError) as info:
+        load_stack(path)
+    err = info.value
+    assert (err.line, err.key) == (line, key), str(err)
+    assert str(err).startswith(f"{path}, line {line}: {key}: "), str(err)
+    assert fragment in str(err), str(err)
+
+
+@pytest.mark.parametrize("case", ["duration inf", "dt 1e-300", "planar (2, 0)", "max_rows 1e9"])
+def test_wbik_run_exits_2_on_them(case, tmp_path, capsys):
+    text, line, key, _ = SCENARIO_CASES[case]
+    path = _write(tmp_path, text)
+    assert main(["run", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"wbik: error: {path}, line {line}: {key}: ")
+
+
+def test_wbik_run_duration_option_is_checked(tmp_path, capsys):
+    path = _write(tmp_path, ARM)
+    assert main(["run", str(path), "--duration", "inf"]) == 2
+    assert "--duration must be finite" in capsys.readouterr().err
+    assert main(["run", str(path), "--duration", "1e9"]) == 2
+    assert f"at most {MAX_STEPS:,} steps" in capsys.readouterr().err
+
+
+def test_scenario_limits_are_documented_and_enforced(tmp_path):
+    from wbik.tasks.collision_task import MAX_ROWS
+
+    docs = (Path(__file__).parents[1] / "docs" / "scenarios.md").read_text()
+    assert f"{MAX_STEPS:,}" in docs and f"{MAX_ROWS:,}" in docs
+    sc = load_stack(_write(tmp_path, ARM))
+    with pytest.raises(InvalidInputError, match="steps"):
+        sc.run(steps=MAX_STEPS + 1)
+    _raises(
+        lambda: wbik.CollisionAvoidanceTask(self_collision=False, max_rows=10**9), "max_rows"
+    )
+
+
+def test_typed_quaternion_is_renormalised_but_far_off_is_not(tmp_path):
+    c = math.sqrt(0.5)
+    near = BASE.replace("ROBOT", "talos").replace(
+        "VALUES", "[0.0, 0.0, 1.0, 0.0, 0.0, 0.7071, 0.7071]"
+    )
+    sc = load_stack(_write(tmp_path, near))
+    np.testing.assert_allclose(sc.q0[3:7], [0.0, 0.0, c, c], atol=1e-12)
+    far = near.replace("0.7071, 0.7071", "0.7, 0.7")
+    with pytest.raises(ScenarioError, match="unit norm"):
+        load_stack(_write(tmp_path, far))
+
+
+def test_every_error_here_is_a_wbik_error():
+    assert issubclass(ScenarioError, WbikError) and issubclass(InvalidInputError, WbikError)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -69,8 +70,8 @@ def _run_scenario(source: str, qp: str | None, duration: float | None):
     scenario = load_stack(source)
     steps = None
     if duration is not None:
-        if not duration > 0:
-            raise WbikError(f"--duration must be > 0 seconds, got {duration:g}")
+        if not (duration > 0 and math.isfinite(duration)):
+            raise WbikError(f"--duration must be finite and > 0 seconds, got {duration:g}")
         steps = max(int(round(duration / scenario.dt)), 1)
     bar = ProgressBar(f"{scenario.name} ({qp or scenario.qp})")
     try:

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import numbers
 import re
 import sys
 import time
@@ -47,8 +48,9 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from wbik._checks import check_dt
 from wbik._resources import tasks_dir
-from wbik.configuration import Configuration
+from wbik.configuration import Configuration, unit_norm_groups
 from wbik.exceptions import InvalidInputError
 from wbik.limits import AccelerationLimits, JointLimits, VelocityLimits
 from wbik.robot import Robot, load_robot, robot_names
@@ -69,6 +71,7 @@ from wbik.tasks import (
     RelativeFrameTask,
     Task,
 )
+from wbik.tasks.collision_task import MAX_ROWS
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -95,6 +98,13 @@ __all__ = [
 POSITION_LIMIT_TOL = 1e-9
 #: Relative tolerance of the ``within_limits`` criterion on velocities.
 VELOCITY_LIMIT_RTOL = 1e-6
+#: Most control steps of one run, ``duration / dt`` (a run records q and every task's error at
+#: each step: a million TALOS steps keep about 0.4 GB).
+MAX_STEPS = 1_000_000
+#: A base quaternion or (cos, sin) pair typed in ``[initial]`` is renormalised when its norm is
+#: within this of 1 (digits typed by hand); further off it is an error (it would scale the
+#: robot).
+INITIAL_UNIT_TOL = 1e-3
 
 
 # ====================================================================== errors and locations
@@ -303,18 +313,27 @@ class _Reader:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.error(key, f"expected {expected}, got {_describe(value)}")
         x = float(value)
+        if not math.isfinite(x):
+            raise self.error(key, f"expected a finite {expected[2:]}, got {x:g}")
         if (
-            math.isnan(x)
-            or (positive and not x > 0)
+            (positive and not x > 0)
             or (minimum is not None and x < minimum)
             or (maximum is not None and x > maximum)
         ):
             raise self.error(key, f"expected {expected}, got {x:g}")
         return x
 
-    def integer(self, value: Any, key: KeyPath, *, minimum: int = 0) -> int:
-        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-            raise self.error(key, f"expected an integer >= {minimum}, got {_describe(value)}")
+    def integer(
+        self, value: Any, key: KeyPath, *, minimum: int = 0, maximum: int | None = None
+    ) -> int:
+        expected = f"an integer >= {minimum}" + (f" and <= {maximum:,}" if maximum else "")
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, int)
+            or value < minimum
+            or (maximum is not None and value > maximum)
+        ):
+            raise self.error(key, f"expected {expected}, got {_describe(value)}")
         return int(value)
 
     def vector(
@@ -611,7 +630,7 @@ class Scenario:
         By the names used in the file (also their report names).
     targets : list of Target
     duration, dt : float
-        Seconds.
+        Seconds, finite and > 0, with ``duration / dt`` at most :data:`MAX_STEPS` steps.
     qp : str
         Default backend.
     solver_options : dict
@@ -646,8 +665,9 @@ class Scenario:
         self.stack = stack
         self.tasks = tasks
         self.targets = targets
-        self.duration = float(duration)
-        self.dt = float(dt)
+        self.duration = check_dt(duration, "Scenario: duration")
+        self.dt = check_dt(dt, "Scenario: dt")
+        _check_steps(self.duration / self.dt, "Scenario")
         self.qp = qp
         self.solver_options = dict(solver_options or {})
         self.obstacles = list(obstacles or [])
@@ -688,13 +708,18 @@ class Scenario:
         qp : str, optional
             Backend name (default: the file's ``qp``).
         steps : int, optional
-            Number of steps (default: ``duration / dt``).
+            Number of steps (default: ``duration / dt``), 1 to :data:`MAX_STEPS`.
         progress : callable, optional
             Called as ``progress(done, total)`` after every step.
         """
+        if steps is not None and (
+            isinstance(steps, bool) or not isinstance(steps, numbers.Integral)
+        ):
+            raise InvalidInputError(f"Scenario.run: steps must be an integer, got {steps!r}")
         n = self.steps if steps is None else int(steps)
         if n < 1:
             raise InvalidInputError("Scenario.run: steps must be >= 1")
+        _check_steps(n, "Scenario.run")
         solver = self.make_solver(qp)
         conf = self.configuration()
         robot, dt = self.robot, self.dt
@@ -777,6 +802,13 @@ class Scenario:
         return (
             f"Scenario({self.name!r}, robot={self.robot.name!r}, {self.steps} steps of "
             f"{self.dt * 1e3:g} ms, tasks={list(self.tasks)})"
+        )
+
+
+def _check_steps(n: float, what: str) -> None:
+    if not n <= MAX_STEPS:
+        raise InvalidInputError(
+            f"{what}: {n:.3g} steps; a run has at most {MAX_STEPS:,} steps (duration / dt)"
         )
 
 
@@ -1218,9 +1250,21 @@ class _Loader:
         dt = r.number(r.get(doc, "dt", (), 0.01), ("dt",), positive=True, unit="s")
         if dt > self.duration:
             raise r.error(("dt",), f"expected dt <= duration ({self.duration:g} s), got {dt:g}")
+        steps = self.duration / dt
+        if steps > MAX_STEPS:
+            # Blame dt when the duration alone would be fine at the default 0.01 s.
+            key = ("dt",) if "dt" in doc and self.duration / 0.01 <= MAX_STEPS else ("duration",)
+            raise r.error(
+                key,
+                f"duration / dt = {self.duration:g} s / {dt:g} s = {steps:.3g} steps; a run has "
+                f"at most {MAX_STEPS:,} steps (raise dt or shorten the duration)",
+            )
         qp = r.string(r.get(doc, "qp", (), "proxqp"), ("qp",))
         q0 = self._initial(r.get(doc, "initial", (), {}))
-        conf = Configuration(robot, q0)
+        try:
+            conf = Configuration(robot, q0)
+        except InvalidInputError as exc:
+            raise r.error(("initial",), str(exc)) from None
         self.obstacles = self._obstacles(r.get(doc, "obstacles", (), []))
 
         task_specs = r.table(r.get(doc, "tasks", ()), ("tasks",))
@@ -1267,11 +1311,14 @@ class _Loader:
             if target is not None:
                 targets.append(target)
         limits = self._limits(r.get(doc, "limits", (), None))
-        stack = Stack(
-            hard=[tasks[t] for t in hard],
-            levels=[[tasks[t] for t in lv] for lv in levels],
-            limits=limits,
-        )
+        try:
+            stack = Stack(
+                hard=[tasks[t] for t in hard],
+                levels=[[tasks[t] for t in lv] for lv in levels],
+                limits=limits,
+            )
+        except InvalidInputError as exc:
+            raise r.error(("levels",), str(exc)) from None
         solver_options = self._solver(r.get(doc, "solver", (), {}))
         try:
             Solver(stack, qp, **solver_options)
@@ -1294,7 +1341,10 @@ class _Loader:
             obstacles=self.obstacles,
             criteria=criteria,
         )
-        scenario.set_targets(0.0)
+        try:
+            scenario.set_targets(0.0)
+        except InvalidInputError as exc:
+            raise r.error(("tasks",), str(exc)) from None
         return scenario
 
     # ------------------------------------------------------------------ sections
@@ -1315,6 +1365,7 @@ class _Loader:
             j = robot.model.joints[robot.model.getJointId(jname)]
             if isinstance(value, list):
                 vals = r.vector(value, key, j.nq)
+                vals = self._unit_pieces(jname, j, vals, key)
             else:
                 x = r.number(value, key, unit="rad or m")
                 if j.nq == 1:
@@ -1333,9 +1384,25 @@ class _Loader:
                         f"expected a value inside the joint limits [{lo:g}, {hi:g}], "
                         f"got {vals[0]:g}",
                     )
-        if robot.base == "free_flyer":
-            q[3:7] /= np.linalg.norm(q[3:7])
         return q
+
+    def _unit_pieces(self, jname: str, joint, vals: np.ndarray, key: KeyPath) -> np.ndarray:
+        """``vals`` (the joint's nq values) with its quaternion or (cos, sin) pair renormalised
+        when its norm is within ``INITIAL_UNIT_TOL`` of 1; a located error otherwise."""
+        vals = vals.copy()
+        for name, kind, start, size in unit_norm_groups(self.robot.model):
+            if name != jname:
+                continue
+            i = start - joint.idx_q
+            norm = float(np.linalg.norm(vals[i : i + size]))
+            if not abs(norm - 1.0) <= INITIAL_UNIT_TOL:
+                raise self.r.error(
+                    key,
+                    f"expected the {kind} (entries {i} to {i + size - 1}) to have unit norm, "
+                    f"got {vals[i : i + size].tolist()} (norm {norm:.6g})",
+                )
+            vals[i : i + size] /= norm
+        return vals
 
     def _obstacles(self, spec: Any) -> list[BoxObstacle]:
         r = self.r
@@ -1399,9 +1466,11 @@ class _Loader:
         spec = r.table(spec, ("solver",))
         r.keys(spec, _SOLVER_KEYS, ("solver",), "[solver]")
         out: dict[str, Any] = {}
-        for k in ("damping", "tolerance", "eps"):
+        if "damping" in spec:
+            out["damping"] = r.number(spec["damping"], ("solver", "damping"), minimum=0.0)
+        for k in ("tolerance", "eps"):
             if k in spec:
-                out[k] = r.number(spec[k], ("solver", k), minimum=0.0)
+                out[k] = r.number(spec[k], ("solver", k), positive=True)
         for k in ("shortcut", "strict", "contact_refinement"):
             if k in spec:
                 out[k] = r.boolean(spec[k], ("solver", k))
@@ -1480,9 +1549,15 @@ class _Loader:
             if not isinstance(m, list) or not all(isinstance(x, bool) for x in m):
                 raise r.error(key + ("mask",), f"expected an array of booleans, got {_describe(m)}")
             kw["mask"] = np.array(m, dtype=bool)
-        for side in ("lower", "upper"):
+        for side, empty in (("lower", math.inf), ("upper", -math.inf)):
             if side in spec:
                 kw[side] = r.scalar_or_vector(spec[side], key + (side,), finite=False)
+                if np.any(np.asarray(kw[side]) == empty):
+                    raise r.error(
+                        key + (side,),
+                        f"{side} = {empty:g} leaves nothing feasible (an open side is "
+                        f"{-empty:g}, or leave {side} out)",
+                    )
         try:
             task = self._make(kind, spec, key, kw)
             task.bind(self.robot)
@@ -1490,7 +1565,12 @@ class _Loader:
             raise
         except InvalidInputError as exc:
             raise r.error(key, str(exc)) from None
-        target = self._target(kind, task, spec, key, conf)
+        try:
+            target = self._target(kind, task, spec, key, conf)
+        except ScenarioError:
+            raise
+        except InvalidInputError as exc:  # a target the task refuses (e.g. not finite)
+            raise r.error(key + ("target",), str(exc)) from None
         return task, target
 
     def _make(self, kind: str, spec: dict, key: KeyPath, kw: dict) -> Task:
@@ -1609,7 +1689,7 @@ class _Loader:
                 kw[k] = r.number(spec[k], key + (k,), minimum=0.0, unit=unit)
         for k in ("max_rows", "max_tilt"):
             if k in spec:
-                kw[k] = r.integer(spec[k], key + (k,), minimum=0)
+                kw[k] = r.integer(spec[k], key + (k,), minimum=0, maximum=MAX_ROWS)
         if "cost" in kw and np.ndim(kw["cost"]):
             raise r.error(key + ("cost",), "expected a number (slack cost, 1/m)")
         return CollisionAvoidanceTask(obstacles=obstacles, **kw)

@@ -39,6 +39,9 @@ from wbik.tasks.base import Task
 _PAD = -1.0
 #: Default caps on the pairs given rows per step and on those given tilt rows.
 _DEFAULT_MAX_ROWS = 32
+#: The largest ``max_rows`` and ``max_tilt`` accepted: each row is a dense row of the QP (nv
+#: entries), and the rows are preallocated (``max_rows = 1e9`` asked for 7.45 GiB).
+MAX_ROWS = 10_000
 _DEFAULT_MAX_TILT = 4
 
 
@@ -67,7 +70,8 @@ class CollisionAvoidanceTask(Task):
     srdf : str, False or None
         SRDF whose disabled pairs are dropped; ``None``: the robot's own; ``False``: none.
     max_rows : int, optional
-        Most pairs given a row per step; default ``min(pairs, 32)``. With more pairs in reach,
+        Most pairs given a row per step, at most :data:`MAX_ROWS` (10,000); default
+        ``min(pairs, 32)``. With more pairs in reach,
         the nearest (smallest ``d - d_s``) keep theirs (:attr:`cut` counts the others). The
         rows always number ``max_rows + 3 max_tilt`` (unused ones read ``0 >= -1``), so the QP
         keeps its shape; giving ``max_rows`` fixes it whatever the pairs, so obstacles can be
@@ -76,7 +80,8 @@ class CollisionAvoidanceTask(Task):
     max_tilt : int, optional
         Most pairs (the nearest inside their influence distance, whose margin a tilt could
         eat) that get four tilt rows instead of one, for face contacts between polytopes (see
-        :meth:`wbik.collision.CollisionScene._tilt_rows`); default ``min(max_rows, 4)``.
+        :meth:`wbik.collision.CollisionScene._tilt_rows`); default ``min(max_rows, 4)``; at
+        most :data:`MAX_ROWS`.
     broad_phase : {"motion", "spheres", "none"}
         See :mod:`wbik.collision`.
     warm_start : {"support", "cached"}
@@ -116,14 +121,18 @@ class CollisionAvoidanceTask(Task):
             xi=float(xi),
         )
         PairGroup("defaults", **self._defaults)  # validate now
-        if max_rows is not None and (not isinstance(max_rows, int) or max_rows < 0):
-            raise InvalidInputError("CollisionAvoidanceTask: max_rows must be an int >= 0")
+        for what, value in (("max_rows", max_rows), ("max_tilt", max_tilt)):
+            if value is not None and (
+                isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_ROWS
+            ):
+                raise InvalidInputError(
+                    f"CollisionAvoidanceTask: {what} must be an int in [0, {MAX_ROWS}], "
+                    f"got {value!r}"
+                )
         if broad_phase not in ("motion", "spheres", "none"):
             raise InvalidInputError("broad_phase must be 'motion', 'spheres' or 'none'")
         if warm_start not in ("support", "cached"):
             raise InvalidInputError("warm_start must be 'support' or 'cached'")
-        if max_tilt is not None and (not isinstance(max_tilt, int) or max_tilt < 0):
-            raise InvalidInputError("CollisionAvoidanceTask: max_tilt must be an int >= 0")
         self.max_rows = max_rows
         self.max_tilt = max_tilt
         self._options = dict(convex=convex, broad_phase=broad_phase, warm_start=warm_start)
