@@ -21,8 +21,62 @@ import math
 import numpy as np
 import pinocchio as pin
 
+from wbik._checks import check_dt, check_vector
 from wbik.exceptions import InvalidInputError
 from wbik.robot import Robot
+
+#: A unit quaternion or a unit (cos, sin) pair in q is accepted when its norm is within this of
+#: 1 (relative): further off it would scale the robot (Pinocchio reads it as it is).
+UNIT_NORM_TOL = 1e-6
+
+
+def unit_norm_groups(model: pin.Model) -> list[tuple[str, str, int, int]]:
+    """The pieces of q that must have unit norm: ``(joint name, kind, idx_q, size)`` for every
+    quaternion (free flyer xyzw in ``q[idx+3 : idx+7]``, spherical joint) and every (cos, sin)
+    pair (continuous joint, planar base in ``q[idx+2 : idx+4]``)."""
+    groups = []
+    for jid in range(1, model.njoints):
+        joint = model.joints[jid]
+        kind = joint.shortname()
+        name = model.names[jid]
+        if kind == "JointModelFreeFlyer":
+            groups.append((name, "free-flyer quaternion", joint.idx_q + 3, 4))
+        elif kind == "JointModelSpherical":
+            groups.append((name, "spherical-joint quaternion", joint.idx_q, 4))
+        elif kind == "JointModelPlanar":
+            groups.append((name, "planar (cos, sin)", joint.idx_q + 2, 2))
+        elif joint.nq == 2 and joint.nv == 1:  # continuous (JointModelRUB*)
+            groups.append((name, "continuous-joint (cos, sin)", joint.idx_q, 2))
+    return groups
+
+
+def _unit_index(model: pin.Model):
+    """``(groups, gather, starts)``: the groups of :func:`unit_norm_groups`, the indices of their
+    entries in q, and where each group starts in that gather (for ``np.add.reduceat``)."""
+    groups = unit_norm_groups(model)
+    gather = np.array([i for _, _, start, size in groups for i in range(start, start + size)])
+    starts = np.cumsum([0] + [size for *_, size in groups[:-1]]) if groups else np.zeros(0)
+    return groups, gather.astype(int), np.asarray(starts, dtype=int)
+
+
+def check_q(q, index, nq: int, what: str = "q") -> np.ndarray:
+    """``q`` as a float vector of ``nq``, finite, with the unit-norm pieces of ``index``
+    (:func:`_unit_index` of the model) of unit norm to ``UNIT_NORM_TOL``; else raise naming
+    ``what``, the index range, the joint and the norm found."""
+    q = check_vector(q, nq, what)
+    groups, gather, starts = index
+    if groups:
+        norms = np.sqrt(np.add.reduceat(q[gather] ** 2, starts))
+        bad = np.abs(norms - 1.0) > UNIT_NORM_TOL
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            name, kind, start, size = groups[k]
+            raise InvalidInputError(
+                f"{what}[{start}:{start + size}] = {q[start : start + size].tolist()}: the "
+                f"{kind} of joint {name!r} must have unit norm, got norm {norms[k]:.6g}"
+            )
+    return q
+
 
 _ROWS = {"all": slice(0, 6), "translation": slice(0, 3), "rotation": slice(3, 6)}
 _REFERENCES = {
@@ -33,17 +87,6 @@ _REFERENCES = {
     "world": pin.WORLD,
     "local_world_aligned": pin.LOCAL_WORLD_ALIGNED,
 }
-
-
-def check_vector(x: np.ndarray, size: int, what: str) -> np.ndarray:
-    """Return ``x`` as a float vector of ``size``, or raise naming ``what``."""
-    arr = np.asarray(x, dtype=float)
-    if arr.shape != (size,):
-        raise InvalidInputError(f"{what} must have shape ({size},), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        bad = np.flatnonzero(~np.isfinite(arr))
-        raise InvalidInputError(f"{what} has non-finite entries at indices {bad.tolist()}")
-    return arr
 
 
 class Configuration:
@@ -61,22 +104,25 @@ class Configuration:
         self.robot = robot
         self.model = robot.model
         self.data = robot.model.createData()
-        self.q = np.array(robot.q_ref if q is None else q, dtype=float)
+        self.q = check_vector(robot.q_ref if q is None else q, robot.model.nq, "q").copy()
         self._com_ready = False
         self.update(self.q)
 
     # ------------------------------------------------------------------ state
     def check_configuration(self, q: np.ndarray) -> np.ndarray:
-        """Validate ``q``: shape (nq,), finite, unit base quaternion, unit cos/sin pairs."""
-        q = check_vector(q, self.model.nq, "q")
-        robot = self.robot
-        if robot.base == "free_flyer":
-            norm = np.linalg.norm(q[3:7])
-            if abs(norm - 1.0) > 1e-6:
-                raise InvalidInputError(
-                    f"q: base quaternion q[3:7] must have unit norm, got norm {norm:.6g}"
-                )
-        return q
+        """Validate ``q``: shape (nq,), finite, and every quaternion (free-flyer base, spherical
+        joint) and (cos, sin) pair (planar base, continuous joint) of unit norm to within
+        ``UNIT_NORM_TOL`` (relative): a pair such as (2, 0) would scale the robot.
+
+        Raises
+        ------
+        InvalidInputError
+            Naming the index range, the joint and the norm found.
+        """
+        index = getattr(self, "_unit_idx", None)
+        if index is None:
+            index = self._unit_idx = _unit_index(self.model)
+        return check_q(q, index, self.model.nq, "q")
 
     def update(self, q: np.ndarray | None = None) -> None:
         """Run forward kinematics at ``q`` (joint placements, joint Jacobians, frame poses)."""
@@ -102,10 +148,30 @@ class Configuration:
             self._jacobians_ready = True
 
     # ------------------------------------------------------------------ frames
+    def _frame_index(self, frame: str | int) -> int:
+        """Frame id of a name, or an integer id checked to be in ``[0, nframes)``."""
+        if isinstance(frame, str):
+            return self.robot.frame_id(frame)
+        n = self.model.nframes
+        if isinstance(frame, (bool, np.bool_)) or not isinstance(frame, (int, np.integer)):
+            raise InvalidInputError(
+                f"frame must be a frame name or an integer id, got {type(frame).__name__} "
+                f"{frame!r}"
+            )
+        if not 0 <= frame < n:
+            raise InvalidInputError(
+                f"frame id {int(frame)} is out of range: robot {self.robot.name!r} has {n} "
+                f"frames (ids 0 to {n - 1})"
+            )
+        return int(frame)
+
     def frame_pose(self, frame: str | int) -> pin.SE3:
-        """Pose of ``frame`` in the world (``pinocchio.SE3``, a copy)."""
-        fid = self.robot.frame_id(frame) if isinstance(frame, str) else frame
-        return pin.SE3(self.data.oMf[fid])
+        """Pose of ``frame`` in the world (``pinocchio.SE3``, a copy).
+
+        ``frame`` is a name or an integer frame id in ``[0, nframes)`` (negative ids are not
+        counted from the end).
+        """
+        return pin.SE3(self.data.oMf[self._frame_index(frame)])
 
     def frame_jacobian(self, frame: str | int, reference=pin.LOCAL) -> np.ndarray:
         """Jacobian (6, nv) of ``frame``'s spatial velocity ``[linear; angular]``.
@@ -113,7 +179,7 @@ class Configuration:
         ``reference`` is ``pin.LOCAL``, ``pin.WORLD`` or ``pin.LOCAL_WORLD_ALIGNED`` (or their
         lower-case names); there is no default-by-accident: LOCAL is stated here.
         """
-        fid = self.robot.frame_id(frame) if isinstance(frame, str) else frame
+        fid = self._frame_index(frame)
         try:
             rf = _REFERENCES[reference]
         except (KeyError, TypeError):
@@ -181,12 +247,20 @@ class Configuration:
 
     # ------------------------------------------------------------------ manifold
     def integrate(self, v: np.ndarray, dt: float) -> np.ndarray:
-        """Configuration reached from ``q`` after velocity ``v`` for ``dt`` seconds (new array)."""
+        """Configuration reached from ``q`` after velocity ``v`` for ``dt`` seconds (new array).
+
+        ``v`` (nv,) must be finite; ``dt`` a real number > 0 and finite (NumPy scalars
+        accepted, ``bool`` rejected: see :func:`wbik._checks.check_dt`).
+        """
+        dt = check_dt(dt, "integrate: dt")
         v = check_vector(v, self.model.nv, "v")
-        return pin.integrate(self.model, self.q, v * float(dt))
+        return pin.integrate(self.model, self.q, v * dt)
 
     def integrate_inplace(self, v: np.ndarray, dt: float) -> None:
-        """Move to ``integrate(v, dt)`` and update kinematics there."""
+        """Move to ``integrate(v, dt)`` and update kinematics there (same checks of ``v`` and
+        ``dt``, O(1) in the common case: this runs in control loops)."""
+        if type(dt) is not float or not 0.0 < dt < math.inf:
+            dt = check_dt(dt, "integrate_inplace: dt")
         if not (
             isinstance(v, np.ndarray)
             and v.shape == (self.model.nv,)
@@ -194,7 +268,7 @@ class Configuration:
         ):
             v = check_vector(v, self.model.nv, "v")
         # pin.integrate keeps quaternions and cos/sin pairs on the manifold: no re-validation.
-        self.q = pin.integrate(self.model, self.q, v * float(dt))
+        self.q = pin.integrate(self.model, self.q, v * dt)
         self._kinematics()
 
     def difference(self, q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:

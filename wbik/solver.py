@@ -1,7 +1,9 @@
 """The step API: ``Solver(stack, qp=...).step(configuration, dt)`` and ``solve_ik``.
 
 Units: ``dt`` in seconds; the returned ``velocity`` (nv,) in m/s and rad/s; internally the
-cascade solves for the displacement ``dq = velocity * dt``.
+cascade solves for the displacement ``dq = velocity * dt``. ``dt`` is any real number, finite
+and > 0 (``float``, ``int``, NumPy scalars such as ``np.float32``); ``bool``, NaN, inf and
+values <= 0 raise :class:`~wbik.InvalidInputError` (:func:`wbik._checks.check_dt`).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import pinocchio as pin
 from scipy.linalg import lapack as _lapack
 
 from wbik import _pose_ik
+from wbik._checks import check_dt, check_number
 from wbik.configuration import Configuration, check_vector
 from wbik.exceptions import InfeasibleError, InvalidInputError
 from wbik.hqp import CascadeResult, LevelInfo, LevelRows, solve_cascade
@@ -184,9 +187,10 @@ class Solver:
         Raise :class:`~wbik.InfeasibleError` when hard constraints cannot hold, instead of
         returning the least-violating motion with ``status == "infeasible"``.
     tolerance : float
-        Residual under which a hard task counts as held (task units), default 1e-6.
+        Residual under which a hard task counts as held (task units), default 1e-6; finite
+        and > 0.
     eps : float
-        Tolerance handed to iterative backends, default 1e-9.
+        Tolerance handed to iterative backends, default 1e-9; finite and > 0.
     contact_refinement : bool
         After the cascade, evaluate the hard tasks at the integrated configuration and correct
         the step by Gauss-Newton iterations (at most three, each kept only when it leaves the
@@ -231,13 +235,14 @@ class Solver:
     ):
         if not isinstance(stack, Stack):
             raise InvalidInputError(f"Solver: expected a wbik.Stack, got {type(stack).__name__}")
-        if not np.isfinite(damping) or damping < 0:
-            raise InvalidInputError("Solver: damping must be finite and >= 0")
+        damping = check_number(damping, "Solver: damping", minimum=0.0)
+        tolerance = check_number(tolerance, "Solver: tolerance", positive=True)
+        eps = check_number(eps, "Solver: eps", positive=True)
         self.stack = stack
         self.qp = qp
         self.eps = eps
         make_backend(qp, eps)  # fail now, with the list of available backends
-        self.damping = float(damping)
+        self.damping = damping
         self.shortcut = shortcut
         self.strict = strict
         self.tolerance = tolerance
@@ -358,10 +363,7 @@ class Solver:
         if not isinstance(configuration, Configuration):
             raise InvalidInputError("step: configuration must be a wbik.Configuration")
         if type(dt) is not float or not 0.0 < dt < math.inf:  # the common case, then the rest
-            if not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
-                raise InvalidInputError(
-                    f"step: dt must be a finite number > 0 (seconds), got {dt!r}"
-                )
+            dt = check_dt(dt, "step: dt")
         if configuration.robot is not self._robot or self.stack.version != self._version:
             self._bind(configuration.robot)
         notes: list[str] = []

@@ -7,8 +7,10 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import pinocchio as pin
 
+from wbik._checks import all_finite, check_number
+from wbik.configuration import _unit_index, check_q
 from wbik.exceptions import InvalidInputError
-from wbik.tasks.base import Task, all_finite
+from wbik.tasks.base import Task
 
 
 class PostureTask(Task):
@@ -44,6 +46,10 @@ class PostureTask(Task):
                 )
             j = robot.model.joints[jid]
             idx += range(j.idx_v, j.idx_v + j.nv)
+        if not idx:
+            raise InvalidInputError(
+                f"{self.name}: no joint to drive (joints={names!r}): the task would have no rows"
+            )
         self._idx = np.array(idx, dtype=int)
         contiguous = len(idx) and idx == list(range(idx[0], idx[0] + len(idx)))
         self._sel = slice(idx[0], idx[0] + len(idx)) if contiguous else self._idx
@@ -52,18 +58,27 @@ class PostureTask(Task):
         self._J = np.zeros((self.dim, robot.nv))
         self._J[np.arange(self.dim), self._idx] = 1.0
         self._written = None  # the solver block view that holds these rows already
-        if self.target is not None and self.target.shape != (robot.nq,):
-            raise InvalidInputError(f"{self.name}: target must have shape ({robot.nq},)")
+        self._unit_idx = _unit_index(robot.model)
+        if self.target is not None:
+            check_q(self.target, self._unit_idx, robot.nq, f"{self.name}: target")
 
     def set_target(self, q_target) -> None:
-        """Set the target configuration (nq,)."""
-        q = np.asarray(q_target, dtype=float)
-        if not all_finite(q):
-            raise InvalidInputError(f"{self.name}: target has non-finite entries")
-        if self.robot is not None and q.shape != (self.robot.nq,):
-            raise InvalidInputError(
-                f"{self.name}: target must have shape ({self.robot.nq},), got {q.shape}"
-            )
+        """Set the target configuration (nq,): finite, with unit quaternions and (cos, sin)
+        pairs as in :meth:`wbik.Configuration.check_configuration` (checked here once the task
+        is bound to a robot, else when it is bound)."""
+        if self.robot is not None:
+            q = check_q(q_target, self._unit_idx, self.robot.nq, f"{self.name}: target")
+        else:
+            q = np.asarray(q_target, dtype=float)
+            if q.ndim != 1:
+                raise InvalidInputError(
+                    f"{self.name}: target must be a vector (nq,), got shape {q.shape}"
+                )
+            if not all_finite(q):
+                raise InvalidInputError(
+                    f"{self.name}: target has non-finite entries at indices "
+                    f"{np.flatnonzero(~np.isfinite(q)).tolist()}"
+                )
         self.target = q.copy()
 
     def set_target_from_configuration(self, configuration) -> None:
@@ -106,10 +121,20 @@ class JointTask(PostureTask):
     def __init__(self, targets: Mapping[str, float], **kwargs):
         if not targets:
             raise InvalidInputError("JointTask needs at least one joint")
-        self.values = {k: float(v) for k, v in targets.items()}
-        if not all(np.isfinite(v) for v in self.values.values()):
-            raise InvalidInputError("JointTask: non-finite joint value")
+        self.values = self._values(targets, "JointTask")
         super().__init__(joints=list(self.values), **kwargs)
+
+    @staticmethod
+    def _values(targets: Mapping[str, float], what: str) -> dict[str, float]:
+        """``{joint: finite float}`` (rad or m), or raise naming the joint and the value."""
+        if not isinstance(targets, Mapping):
+            raise InvalidInputError(
+                f"{what}: targets must be a mapping {{joint name: value}}, got {targets!r}"
+            )
+        return {
+            k: check_number(v, f"{what}: the value of joint {k!r} (rad or m)")
+            for k, v in targets.items()
+        }
 
     def default_name(self) -> str:
         return f"JointTask({', '.join(self.values)})"
@@ -129,9 +154,10 @@ class JointTask(PostureTask):
 
     def set_target(self, targets: Mapping[str, float]) -> None:  # type: ignore[override]
         """Set new values for (some of) the task's joints."""
-        unknown = set(targets) - set(self.values)
+        values = self._values(targets, self.name)
+        unknown = set(values) - set(self.values)
         if unknown:
             raise InvalidInputError(f"{self.name}: joints {sorted(unknown)} are not in this task")
-        self.values.update({k: float(v) for k, v in targets.items()})
+        self.values.update(values)
         if self.robot is not None:
             self.bind(self.robot)
