@@ -165,7 +165,7 @@ def test_set_target_rejects_nan():
         (wbik.FrameTask("tool0"), np.diag([1.0, 1.0, 1.0, NAN])),
         (wbik.OrientationTask("tool0"), np.full((3, 3), NAN)),
     ):
-        _raises(lambda: task.set_target(target), task.name, "finite")
+        _raises(lambda t=task, v=target: t.set_target(v), task.name, "finite")
 
 
 @pytest.mark.parametrize(
@@ -357,9 +357,7 @@ def test_a_reflected_target_is_not_reported_as_reached():
 def test_a_task_without_rows_is_refused_before_any_step():
     """A hard task with an all-False mask next to a hard inequality crashed the contact
     refinement (_flapack.error); it is refused when made, naming the task."""
-    _raises(
-        lambda: wbik.PositionTask("tool0", mask=[False] * 3), "PositionTask(tool0)", "no axis"
-    )
+    _raises(lambda: wbik.PositionTask("tool0", mask=[False] * 3), "PositionTask(tool0)", "no axis")
     _raises(lambda: wbik.FrameTask("tool0", mask=[False] * 6, name="foot"), "foot", "no rows")
     _raises(lambda: wbik.LinearTask(np.zeros((0, 6)), np.zeros(0)), "at least one row")
     robot = cached_robot("ur5")
@@ -653,9 +651,7 @@ def test_scenario_limits_are_documented_and_enforced(tmp_path):
     sc = load_stack(_write(tmp_path, ARM))
     with pytest.raises(InvalidInputError, match="steps"):
         sc.run(steps=MAX_STEPS + 1)
-    _raises(
-        lambda: wbik.CollisionAvoidanceTask(self_collision=False, max_rows=10**9), "max_rows"
-    )
+    _raises(lambda: wbik.CollisionAvoidanceTask(self_collision=False, max_rows=10**9), "max_rows")
 
 
 def test_typed_quaternion_is_renormalised_but_far_off_is_not(tmp_path):

@@ -59,12 +59,18 @@ def problems(draw):
     if outside:  # one joint past a limit by up to 0.3 rad
         i = int(rng.integers(robot.limited_q.size))
         over = float(rng.uniform(0.01, 0.3))
-        q[robot.limited_q[i]] = robot.upper[i] + over if rng.random() < 0.5 else robot.lower[i] - over
+        q[robot.limited_q[i]] = (
+            robot.upper[i] + over if rng.random() < 0.5 else robot.lower[i] - over
+        )
     frames = _frames(robot)
     kind = st.sampled_from(["frame", "position", "orientation", "com", "posture"])
     levels = draw(
         st.lists(
-            st.lists(st.tuples(kind, st.sampled_from(frames), st.floats(0.0, 2.0)), min_size=1, max_size=3),
+            st.lists(
+                st.tuples(kind, st.sampled_from(frames), st.floats(0.0, 2.0)),
+                min_size=1,
+                max_size=3,
+            ),
             min_size=1,
             max_size=4,
         )
@@ -77,19 +83,20 @@ def problems(draw):
     return name, q, levels, hard, dt, backend, seed
 
 
-def _build(robot, conf, recipe, rng):
+def _build(robot, conf, recipe, rng, name):
+    """One task from its recipe; names are unique in a stack (a stack refuses duplicates)."""
     kind, frame, reach = recipe
     gain = float(rng.uniform(0.1, 1.0))
     if kind == "posture":
-        task = wbik.PostureTask(cost=float(rng.uniform(0.01, 1.0)), gain=gain)
+        task = wbik.PostureTask(cost=float(rng.uniform(0.01, 1.0)), gain=gain, name=name)
         task.set_target(robot.random_configuration(rng))
         return task
     if kind == "com":
-        task = wbik.CoMTask(gain=gain)
+        task = wbik.CoMTask(gain=gain, name=name)
         task.set_target(conf.com + reach * rng.normal(size=3) / np.sqrt(3))
         return task
     if kind == "hold":
-        task = wbik.FrameTask(frame)
+        task = wbik.FrameTask(frame, name=name)
         task.set_target_from_configuration(conf)
         return task
     pose = conf.frame_pose(frame)
@@ -97,21 +104,26 @@ def _build(robot, conf, recipe, rng):
     move = pin.exp6(pin.Motion(reach * rng.normal(size=6) / np.sqrt(6)))
     target = pose * move
     if kind == "frame":
-        task = wbik.FrameTask(frame, gain=gain, orientation_cost=float(rng.uniform(0.1, 1.0)))
+        task = wbik.FrameTask(
+            frame, gain=gain, orientation_cost=float(rng.uniform(0.1, 1.0)), name=name
+        )
         task.set_target(target)
     elif kind == "position":
-        task = wbik.PositionTask(frame, gain=gain)
+        task = wbik.PositionTask(frame, gain=gain, name=name)
         task.set_target(target.translation)
     else:
-        task = wbik.OrientationTask(frame, gain=gain)
+        task = wbik.OrientationTask(frame, gain=gain, name=name)
         task.set_target(target)
     return task
 
 
 def _stack(robot, conf, levels, hard, seed, upto=None):
     rng = np.random.default_rng(seed)
-    built = [[_build(robot, conf, r, rng) for r in level] for level in levels]
-    hard_tasks = [_build(robot, conf, r, rng) for r in hard]
+    built = [
+        [_build(robot, conf, r, rng, f"L{k}.{i}") for i, r in enumerate(level)]
+        for k, level in enumerate(levels)
+    ]
+    hard_tasks = [_build(robot, conf, r, rng, f"hard.{i}") for i, r in enumerate(hard)]
     return wbik.Stack(hard=hard_tasks, levels=built[:upto] if upto else built), built, hard_tasks
 
 

@@ -84,3 +84,15 @@ def test_readme_collision_example_keeps_the_hand_above_the_shelf():
         )
         worst = min(worst, d)
     assert worst >= 0.02 - 1e-3, worst
+
+
+def test_docs_trust_example_reports_the_measured_foot_error():
+    """docs/trust.md's example runs as written, and its report's foot residual is the error
+    Pinocchio measures at the returned step."""
+    doc = Path(__file__).resolve().parents[1] / "docs" / "trust.md"
+    code = re.findall(r"```python\n(.*?)```", doc.read_text(), re.S)[0]
+    scope: dict = {}
+    exec(compile(code, "docs/trust.md", "exec"), scope)
+    reported = scope["result"].tasks[scope["left"].name].residual
+    assert abs(reported - scope["measured"]) < 1e-12
+    assert scope["result"].status == "ok"

@@ -283,7 +283,9 @@ def test_a_level_without_authority_freezes_nothing():
     froze the whole free space (its damped pivots passed for full rank), so the hand level
     below it could not move. The hand's optimum must be the one without that level."""
     robot = wbik.load_robot("panda")
-    q = np.array([0.79363819, -0.81163996, -2.65987482, -3.02218404, 1.81527573, 3.42358853, 0.61791167])
+    q = np.array(
+        [0.79363819, -0.81163996, -2.65987482, -3.02218404, 1.81527573, 3.42358853, 0.61791167]
+    )
     conf = wbik.Configuration(robot, q)
 
     def frame_task(frame, reach):
@@ -294,7 +296,11 @@ def test_a_level_without_authority_freezes_nothing():
 
     def hand_objective(with_fixed_level):
         link1, hand = frame_task("panda_link1", 0.3), frame_task("panda_hand", 0.05)
-        levels = [[link1], [frame_task("panda_link0", 0.1)], [hand]] if with_fixed_level else [[link1], [hand]]
+        levels = (
+            [[link1], [frame_task("panda_link0", 0.1)], [hand]]
+            if with_fixed_level
+            else [[link1], [hand]]
+        )
         res = wbik.Solver(wbik.Stack(levels=levels), qp="daqp").step(conf, 0.1)
         return _weighted_residual(hand, conf, res.dq), res
 

@@ -155,8 +155,7 @@ class Configuration:
         n = self.model.nframes
         if isinstance(frame, (bool, np.bool_)) or not isinstance(frame, (int, np.integer)):
             raise InvalidInputError(
-                f"frame must be a frame name or an integer id, got {type(frame).__name__} "
-                f"{frame!r}"
+                f"frame must be a frame name or an integer id, got {type(frame).__name__} {frame!r}"
             )
         if not 0 <= frame < n:
             raise InvalidInputError(

@@ -54,7 +54,9 @@ class Refined:
     @property
     def worst(self) -> float:
         """The largest residual or excess."""
-        return max(max(self.residuals.values(), default=0.0), max(self.excess.values(), default=0.0))
+        return max(
+            max(self.residuals.values(), default=0.0), max(self.excess.values(), default=0.0)
+        )
 
 
 class ContactRefinement:
@@ -98,14 +100,24 @@ class ContactRefinement:
             delta = self._correction(J, r, lb - best.dq, ub - best.dq)
             if delta is None:
                 break
-            J, r, res_new, exc_new = self._defects(configuration, best.dq + delta, dt, targets)
-            refined = Refined(best.dq + delta, res_new, exc_new, True)
+            # The correction is a motion from q + dq (where its rows were taken): compose it
+            # on the configuration manifold, then express the whole step from q again (on a
+            # floating base, dq + delta would be off by O(|dq| |delta|)).
+            model = configuration.model
+            q_new = pin.integrate(model, self._scratch.q, delta)
+            dq_new = np.minimum(np.maximum(pin.difference(model, configuration.q, q_new), lb), ub)
+            # Past the first correction, the rows at the corrected point (Jacobians there):
+            # the step's own rows at q converge only linearly, at a rate of about |dq|.
+            J, r, res_new, exc_new = self._defects(
+                configuration, dq_new, dt, targets, placements=self._placements and i == 0
+            )
+            refined = Refined(dq_new, res_new, exc_new, True)
             if not refined.worst < best.worst:  # strictly better, NaN-safe
                 break
             best = refined
         return best
 
-    def _defects(self, configuration, dq, dt, targets):
+    def _defects(self, configuration, dq, dt, targets, placements=None):
         """Rows ``(J, r)`` of the correction at ``q ⊕ dq``, each hard equality task's measured
         residual and the largest hard-inequality excess."""
         s = self._scratch
@@ -113,16 +125,18 @@ class ContactRefinement:
         blocks_J, blocks_r = [], []
         residuals: dict[str, float] = {}
         errors = []
-        if self._placements:
+        if placements is None:
+            placements = self._placements
+        if placements:
             pin.framesForwardKinematics(s.model, s.data, s.q)
             s._placements_only()
             errors = [task.placement_error(s) for task, _, _ in targets]
             if any(e is None for e in errors):
-                self._placements = False
-        if not self._placements:
+                self._placements = placements = False
+        if not placements:
             s._kinematics()
         for i, (task, sl, target) in enumerate(targets):
-            if self._placements:
+            if placements:
                 e = errors[i][task.mask]
                 J_t = self.eq.J[sl]  # the step's own rows at q: the error left is O(|dq|^3)
             else:
@@ -178,4 +192,3 @@ class ContactRefinement:
         if sol.x is None or not certify(qp, sol.x, sol.duals).ok:
             return None
         return np.minimum(np.maximum(sol.x, lo), hi)
-

@@ -597,6 +597,7 @@ def solve_ik(
     from wbik.tasks import CoMTask, FrameTask, JointTask
 
     t0 = time.perf_counter()
+    dt = check_dt(dt, "solve_ik: dt")
     rng = np.random.default_rng() if rng is None else rng
     if targets is None:
         targets = [

@@ -90,8 +90,10 @@ def certify(
     H, g, A, b, C, lo, hi, lb, ub = qp
     primal = primal_violation(qp, x)
     grad = H @ x + g
-    gscale = 1.0 + float(np.abs(g).max(initial=0.0)) + float(np.abs(H).max(initial=0.0)) * (
-        1.0 + float(np.abs(x).max(initial=0.0))
+    gscale = (
+        1.0
+        + float(np.abs(g).max(initial=0.0))
+        + float(np.abs(H).max(initial=0.0)) * (1.0 + float(np.abs(x).max(initial=0.0)))
     )
     c = C @ x if C.shape[0] else np.zeros(0)
     if duals is not None:

@@ -16,7 +16,6 @@ import qpsolvers
 
 from wbik.qp.base import QPBackend, QPSolution, QuietStdout
 
-
 #: Iteration bound per solver, and the keyword that carries it. ProxQP: outer iterations
 #: (ProxQP through qpsolvers has no ``max_iter_in``: proxsuite's ``dense.solve`` takes only
 #: ``max_iter``, so each outer iteration may take up to 1,500 inner ones; the IK QPs need at

@@ -141,8 +141,7 @@ class Task:
             arr = np.broadcast_to(np.asarray(value, dtype=float), (self.dim,)).copy()
         except (TypeError, ValueError):
             raise InvalidInputError(
-                f"{self._label()}: {what} must be a number or an array of {self.dim}, "
-                f"got {value!r}"
+                f"{self._label()}: {what} must be a number or an array of {self.dim}, got {value!r}"
             ) from None
         if np.any(np.isnan(arr)):
             raise InvalidInputError(f"{self._label()}: {what} bound has NaN: {arr.tolist()}")

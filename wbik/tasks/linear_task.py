@@ -19,7 +19,9 @@ class LinearTask(Task):
         try:
             A = np.atleast_2d(np.asarray(A, dtype=float))
         except (TypeError, ValueError):
-            raise InvalidInputError(f"LinearTask: A must be a 2-D array of numbers, got {A!r}")
+            raise InvalidInputError(
+                f"LinearTask: A must be a 2-D array of numbers, got {A!r}"
+            ) from None
         if A.ndim != 2 or A.shape[0] == 0 or not np.all(np.isfinite(A)):
             raise InvalidInputError(
                 f"LinearTask: A must be a finite 2-D array with at least one row, got shape "
