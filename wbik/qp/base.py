@@ -11,8 +11,8 @@ warm-starts from its previous solution, so build one per QP of a cascade.
 
 from __future__ import annotations
 
-import os
 import sys
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,18 +67,71 @@ class QPBackend:
         """Forget solver objects and warm starts (next solve is cold)."""
 
 
-class QuietStdout:
-    """Mute C-level stdout (fd 1): osqp 1.x prints "Polishing not needed" even with verbose off."""
+class _MutedStdout:
+    """Stand-in for ``sys.stdout`` that drops the writes of the threads inside a
+    :class:`QuietStdout` block and forwards everything else to the stream it wraps."""
 
-    _devnull = None
+    def __init__(self, stream):
+        self._stream = stream
+
+    def write(self, text):
+        if threading.get_ident() in QuietStdout._depth:
+            return len(text)
+        return self._stream.write(text)
+
+    def writelines(self, lines):
+        for line in lines:
+            self.write(line)
+
+    def __getattr__(self, name):  # flush, fileno, encoding, buffer, isatty, ...
+        return getattr(self._stream, name)
+
+
+class QuietStdout:
+    """Drop what a QP solver prints on Python's ``sys.stdout`` from the calling thread.
+
+    osqp 1.x prints "Polishing not needed - no active set detected at optimal point" whatever
+    its ``verbose`` setting (its C code calls ``c_print`` unconditionally when polishing finds
+    no active row; the Python wheel routes ``c_print`` to ``PySys_WriteStdout``), and qpOASES
+    prints its licence banner whenever CasADi creates a solver (through CasADi's logger, also
+    on ``sys.stdout``). No setting avoids either.
+
+    The file descriptor 1 is never touched: while any thread is inside a block, ``sys.stdout``
+    is a forwarding stand-in (installed by the first thread in, removed by the last one out,
+    under one lock) that drops the writes of those threads only. Other threads' output goes
+    through unchanged, blocks nest and overlap across threads, and the original stream is
+    restored when the last block ends (unless someone replaced ``sys.stdout`` meanwhile: their
+    stream is then left in place). Output written straight to fd 1 from C (``printf``) is not
+    caught: backends that would do it are set up so that they do not (see
+    :mod:`wbik.qp.casadi_backend`).
+    """
+
+    _lock = threading.Lock()
+    #: Threads inside a block -> nesting depth.
+    _depth: dict[int, int] = {}
+    #: The stand-in while one is installed.
+    _proxy: _MutedStdout | None = None
 
     def __enter__(self):
-        if QuietStdout._devnull is None:
-            QuietStdout._devnull = os.open(os.devnull, os.O_WRONLY)
-        sys.stdout.flush()
-        self._saved = os.dup(1)
-        os.dup2(QuietStdout._devnull, 1)
+        me = threading.get_ident()
+        with QuietStdout._lock:
+            if not QuietStdout._depth:
+                current = sys.stdout
+                if isinstance(current, _MutedStdout):  # one left in place by a third party
+                    QuietStdout._proxy = current
+                elif current is not None:
+                    QuietStdout._proxy = _MutedStdout(current)
+                    sys.stdout = QuietStdout._proxy
+            QuietStdout._depth[me] = QuietStdout._depth.get(me, 0) + 1
+        return self
 
     def __exit__(self, *exc):
-        os.dup2(self._saved, 1)
-        os.close(self._saved)
+        me = threading.get_ident()
+        with QuietStdout._lock:
+            depth = QuietStdout._depth.pop(me) - 1
+            if depth:
+                QuietStdout._depth[me] = depth
+            elif not QuietStdout._depth:
+                proxy, QuietStdout._proxy = QuietStdout._proxy, None
+                if proxy is not None and sys.stdout is proxy:
+                    sys.stdout = proxy._stream

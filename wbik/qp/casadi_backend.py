@@ -42,6 +42,11 @@ class CasadiBackend(QPBackend):
 
     def solve(self, H, g, A, b, C, l, u, lb, ub, warm=True):  # noqa: E741
         n = H.shape[0]
+        if self.plugin == "osqp":
+            # CasADi's OSQP prints "Polishing not needed" with C printf (fd 1, beyond
+            # QuietStdout) when its polish finds no active row; an equality row 0 = 0 always
+            # counts as active, so it never does.
+            A, b = np.vstack([A, np.zeros((1, n))]), np.append(b, 0.0)
         M = np.vstack([A, C])
         if M.shape[0] == 0:
             # Some plugins (daqp through CasADi 3.7/3.8) ignore lbx/ubx when there are no linear
