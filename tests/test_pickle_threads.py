@@ -16,6 +16,7 @@ import io
 import os
 import sys
 import threading
+import time
 import warnings
 
 import numpy as np
@@ -121,6 +122,26 @@ def test_quiet_stdout_leaves_a_replaced_stream_alone():
         assert sys.stdout is theirs
     finally:
         sys.stdout = original
+
+
+def test_lazy_geometry_loads_once_across_threads():
+    """Threads asking a shared robot for its geometry at once get one model, loaded once."""
+    calls = []
+
+    def slow_loader(kind):
+        calls.append(kind)
+        time.sleep(0.05)  # long enough for every thread to arrive while it loads
+        return pin.GeometryModel()
+
+    ur5 = wbik.load_robot("ur5")
+    robot = wbik.Robot(ur5.model, geometry_loader=slow_loader)
+    got = []
+    threads = [threading.Thread(target=lambda: got.append(robot.collision_model)) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30)
+    assert calls == [pin.COLLISION] and len(got) == 4 and all(g is got[0] for g in got)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)

@@ -14,6 +14,7 @@ import difflib
 import fnmatch
 import functools
 import sys
+import threading
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -183,13 +184,18 @@ class Robot:
 
     # ------------------------------------------------------------------ geometry (lazy)
     def geometry(self, kind: Any) -> pin.GeometryModel:
-        """Collision (``pin.COLLISION``) or visual (``pin.VISUAL``) geometry, loaded once."""
-        if kind not in self._geometry:
-            if self._geometry_loader is None:
-                self._geometry[kind] = pin.GeometryModel()
-            else:
-                self._geometry[kind] = self._geometry_loader(kind)
-        return self._geometry[kind]
+        """Collision (``pin.COLLISION``) or visual (``pin.VISUAL``) geometry, loaded once
+        (thread-safe: concurrent first calls load it once)."""
+        geometry = self._geometry.get(kind)
+        if geometry is None:
+            with _LOAD_LOCK:
+                if kind not in self._geometry:
+                    if self._geometry_loader is None:
+                        self._geometry[kind] = pin.GeometryModel()
+                    else:
+                        self._geometry[kind] = self._geometry_loader(kind)
+                geometry = self._geometry[kind]
+        return geometry
 
     @property
     def collision_model(self) -> pin.GeometryModel:
@@ -512,14 +518,23 @@ _KNOWN_KEYS = {
 }  # fmt: skip
 
 
-@functools.cache
+#: Serialises loading: threads asking for one robot at the same time get the same object.
+_LOAD_LOCK = threading.RLock()
+
+
 def load_robot(name: str) -> Robot:
     """Load registry robot ``name`` (``wbik robots`` lists them). Loaded once, then shared.
 
     The file ``robots/NAME.toml`` names the URDF and SRDF inside example-robot-data, the base
     joint, frames by role, the reference posture, velocity limits and joints to lock; see the
-    README's "Robot files" section.
+    README's "Robot files" section. Thread-safe: concurrent first calls load it once.
     """
+    with _LOAD_LOCK:
+        return _load_robot(name)
+
+
+@functools.cache
+def _load_robot(name: str) -> Robot:
     spec = robot_spec(name)
     where = f"robots/{name}.toml"
     unknown = set(spec) - _KNOWN_KEYS

@@ -199,6 +199,20 @@ class Solver:
         closed form holds, the common step: the same step as the NumPy cascade, without its
         per-operation cost. Compiled on first use and cached on disk (:func:`warm_up` does it
         up front). Needs ``shortcut``.
+
+    Notes
+    -----
+    **Threads.** Give each thread its own Solver, Stack (tasks hold targets, caches and
+    collision scenes) and :class:`~wbik.Configuration` (Pinocchio ``Data``): such solvers
+    are independent and step exactly as they would one after another. What they share is
+    read-only or built once and then read: the :class:`~wbik.Robot` (its ``pinocchio.Model``
+    is never written; geometry loads once, under a lock, as :func:`~wbik.load_robot` does),
+    the convex hulls of :func:`~wbik.collision.convex_collision_model`, cached identity
+    matrices of :mod:`wbik.hqp` and the compiled kernels (numba compiles under its own lock).
+    Obstacles shared between tasks must not be moved while a step runs. Backends never
+    touch the process's file descriptors; the Python-level output some solvers print is
+    dropped for the solving thread only (:class:`wbik.qp.base.QuietStdout`). A Solver,
+    Stack or Configuration used from two threads at once is not safe.
     """
 
     def __init__(
