@@ -1,8 +1,12 @@
-"""Solvers in threads: independent solvers step as they would one after another.
+"""Solvers in threads, and robots and configurations through pickle and copies.
 
-Reference, independent of what is tested: the same runs made one after another in the main
-thread. Every run drives a hand frame towards a target out of reach (plus the posture), so the
-joint velocity limits bind and levels go through their QPs; TALOS also holds both feet (hard).
+References, independent of what is tested:
+
+* threads: the same runs made one after another in the main thread;
+* copies (``pickle``, ``copy.deepcopy``, cloudpickle): the original objects.
+
+Every run drives a hand frame towards a target out of reach (plus the posture), so the joint
+velocity limits bind and levels go through their QPs; TALOS also holds both feet (hard).
 
 ProxQP is not bitwise reproducible, even in one thread: its answers change in their last
 bits with the heap layout (a fresh process, memory freed by earlier runs), and an answer its
@@ -12,13 +16,16 @@ comparison therefore holds ProxQP runs bitwise up to the first step with such an
 
 from __future__ import annotations
 
+import copy
 import io
 import os
+import pickle
 import sys
 import threading
 import time
 import warnings
 
+import coal
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -28,6 +35,8 @@ from wbik.qp.base import QuietStdout
 
 DT = 0.01
 BACKENDS = [b for b in ("proxqp", "osqp", "daqp") if b in wbik.available_backends()]
+# The stateless exact backend when installed: its copies continue bit for bit.
+EXACT = "daqp" if "daqp" in BACKENDS else "osqp"
 
 
 def _problem(robot_name: str, qp: str, collision: bool = False, robot=None):
@@ -64,6 +73,10 @@ def _run(solver, conf, steps: int, out: list | None = None) -> list:
         conf.integrate_inplace(res.velocity, DT)
         out.append((res.velocity.copy(), [(i.method, i.qp_status) for i in res.levels]))
     return out
+
+
+def _velocities(run: list) -> np.ndarray:
+    return np.array([v for v, _ in run])
 
 
 # ---------------------------------------------------------------------- threads
@@ -187,3 +200,88 @@ def test_threads_step_as_sequential_runs(robot_name, backend, capfd):
     assert "print after the threads\n" in out
     assert "raw write after the threads\n" in out
     assert "Polishing not needed" not in out  # osqp's C print dropped, on every thread
+
+
+# ---------------------------------------------------------------------- pickling and copies
+def _copies(obj):
+    """(how, copy) through each available route."""
+    out = [("pickle", pickle.loads(pickle.dumps(obj))), ("deepcopy", copy.deepcopy(obj))]
+    try:
+        import cloudpickle
+    except ImportError:
+        return out
+    return [*out, ("cloudpickle", cloudpickle.loads(cloudpickle.dumps(obj)))]
+
+
+@pytest.mark.parametrize("robot_name", ["ur5", "talos"])
+def test_registry_robot_travels_as_its_name(robot_name):
+    robot = wbik.load_robot(robot_name)
+    blob = pickle.dumps(robot)
+    assert len(blob) < 1000  # the recipe, not the model
+    for how, other in _copies(robot):
+        assert other is robot, how  # loaded once per process, shared
+    assert copy.copy(robot) is robot
+
+
+def test_urdf_robot_rebuilds_from_its_file():
+    spec = wbik.robot.robot_spec("ur5")
+    erd = wbik.robot.example_robot_data_dir()
+    robot = wbik.Robot.from_urdf(
+        erd / spec["urdf"], frames=spec["frames"], joint_values=spec["reference_posture"]["joints"]
+    )
+    first = pickle.loads(pickle.dumps(robot))
+    assert first is not robot and pickle.loads(pickle.dumps(robot)) is first  # once per process
+    assert first.model == robot.model
+    assert np.array_equal(first.q_ref, robot.q_ref) and first.frames == robot.frames
+    assert first.name == robot.name == "ur5_robot"
+    assert first.collision_model.ngeoms == robot.collision_model.ngeoms > 0
+    a, b = _problem("ur5", EXACT, robot=robot), _problem("ur5", EXACT, robot=first)
+    assert np.array_equal(_velocities(_run(*a, 10)), _velocities(_run(*b, 10)))
+
+
+def test_robot_from_a_bare_model_carries_the_model():
+    """TALOS's model (infinite base velocity limits, which Pinocchio's own pickling cannot read
+    back) in a Robot built from the model alone; a UR5 with a lambda geometry loader."""
+    talos = wbik.load_robot("talos")
+    bare = wbik.Robot(
+        talos.model, name="bare", base="free_flyer", frames=talos.frames, q_ref=talos.q_ref
+    )
+    for how, other in _copies(bare) + [("second", pickle.loads(pickle.dumps(bare)))]:
+        if how == "deepcopy":
+            assert other is bare
+            continue
+        assert other is not bare and other.model == talos.model, how
+        assert np.array_equal(other.velocity_limit, talos.velocity_limit)  # inf included
+        assert np.isinf(other.model.velocityLimit[:6]).all()
+        assert np.array_equal(other.q_ref, talos.q_ref) and other.frames == talos.frames
+    ur5 = wbik.load_robot("ur5")
+    for loader in (_box_geometry, lambda kind: _box_geometry(kind)):
+        robot = wbik.Robot(ur5.model, frames=ur5.frames, geometry_loader=loader)
+        blob = pickle.dumps(robot)
+        other = pickle.loads(blob)
+        # A module-level loader travels as itself; a lambda cannot: what it loads does.
+        assert (other._geometry_loader is loader) == (loader is _box_geometry)
+        assert ("wbik-box" in str(blob)) == (loader is not _box_geometry)
+        for kind in (pin.COLLISION, pin.VISUAL):
+            assert [g.name for g in other.geometry(kind).geometryObjects] == [f"wbik-box-{kind}"]
+
+
+def _box_geometry(kind) -> pin.GeometryModel:
+    """A one-box geometry model on the UR5's last joint (a picklable loader)."""
+    gm = pin.GeometryModel()
+    box = pin.GeometryObject(f"wbik-box-{kind}", 6, 0, pin.SE3.Identity(), coal.Box(0.1, 0.1, 0.1))
+    gm.addGeometryObject(box)
+    return gm
+
+
+@pytest.mark.parametrize("robot_name", ["ur5", "talos"])
+def test_configuration_copies_have_the_same_kinematics(robot_name):
+    solver, conf = _problem(robot_name, EXACT)
+    _run(solver, conf, 3)
+    frame = conf.robot.frame("end_effectors")
+    for how, other in _copies(conf):
+        assert other.robot is conf.robot and other is not conf, how
+        assert np.array_equal(other.q, conf.q)
+        assert other.frame_pose(frame) == conf.frame_pose(frame)
+        assert np.array_equal(other.frame_jacobian(frame), conf.frame_jacobian(frame))
+        assert np.array_equal(other.com, conf.com)

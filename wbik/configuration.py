@@ -206,5 +206,13 @@ class Configuration:
     def copy(self) -> Configuration:
         return Configuration(self.robot, self.q)
 
+    def __reduce__(self):
+        """Pickle (and deep-copy) as ``(robot, q)``: the kinematics are recomputed at ``q``.
+
+        The robot pickles as its recipe (see :meth:`wbik.Robot.__reduce__`) and is shared, not
+        copied, by ``copy.deepcopy``.
+        """
+        return (type(self), (self.robot, self.q.copy()))
+
     def __repr__(self) -> str:
         return f"Configuration({self.robot.name!r}, q={np.array2string(self.q, precision=3)})"

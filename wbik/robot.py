@@ -13,7 +13,10 @@ from __future__ import annotations
 import difflib
 import fnmatch
 import functools
+import os
+import pickle
 import sys
+import tempfile
 import threading
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -103,6 +106,8 @@ class Robot:
             raise InvalidInputError(f"q_ref must have shape ({model.nq},), got {q.shape}")
         self.q_ref = q
         self.q_ref.setflags(write=False)
+        #: How the robot was built, for pickling (see :meth:`__reduce__`); ``None``: from a model.
+        self._recipe: tuple | None = None
 
     # ------------------------------------------------------------------ limits and indices
     def _init_limits(self) -> None:
@@ -232,6 +237,43 @@ class Robot:
             f"nq={self.nq}, nv={self.nv})"
         )
 
+    # ------------------------------------------------------------------ pickling and copies
+    def __reduce__(self):
+        """Pickle as the recipe the robot was built from, or as its model.
+
+        A registry robot travels as its name and a URDF or MJCF robot as its file (absolute
+        path) and loading arguments: unpickling loads it again, once per process (later
+        unpickles of the same recipe share that robot; a registry robot unpickled where it was
+        loaded is the very same object). A robot made from a bare ``pinocchio.Model`` carries
+        the model (Pinocchio's binary serialisation: exact, infinite limits included), its
+        other arguments and its geometry loader when that pickles, else the geometry it loads.
+        Robots are constant after loading: changes made to one afterwards do not travel.
+        """
+        if self._recipe is not None:
+            return (_rebuild, (self._recipe,))
+        loader, geometry = self._geometry_loader, dict(self._geometry)
+        if loader is not None:
+            try:
+                pickle.dumps(loader)
+            except Exception:  # a lambda or closure: carry what it loads instead
+                loader = None
+                for kind in (pin.COLLISION, pin.VISUAL):
+                    geometry[kind] = self.geometry(kind)
+        kwargs = dict(
+            name=self.name, base=self.base, frames=self.frames, q_ref=np.array(self.q_ref),
+            family=self.family, description=self.description, geometry_loader=loader,
+            srdf=self.srdf,
+        )  # fmt: skip
+        return (_from_model, (type(self), _model_bytes(self.model), kwargs, geometry))
+
+    def __copy__(self) -> Robot:
+        return self
+
+    def __deepcopy__(self, memo) -> Robot:
+        """The robot itself: a robot is constant (the model side of Pinocchio's model/data
+        split), so copies of configurations and solvers share it, as threads may."""
+        return self
+
     # ------------------------------------------------------------------ constructors
     @classmethod
     def from_urdf(
@@ -339,7 +381,7 @@ class Robot:
                 _, (geom,) = pin.buildReducedModel(_full, [geom], _ids, _q)
             return geom
 
-        return cls(
+        robot = cls(
             model,
             name=name or path.stem,
             base=base,
@@ -350,6 +392,17 @@ class Robot:
             geometry_loader=load_geometry,
             srdf=str(srdf) if srdf is not None else None,
         )
+        robot._recipe = ("urdf", cls, str(path.resolve()), dict(
+            base=base, srdf=None if srdf is None else str(srdf.resolve()),
+            package_dirs=[str(Path(p).resolve()) for p in package_dirs],
+            lock_joints=list(lock_joints), reference=reference,
+            joint_values=None if joint_values is None else dict(joint_values),
+            velocity_limit=velocity_limit,
+            velocity_limits=None if velocity_limits is None else dict(velocity_limits),
+            base_velocity_limit=None if base_velocity_limit is None else list(base_velocity_limit),
+            frames=robot.frames, name=name, family=family, description=description,
+        ))  # fmt: skip
+        return robot
 
     @classmethod
     def from_mjcf(
@@ -376,7 +429,7 @@ class Robot:
         def load_geometry(kind, _model=model):
             return pin.buildGeomFromMJCF(_model, str(path), kind)
 
-        return cls(
+        robot = cls(
             model,
             name=name or path.stem,
             base=base,
@@ -384,6 +437,10 @@ class Robot:
             family=family,
             geometry_loader=load_geometry,
         )
+        robot._recipe = (
+            "mjcf", cls, str(path.resolve()), dict(name=name, frames=robot.frames, family=family)
+        )  # fmt: skip
+        return robot
 
     @classmethod
     def from_dh(cls, table: Sequence[Any], convention: str = "standard", **kwargs: Any) -> Robot:
@@ -564,6 +621,46 @@ def _load_robot(name: str) -> Robot:
         description=spec.get("description", ""),
     )
     robot.spec = spec
+    robot._recipe = ("registry", name)
+    return robot
+
+
+# ---------------------------------------------------------------------- pickling
+#: Robots rebuilt from a URDF/MJCF recipe in this process (unpickling), by recipe.
+_REBUILT: dict[bytes, Robot] = {}
+
+
+def _rebuild(recipe: tuple) -> Robot:
+    """The robot a :meth:`Robot.__reduce__` recipe describes, loaded once per process."""
+    with _LOAD_LOCK:
+        if recipe[0] == "registry":
+            return load_robot(recipe[1])
+        key = pickle.dumps(recipe)
+        robot = _REBUILT.get(key)
+        if robot is None:
+            kind, cls, path, kwargs = recipe
+            build = cls.from_urdf if kind == "urdf" else cls.from_mjcf
+            robot = _REBUILT[key] = build(path, **kwargs)
+        return robot
+
+
+def _model_bytes(model: pin.Model) -> bytes:
+    """Pinocchio's binary serialisation of ``model`` (its text one, which ``pickle`` uses,
+    cannot read back the infinite velocity limits of a floating base)."""
+    buffer = pin.serialization.StreamBuffer()
+    model.saveToBinary(buffer)
+    return bytes(buffer.tobytes())
+
+
+def _from_model(cls, data: bytes, kwargs: dict, geometry: dict) -> Robot:
+    model = pin.Model()
+    with tempfile.TemporaryDirectory() as folder:  # Python cannot fill a StreamBuffer
+        path = os.path.join(folder, "model.bin")
+        with open(path, "wb") as f:
+            f.write(data)
+        model.loadFromBinary(path)
+    robot = cls(model, **kwargs)
+    robot._geometry.update(geometry)
     return robot
 
 
