@@ -1,12 +1,16 @@
-"""Solvers in threads, and robots and configurations through pickle and copies.
+"""Solvers in threads, and robots, configurations, stacks and solvers through pickle.
 
 References, independent of what is tested:
 
 * threads: the same runs made one after another in the main thread;
-* copies (``pickle``, ``copy.deepcopy``, cloudpickle): the original objects.
+* copies (``pickle``, ``copy.deepcopy``, cloudpickle, a spawned ``multiprocessing`` worker):
+  the original objects continuing from the state they were copied in. A copy's QP backends
+  start cold (see the Solver notes), so for warm-started backends (OSQP, ProxQP) the original
+  continues after its backends are reset; the stateless DAQP continues untouched.
 
 Every run drives a hand frame towards a target out of reach (plus the posture), so the joint
-velocity limits bind and levels go through their QPs; TALOS also holds both feet (hard).
+velocity limits bind and levels go through their QPs; TALOS also holds both feet (hard) and,
+in the collision case, a collision avoidance task (self-collision, and a sphere by the hand).
 
 ProxQP is not bitwise reproducible, even in one thread: its answers change in their last
 bits with the heap layout (a fresh process, memory freed by earlier runs), and an answer its
@@ -18,6 +22,7 @@ from __future__ import annotations
 
 import copy
 import io
+import multiprocessing as mp
 import os
 import pickle
 import sys
@@ -77,6 +82,12 @@ def _run(solver, conf, steps: int, out: list | None = None) -> list:
 
 def _velocities(run: list) -> np.ndarray:
     return np.array([v for v, _ in run])
+
+
+def _reset_backends(solver) -> None:
+    """What a copy of ``solver`` starts with: QP backends (and fallbacks) without warm starts."""
+    for backend in solver._backends + solver._fallbacks:
+        backend.reset()
 
 
 # ---------------------------------------------------------------------- threads
@@ -285,3 +296,107 @@ def test_configuration_copies_have_the_same_kinematics(robot_name):
         assert other.frame_pose(frame) == conf.frame_pose(frame)
         assert np.array_equal(other.frame_jacobian(frame), conf.frame_jacobian(frame))
         assert np.array_equal(other.com, conf.com)
+
+
+# (robot, backend, collision); the copies of warm-started backends continue like the original
+# once its backends are reset.
+CASES = [
+    ("ur5", EXACT, False),
+    ("talos", EXACT, True),
+    ("ur5", "osqp", False),
+    ("talos", "osqp", False),
+    ("ur5", "proxqp", False),
+]
+
+
+@pytest.mark.parametrize(("robot_name", "backend", "collision"), CASES)
+def test_solver_and_configuration_copies_continue_identically(robot_name, backend, collision):
+    if backend not in BACKENDS:
+        pytest.skip(f"{backend} not installed")
+    solver, conf = _problem(robot_name, backend, collision)
+    _run(solver, conf, 5)
+    copies = _copies((solver, conf))
+    v_prev = solver.v_prev.copy()
+    if backend != "daqp":
+        _reset_backends(solver)
+    reference = _velocities(_run(solver, conf, 20))
+    for how, (s, c) in copies:
+        assert all(t.robot is c.robot for t in s.stack.tasks), how  # one robot in one pickle
+        assert np.array_equal(s.v_prev, v_prev), how
+        assert np.array_equal(_velocities(_run(s, c, 20)), reference), how
+    if collision:  # the scenario exercised the collision rows
+        assert solver.stack.hard[-1].active_pairs
+
+
+def test_every_task_kind_continues_identically():
+    """Each task kind (compiled manipulability kernels, CoM polygon cache, relative frames, a
+    joint task, damping) and the acceleration limits (which read ``v_prev``) survive a round
+    trip: the copies continue exactly as the original."""
+    robot = wbik.load_robot("talos")
+    conf = wbik.Configuration(robot)
+    feet = [wbik.FrameTask(f) for f in robot.frames["feet"]]
+    for foot in feet:
+        foot.set_target_from_configuration(conf)
+    left, right = robot.frames["end_effectors"][:2]
+    hands = wbik.RelativeFrameTask(left, right)
+    hands.set_target_from_configuration(conf)
+    com = wbik.CoMTask(mask=[True, True, False])
+    com.set_target(conf.com + [0.0, 0.05, 0.0])
+    posture = wbik.PostureTask(cost=1e-2)
+    posture.set_target(robot.q_ref)
+    levels = [
+        [wbik.CoMPolygonTask(robot.frames["feet"], foot_size=(0.2, 0.1), margin=0.02)],
+        [wbik.ManipulabilityTask(left), wbik.ManipulabilityConstraint(right, 1e-6), hands],
+        [com, wbik.JointTask({"arm_left_1_joint": 0.5})],
+        [posture, wbik.DampingTask(cost=1e-3)],
+    ]
+    limits = [wbik.JointLimits(), wbik.VelocityLimits(), wbik.AccelerationLimits(20.0)]
+    solver = wbik.Solver(wbik.Stack(hard=feet, levels=levels, limits=limits), qp=EXACT)
+    _run(solver, conf, 5)
+    copies = _copies((solver, conf))
+    if EXACT != "daqp":
+        _reset_backends(solver)
+    reference = _run(solver, conf, 20)
+    assert any(m == "qp" for _, infos in reference for m, _ in infos)
+    for how, (s, c) in copies:
+        assert np.array_equal(_velocities(_run(s, c, 20)), _velocities(reference)), how
+
+
+def test_stack_copied_alone_steps_as_the_original():
+    """A stack (with a stepped collision task) copied alone and solved by a new solver steps
+    as the original stack under a new solver, from the same configuration."""
+    solver, conf = _problem("talos", EXACT, collision=True)
+    _run(solver, conf, 5)
+    copies = _copies(solver.stack)
+    reference = _velocities(_run(wbik.Solver(solver.stack, qp=EXACT), conf.copy(), 15))
+    for how, stack in copies:
+        assert stack.shape == solver.stack.shape, how
+        got = _velocities(_run(wbik.Solver(stack, qp=EXACT), conf.copy(), 15))
+        assert np.array_equal(got, reference), how
+
+
+def test_solver_pickled_apart_from_its_configuration():
+    """Pickled separately, a solver and its configuration meet again in the registry robot."""
+    solver, conf = _problem("talos", EXACT, collision=True)
+    _run(solver, conf, 5)
+    s, c = pickle.loads(pickle.dumps(solver)), pickle.loads(pickle.dumps(conf))
+    assert c.robot is conf.robot and all(t.robot is c.robot for t in s.stack.tasks)
+    reference = _velocities(_run(solver, conf, 15))
+    assert np.array_equal(_velocities(_run(s, c, 15)), reference)
+
+
+def _continue_in_child(solver, conf, steps: int) -> list:
+    return [v for v, _ in _run(solver, conf, steps)]
+
+
+def test_spawned_worker_continues_the_run():
+    """(solver, configuration) sent to a spawned process continue there as in the parent."""
+    problems = [_problem("talos", EXACT, collision=True), _problem("ur5", "osqp")]
+    for p in problems:
+        _run(*p, 5)
+    with mp.get_context("spawn").Pool(1) as pool:
+        jobs = [pool.apply_async(_continue_in_child, (*p, 20)) for p in problems]
+        children = [np.array(job.get(timeout=120)) for job in jobs]
+    _reset_backends(problems[1][0])  # osqp starts cold in the child
+    for (solver, conf), child in zip(problems, children):
+        assert np.array_equal(child, _velocities(_run(solver, conf, 20)))

@@ -50,20 +50,21 @@ gives a Gauss-Newton correction of the pairs that ended inside ``d_s``.
 
 Distance queries
 ----------------
-Queries run on the persistent GeometryData with GJK and EPA tolerances of
-:data:`GJK_TOLERANCE` (coal's default 1e-6 leaves ~1e-6 m noise on distances and, on
-cylinders, ~1e-3 on witness normals; 1e-9 costs nothing measurable on hulls). Its coal distance
-functors keep their GJK solver, whose support-function hint (the hill-climbing start on a hull)
-carries over between steps. A step's candidate pairs are made the active pairs and queried in
-one ``pinocchio.computeDistances`` call; the compiled rows then read each distance, normal and
+Queries run on the persistent GeometryData with GJK and EPA tolerances of :data:`GJK_TOLERANCE`
+(coal's default 1e-6 leaves ~1e-6 m noise on distances and, on cylinders, ~1e-3 on witness
+normals; 1e-9 costs nothing measurable on hulls). The support-function hint of coal's GJK (the
+hill-climbing start on a hull) carries over between steps: each query leaves it in its pair's
+``DistanceRequest`` (Pinocchio enables coal's cached guesses), where the next query of the pair
+starts from it. A step's candidate pairs are made the active pairs and queried in one
+``pinocchio.computeDistances`` call; the compiled rows then read each distance, normal and
 witness point in place, through read-only views of ``GeometryData.distanceResults`` whose
 offsets are found and checked against coal's accessors when the scene is built (the tilt rows
-read ``GeometryData.oMg`` the same way). Where such a check fails (another coal layout), or
-with ``warm_start="cached"`` (coal's cached GJK direction fed back with
-``request.updateGuess(result)``, one call per pair; measured here it costs more than it
-saves), each pair is queried through ``pinocchio.computeDistance`` and its accessors. A query
-that fails (coal's EPA returns ``-DBL_MAX`` now and then on penetrating cylinder/hull pairs)
-is repeated, then done afresh with ``coal.distance``.
+read ``GeometryData.oMg`` the same way). Where such a check fails (another coal layout), or with
+``warm_start="cached"`` (coal's cached GJK direction fed back with
+``request.updateGuess(result)``, one call per pair; measured here it costs more than it saves),
+each pair is queried through ``pinocchio.computeDistance`` and its accessors. A query that fails
+(coal's EPA returns ``-DBL_MAX`` now and then on penetrating cylinder/hull pairs) is repeated,
+then done afresh with ``coal.distance``.
 
 Broad phase
 -----------
@@ -531,6 +532,7 @@ class CollisionScene:
             convex_collision_model(robot) if convex else list(robot.collision_model.geometryObjects)
         )
         self._robot_objects = base
+        self._convex = bool(convex)
         self.n_robot = len(base)
         names = [g.name for g in base]
         frames = self.model.frames
@@ -857,6 +859,47 @@ class CollisionScene:
             dtype=bool,
         )
         self._built = True
+
+    # ------------------------------------------------------------------ pickling and copies
+    #: What cannot travel: Pinocchio and coal objects, in-place views of their memory, the
+    #: compiled module. ``__setstate__`` makes them again.
+    _NATIVE = frozenset(
+        ("model", "_robot_objects", "geom_model", "geom_data", "_reqs", "_placements",
+         "_results", "_kernel")
+    )  # fmt: skip
+
+    def __getstate__(self) -> dict:
+        """Pickling and ``copy.deepcopy`` carry the pairs, the obstacles and every piece of
+        per-step state (broad-phase bounds, last distances, the dt-dependent and tilt-reach
+        caches, and coal's GJK warm start: the initial guess and support-function hint each
+        query leaves in its pair's ``DistanceRequest``), not the geometry model and data,
+        which the copy builds again from the same geometry and pairs: it then computes the
+        very rows the original would."""
+        state = {k: v for k, v in self.__dict__.items() if k not in self._NATIVE}
+        if self._built:
+            state["_gjk_warm"] = [
+                (np.array(r.cached_gjk_guess), np.array(r.cached_support_func_guess))
+                for r in self._reqs
+            ]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        warm = state.pop("_gjk_warm", None)
+        self.__dict__.update(state)
+        robot = self.robot
+        self.model = robot.model
+        self._robot_objects = (
+            convex_collision_model(robot)
+            if self._convex
+            else list(robot.collision_model.geometryObjects)
+        )
+        if self._built:
+            self.build()  # the geometry model/data, requests and views; per-step state reset
+            # build() deactivated every pair in its new data (as _active says): the rest back.
+            self.__dict__.update({k: v for k, v in state.items() if k != "_active"})
+            for req, (guess, hint) in zip(self._reqs, warm):
+                req.cached_gjk_guess = guess
+                req.cached_support_func_guess = hint
 
     def _reset_broad_phase(self) -> None:
         n = len(self._pairs)

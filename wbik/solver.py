@@ -213,6 +213,17 @@ class Solver:
     touch the process's file descriptors; the Python-level output some solvers print is
     dropped for the solving thread only (:class:`wbik.qp.base.QuietStdout`). A Solver,
     Stack or Configuration used from two threads at once is not safe.
+
+    **Pickling and copies.** ``pickle`` (so ``multiprocessing``, Ray) and ``copy.deepcopy``
+    carry the stack, the settings and ``v_prev``; the QP backends, row buffers and compiled
+    handles are rebuilt at the next step. Pickle a solver together with its configuration,
+    ``pickle.dumps((solver, configuration))``, so that both refer to one robot (a registry
+    robot unpickles as the one :func:`~wbik.load_robot` gives in that process). The backends
+    then start cold: the copy steps exactly as the original would once its backends are
+    reset (their warm starts dropped), which for warm-started iterative backends (ProxQP,
+    OSQP) may differ from the original continuing by their tolerance, while an exact
+    stateless backend (``"daqp"``) continues identically. Collision tasks carry their
+    per-step state, coal's GJK warm starts included (:class:`~wbik.collision.CollisionScene`).
     """
 
     def __init__(
@@ -575,6 +586,24 @@ class Solver:
         if not blocks_J:
             return dq
         return _least_norm_correction(np.vstack(blocks_J), np.concatenate(blocks_r), dq, lb, ub)
+
+    # ------------------------------------------------------------------ pickling and copies
+    def __getstate__(self) -> dict:
+        """What pickling and ``copy.deepcopy`` carry: the public attributes (the stack, the
+        settings, ``v_prev``). The private ones (QP backend objects, compiled-kernel handle,
+        row buffers, scratch configuration) derive from them and are rebuilt at the next step,
+        which binds the solver again: the backends start cold (see the class notes)."""
+        return {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        # As after __init__: unbound, the next step binds (configuration.robot is not None).
+        self._fallbacks = []
+        self._scratch = None
+        self._kernel = None
+        self._backends = []
+        self._robot = None
+        self._version = -1
 
 
 def _least_norm_correction(J, r, dq, lb, ub) -> np.ndarray:

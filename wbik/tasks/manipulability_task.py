@@ -304,6 +304,16 @@ class ManipulabilityTask(Task):
         e *= -self.gain
         return J, e, e, self._cost_m
 
+    def __getstate__(self) -> dict:
+        """Pickling and ``copy.deepcopy`` leave the kernel behind (it holds the Pinocchio
+        model and the compiled module): the copy binds again to its robot on arrival."""
+        return {**self.__dict__, "_kernel": None}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        if self.robot is not None:
+            self.bind(self.robot)
+
 
 class ManipulabilityConstraint(Task):
     r"""Keep the manipulability of ``frame`` at or above ``w_min`` (an inequality task).
@@ -362,3 +372,13 @@ class ManipulabilityConstraint(Task):
     def compute_error_and_jacobian(self, configuration):
         w, g = self._kernel.evaluate(configuration.data)
         return np.array([w]), g[None, :]
+
+    def __getstate__(self) -> dict:
+        """Pickling and ``copy.deepcopy`` leave the kernel behind (it holds the Pinocchio
+        model and the compiled module): the copy binds again to its robot on arrival."""
+        return {**self.__dict__, "_kernel": None}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        if self.robot is not None:
+            self.bind(self.robot)
