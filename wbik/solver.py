@@ -216,6 +216,31 @@ class Solver:
         closed form holds, the common step: the same step as the NumPy cascade, without its
         per-operation cost. Compiled on first use and cached on disk (:func:`warm_up` does it
         up front). Needs ``shortcut``.
+
+    Notes
+    -----
+    **Threads.** Give each thread its own Solver, Stack (tasks hold targets, caches and
+    collision scenes) and :class:`~wbik.Configuration` (Pinocchio ``Data``): such solvers
+    are independent and step exactly as they would one after another. What they share is
+    read-only or built once and then read: the :class:`~wbik.Robot` (its ``pinocchio.Model``
+    is never written; geometry loads once, under a lock, as :func:`~wbik.load_robot` does),
+    the convex hulls of :func:`~wbik.collision.convex_collision_model`, cached identity
+    matrices of :mod:`wbik.hqp` and the compiled kernels (numba compiles under its own lock).
+    Obstacles shared between tasks must not be moved while a step runs. Backends never
+    touch the process's file descriptors; the Python-level output some solvers print is
+    dropped for the solving thread only (:class:`wbik.qp.base.QuietStdout`). A Solver,
+    Stack or Configuration used from two threads at once is not safe.
+
+    **Pickling and copies.** ``pickle`` (so ``multiprocessing``, Ray) and ``copy.deepcopy``
+    carry the stack, the settings and ``v_prev``; the QP backends, row buffers and compiled
+    handles are rebuilt at the next step. Pickle a solver together with its configuration,
+    ``pickle.dumps((solver, configuration))``, so that both refer to one robot (a registry
+    robot unpickles as the one :func:`~wbik.load_robot` gives in that process). The backends
+    then start cold: the copy steps exactly as the original would once its backends are
+    reset (their warm starts dropped), which for warm-started iterative backends (ProxQP,
+    OSQP) may differ from the original continuing by their tolerance, while an exact
+    stateless backend (``"daqp"``) continues identically. Collision tasks carry their
+    per-step state, coal's GJK warm starts included (:class:`~wbik.collision.CollisionScene`).
     """
 
     def __init__(
@@ -255,7 +280,6 @@ class Solver:
         if self.fallback:
             make_backend(self.fallback, eps)
         self._fallbacks: list = []
-        self._scratch: Configuration | None = None
         self._kernel = None
         self._backends: list = []
         self._robot = None
@@ -347,7 +371,7 @@ class Solver:
     def reset(self) -> None:
         """Forget the previous velocity and the backends' warm starts."""
         self.v_prev = None
-        for b in self._backends:
+        for b in (*self._backends, *self._fallbacks):
             b.reset()
 
     def step(
@@ -518,6 +542,23 @@ class Solver:
                 for empty, rank in zip(self._empty, ranks)
             ]
         return CascadeResult(x, list(self._closed_infos)), None
+
+    # ------------------------------------------------------------------ pickling and copies
+    def __getstate__(self) -> dict:
+        """What pickling and ``copy.deepcopy`` carry: the public attributes (the stack, the
+        settings, ``v_prev``). The private ones (QP backend objects, compiled-kernel handle,
+        row buffers, scratch configuration) derive from them and are rebuilt at the next step,
+        which binds the solver again: the backends start cold (see the class notes)."""
+        return {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        # As after __init__: unbound, the next step binds (configuration.robot is not None).
+        self._fallbacks = []
+        self._kernel = None
+        self._backends = []
+        self._robot = None
+        self._version = -1
 
 
 def _active_bounds(robot, dq, lb, ub, tol: float = 1e-9) -> list[str]:
