@@ -41,6 +41,16 @@ def check_dt(dt, what: str = "dt") -> float:
     return x
 
 
+def range_terms(positive: bool, minimum: float | None, maximum: float | None) -> list[str]:
+    """The conditions of a range, as an error message states them (``["> 0", "<= 10"]``)."""
+    terms = ["> 0"] if positive else []
+    if minimum is not None:
+        terms.append(f">= {minimum:g}")
+    if maximum is not None:
+        terms.append(f"<= {maximum:g}")
+    return terms
+
+
 def check_number(
     value,
     what: str,
@@ -60,16 +70,10 @@ def check_number(
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
         raise InvalidInputError(f"{what} must be a number, got {type(value).__name__} {value!r}")
     x = float(value)
-    conds = []
-    if finite:
-        conds.append("finite")
-    if positive:
-        conds.append("> 0")
-    if minimum is not None:
-        conds.append(f">= {minimum:g}")
-    if maximum is not None:
-        conds.append(f"<= {maximum:g}")
-    expected = " and ".join(conds) or "a number"
+    expected = " and ".join(
+        (["finite"] if finite else []) + range_terms(positive, minimum, maximum)
+    )
+    expected = expected or "a number"
     if not math.isfinite(x) and (finite or math.isnan(x)):
         raise InvalidInputError(f"{what} is non-finite ({value!r}); it must be {expected}")
     if (

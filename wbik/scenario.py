@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from wbik._checks import check_dt
+from wbik._checks import check_dt, range_terms
 from wbik._resources import tasks_dir
 from wbik.configuration import Configuration, unit_norm_groups
 from wbik.exceptions import InvalidInputError
@@ -301,13 +301,7 @@ class _Reader:
         positive: bool = False,
         maximum: float | None = None,
     ) -> float:
-        conds = []
-        if positive:
-            conds.append("> 0")
-        if minimum is not None:
-            conds.append(f">= {minimum:g}")
-        if maximum is not None:
-            conds.append(f"<= {maximum:g}")
+        conds = range_terms(positive, minimum, maximum)
         expected = "a number" + (" " + " and ".join(conds) if conds else "")
         expected += f" ({unit})" if unit else ""
         if isinstance(value, bool) or not isinstance(value, (int, float)):

@@ -40,7 +40,7 @@ class QPSolution:
 
 
 class QPBackend:
-    """Base class of the backends; subclasses implement :meth:`solve`."""
+    """Base class of the backends; subclasses implement :meth:`_solve`."""
 
     name = "base"
     #: An active-set backend returns the exact optimum of the active set it finds: polishing
@@ -67,6 +67,17 @@ class QPBackend:
         ub: np.ndarray,
         warm: bool = True,
     ) -> QPSolution:
+        """Solve; never raises: a solver's error (a non-convex ``H``, a failed setup) is a
+        failed solve, ``x = None``, its status naming the exception, and the next solve
+        starts afresh (:meth:`reset`)."""
+        try:
+            return self._solve(H, g, A, b, C, l, u, lb, ub, warm)
+        except Exception as exc:  # a backend error is a failed solve, never a crash
+            self.reset()
+            return QPSolution(None, f"error: {type(exc).__name__}: {exc}")
+
+    def _solve(self, H, g, A, b, C, l, u, lb, ub, warm) -> QPSolution:  # noqa: E741
+        """The backend's solve (may raise; :meth:`solve` catches)."""
         raise NotImplementedError
 
     def reset(self) -> None:

@@ -43,16 +43,6 @@ class CasadiBackend(QPBackend):
         self._shape = None
         self._last = None
 
-    def solve(self, H, g, A, b, C, l, u, lb, ub, warm=True):  # noqa: E741
-        """Solve; never raises: a CasADi or plugin error (at creation or at the call) is a
-        failed solve, ``x = None``, its status naming the exception; the next solve builds the
-        solver afresh."""
-        try:
-            return self._solve(H, g, A, b, C, l, u, lb, ub, warm)
-        except Exception as exc:  # a backend error is a failed solve, never a crash
-            self.reset()
-            return QPSolution(None, f"error: {type(exc).__name__}: {exc}")
-
     def _solve(self, H, g, A, b, C, l, u, lb, ub, warm):  # noqa: E741
         n = H.shape[0]
         if self.plugin == "osqp":

@@ -56,7 +56,7 @@ class DAQPBackend(QPBackend):
             "eta_prox": 1e-10,
         }
 
-    def solve(self, H, g, A, b, C, l, u, lb, ub, warm=True):  # noqa: E741
+    def _solve(self, H, g, A, b, C, l, u, lb, ub, warm):  # noqa: E741
         n = H.shape[0]
         me = A.shape[0]
         boxed = bool(np.isfinite(lb).any() or np.isfinite(ub).any())

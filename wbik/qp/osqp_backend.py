@@ -33,16 +33,6 @@ class OSQPBackend(QPBackend):
         self._solver = None
         self._shape = None
 
-    def solve(self, H, g, A, b, C, l, u, lb, ub, warm=True):  # noqa: E741
-        """Solve; never raises: an osqp error (``OSQPException`` on a non-convex ``H``, a
-        failed setup or update) is a failed solve, ``x = None``, its status naming the
-        exception, and the next solve sets up afresh."""
-        try:
-            return self._solve(H, g, A, b, C, l, u, lb, ub, warm)
-        except Exception as exc:  # a backend error is a failed solve, never a crash
-            self.reset()
-            return QPSolution(None, f"error: {type(exc).__name__}: {exc}")
-
     def _solve(self, H, g, A, b, C, l, u, lb, ub, warm):  # noqa: E741
         n = H.shape[0]
         m = A.shape[0] + C.shape[0]

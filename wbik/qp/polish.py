@@ -58,28 +58,29 @@ def polish(
             return _solve_on_active(H, g, C, lo, hi, np.zeros(0, bool), np.zeros(0, bool))
         except np.linalg.LinAlgError:
             return None
-    r = C @ x
-    if duals is not None and duals.shape == lo.shape and np.isfinite(duals).all():
-        # The multipliers often name the active set where the point, 1e-4 off, cannot.
-        big = DUAL_ACTIVE_RTOL * max(float(np.abs(duals).max(initial=0.0)), 1e-300)
-        at_lo = np.isfinite(lo) & (duals < -big)
-        at_hi = np.isfinite(hi) & (duals > big)
+    for at_lo, at_hi in _guesses(C @ x, lo, hi, duals):
         try:
             x_star = _solve_on_active(H, g, C, lo, hi, at_lo, at_hi)
         except np.linalg.LinAlgError:
-            x_star = None
-        if x_star is not None:
-            return x_star
-    for tol in ACTIVE_TOLS:
-        at_lo = np.isfinite(lo) & (r - lo <= tol * (1.0 + np.abs(lo)))
-        at_hi = np.isfinite(hi) & (hi - r <= tol * (1.0 + np.abs(hi)))
-        try:
-            x_star = _solve_on_active(H, g, C, lo, hi, at_lo, at_hi)
-        except np.linalg.LinAlgError:
-            x_star = None
+            continue
         if x_star is not None:
             return x_star
     return None
+
+
+def _guesses(r, lo, hi, duals):
+    """Active sets to try, in order: the rows the multipliers push on (they often name the
+    active set where the point, 1e-4 off, cannot), then the rows near a bound at each of
+    :data:`ACTIVE_TOLS`."""
+    finite_lo, finite_hi = np.isfinite(lo), np.isfinite(hi)
+    if duals is not None and duals.shape == lo.shape and np.isfinite(duals).all():
+        big = DUAL_ACTIVE_RTOL * max(float(np.abs(duals).max(initial=0.0)), 1e-300)
+        yield finite_lo & (duals < -big), finite_hi & (duals > big)
+    for tol in ACTIVE_TOLS:
+        yield (
+            finite_lo & (r - lo <= tol * (1.0 + np.abs(lo))),
+            finite_hi & (hi - r <= tol * (1.0 + np.abs(hi))),
+        )
 
 
 def _solve_on_active(H, g, C, lo, hi, at_lo, at_hi) -> np.ndarray | None:

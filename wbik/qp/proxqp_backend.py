@@ -36,15 +36,6 @@ class ProxQPBackend(QPBackend):
         self._qp = None
         self._shape = None
 
-    def solve(self, H, g, A, b, C, l, u, lb, ub, warm=True):  # noqa: E741
-        """Solve; never raises: a proxsuite error is a failed solve (``x = None``, its status
-        naming the exception) and the next solve starts cold."""
-        try:
-            return self._solve(H, g, A, b, C, l, u, lb, ub, warm)
-        except Exception as exc:  # a backend error is a failed solve, never a crash
-            self.reset()
-            return QPSolution(None, f"error: {type(exc).__name__}: {exc}")
-
     def _solve(self, H, g, A, b, C, l, u, lb, ub, warm):  # noqa: E741
         n, n_eq, n_in = H.shape[0], A.shape[0], C.shape[0]
         args = (

@@ -71,7 +71,7 @@ class QPSolversBackend(QPBackend):
     def reset(self) -> None:
         self._last = None
 
-    def solve(self, H, g, A, b, C, l, u, lb, ub, warm=True):  # noqa: E741
+    def _solve(self, H, g, A, b, C, l, u, lb, ub, warm):  # noqa: E741
         n = H.shape[0]
         up, lo = np.isfinite(u), np.isfinite(l)
         G = np.vstack([C[up], -C[lo]])

@@ -202,7 +202,20 @@ def frame_jacobian_derivative(
     return H
 
 
-class ManipulabilityTask(Task):
+class _RebindsOnArrival:
+    """Pickling and ``copy.deepcopy`` leave the kernel behind (it holds the Pinocchio model
+    and the compiled module): the copy binds again to its robot on arrival."""
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_kernel": None}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        if self.robot is not None:
+            self.bind(self.robot)
+
+
+class ManipulabilityTask(_RebindsOnArrival, Task):
     r"""Raise the manipulability of ``frame`` by gradient projection (for a low priority level).
 
     Error (k,) [rad or m]: :math:`e = -\alpha\, \nabla_q \log w(q)`, capped to
@@ -304,18 +317,8 @@ class ManipulabilityTask(Task):
         e *= -self.gain
         return J, e, e, self._cost_m
 
-    def __getstate__(self) -> dict:
-        """Pickling and ``copy.deepcopy`` leave the kernel behind (it holds the Pinocchio
-        model and the compiled module): the copy binds again to its robot on arrival."""
-        return {**self.__dict__, "_kernel": None}
 
-    def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state)
-        if self.robot is not None:
-            self.bind(self.robot)
-
-
-class ManipulabilityConstraint(Task):
+class ManipulabilityConstraint(_RebindsOnArrival, Task):
     r"""Keep the manipulability of ``frame`` at or above ``w_min`` (an inequality task).
 
     Error (1,) [units of w]: :math:`e = w(q)`; Jacobian (1, nv): :math:`\nabla_q w`. The row
@@ -372,13 +375,3 @@ class ManipulabilityConstraint(Task):
     def compute_error_and_jacobian(self, configuration):
         w, g = self._kernel.evaluate(configuration.data)
         return np.array([w]), g[None, :]
-
-    def __getstate__(self) -> dict:
-        """Pickling and ``copy.deepcopy`` leave the kernel behind (it holds the Pinocchio
-        model and the compiled module): the copy binds again to its robot on arrival."""
-        return {**self.__dict__, "_kernel": None}
-
-    def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state)
-        if self.robot is not None:
-            self.bind(self.robot)
