@@ -20,7 +20,7 @@ import functools
 
 import numpy as np
 import pinocchio as pin
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
 import wbik
@@ -161,8 +161,10 @@ def test_a_step_is_finite_within_limits_and_repeatable(problem):
     q_before = q.copy()
     try:
         robot, conf, res, built, _ = _step(problem)
-    except wbik.WbikError:
+    except wbik.WbikError as exc:
+        event(f"raised {type(exc).__name__}")
         return  # documented, named errors only; anything else fails the test
+    event(f"status {res.status}")  # counts in --hypothesis-show-statistics
     assert np.isfinite(res.velocity).all()
     assert np.array_equal(q, q_before)  # the input is not mutated
     assert np.array_equal(conf.q, q_before)
@@ -183,6 +185,7 @@ def test_a_step_is_finite_within_limits_and_repeatable(problem):
 def test_lower_levels_never_degrade_a_level_and_backends_agree(problem):
     name, q, levels, hard, dt, backend, seed = problem
     robot, conf, res, built, _ = _step(problem)
+    event(f"{backend}: {res.status}")
     assume(res.status in ("ok", "recovering"))
     exact = _step(problem, qp="daqp")[2]
     n_levels = len(built)
