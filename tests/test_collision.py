@@ -28,8 +28,8 @@ from wbik.collision import (
 D_S, D_I, XI = 0.02, 0.08, 0.5  # m, m, m/s
 TALOS_ARM = ["arm_left_*", "wrist_left_*", "gripper_left_*"]
 TALOS_BODY = ["torso_*", "base_link"]
-#: The default solver: ProxQP gives up on a few of these degenerate level QPs and the solver's
-#: default fallback (qpOASES, active set) solves them; every step must still be "ok".
+
+
 QP_TALOS = "proxqp"
 
 
