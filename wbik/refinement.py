@@ -106,10 +106,10 @@ class ContactRefinement:
             model = configuration.model
             q_new = pin.integrate(model, self._scratch.q, delta)
             dq_new = np.minimum(np.maximum(pin.difference(model, configuration.q, q_new), lb), ub)
-            # Past the first correction, the rows at the corrected point (Jacobians there):
+            # After the first correction, the rows at the corrected point (Jacobians there):
             # the step's own rows at q converge only linearly, at a rate of about |dq|.
             J, r, res_new, exc_new = self._defects(
-                configuration, dq_new, dt, targets, placements=self._placements and i == 0
+                configuration, dq_new, dt, targets, placements=False
             )
             refined = Refined(dq_new, res_new, exc_new, True)
             if not refined.worst < best.worst:  # strictly better, NaN-safe

@@ -41,27 +41,22 @@ class Certificate:
     ok: bool
 
 
-def _scale(v: np.ndarray) -> np.ndarray:
-    with np.errstate(invalid="ignore"):
-        return 1.0 + np.where(np.isfinite(v), np.abs(v), 0.0)
+def _excess(v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """Largest violation of ``lo <= v <= hi``, relative to ``1 + |v|`` (infinite bounds never
+    count: ``-inf - v`` and ``v - inf`` are ``-inf``)."""
+    if not v.size:
+        return 0.0
+    return max(float((np.maximum(lo - v, v - hi) / (1.0 + np.abs(v))).max()), 0.0)
 
 
 def primal_violation(qp: tuple, x: np.ndarray) -> float:
     """Largest scaled violation of the equality, inequality and box rows at ``x``."""
     H, g, A, b, C, lo, hi, lb, ub = qp
-    worst = 0.0
-    if A.shape[0]:
-        worst = max(worst, float((np.abs(A @ x - b) / _scale(b)).max()))
-    parts = []
+    worst = _excess(x, lb, ub)
     if C.shape[0]:
-        c = C @ x
-        parts += [((lo - c), lo), ((c - hi), hi)]
-    parts += [((lb - x), lb), ((x - ub), ub)]
-    for excess, bound in parts:
-        if excess.size:
-            with np.errstate(invalid="ignore"):
-                e = np.where(np.isfinite(bound), excess, -np.inf)
-            worst = max(worst, float((np.maximum(e, 0.0) / _scale(bound)).max(initial=0.0)))
+        worst = max(worst, _excess(C @ x, lo, hi))
+    if A.shape[0]:
+        worst = max(worst, _excess(A @ x, b, b))
     return worst
 
 
@@ -112,15 +107,13 @@ def certify(
 
 
 def _complementarity(z: np.ndarray, c: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
-    """Largest ``z_i * gap_i``: a multiplier pushing on a row must sit on its bound (a
-    multiplier on an infinite bound counts with its own size)."""
+    """Largest ``|z_i| * gap_i`` (gaps capped at 1): a multiplier pushing on a row must sit on
+    its bound; one on an infinite bound counts with its own size."""
     if not z.size:
         return 0.0
-    up, down = np.maximum(z, 0.0), np.maximum(-z, 0.0)
-    with np.errstate(invalid="ignore"):
-        gap_hi = np.where(np.isfinite(hi), np.abs(hi - c), 1.0)
-        gap_lo = np.where(np.isfinite(lo), np.abs(c - lo), 1.0)
-    return float(max((up * gap_hi).max(), (down * gap_lo).max()))
+    up = np.maximum(z, 0.0) * np.minimum(np.abs(hi - c), 1.0)
+    down = np.maximum(-z, 0.0) * np.minimum(np.abs(c - lo), 1.0)
+    return float(np.maximum(up, down).max())
 
 
 def _estimated(grad, A, C, c, lo, hi, x, lb, ub) -> float:
@@ -129,9 +122,9 @@ def _estimated(grad, A, C, c, lo, hi, x, lb, ub) -> float:
     for M, v, low, high in ((C, c, lo, hi), (None, x, lb, ub)):
         if v.size == 0:
             continue
-        with np.errstate(invalid="ignore"):
-            at_lo = np.isfinite(low) & (v - low <= ACTIVE_TOL * _scale(low))
-            at_hi = np.isfinite(high) & (high - v <= ACTIVE_TOL * _scale(high))
+        tol = ACTIVE_TOL * (1.0 + np.abs(v))
+        at_lo = v - low <= tol  # never at an infinite bound: v + inf > tol
+        at_hi = high - v <= tol
         if M is None:
             eye = np.eye(v.size)
             cols += [eye[:, at_lo], -eye[:, at_hi]]
