@@ -497,9 +497,9 @@ def _solve_and_polish(backend, qp, polish):
     bound, and the KKT conditions, with the backend's multipliers when it returns them) before
     it is used; a backend's "solved" is never taken on trust. An answer that fails is polished
     (:mod:`wbik.qp.polish`: the exact optimum of the active set guessed from it, kept only
-    under its own KKT certificate); a warm-started backend whose answer fails both is asked
-    again cold, as a warm start from another step's active set can end on a wrong point that
-    its stopping test accepts. ``None`` when no certified point came out.
+    under its own KKT certificate); a warm-started backend whose claimed solution fails both
+    is asked again cold, as a warm start from another step's active set can end on a wrong
+    point that its stopping test accepts. ``None`` when no certified point came out.
     """
     status, iterations = "", 0
     for warm in (True, False) if backend.warm_starts else (True,):
@@ -510,6 +510,10 @@ def _solve_and_polish(backend, qp, polish):
         z = _certified(qp, sol, polish, backend.exact)
         if z is not None:
             return z, status if z is sol.x else status + "+polished", iterations
+        if sol.x is None:
+            # Out of iterations (or an error), not a wrong claim: a cold start would only
+            # spend as long again; the fallback takes over.
+            break
     return None, status + " (uncertified)", iterations
 
 
