@@ -308,3 +308,25 @@ def test_a_level_without_authority_freezes_nothing():
     without, _ = hand_objective(False)
     assert res.levels[2].rank == 0
     assert with_fixed == pytest.approx(without, rel=1e-9, abs=1e-12)
+
+
+def test_violations_are_typed_records():
+    """A start outside a joint limit and two conflicting hard tasks: the report's records say
+    which kind each entry is (no message parsing), and ``violated`` gives their messages."""
+    robot = wbik.load_robot("ur5")
+    q = robot.q_ref.copy()
+    q[robot.limited_q[1]] = robot.upper[1] + 0.1
+    conf = wbik.Configuration(robot, q)
+    here = conf.frame_pose("tool0").translation
+    a, b = wbik.PositionTask("tool0", name="here"), wbik.PositionTask("tool0", name="there")
+    a.set_target(here)
+    b.set_target(here + [0.05, 0.0, 0.0])
+    res = wbik.Solver(wbik.Stack(hard=[a, b], levels=[])).step(conf, DT)
+    kinds = {v.name: v.kind for v in res.violations}
+    joint = robot.model.names[int(np.flatnonzero(robot.model.idx_qs == robot.limited_q[1])[0])]
+    assert kinds[f"joint limit {joint}"] is wbik.ViolationKind.START_OUTSIDE
+    assert kinds[f"joint limit {joint}"].about_start
+    assert {kinds["here"], kinds["there"]} == {wbik.ViolationKind.NOT_HELD}
+    assert res.status == "infeasible"
+    assert res.violated == [str(v) for v in res.violations]
+    assert f"joint limit {joint} (start outside, moving back)" in res.violated

@@ -34,6 +34,7 @@ from wbik.tasks import (
     RelativeFrameTask,
     Task,
 )
+from wbik.violations import Violation, ViolationKind
 
 __version__ = "0.1.0"
 
@@ -69,6 +70,8 @@ __all__ = [
     "StepResult",
     "Task",
     "VelocityLimits",
+    "Violation",
+    "ViolationKind",
     "WbikError",
     "available_backends",
     "load_robot",

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from wbik.exceptions import InvalidInputError
+from wbik.violations import Violation, ViolationKind
 
 #: A coordinate counts as "outside its limit" beyond this (rad or m): below it, rounding.
 _OUTSIDE_TOL = 1e-12
@@ -60,7 +61,7 @@ def _intersect_position_bounds(configuration, margin, lb, ub, report) -> None:
             jid = next(
                 j for j in range(1, r.model.njoints) if r.model.joints[j].idx_q == r.limited_q[i]
             )
-            report.append(f"joint limit {names[jid]} (start outside, moving back)")
+            report.append(Violation(ViolationKind.START_OUTSIDE, f"joint limit {names[jid]}"))
     idx = r._limited_v_sel
     np.minimum(lo, 0.0, out=lo)
     np.maximum(hi, 0.0, out=hi)
@@ -137,7 +138,11 @@ class AccelerationLimits:
         clash = new_lb > new_ub
         if np.any(clash):
             report.append(
-                f"acceleration limits on tangent indices {np.flatnonzero(clash).tolist()}"
+                Violation(
+                    ViolationKind.LIMITS_CLASH,
+                    "acceleration limits",
+                    detail=str(np.flatnonzero(clash).tolist()),
+                )
             )
             new_lb[clash], new_ub[clash] = lb[clash], ub[clash]
         lb[:], ub[:] = new_lb, new_ub

@@ -25,10 +25,9 @@ from wbik.limits import default_pair, write_default_pair
 from wbik.qp import make_backend
 from wbik.refinement import ContactRefinement
 from wbik.stack import Stack
+from wbik.violations import Violation, ViolationKind
 
 _EMPTY = np.zeros(0)
-#: Endings of the ``violated`` notes that describe the start state, not the step.
-START_NOTES = ("(start outside, moving back)", "(violated at start, only moving back)")
 #: How far (rad or m) a solve_ik answer may be outside a joint limit: rounding only.
 LIMIT_TOL = 1e-9
 #: A hard inequality counts as violated at the start beyond this (task units): below, rounding.
@@ -69,8 +68,11 @@ class StepResult:
         ``violated``; the step only moves back); ``"infeasible"`` when hard constraints could
         not all hold (the motion is the least-violating one); ``"degraded"`` when a level's QP
         failed (its levels above hold).
+    violations : list of Violation
+        What could not hold, or was outside at the start, as typed records
+        (:class:`wbik.Violation`: its ``kind``, the task, joint or level ``name``, how far off).
     violated : list of str
-        Names of the hard tasks and limits that could not hold.
+        The same as messages (``str`` of each violation), for people.
     levels : list of LevelInfo
         How each level was solved (closed form, QP, failed) and its rank.
     solve_time : float
@@ -82,17 +84,22 @@ class StepResult:
     """
 
     def __init__(
-        self, velocity, dq, status, violated, levels, solve_time, snapshot, bounds, robot, tol
+        self, velocity, dq, status, violations, levels, solve_time, snapshot, bounds, robot, tol
     ):
         self.velocity = velocity
         self.dq = dq
         self.status = status
-        self.violated = violated
+        self.violations: list[Violation] = violations
         self.levels = levels
         self.solve_time = solve_time
         # (numbered row blocks, J dq of the cascade, lo, hi): copies taken at the step.
         self._snapshot, self._bounds, self._robot, self._tol = snapshot, bounds, robot, tol
         self._tasks = None
+
+    @property
+    def violated(self) -> list[str]:
+        """The violations as messages (``"joint limit X (start outside, moving back)"``)."""
+        return [str(v) for v in self.violations]
 
     @property
     def tasks(self) -> dict[str, TaskReport]:
@@ -421,7 +428,7 @@ class Solver:
         if hard.m and (lo_hard.max() > _START_TOL or hi_hard.min() < -_START_TOL):
             for task, sl in zip(hard.tasks, hard.slices):
                 if (lo_hard[sl] > _START_TOL).any() or (hi_hard[sl] < -_START_TOL).any():
-                    notes.append(f"{task.name} (violated at start, only moving back)")
+                    notes.append(Violation(ViolationKind.VIOLATED_AT_START, task.name))
         if result is None:
             if hard.m:
                 lo_hard = np.minimum(lo_hard, 0.0)
@@ -440,7 +447,7 @@ class Solver:
                     if not np.isfinite(J).all() or np.isnan(lo).any() or np.isnan(hi).any():
                         raise InvalidInputError(f"task {task.name!r} produced non-finite rows")
             dq = np.zeros(lb.shape[0])
-            notes.append("non-finite solution replaced by zero motion")
+            notes.append(Violation(ViolationKind.NON_FINITE, "solution"))
         violated = notes
         status = "infeasible" if notes else "ok"
         J, lo, hi, _ = self._rows
@@ -450,9 +457,9 @@ class Solver:
                 for task, sl in zip(eq0.tasks, eq0.slices):
                     r = res[sl]
                     if float(r @ r) > self.tolerance**2:
-                        violated.append(task.name)
+                        violated.append(Violation(ViolationKind.NOT_HELD, task.name))
                         status = "infeasible"
-        if status == "infeasible" and all(v.endswith(START_NOTES) for v in violated):
+        if status == "infeasible" and all(v.kind.about_start for v in violated):
             # Only the state it started from was outside (a limit, a hard inequality such as
             # a collision pair inside d_s): the step holds everything and moves back.
             status = "recovering"
@@ -467,14 +474,16 @@ class Solver:
             # not held, whatever the linearised rows said.
             for name, value in (*refined.residuals.items(), *refined.excess.items()):
                 if value > self.tolerance:
-                    violated.append(f"{name} (off by {value:.3g} after the step)")
+                    violated.append(Violation(ViolationKind.OFF_AFTER_STEP, name, value))
                     status = "infeasible"
         # The report's copy of the rows (J dq of the returned step, targets, bounds): the
         # arrays change next step.
         snapshot = (J @ dq, lo.copy(), hi.copy(), measured)
         for i, info in enumerate(result.levels):
             if info.method == "qp_failed":
-                violated.append(f"level {i} QP failed ({info.qp_status})")
+                violated.append(
+                    Violation(ViolationKind.QP_FAILED, f"level {i}", detail=info.qp_status)
+                )
                 if status in ("ok", "recovering"):
                     status = "degraded"
         snapshot = (self._numbered, *snapshot)
@@ -485,8 +494,9 @@ class Solver:
             snapshot, (lb.copy(), ub.copy()), configuration.robot, self.tolerance,
         )  # fmt: skip
         if (self.strict if strict is None else strict) and status == "infeasible":
+            messages = [str(v) for v in violated]
             raise InfeasibleError(
-                "hard constraints could not hold: " + "; ".join(violated), violated=violated
+                "hard constraints could not hold: " + "; ".join(messages), violated=messages
             )
         return out
 

@@ -39,9 +39,6 @@ from wbik.qp.recording import QPRecorder, instrument
 from wbik.scenario import Scenario, load_stack, scenario_names
 from wbik.solver import Solver
 
-#: ``StepResult.violated`` entries about the state a step started from (not failures).
-_START_SUFFIX = "moving back)"
-
 Progress = Callable[[int, int], None]
 
 
@@ -81,7 +78,8 @@ class _Probe:
         res = self.solver.step(configuration, dt, **kwargs)
         self.cpu_time.append(time.process_time() - c0)
         self.qp_time.append(sum(w.elapsed for w in self.wrappers) - before)
-        self.causes.append([v for v in res.violated if not v.endswith(_START_SUFFIX)])
+        # entries about the state the step started from are not failures
+        self.causes.append([str(v) for v in res.violations if not v.kind.about_start])
         self.k += 1
         return res
 
