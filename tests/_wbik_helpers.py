@@ -156,7 +156,7 @@ def _qp_quadprog(H, g, G, h):
 
 
 def reference_cascade(stack, conf, dt, lb, ub, damping: float = 1e-12) -> np.ndarray:
-    """The strict-priority step by explicit elimination, written apart from wbik.hqp.
+    """The strict-priority step by explicit elimination, written apart from wbik.cascade.
 
     Level k minimises ``|W (A x - b)|^2 + |w_s s|^2 + damping |x - x_{k-1}|^2`` over the optimal
     set of the levels above, parameterised as ``x = x_{k-1} + N z`` (N: orthonormal basis of the

@@ -1,7 +1,7 @@
-"""The compiled closed-form cascade (wbik._kernel) against the NumPy cascade (wbik.hqp).
+"""The compiled closed-form cascade (wbik._kernel) against the NumPy cascade (wbik.cascade).
 
 ``Solver(jit=True)`` (the default) takes the compiled path when every level's closed form
-holds; ``jit=False`` always runs :func:`wbik.hqp.solve_cascade`, which the strictness,
+holds; ``jit=False`` always runs :func:`wbik.cascade.solve_cascade`, which the strictness,
 agreement and Pink-parity tests check against independent references. The two must give the
 same step, the same per-level report and the same status, on the random stacks of
 test_backends and along the benchmark's humanoid trajectories.

@@ -9,14 +9,14 @@
 * :func:`manipulability_gradient`: Yoshikawa's index and its gradient
   (:mod:`wbik.tasks.manipulability_task`).
 
-:func:`closed_form` computes what :func:`wbik.hqp.solve_cascade` computes when every level's
+:func:`closed_form` computes what :func:`wbik.cascade.solve_cascade` computes when every level's
 damped least-squares solution is feasible and every level's rows are well conditioned (the
 common control step), with the same thresholds. It returns at the first level where that does
-not hold, and the solver then runs :func:`~wbik.hqp.solve_cascade` (QP levels, rank-deficient
+not hold, and the solver then runs :func:`~wbik.cascade.solve_cascade` (QP levels, rank-deficient
 or pivoted rows) from the start: the answer never depends on whether this path was taken,
 only the time does (``tests/test_kernel.py`` compares the two).
 
-The maths is that of :class:`wbik.hqp._Stacked`: one Householder QR of every non-last level's
+The maths is that of :class:`wbik.cascade.spaces.StackedBasis`: one Householder QR of every non-last level's
 weighted rows, ``[W_0 A_0; ...; W_{L-1} A_{L-1}]^T = Q R``; level k solves its damped least
 squares on its own columns of ``Q``; the last level works in the coordinates of the remaining
 columns (the free space), by Cholesky when its rows span it, else on its row basis.
@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from wbik.hqp import FEAS_TOL, RANK_RTOL
+from wbik.cascade.records import FEAS_TOL, RANK_RTOL
 from wbik.limits import _OUTSIDE_TOL
 
 #: Return codes of :func:`closed_form` besides a level index k >= 0 (the level's rows need the
@@ -191,7 +191,7 @@ def closed_form(J, lo, hi, w, meta, eps, lb, ub, q, box_lim, box_idx, vlim, para
         a, b = eq_off[k], eq_off[k + 1]
         if b > a:
             # Rank of each level's block from its QR pivots, relative to its unprojected rows
-            # below the first block (as wbik.hqp._Stacked decides).
+            # below the first block (as wbik.cascade.spaces.StackedBasis decides).
             top = _max_abs(WA[a:b]) if a > 0 else 0.0
             low = np.inf
             for i in range(a, b):

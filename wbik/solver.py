@@ -20,7 +20,7 @@ from wbik import _pose_ik
 from wbik._checks import check_dt, check_number
 from wbik.configuration import Configuration, check_vector
 from wbik.exceptions import InfeasibleError, InvalidInputError
-from wbik.hqp import CascadeResult, LevelInfo, LevelRows, solve_cascade
+from wbik.cascade import CascadeResult, LevelInfo, LevelRows, solve_cascade
 from wbik.limits import default_pair, write_default_pair
 from wbik.qp import make_backend
 from wbik.refinement import ContactRefinement
@@ -232,7 +232,7 @@ class Solver:
     read-only or built once and then read: the :class:`~wbik.Robot` (its ``pinocchio.Model``
     is never written; geometry loads once, under a lock, as :func:`~wbik.load_robot` does),
     the convex hulls of :func:`~wbik.collision.convex_collision_model`, cached identity
-    matrices of :mod:`wbik.hqp` and the compiled kernels (numba compiles under its own lock).
+    matrices of :mod:`wbik.cascade` and the compiled kernels (numba compiles under its own lock).
     Obstacles shared between tasks must not be moved while a step runs. Backends never
     touch the process's file descriptors; the Python-level output some solvers print is
     dropped for the solving thread only (:class:`wbik.qp.base.QuietStdout`). A Solver,
@@ -503,7 +503,7 @@ class Solver:
     def _closed_form(self, configuration, dt, lb, ub, pair, notes):
         """The compiled closed-form cascade (:mod:`wbik._kernel`): ``(result, None)``, or
         ``(None, k)`` when some level needs more (a QP, rank-revealing pivots) and
-        :func:`~wbik.hqp.solve_cascade` must run; ``k`` is the level whose closed form was
+        :func:`~wbik.cascade.solve_cascade` must run; ``k`` is the level whose closed form was
         found infeasible (it goes straight to its QP), ``None`` if unknown.
 
         With ``pair`` (the default limits) it also writes the box ``lb``, ``ub``; a joint

@@ -12,7 +12,7 @@ a point ``x`` is optimal iff it is feasible and there are multipliers ``(y, z, z
 :func:`certify` checks these conditions to a relative tolerance. The multipliers come from the
 backend when it returns them (ProxQP, DAQP), else they are estimated by non-negative least
 squares on the rows active at ``x``. A backend's ``"solved"`` is never taken on trust: the
-cascade keeps only certified points (see :func:`wbik.hqp.solve_cascade`).
+cascade keeps only certified points (see :func:`wbik.cascade.solve_cascade`).
 """
 
 from __future__ import annotations

@@ -1,0 +1,50 @@
+"""The cascade's records and thresholds: a level's rows, how it was solved, the result."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: Relative threshold (on the pivoted-QR diagonal, close to the singular values) under which a
+#: direction of a level is not frozen: the level has no real authority there.
+RANK_RTOL = 1e-7
+#: Slack allowed on inequality rows when checking the closed-form solution.
+FEAS_TOL = 1e-12
+#: Relaxation (m, rad) of the frozen rows and bounds of a level QP below the first: negligible
+#: next to any tolerance, and the joint-limit box is restored exactly by the final clip.
+DEGENERACY_RELAX = 1e-12
+
+
+@dataclass
+class LevelRows:
+    """The rows of one level, assembled from its tasks for one step."""
+
+    A: np.ndarray  # (m_e, n) equality rows
+    b: np.ndarray  # (m_e,)
+    w: np.ndarray  # (m_e,) per-row cost
+    C: np.ndarray  # (m_i, n) inequality rows
+    lo: np.ndarray  # (m_i,)
+    hi: np.ndarray  # (m_i,)
+    wc: np.ndarray  # (m_i,) per-row slack cost
+    mu: float = 0.0  # Levenberg-Marquardt damping of the level
+
+    @property
+    def empty(self) -> bool:
+        return self.A.shape[0] == 0 and self.C.shape[0] == 0
+
+
+@dataclass
+class LevelInfo:
+    """How one level was solved: ``"closed_form"``, ``"qp"``, ``"qp_failed"`` or ``"empty"``."""
+
+    method: str
+    qp_status: str = ""
+    iterations: int = 0
+    rank: int = 0
+
+
+@dataclass
+class CascadeResult:
+    x: np.ndarray
+    levels: list[LevelInfo] = field(default_factory=list)
