@@ -99,11 +99,11 @@ def test_humanoid_trajectories_same_steps(layout, kernel_calls):
 
 
 def test_solver_reads_the_kernel_codes():
-    """The solver keeps the kernel's return codes as constants (no numba import on
+    """The compiled cascade keeps the kernel's return codes as an enum (no numba import on
     ``import wbik``): they must be the kernel's."""
-    from wbik import solver
+    from wbik.cascade.compiled import KernelCode
 
-    assert (solver._KERNEL_DONE, solver._KERNEL_INFEASIBLE) == (_kernel.DONE, _kernel.INFEASIBLE)
+    assert (KernelCode.DONE, KernelCode.INFEASIBLE) == (_kernel.DONE, _kernel.INFEASIBLE)
 
 
 def test_warm_up_compiles_every_kernel_and_one_specialisation_serves_all_stacks():

@@ -86,8 +86,7 @@ def _velocities(run: list) -> np.ndarray:
 
 def _reset_backends(solver) -> None:
     """What a copy of ``solver`` starts with: QP backends (and fallbacks) without warm starts."""
-    for backend in solver._backends + solver._fallbacks:
-        backend.reset()
+    solver.reset_warm_starts()
 
 
 # ---------------------------------------------------------------------- threads

@@ -14,28 +14,24 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg import lapack as _lapack
 
 from wbik import _pose_ik
 from wbik._checks import check_dt, check_number
+from wbik.cascade import solve_cascade
+from wbik.cascade.compiled import CompiledCascade
+from wbik.cascade.layout import RowLayout
 from wbik.configuration import Configuration, check_vector
 from wbik.exceptions import InfeasibleError, InvalidInputError
-from wbik.cascade import CascadeResult, LevelInfo, LevelRows, solve_cascade
 from wbik.limits import default_pair, write_default_pair
 from wbik.qp import make_backend
 from wbik.refinement import ContactRefinement
 from wbik.stack import Stack
 from wbik.violations import Violation, ViolationKind
 
-_EMPTY = np.zeros(0)
 #: How far (rad or m) a solve_ik answer may be outside a joint limit: rounding only.
 LIMIT_TOL = 1e-9
 #: A hard inequality counts as violated at the start beyond this (task units): below, rounding.
 _START_TOL = 1e-12
-
-
-#: wbik._kernel.DONE and .INFEASIBLE, kept here so that importing wbik does not import numba.
-_KERNEL_DONE, _KERNEL_INFEASIBLE = -1, -2
 
 
 @dataclass
@@ -143,37 +139,6 @@ def _report(task, level, Jx, lo, hi, tol) -> TaskReport:
     return TaskReport(task.name, level, error, residual, residual <= tol)
 
 
-class _Block:
-    """Rows of some tasks (one level's equalities or inequalities), views into the solver's
-    preallocated row arrays.
-
-    ``fill`` has each task write its rows in place (:meth:`~wbik.tasks.Task.fill_rows`); the
-    per-row costs are constant and written once. For an equality block ``hi is lo``.
-    """
-
-    def __init__(self, tasks: list, J: np.ndarray, lo: np.ndarray, hi: np.ndarray, cost, offset=0):
-        self.tasks = tasks
-        dims = [int(np.count_nonzero(t.mask)) for t in tasks]
-        ends = np.cumsum([0, *dims])
-        self.slices = [slice(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:])]
-        self.m = int(ends[-1])
-        #: The tasks' rows in the solver's row arrays (``offset`` is the block's first row).
-        self.rows = [slice(s.start + offset, s.stop + offset) for s in self.slices]
-        self.equality = hi is lo
-        self.J, self.lo, self.hi, self.cost = J, lo, hi, cost
-        if tasks:
-            cost[:] = np.concatenate([t._cost_m for t in tasks])
-        self._views = [(t, J[s], lo[s], hi[s]) for t, s in zip(tasks, self.slices)]
-        # Levenberg-Marquardt damping: (task, its target rows, its costs)
-        self.damped = [
-            (t, lo[s], cost[s]) for t, s in zip(tasks, self.slices) if t.lm_damping
-        ] if self.equality else []  # fmt: skip
-
-    def fill(self, configuration, dt) -> None:
-        for task, J, lo, hi in self._views:
-            task.fill_rows(configuration, dt, J, lo, hi)
-
-
 class Solver:
     """Solve a :class:`~wbik.Stack` step by step with one QP backend.
 
@@ -248,6 +213,10 @@ class Solver:
     OSQP) may differ from the original continuing by their tolerance, while an exact
     stateless backend (``"daqp"``) continues identically. Collision tasks carry their
     per-step state, coal's GJK warm starts included (:class:`~wbik.collision.CollisionScene`).
+    backend_factory : callable or None
+        ``backend_factory(level) -> QPBackend`` makes each level's backend instead of
+        ``qp`` (to instrument or wrap them: :func:`wbik.qp.recording.instrument`); not carried
+        by pickling (a copy makes its backends from ``qp``).
     """
 
     def __init__(
@@ -264,6 +233,7 @@ class Solver:
         polish: bool = True,
         fallback: str | None = "daqp",
         jit: bool = True,
+        backend_factory=None,
     ):
         if not isinstance(stack, Stack):
             raise InvalidInputError(f"Solver: expected a wbik.Stack, got {type(stack).__name__}")
@@ -284,6 +254,9 @@ class Solver:
             fallback = "osqp" if qp != "osqp" else None
         self.fallback = fallback
         self.jit = bool(jit) and shortcut
+        if backend_factory is not None and not callable(backend_factory):
+            raise InvalidInputError("Solver: backend_factory must be callable (level -> backend)")
+        self.backend_factory = backend_factory
         if self.fallback:
             make_backend(self.fallback, eps)
         self._fallbacks: list = []
@@ -299,85 +272,28 @@ class Solver:
         self._robot = robot
         self._version = self.stack.version
         n = robot.nv
-        # Which tasks are equalities and which inequalities, per level, decided once. Their
-        # rows live in two preallocated arrays (all levels' equalities, all inequalities, in
-        # level order: level 0's inequalities are the hard rows), which the tasks fill in
-        # place every step; blocks and levels are views into them.
-        plan = [
-            ([t for t in level if not t.is_inequality], [t for t in level if t.is_inequality])
-            for level in self.stack.levels
-        ]
-
-        def rows(tasks):
-            return sum(int(np.count_nonzero(t.mask)) for t in tasks)
-
-        eq_off = np.cumsum([0, *(rows(eq) for eq, _ in plan)])
-        in_off = eq_off[-1] + np.cumsum([0, *(rows(ineq) for _, ineq in plan)])
-        total = int(in_off[-1])
-        # One array each for every level's rows: equalities first (target in lo), then
-        # inequalities (bounds lo, hi); costs in w. The compiled path takes them as they are.
-        self._rows = (np.zeros((total, n)), np.zeros(total), np.zeros(total), np.zeros(total))
-        L = len(plan)
-        J, lo, hi, w = self._rows
-        self._blocks = []
-        for k, (eq, ineq) in enumerate(plan):
-            e, i = slice(eq_off[k], eq_off[k + 1]), slice(in_off[k], in_off[k + 1])
-            b = lo[e]  # one view for lo and hi: an equality block
-            self._blocks.append(
-                (
-                    _Block(eq, J[e], b, b, w[e], int(eq_off[k])),
-                    _Block(ineq, J[i], lo[i], hi[i], w[i], int(in_off[k])),
-                )
-            )
-        self._filled = [b for pair in self._blocks for b in pair if b.m]
-        self._numbered = [(k, b) for k, pair in enumerate(self._blocks) for b in pair if b.m]
-        no_rows = np.zeros((0, n))
-        self._levels = []
-        for k, (eq, ineq) in enumerate(self._blocks):
-            C, lo, hi, wc = (
-                (no_rows, _EMPTY, _EMPTY, _EMPTY)
-                if k == 0
-                else (ineq.J, ineq.lo, ineq.hi, ineq.cost)
-            )
-            self._levels.append(LevelRows(eq.J, eq.lo, eq.cost, C, lo, hi, wc))
-        self._damped = [
-            (k, eq.damped) for k, (eq, _) in enumerate(self._blocks) if eq.damped
-        ]  # fmt: skip
-        self._eps = np.zeros(len(self._levels))
-        self._refinement = ContactRefinement(*self._blocks[0])
-        # The compiled closed form (_closed_form) takes the equality rows above the last level
-        # as one weighted block whose QR LAPACK computes here, in preallocated buffers.
-        last = len(self._levels) - 1
-        while last >= 0 and self._levels[last].empty:
-            last -= 1
-        self._last = last
-        self._empty = [lev.empty for lev in self._levels]
-        self._last_ranks: list[int] | None = None
-        self._meta = np.array([L, last, *eq_off, *in_off], dtype=np.int64)
-        m = int(eq_off[last]) if last >= 0 else 0
-        self._m_above = m
-        self._w_above = w[:m, None]
-        self._WA_above = np.zeros((m, n))
-        self._Qfull = np.zeros((n, n), order="F")
-        self._qr_dummy = np.zeros((n, 0), order="F")
-        # The limited coordinates for the compiled default limit pair.
-        self._box_lim = np.vstack([robot.lower, robot.upper])
-        self._box_idx = np.vstack([robot.limited_q, robot.limited_v]).astype(np.int64)
-        self._box_params = np.zeros(3)
+        self._layout = RowLayout(self.stack.levels, n)
+        self._compiled = CompiledCascade(self._layout, robot)
+        self._refinement = ContactRefinement(*self._layout.hard)
         self._lb = np.empty(n)
         self._ub = np.empty(n)
         # The default limit pair is written in one pass; the list is compared each step, so a
         # limit added to it later takes the general path.
         self._pair = default_pair(self.stack.limits)
         self._pair_key = list(self.stack.limits)
-        while len(self._backends) < len(self._levels):
-            self._backends.append(make_backend(self.qp, self.eps))
-        while self.fallback and len(self._fallbacks) < len(self._levels):
+        make = self.backend_factory or (lambda level: make_backend(self.qp, self.eps))
+        while len(self._backends) < len(self._layout.levels):
+            self._backends.append(make(len(self._backends)))
+        while self.fallback and len(self._fallbacks) < len(self._layout.levels):
             self._fallbacks.append(make_backend(self.fallback, self.eps))
 
     def reset(self) -> None:
         """Forget the previous velocity and the backends' warm starts."""
         self.v_prev = None
+        self.reset_warm_starts()
+
+    def reset_warm_starts(self) -> None:
+        """Forget the QP backends' (and fallbacks') warm starts; keep the previous velocity."""
         for b in (*self._backends, *self._fallbacks):
             b.reset()
 
@@ -397,73 +313,41 @@ class Solver:
             dt = check_dt(dt, "step: dt")
         if configuration.robot is not self._robot or self.stack.version != self._version:
             self._bind(configuration.robot)
-        notes: list[str] = []
+        notes: list[Violation] = []
         lb, ub = self._lb, self._ub
-        limits = self.stack.limits
-        pair = self._pair is not None and limits == self._pair_key
-        if not (self.jit and pair):  # else the compiled path writes the box
-            if pair:
+        pair = self._pair is not None and self.stack.limits == self._pair_key
+        compiled = self.jit and self._compiled.applies
+        if not (compiled and pair):  # else the compiled path writes the box
+            self._write_box(configuration, dt, pair, lb, ub, notes)
+        self._layout.fill(configuration, dt)
+        result, qp_from = None, None
+        if compiled:
+            box = (self._pair[1].scale * dt, self._pair[0].margin) if pair else None
+            result, qp_from, outside = self._compiled.solve(
+                configuration, dt, lb, ub, self.damping, box
+            )
+            if outside:  # the compiled box found a joint outside: the NumPy writer names it
                 write_default_pair(configuration, dt, self._pair, lb, ub, notes)
-            else:
-                lb.fill(-np.inf)
-                ub.fill(np.inf)
-                for limit in limits:
-                    limit.apply(configuration, dt, lb, ub, self.v_prev, notes)
-        for block in self._filled:
-            block.fill(configuration, dt)
-        for k, damped in self._damped:
-            mu = 0.0
-            for task, r, cost in damped:
-                we = cost * r
-                mu += task.lm_damping * float(we @ we)
-            self._levels[k].mu = mu
-
-        result, qp_from = (
-            self._closed_form(configuration, dt, lb, ub, pair, notes) if self.jit else (None, None)
-        )
-        # Hard inequality rows always admit dq = 0: from a violating state they only forbid
-        # getting worse.
-        eq0, hard = self._blocks[0]
-        C_hard, lo_hard, hi_hard = hard.J, hard.lo, hard.hi
-        if hard.m and (lo_hard.max() > _START_TOL or hi_hard.min() < -_START_TOL):
-            for task, sl in zip(hard.tasks, hard.slices):
-                if (lo_hard[sl] > _START_TOL).any() or (hi_hard[sl] < -_START_TOL).any():
-                    notes.append(Violation(ViolationKind.VIOLATED_AT_START, task.name))
+        notes += self._hard_rows_outside()
         if result is None:
-            if hard.m:
-                lo_hard = np.minimum(lo_hard, 0.0)
-                hi_hard = np.maximum(hi_hard, 0.0)
-            result = solve_cascade(
-                self._levels, C_hard, lo_hard, hi_hard, lb, ub, self._backends,
-                damping=self.damping, shortcut=self.shortcut, polish=self.polish,
-                fallbacks=self._fallbacks if self.fallback else None, qp_from=qp_from,
-            )  # fmt: skip
+            result = self._numpy_cascade(lb, ub, qp_from)
         dq = result.x
         if not math.isfinite(dq @ dq) and not np.isfinite(dq).all():
             # Never hand NaN to a control loop: name the task whose rows were not finite.
-            for block in self._filled:
-                for task, sl in zip(block.tasks, block.slices):
-                    J, lo, hi = block.J[sl], block.lo[sl], block.hi[sl]
-                    if not np.isfinite(J).all() or np.isnan(lo).any() or np.isnan(hi).any():
-                        raise InvalidInputError(f"task {task.name!r} produced non-finite rows")
+            task = self._layout.nonfinite_task()
+            if task is not None:
+                raise InvalidInputError(f"task {task.name!r} produced non-finite rows")
             dq = np.zeros(lb.shape[0])
             notes.append(Violation(ViolationKind.NON_FINITE, "solution"))
-        violated = notes
-        status = "infeasible" if notes else "ok"
-        J, lo, hi, _ = self._rows
-        if eq0.m:
-            res = J[: eq0.m] @ dq - eq0.lo
-            if float(res @ res) > self.tolerance**2:
-                for task, sl in zip(eq0.tasks, eq0.slices):
-                    r = res[sl]
-                    if float(r @ r) > self.tolerance**2:
-                        violated.append(Violation(ViolationKind.NOT_HELD, task.name))
-                        status = "infeasible"
-        if status == "infeasible" and all(v.kind.about_start for v in violated):
+        violated = notes + self._hard_equalities_not_held(dq)
+        status = "ok"
+        if violated:
             # Only the state it started from was outside (a limit, a hard inequality such as
             # a collision pair inside d_s): the step holds everything and moves back.
-            status = "recovering"
+            about_start = all(v.kind.about_start for v in violated)
+            status = "recovering" if about_start else "infeasible"
         measured = None
+        eq0, hard = self._layout.hard
         # Refine only a step that holds its hard tasks: an infeasible one is already the
         # least-violating motion within the bounds, which a correction would undo.
         if self.contact_refinement and status in ("ok", "recovering") and (eq0.m or hard.m):
@@ -476,9 +360,6 @@ class Solver:
                 if value > self.tolerance:
                     violated.append(Violation(ViolationKind.OFF_AFTER_STEP, name, value))
                     status = "infeasible"
-        # The report's copy of the rows (J dq of the returned step, targets, bounds): the
-        # arrays change next step.
-        snapshot = (J @ dq, lo.copy(), hi.copy(), measured)
         for i, info in enumerate(result.levels):
             if info.method == "qp_failed":
                 violated.append(
@@ -486,7 +367,10 @@ class Solver:
                 )
                 if status in ("ok", "recovering"):
                     status = "degraded"
-        snapshot = (self._numbered, *snapshot)
+        # The report's copy of the rows (J dq of the returned step, targets, bounds): the
+        # arrays change next step.
+        J, lo, hi, _ = self._layout.arrays
+        snapshot = (self._layout.numbered, J @ dq, lo.copy(), hi.copy(), measured)
         velocity = dq / dt
         self.v_prev = velocity
         out = StepResult(
@@ -500,58 +384,56 @@ class Solver:
             )
         return out
 
-    def _closed_form(self, configuration, dt, lb, ub, pair, notes):
-        """The compiled closed-form cascade (:mod:`wbik._kernel`): ``(result, None)``, or
-        ``(None, k)`` when some level needs more (a QP, rank-revealing pivots) and
-        :func:`~wbik.cascade.solve_cascade` must run; ``k`` is the level whose closed form was
-        found infeasible (it goes straight to its QP), ``None`` if unknown.
-
-        With ``pair`` (the default limits) it also writes the box ``lb``, ``ub``; a joint
-        outside its limits is then named by the NumPy version, which writes the same box."""
-        m, n = self._m_above, lb.shape[0]
-        if m >= n:
-            if pair:
-                write_default_pair(configuration, dt, self._pair, lb, ub, notes)
-            return None, None
-        eps = self._eps
-        eps.fill(self.damping)
-        for k, _ in self._damped:
-            eps[k] += self._levels[k].mu
-        Q, qr = self._Qfull, self._qr_dummy
-        if m:
-            np.multiply(self._rows[0][:m], self._w_above, out=self._WA_above)
-            # In place: the transposed C-order block is Fortran-ordered, as LAPACK wants it.
-            qr, tau, _, info = _lapack.dgeqrf(self._WA_above.T, lwork=64 * n, overwrite_a=1)
-            Q[:, :m] = qr
-            Q, _, _ = _lapack.dorgqr(Q, tau, lwork=64 * n, overwrite_a=1)
-        if self._kernel is None:
-            from wbik import _kernel  # numba loads on the first step, not on `import wbik`
-
-            self._kernel = _kernel
-        params = self._box_params
+    def _write_box(self, configuration, dt, pair, lb, ub, notes) -> None:
+        """The joint box ``lb <= dq <= ub`` from the stack's limits (the default pair in one
+        pass)."""
         if pair:
-            params[0] = 1.0
-            params[1] = self._pair[1].scale * dt
-            params[2] = self._pair[0].margin
-        else:
-            params[0] = 0.0
-        robot = configuration.robot
-        code, x, ranks, outside = self._kernel.closed_form(
-            *self._rows, self._meta, eps, lb, ub, configuration.q, self._box_lim,
-            self._box_idx, robot.velocity_limit, params, Q.T, qr.T,
-        )  # fmt: skip
-        if outside:
             write_default_pair(configuration, dt, self._pair, lb, ub, notes)
-        if code != _KERNEL_DONE:
-            return None, (_KERNEL_INFEASIBLE - code if code <= _KERNEL_INFEASIBLE else None)
-        ranks = ranks.tolist()
-        if ranks != self._last_ranks:  # the reports of a closed-form step, reused while equal
-            self._last_ranks = ranks
-            self._closed_infos = [
-                LevelInfo("empty") if empty else LevelInfo("closed_form", rank=rank)
-                for empty, rank in zip(self._empty, ranks)
-            ]
-        return CascadeResult(x, list(self._closed_infos)), None
+            return
+        lb.fill(-np.inf)
+        ub.fill(np.inf)
+        for limit in self.stack.limits:
+            limit.apply(configuration, dt, lb, ub, self.v_prev, notes)
+
+    def _hard_rows_outside(self) -> list[Violation]:
+        """Hard inequality tasks violated at the start (their rows then admit dq = 0: from a
+        violating state they only forbid getting worse)."""
+        _, hard = self._layout.hard
+        if not hard.m or (hard.lo.max() <= _START_TOL and hard.hi.min() >= -_START_TOL):
+            return []
+        return [
+            Violation(ViolationKind.VIOLATED_AT_START, task.name)
+            for task, sl in zip(hard.tasks, hard.slices)
+            if (hard.lo[sl] > _START_TOL).any() or (hard.hi[sl] < -_START_TOL).any()
+        ]
+
+    def _numpy_cascade(self, lb, ub, qp_from):
+        """The NumPy cascade (:func:`~wbik.cascade.solve_cascade`), hard rows clipped to admit
+        dq = 0."""
+        _, hard = self._layout.hard
+        lo_hard, hi_hard = hard.lo, hard.hi
+        if hard.m:
+            lo_hard = np.minimum(lo_hard, 0.0)
+            hi_hard = np.maximum(hi_hard, 0.0)
+        return solve_cascade(
+            self._layout.levels, hard.J, lo_hard, hi_hard, lb, ub, self._backends,
+            damping=self.damping, shortcut=self.shortcut, polish=self.polish,
+            fallbacks=self._fallbacks if self.fallback else None, qp_from=qp_from,
+        )  # fmt: skip
+
+    def _hard_equalities_not_held(self, dq) -> list[Violation]:
+        """Hard equality tasks whose linearised rows ``dq`` does not hold to ``tolerance``."""
+        eq0, _ = self._layout.hard
+        if not eq0.m:
+            return []
+        res = self._layout.arrays[0][: eq0.m] @ dq - eq0.lo
+        if float(res @ res) <= self.tolerance**2:
+            return []
+        return [
+            Violation(ViolationKind.NOT_HELD, task.name)
+            for task, sl in zip(eq0.tasks, eq0.slices)
+            if float(res[sl] @ res[sl]) > self.tolerance**2
+        ]
 
     # ------------------------------------------------------------------ pickling and copies
     def __getstate__(self) -> dict:
@@ -559,7 +441,9 @@ class Solver:
         settings, ``v_prev``). The private ones (QP backend objects, compiled-kernel handle,
         row buffers, scratch configuration) derive from them and are rebuilt at the next step,
         which binds the solver again: the backends start cold (see the class notes)."""
-        return {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
+        state = {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
+        state["backend_factory"] = None
+        return state
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)

@@ -183,8 +183,7 @@ def instrument(
                             recorder=recorder)
         for k in range(n)
     ]  # fmt: skip
-    # The solver creates its per-level backends lazily in this list (wbik.Solver.step).
-    solver._backends[:] = wrappers
+    solver.backend_factory = wrappers.__getitem__  # the solver asks for level k's backend
     return wrappers
 
 
