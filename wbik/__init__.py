@@ -12,11 +12,13 @@ The public API is flat::
 from wbik.collision import Obstacle, PairGroup
 from wbik.configuration import Configuration
 from wbik.exceptions import InfeasibleError, InvalidInputError, SolverNotFoundError, WbikError
+from wbik.ik import IKResult, solve_ik
 from wbik.limits import AccelerationLimits, JointLimits, VelocityLimits
 from wbik.qp import available_backends
+from wbik.report import StepResult
 from wbik.robot import Robot, load_robot, robot_names
 from wbik.scenario import Scenario, ScenarioError, ScenarioResult, load_stack, scenario_names
-from wbik.solver import IKResult, Solver, StepResult, solve_ik, warm_up
+from wbik.solver import Solver, warm_up
 from wbik.stack import Stack
 from wbik.tasks import (
     CollisionAvoidanceTask,

@@ -1,4 +1,4 @@
-"""The step API: ``Solver(stack, qp=...).step(configuration, dt)`` and ``solve_ik``.
+"""The step API: ``Solver(stack, qp=...).step(configuration, dt)``, and :func:`warm_up`.
 
 Units: ``dt`` in seconds; the returned ``velocity`` (nv,) in m/s and rad/s; internally the
 cascade solves for the displacement ``dq = velocity * dt``. ``dt`` is any real number, finite
@@ -10,133 +10,25 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
 
-from wbik import _pose_ik
 from wbik._checks import check_dt, check_number
 from wbik.cascade import solve_cascade
 from wbik.cascade.compiled import CompiledCascade
 from wbik.cascade.layout import RowLayout
-from wbik.configuration import Configuration, check_vector
+from wbik.configuration import Configuration
 from wbik.exceptions import InfeasibleError, InvalidInputError
 from wbik.limits import default_pair, write_default_pair
 from wbik.qp import make_backend
 from wbik.refinement import ContactRefinement
+from wbik.report import StepResult
 from wbik.stack import Stack
 from wbik.violations import Violation, ViolationKind
 
-#: How far (rad or m) a solve_ik answer may be outside a joint limit: rounding only.
-LIMIT_TOL = 1e-9
 #: A hard inequality counts as violated at the start beyond this (task units): below, rounding.
 _START_TOL = 1e-12
-
-
-@dataclass
-class TaskReport:
-    """One task after a step.
-
-    ``error`` is |e(q)| before the step (the task's own units; for a band, the distance
-    outside it); ``residual`` is what the step left undone in the linearised task,
-    |J dq - (-gain e)| (equality) or the band excess (inequality); ``held`` says whether the
-    residual is below the solver's tolerance.
-    """
-
-    name: str
-    level: int
-    error: float
-    residual: float
-    held: bool
-
-
-class StepResult:
-    """What :meth:`Solver.step` returns.
-
-    Attributes
-    ----------
-    velocity : ndarray (nv,)
-        Commanded velocity [m/s, rad/s]; ``dq = velocity * dt``.
-    status : str
-        ``"ok"``; ``"recovering"`` when the step holds every hard constraint but started
-        outside some (a joint limit, a collision pair inside its security distance: named in
-        ``violated``; the step only moves back); ``"infeasible"`` when hard constraints could
-        not all hold (the motion is the least-violating one); ``"degraded"`` when a level's QP
-        failed (its levels above hold).
-    violations : list of Violation
-        What could not hold, or was outside at the start, as typed records
-        (:class:`wbik.Violation`: its ``kind``, the task, joint or level ``name``, how far off).
-    violated : list of str
-        The same as messages (``str`` of each violation), for people.
-    levels : list of LevelInfo
-        How each level was solved (closed form, QP, failed) and its rank.
-    solve_time : float
-        Wall time of the step [s].
-    tasks, active
-        Per-task reports, computed from the returned ``dq`` (after the contact refinement:
-        the hard equality tasks' residuals are then their errors measured at ``q + dq``),
-        and the active box bounds, computed on first access.
-    """
-
-    def __init__(
-        self, velocity, dq, status, violations, levels, solve_time, snapshot, bounds, robot, tol
-    ):
-        self.velocity = velocity
-        self.dq = dq
-        self.status = status
-        self.violations: list[Violation] = violations
-        self.levels = levels
-        self.solve_time = solve_time
-        # (numbered row blocks, J dq of the cascade, lo, hi): copies taken at the step.
-        self._snapshot, self._bounds, self._robot, self._tol = snapshot, bounds, robot, tol
-        self._tasks = None
-
-    @property
-    def violated(self) -> list[str]:
-        """The violations as messages (``"joint limit X (start outside, moving back)"``)."""
-        return [str(v) for v in self.violations]
-
-    @property
-    def tasks(self) -> dict[str, TaskReport]:
-        if self._tasks is None:
-            self._tasks = {}
-            numbered, Jx, lo, hi, measured = self._snapshot
-            for k, block in numbered:
-                # an equality block's bounds are its targets (lo) on both sides
-                bounds = lo if block.equality else hi
-                for task, sl in zip(block.tasks, block.rows):
-                    report = _report(task, k, Jx[sl], lo[sl], bounds[sl], self._tol)
-                    if measured and task.name in measured:
-                        # Refined hard equality: the error measured at q + dq, not linearised.
-                        residual = measured[task.name]
-                        report = TaskReport(
-                            report.name, k, report.error, residual, residual <= self._tol
-                        )
-                    self._tasks[task.name] = report
-        return self._tasks
-
-    @property
-    def active(self) -> list[str]:
-        """Box bounds active at the solution (``"<joint> upper bound"``)."""
-        return _active_bounds(self._robot, self.dq, *self._bounds)
-
-    def level_residual(self, level: int) -> float:
-        """Euclidean norm of the residuals of the tasks at ``level``."""
-        return float(np.sqrt(sum(t.residual**2 for t in self.tasks.values() if t.level == level)))
-
-    def __repr__(self) -> str:
-        return f"StepResult(status={self.status!r}, violated={self.violated}, |v|={np.linalg.norm(self.velocity):.3g})"
-
-
-def _report(task, level, Jx, lo, hi, tol) -> TaskReport:
-    residual = float(np.linalg.norm(np.maximum(lo - Jx, 0) + np.maximum(Jx - hi, 0)))
-    g = task.gain if task.gain > 0 else 1.0
-    if task.is_inequality:
-        error = float(np.linalg.norm(np.maximum(lo, 0) + np.maximum(-hi, 0))) / g
-    else:
-        error = float(np.linalg.norm(lo)) / g
-    return TaskReport(task.name, level, error, residual, residual <= tol)
 
 
 class Solver:
@@ -453,164 +345,6 @@ class Solver:
         self._backends = []
         self._robot = None
         self._version = -1
-
-
-def _active_bounds(robot, dq, lb, ub, tol: float = 1e-9) -> list[str]:
-    names = []
-    at_lo = np.flatnonzero(np.isfinite(lb) & (dq <= lb + tol) & (lb < 0))
-    at_hi = np.flatnonzero(np.isfinite(ub) & (dq >= ub - tol) & (ub > 0))
-    if at_lo.size or at_hi.size:
-        owner = {}
-        for jid in range(1, robot.model.njoints):
-            j = robot.model.joints[jid]
-            for i in range(j.idx_v, j.idx_v + j.nv):
-                owner[i] = robot.model.names[jid]
-        names += [f"{owner[i]} lower bound" for i in at_lo]
-        names += [f"{owner[i]} upper bound" for i in at_hi]
-    return names
-
-
-@dataclass
-class IKResult:
-    """What :func:`solve_ik` returns."""
-
-    q: np.ndarray
-    success: bool
-    errors: dict[str, float]
-    iterations: int
-    restarts: int
-    time: float
-    history: list[float] = field(default_factory=list)
-
-
-def _limit_excess(robot, q: np.ndarray) -> float:
-    """How far (rad or m) the limited coordinates of ``q`` are outside their limits, at most."""
-    if not robot.limited_q.size:
-        return 0.0
-    qs = q[robot.limited_q]
-    return float(max(np.max(robot.lower - qs), np.max(qs - robot.upper), 0.0))
-
-
-def _target_error(task, configuration) -> float:
-    e = task.compute_error(configuration)[task.mask]
-    return float(np.max(np.abs(e))) if e.size else 0.0
-
-
-def solve_ik(
-    robot,
-    stack: Stack,
-    q0: np.ndarray | None = None,
-    *,
-    qp: str = "proxqp",
-    tolerance: float = 1e-5,
-    max_iterations: int = 200,
-    time_budget: float | None = None,
-    restarts: int = 0,
-    rng: np.random.Generator | None = None,
-    dt: float = 1.0,
-    targets: list | None = None,
-    damping: float = 1e-12,
-) -> IKResult:
-    """Iterate steps towards static targets (global IK).
-
-    Success when every target task's error is at most ``tolerance`` on every axis (the
-    TRAC-IK criterion: metres and radians) at a configuration inside the joint limits (a
-    start outside them is first projected inside; ``errors["joint limits"]`` gives what is left
-    outside when that failed). Raises :class:`~wbik.InvalidInputError` when there are no
-    targets. ``targets`` defaults to the stack's frame, position,
-    orientation, relative-frame, CoM and joint tasks. After ``max_iterations`` without success
-    or on stagnation, up to ``restarts`` new starts are drawn inside the limits, while the
-    ``time_budget`` (s) lasts. The best configuration found is returned either way.
-
-    Pose targets (frame, position and orientation tasks) on a stack with no hard task and
-    only posture or damping tasks besides them take a dedicated Levenberg-Marquardt loop
-    with projected joint-limit steps and random restarts (:mod:`wbik._pose_ik`; ``qp``
-    and ``dt`` are then unused, ``damping`` is its smallest damping and regularisers do not
-    steer it). Every other stack iterates :meth:`Solver.step`. ``history`` holds the largest
-    axis error of the targets at each iteration.
-    """
-    from wbik.tasks import CoMTask, FrameTask, JointTask
-
-    t0 = time.perf_counter()
-    dt = check_dt(dt, "solve_ik: dt")
-    rng = np.random.default_rng() if rng is None else rng
-    if targets is None:
-        targets = [
-            t
-            for t in stack.tasks
-            if isinstance(t, (FrameTask, CoMTask, JointTask)) and not t.is_inequality
-        ]
-    if not targets:
-        raise InvalidInputError(
-            "solve_ik: no targets (the stack has no frame, position, orientation, CoM or joint "
-            "equality task, or targets=[] was given): success would mean nothing"
-        )
-    pose_plan = _pose_ik.plan(robot, stack, targets)
-    if pose_plan is not None:
-        q_start = robot.q_ref if q0 is None else np.asarray(q0, dtype=float)
-        if q_start.shape != (robot.nq,) or not np.isfinite(q_start @ q_start):
-            q_start = check_vector(q0, robot.nq, "q0")
-        out = pose_plan.solve(
-            q_start, tolerance=tolerance, max_iterations=max_iterations,
-            time_budget=time_budget, restarts=restarts, rng=rng, damping=damping,
-        )  # fmt: skip
-        return IKResult(*out)
-    solver = Solver(stack, qp, damping=damping)
-    configuration = Configuration(robot, robot.q_ref if q0 is None else q0)
-    if _limit_excess(robot, configuration.q) > 0.0:
-        # A start outside the limits is projected inside (as the pose loop does): the steps
-        # only allow motion back in, nothing would push it there.
-        q = configuration.q.copy()
-        q[robot.limited_q] = np.clip(q[robot.limited_q], robot.lower, robot.upper)
-        configuration.update(q)
-    best_q, best_err = configuration.q.copy(), np.inf
-    history: list[float] = []
-    iterations = 0
-    attempt = 0
-
-    def out_of_time() -> bool:
-        return time_budget is not None and time.perf_counter() - t0 > time_budget
-
-    while True:
-        prev, stalled = np.inf, 0
-        for _ in range(max_iterations):
-            err = max((_target_error(t, configuration) for t in targets), default=0.0)
-            history.append(err)
-            # A configuration outside the joint limits is no solution, however near the
-            # targets: its excess counts as error, and the steps move it back inside.
-            excess = _limit_excess(robot, configuration.q)
-            if excess > LIMIT_TOL:
-                err = max(err, excess, 2.0 * tolerance)
-            if err < best_err:
-                best_q, best_err = configuration.q.copy(), err
-            if err <= tolerance or out_of_time():
-                break
-            stalled = stalled + 1 if err > 0.99 * prev else 0
-            if stalled >= 10:  # stagnation (local minimum, limits): a restart does better
-                break
-            prev = err
-            res = solver.step(configuration, dt)
-            configuration.integrate_inplace(res.velocity, dt)
-            iterations += 1
-        if best_err <= tolerance or attempt >= restarts or out_of_time():
-            break
-        attempt += 1
-        solver.reset()
-        configuration.update(robot.random_configuration(rng))
-    configuration.update(best_q)
-    errors = {t.name: _target_error(t, configuration) for t in targets}
-    excess = _limit_excess(robot, best_q)
-    if excess > LIMIT_TOL:
-        errors["joint limits"] = excess
-    return IKResult(
-        best_q,
-        best_err <= tolerance,
-        errors,
-        iterations,
-        attempt,
-        time.perf_counter() - t0,
-        history,
-    )
 
 
 def warm_up() -> float:

@@ -25,8 +25,8 @@ import numpy as np
 import pinocchio as pin
 
 from wbik import _pose_ik
+from wbik.ik import solve_ik
 from wbik.robot import Robot, load_robot
-from wbik.solver import solve_ik
 from wbik.stack import Stack
 from wbik.tasks import FrameTask
 

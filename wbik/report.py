@@ -1,0 +1,130 @@
+"""What a step returns: :class:`StepResult` (velocity, status, typed violations, levels) and
+its per-task :class:`TaskReport`, computed from the velocity actually returned."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from wbik.violations import Violation
+
+
+@dataclass
+class TaskReport:
+    """One task after a step.
+
+    ``error`` is |e(q)| before the step (the task's own units; for a band, the distance
+    outside it); ``residual`` is what the step left undone in the linearised task,
+    |J dq - (-gain e)| (equality) or the band excess (inequality); ``held`` says whether the
+    residual is below the solver's tolerance.
+    """
+
+    name: str
+    level: int
+    error: float
+    residual: float
+    held: bool
+
+
+class StepResult:
+    """What :meth:`Solver.step` returns.
+
+    Attributes
+    ----------
+    velocity : ndarray (nv,)
+        Commanded velocity [m/s, rad/s]; ``dq = velocity * dt``.
+    status : str
+        ``"ok"``; ``"recovering"`` when the step holds every hard constraint but started
+        outside some (a joint limit, a collision pair inside its security distance: named in
+        ``violated``; the step only moves back); ``"infeasible"`` when hard constraints could
+        not all hold (the motion is the least-violating one); ``"degraded"`` when a level's QP
+        failed (its levels above hold).
+    violations : list of Violation
+        What could not hold, or was outside at the start, as typed records
+        (:class:`wbik.Violation`: its ``kind``, the task, joint or level ``name``, how far off).
+    violated : list of str
+        The same as messages (``str`` of each violation), for people.
+    levels : list of LevelInfo
+        How each level was solved (closed form, QP, failed) and its rank.
+    solve_time : float
+        Wall time of the step [s].
+    tasks, active
+        Per-task reports, computed from the returned ``dq`` (after the contact refinement:
+        the hard equality tasks' residuals are then their errors measured at ``q + dq``),
+        and the active box bounds, computed on first access.
+    """
+
+    def __init__(
+        self, velocity, dq, status, violations, levels, solve_time, snapshot, bounds, robot, tol
+    ):
+        self.velocity = velocity
+        self.dq = dq
+        self.status = status
+        self.violations: list[Violation] = violations
+        self.levels = levels
+        self.solve_time = solve_time
+        # (numbered row blocks, J dq of the cascade, lo, hi): copies taken at the step.
+        self._snapshot, self._bounds, self._robot, self._tol = snapshot, bounds, robot, tol
+        self._tasks = None
+
+    @property
+    def violated(self) -> list[str]:
+        """The violations as messages (``"joint limit X (start outside, moving back)"``)."""
+        return [str(v) for v in self.violations]
+
+    @property
+    def tasks(self) -> dict[str, TaskReport]:
+        if self._tasks is None:
+            self._tasks = {}
+            numbered, Jx, lo, hi, measured = self._snapshot
+            for k, block in numbered:
+                # an equality block's bounds are its targets (lo) on both sides
+                bounds = lo if block.equality else hi
+                for task, sl in zip(block.tasks, block.rows):
+                    report = task_report(task, k, Jx[sl], lo[sl], bounds[sl], self._tol)
+                    if measured and task.name in measured:
+                        # Refined hard equality: the error measured at q + dq, not linearised.
+                        residual = measured[task.name]
+                        report = TaskReport(
+                            report.name, k, report.error, residual, residual <= self._tol
+                        )
+                    self._tasks[task.name] = report
+        return self._tasks
+
+    @property
+    def active(self) -> list[str]:
+        """Box bounds active at the solution (``"<joint> upper bound"``)."""
+        return active_bounds(self._robot, self.dq, *self._bounds)
+
+    def level_residual(self, level: int) -> float:
+        """Euclidean norm of the residuals of the tasks at ``level``."""
+        return float(np.sqrt(sum(t.residual**2 for t in self.tasks.values() if t.level == level)))
+
+    def __repr__(self) -> str:
+        return f"StepResult(status={self.status!r}, violated={self.violated}, |v|={np.linalg.norm(self.velocity):.3g})"
+
+
+def task_report(task, level, Jx, lo, hi, tol) -> TaskReport:
+    residual = float(np.linalg.norm(np.maximum(lo - Jx, 0) + np.maximum(Jx - hi, 0)))
+    g = task.gain if task.gain > 0 else 1.0
+    if task.is_inequality:
+        error = float(np.linalg.norm(np.maximum(lo, 0) + np.maximum(-hi, 0))) / g
+    else:
+        error = float(np.linalg.norm(lo)) / g
+    return TaskReport(task.name, level, error, residual, residual <= tol)
+
+
+def active_bounds(robot, dq, lb, ub, tol: float = 1e-9) -> list[str]:
+    names = []
+    at_lo = np.flatnonzero(np.isfinite(lb) & (dq <= lb + tol) & (lb < 0))
+    at_hi = np.flatnonzero(np.isfinite(ub) & (dq >= ub - tol) & (ub > 0))
+    if at_lo.size or at_hi.size:
+        owner = {}
+        for jid in range(1, robot.model.njoints):
+            j = robot.model.joints[jid]
+            for i in range(j.idx_v, j.idx_v + j.nv):
+                owner[i] = robot.model.names[jid]
+        names += [f"{owner[i]} lower bound" for i in at_lo]
+        names += [f"{owner[i]} upper bound" for i in at_hi]
+    return names
