@@ -497,7 +497,7 @@ def test_tilt_rows_read_the_placements_in_place_as_pinocchio_writes_them():
     """The tilt rows read the tracked bodies' poses from a view of GeometryData.oMg's storage:
     it must follow every placement update (against Pinocchio's own SE3 copies), and rows built
     from a plain copy of the placements (the fallback) must be the same rows."""
-    from wbik.collision import _placement_rows
+    from wbik.collision.coal_views import placement_rows
 
     robot = wbik.load_robot("talos")
     conf = wbik.Configuration(robot)
@@ -524,7 +524,7 @@ def test_tilt_rows_read_the_placements_in_place_as_pinocchio_writes_them():
             ]
         )
         assert np.array_equal(scene._placements, copies)
-        assert np.array_equal(_placement_rows(scene.geom_data.oMg), copies)
+        assert np.array_equal(placement_rows(scene.geom_data.oMg), copies)
     # A twin scene reading a copy (the fallback) asks coal the same queries in the same order,
     # so the same witnesses come back: the rows must be the same, tilt rows included.
     twin = wbik.CollisionAvoidanceTask(obstacles=[wall], links="all", security_distance=D_S)
@@ -549,7 +549,7 @@ def test_queries_in_one_call_give_the_rows_of_one_query_per_pair():
     pairs) and reads coal's results in place. A twin scene asking one pair at a time through
     coal's accessors must get the same rows, step after step, while the candidate set (the
     active pairs) changes both ways."""
-    from wbik import _kernel
+    from wbik.collision import kernels
 
     robot = wbik.load_robot("talos")
     conf = wbik.Configuration(robot)
@@ -587,9 +587,9 @@ def test_queries_in_one_call_give_the_rows_of_one_query_per_pair():
     out, PN = np.zeros(3), np.zeros((6, 3))
     cand = np.arange(3)
     thr = np.full(3, 0.15)
-    assert _kernel.read_results(cand, Dv, NP, NP, thr, 1e6, out, PN) == -1
+    assert kernels.read_results(cand, Dv, NP, NP, thr, 1e6, out, PN) == -1
     Dv[1] = 0.3
-    assert _kernel.read_results(cand, Dv, NP, NP, thr, 1e6, out, PN) == 1
+    assert kernels.read_results(cand, Dv, NP, NP, thr, 1e6, out, PN) == 1
 
 
 def test_correction_rows_bring_a_pair_back_to_the_security_distance():

@@ -15,6 +15,7 @@ from test_backends import N_STACKS, build_case
 
 import wbik
 from wbik import _kernel
+from wbik.collision import kernels as collision_kernels
 
 TOL = 1e-10
 
@@ -112,9 +113,10 @@ def test_warm_up_compiles_every_kernel_and_one_specialisation_serves_all_stacks(
     compiling another specialisation (seconds, in the middle of a control loop)."""
     wbik.warm_up()
     kernels = (
-        _kernel.closed_form, _kernel.collision_block, _kernel.distance_rows, _kernel.tilt_rows,
-        _kernel.advance_bounds, _kernel.may_be_under, _kernel.manipulability_gradient,
-        _kernel.activation_changes, _kernel.read_results,
+        _kernel.closed_form, collision_kernels.collision_block, collision_kernels.distance_rows,
+        collision_kernels.tilt_rows, collision_kernels.advance_bounds,
+        collision_kernels.may_be_under, _kernel.manipulability_gradient,
+        collision_kernels.activation_changes, collision_kernels.read_results,
     )  # fmt: skip
     before = [len(k.signatures) for k in kernels]
     assert all(n >= 1 for n in before), before
@@ -146,5 +148,5 @@ def test_stable_order_is_numpys_stable_argsort():
     for n in range(40):
         keys = rng.integers(0, 5, size=n + 3).astype(float)  # many ties; entries past n ignored
         np.testing.assert_array_equal(
-            _kernel._stable_order(keys, n), np.argsort(keys[:n], kind="stable")
+            collision_kernels.stable_order(keys, n), np.argsort(keys[:n], kind="stable")
         )

@@ -732,7 +732,8 @@ def warm_up() -> float:
     """
     import warnings
 
-    from wbik.collision import Obstacle, convex_collision_model
+    from wbik.collision.geometry import convex_collision_model
+    from wbik.collision.obstacles import Obstacle
     from wbik.robot import load_robot
     from wbik.tasks import CollisionAvoidanceTask, ManipulabilityTask, PostureTask
 

@@ -1,7 +1,7 @@
 r"""Collision avoidance: self-collision and robot-versus-obstacle distances kept above a margin.
 
 One row per watched pair nearer than its influence distance (velocity damper, see
-:mod:`wbik.collision` for the derivation and the broad phase): with witness points
+``docs/collision.md`` for the derivation and the broad phase): with witness points
 :math:`p_1, p_2`, normal :math:`n` and distance d [m],
 
 .. math:: n^T (J_{p_2} - J_{p_1})\, dq \ \ge\ -\beta\,(d - d_s) - n^T u\, dt,\qquad
@@ -31,7 +31,9 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
-from wbik.collision import CollisionScene, Obstacle, PairGroup, PairInfo
+from wbik.collision.obstacles import Obstacle
+from wbik.collision.pairs import PairGroup, PairInfo
+from wbik.collision.scene import CollisionScene
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task
 
@@ -80,12 +82,12 @@ class CollisionAvoidanceTask(Task):
     max_tilt : int, optional
         Most pairs (the nearest inside their influence distance, whose margin a tilt could
         eat) that get four tilt rows instead of one, for face contacts between polytopes (see
-        :meth:`wbik.collision.CollisionScene._tilt_rows`); default ``min(max_rows, 4)``; at
+        ``docs/collision.md``, "Tilt rows"); default ``min(max_rows, 4)``; at
         most :data:`MAX_ROWS`.
     broad_phase : {"motion", "spheres", "none"}
-        See :mod:`wbik.collision`.
+        See :class:`~wbik.collision.scene.CollisionScene`.
     warm_start : {"support", "cached"}
-        See :mod:`wbik.collision`.
+        See :class:`~wbik.collision.scene.CollisionScene`.
     convex : bool
         Use convex hulls of the collision meshes (default; ``False`` queries meshes, ~300 us a
         pair).
