@@ -10,10 +10,6 @@
 The maths is in ``docs/collision.md``. Compiled on first use and cached on disk
 (``cache=True``); :func:`wbik.warm_up` compiles them all up front. This module is imported when
 the first :class:`~wbik.collision.scene.CollisionScene` is built, not on ``import wbik``.
-
-Longer than most modules of the package: the kernels are one idea (the rows of a step) and
-call one another (:func:`collision_block` runs :func:`distance_rows` and :func:`stable_order`,
-:func:`tilt_rows` runs :func:`_tilt_reach`), compiled together.
 """
 
 from __future__ import annotations
