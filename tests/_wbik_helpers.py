@@ -8,6 +8,8 @@
   backend that hangs in C code fails its test instead of hanging the suite.
 * ``cached_robot``, ``fk``: one loaded robot per name, and a frame pose by Pinocchio's own
   forward kinematics on fresh data (the reference of the classical-IK tests).
+* ``build_case``: random stack ``seed`` of the backend-agreement tests (test_backends, and
+  test_kernel's compiled-against-NumPy comparison).
 """
 
 from __future__ import annotations
@@ -236,3 +238,86 @@ UNRELIABLE_BACKENDS = {
 def backend_params(backends):
     """The backends whose answers the accuracy tests hold to their tolerances."""
     return [b for b in backends if b not in UNRELIABLE_BACKENDS]
+
+
+#: The robots and the number of the random stacks of :func:`build_case`.
+ROBOTS = ("ur5", "panda", "talos", "tiago")
+N_STACKS = 50
+
+
+def _ee_task(robot, conf, rng, frame=None):
+    frame = frame or robot.frame("end_effectors")
+    kind = rng.choice(["frame", "position", "orientation"])
+    target = random_se3_near(
+        conf.frame_pose(frame), rng, rng.choice([0.02, 0.2, 1.0]), rng.choice([0.1, 1.0])
+    )
+    gain = float(rng.uniform(0.3, 1.0))
+    if kind == "frame":
+        task = wbik.FrameTask(
+            frame,
+            position_cost=float(rng.uniform(0.5, 5)),
+            orientation_cost=float(rng.uniform(0.1, 1)),
+            gain=gain,
+        )
+        task.set_target(target)
+    elif kind == "position":
+        task = wbik.PositionTask(frame, cost=float(rng.uniform(0.5, 5)), gain=gain)
+        task.set_target(target.translation)
+    else:
+        task = wbik.OrientationTask(frame, cost=float(rng.uniform(0.1, 1)), gain=gain)
+        task.set_target(target.rotation)
+    return task
+
+
+def build_case(seed: int):
+    """(robot, stack, configuration, dt) of random stack ``seed``: deterministic."""
+    rng = np.random.default_rng(7919 + seed)
+    name = ROBOTS[seed % len(ROBOTS)]
+    robot = wbik.load_robot(name)
+    q = robot.random_configuration(rng)
+    if seed % 3 == 0:  # three joints a hair inside a limit: position bounds bind
+        k = rng.choice(robot.limited_q.size, size=3, replace=False)
+        up = rng.integers(2, size=3).astype(bool)
+        q[robot.limited_q[k]] = np.where(up, robot.upper[k] - 1e-3, robot.lower[k] + 1e-3)
+    conf = wbik.Configuration(robot, q)
+    dt = float(rng.choice([0.002, 0.01, 0.05]))
+    n_levels = int(rng.integers(1, 4))
+
+    pool = [_ee_task(robot, conf, rng)]
+    hard = []
+    if name == "talos":
+        for foot in robot.frames["feet"]:
+            task = wbik.FrameTask(foot, name=f"hard {foot}")
+            task.set_target(random_se3_near(conf.frame_pose(foot), rng, 1e-3, 1e-3))
+            hard.append(task)
+        pool.append(_ee_task(robot, conf, rng, robot.frame("end_effectors", 1)))
+        com = wbik.CoMTask(cost=float(rng.uniform(1, 10)), mask=[True, True, False])
+        com.set_target(conf.com + np.r_[rng.normal(scale=0.1, size=2), 0.0])
+        pool.append(com)
+        pool.append(wbik.CoMPolygonTask(robot.frames["feet"], margin=0.02))
+        rel = wbik.RelativeFrameTask(*robot.frames["end_effectors"], gain=0.5)
+        rel.set_target(pin.SE3(np.eye(3), np.array([0.0, 0.3, 0.0])))
+        pool.append(rel)
+    elif name == "tiago":
+        pool.append(_ee_task(robot, conf, rng, robot.frame("head")))
+        rel = wbik.RelativeFrameTask(robot.frame("end_effectors"), "base_link")
+        rel.set_target(
+            random_se3_near(pin.SE3(np.eye(3), np.array([0.6, 0.0, 0.8])), rng, 0.1, 0.5)
+        )
+        pool.append(rel)
+    else:
+        joint = str(rng.choice(robot.joint_names))
+        jid = robot.joint_id(joint)
+        lo = robot.model.lowerPositionLimit[robot.model.joints[jid].idx_q]
+        hi = robot.model.upperPositionLimit[robot.model.joints[jid].idx_q]
+        pool.append(wbik.JointTask({joint: float(rng.uniform(lo, hi))}, cost=0.5))
+    chosen = rng.choice(len(pool), size=int(rng.integers(1, min(3, len(pool)) + 1)), replace=False)
+    levels = [[] for _ in range(n_levels)]
+    for i in chosen:
+        levels[int(rng.integers(n_levels))].append(pool[i])
+    posture = wbik.PostureTask(cost=float(rng.uniform(0.01, 1.0)))
+    posture.set_target(robot.random_configuration(rng))
+    levels[-1].append(posture)
+    if name == "tiago":  # nothing else fixes the planar base in the last level
+        levels[-1].append(wbik.DampingTask(cost=0.1))
+    return robot, wbik.Stack(hard=hard, levels=levels), conf, dt

@@ -10,6 +10,10 @@ counted so that the QP path with active constraints is known to be exercised.
 
 Each backend runs in a forked child with a per-stack timeout, so a backend that hangs fails its
 own test instead of the suite.
+
+Every installed backend, exact or compared, also solves small QPs built from their KKT
+conditions (the optimum is known exactly), and the backend table (:mod:`wbik.qp.registry`)
+is checked: names, order, missing reasons and the suggestion for a bare solver name.
 """
 
 from __future__ import annotations
@@ -17,11 +21,12 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-import pinocchio as pin
 import pytest
-from _wbik_helpers import box_bounds, random_se3_near, reference_cascade, run_forked
+from _wbik_helpers import N_STACKS, box_bounds, build_case, reference_cascade, run_forked
 
 import wbik
+from wbik.exceptions import SolverNotFoundError
+from wbik.qp import registry
 
 BACKENDS = wbik.available_backends()
 #: Backends whose answers wbik relies on: ProxQP, OSQP and DAQP (driven natively; the first
@@ -38,89 +43,9 @@ EXACT = [
 #: are there to be compared (``wbik bench``): they may fail a level, but a failure must be
 #: reported as such and the step must still respect the bounds.
 COMPARED = [b for b in BACKENDS if b not in EXACT]
-ROBOTS = ("ur5", "panda", "talos", "tiago")
-N_STACKS = 50
 TOL = 1e-5
 #: Seconds one stack may take in a backend before the backend is declared hung.
 STACK_TIMEOUT = 5.0
-
-
-def _ee_task(robot, conf, rng, frame=None):
-    frame = frame or robot.frame("end_effectors")
-    kind = rng.choice(["frame", "position", "orientation"])
-    target = random_se3_near(
-        conf.frame_pose(frame), rng, rng.choice([0.02, 0.2, 1.0]), rng.choice([0.1, 1.0])
-    )
-    gain = float(rng.uniform(0.3, 1.0))
-    if kind == "frame":
-        task = wbik.FrameTask(
-            frame,
-            position_cost=float(rng.uniform(0.5, 5)),
-            orientation_cost=float(rng.uniform(0.1, 1)),
-            gain=gain,
-        )
-        task.set_target(target)
-    elif kind == "position":
-        task = wbik.PositionTask(frame, cost=float(rng.uniform(0.5, 5)), gain=gain)
-        task.set_target(target.translation)
-    else:
-        task = wbik.OrientationTask(frame, cost=float(rng.uniform(0.1, 1)), gain=gain)
-        task.set_target(target.rotation)
-    return task
-
-
-def build_case(seed: int):
-    """(robot, stack, configuration, dt) of random stack ``seed``: deterministic."""
-    rng = np.random.default_rng(7919 + seed)
-    name = ROBOTS[seed % len(ROBOTS)]
-    robot = wbik.load_robot(name)
-    q = robot.random_configuration(rng)
-    if seed % 3 == 0:  # three joints a hair inside a limit: position bounds bind
-        k = rng.choice(robot.limited_q.size, size=3, replace=False)
-        up = rng.integers(2, size=3).astype(bool)
-        q[robot.limited_q[k]] = np.where(up, robot.upper[k] - 1e-3, robot.lower[k] + 1e-3)
-    conf = wbik.Configuration(robot, q)
-    dt = float(rng.choice([0.002, 0.01, 0.05]))
-    n_levels = int(rng.integers(1, 4))
-
-    pool = [_ee_task(robot, conf, rng)]
-    hard = []
-    if name == "talos":
-        for foot in robot.frames["feet"]:
-            task = wbik.FrameTask(foot, name=f"hard {foot}")
-            task.set_target(random_se3_near(conf.frame_pose(foot), rng, 1e-3, 1e-3))
-            hard.append(task)
-        pool.append(_ee_task(robot, conf, rng, robot.frame("end_effectors", 1)))
-        com = wbik.CoMTask(cost=float(rng.uniform(1, 10)), mask=[True, True, False])
-        com.set_target(conf.com + np.r_[rng.normal(scale=0.1, size=2), 0.0])
-        pool.append(com)
-        pool.append(wbik.CoMPolygonTask(robot.frames["feet"], margin=0.02))
-        rel = wbik.RelativeFrameTask(*robot.frames["end_effectors"], gain=0.5)
-        rel.set_target(pin.SE3(np.eye(3), np.array([0.0, 0.3, 0.0])))
-        pool.append(rel)
-    elif name == "tiago":
-        pool.append(_ee_task(robot, conf, rng, robot.frame("head")))
-        rel = wbik.RelativeFrameTask(robot.frame("end_effectors"), "base_link")
-        rel.set_target(
-            random_se3_near(pin.SE3(np.eye(3), np.array([0.6, 0.0, 0.8])), rng, 0.1, 0.5)
-        )
-        pool.append(rel)
-    else:
-        joint = str(rng.choice(robot.joint_names))
-        jid = robot.joint_id(joint)
-        lo = robot.model.lowerPositionLimit[robot.model.joints[jid].idx_q]
-        hi = robot.model.upperPositionLimit[robot.model.joints[jid].idx_q]
-        pool.append(wbik.JointTask({joint: float(rng.uniform(lo, hi))}, cost=0.5))
-    chosen = rng.choice(len(pool), size=int(rng.integers(1, min(3, len(pool)) + 1)), replace=False)
-    levels = [[] for _ in range(n_levels)]
-    for i in chosen:
-        levels[int(rng.integers(n_levels))].append(pool[i])
-    posture = wbik.PostureTask(cost=float(rng.uniform(0.01, 1.0)))
-    posture.set_target(robot.random_configuration(rng))
-    levels[-1].append(posture)
-    if name == "tiago":  # nothing else fixes the planar base in the last level
-        levels[-1].append(wbik.DampingTask(cost=0.1))
-    return robot, wbik.Stack(hard=hard, levels=levels), conf, dt
 
 
 def _solve_case(backend: str, seed: int):
@@ -297,3 +222,105 @@ def test_backend_interface_with_equalities_rows_and_bounds(backend):
     assert ref.success
     np.testing.assert_allclose(sol.x, ref.x, atol=2e-6)
     assert np.abs(A @ sol.x - b).max() < 1e-8
+
+
+def kkt_qp(seed: int, n: int = 6):
+    """A QP with every kind of constraint and its exact optimum, built from the KKT conditions:
+    pick ``x``, make an equality row, two inequality rows (one at its upper side, one at its
+    lower side) and two box sides active with multipliers of the right sign, leave the rest
+    slack, and solve stationarity for ``g``. ``H`` is positive definite: the optimum is unique.
+    """
+    rng = np.random.default_rng(seed)
+    L = rng.normal(size=(n, n))
+    H = L @ L.T + np.eye(n)
+    x = rng.uniform(-0.2, 0.2, size=n)
+    A = rng.normal(size=(1, n))
+    b = A @ x
+    C = rng.normal(size=(3, n))
+    c = C @ x
+    lo = np.array([-np.inf, c[1], c[2] - 0.5])  # row 0 at its upper side, row 1 at its lower
+    hi = np.array([c[0], c[1] + 0.3, c[2] + 0.5])  # row 2 slack
+    lb, ub = np.full(n, -np.inf), np.full(n, np.inf)
+    lb[0], ub[0] = x[0] - 1.0, x[0]  # x0 at its upper bound
+    lb[1], ub[1] = x[1], x[1] + 1.0  # x1 at its lower bound
+    lb[2:4] = x[2:4] - 1.0  # slack, one-sided or two-sided
+    ub[3] = x[3] + 0.5
+    y = rng.normal(size=1)
+    z = np.array([0.7, -0.4, 0.0])  # > 0 at an upper side, < 0 at a lower side, 0 when slack
+    zb = np.zeros(n)
+    zb[0], zb[1] = 0.5, -0.6
+    g = -(H @ x + A.T @ y + C.T @ z + zb)
+    return (H, g, A, b, C, lo, hi, lb, ub), x
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_backend_solves_a_qp_with_known_optimum(backend):
+    """Every installed backend (the compared ones too) finds the exact optimum of small,
+    well-conditioned QPs with equality rows, two-sided rows and a half-infinite box."""
+    for seed in range(5):
+        qp, x = kkt_qp(seed)
+        sol = registry.make_backend(backend).solve(*qp)
+        assert sol.ok, (seed, sol.status)
+        err = float(np.abs(sol.x - x).max())
+        assert err < 1e-6, f"seed {seed}: |x - x*| = {err:.3g} ({sol.status})"
+
+
+def test_table_names_order_and_classes():
+    """The available names come from the table, in its order (proxqp, osqp, daqp, then the
+    qpsolvers and casadi families), and each makes a backend of that name."""
+    order = [e.name for e in registry.BACKENDS]
+    assert order[:3] == ["proxqp", "osqp", "daqp"] and order[3:] == ["qpsolvers", "casadi"]
+    ranks = [order.index(n.partition(":")[0]) for n in BACKENDS]
+    assert ranks == sorted(ranks)
+    assert len(set(BACKENDS)) == len(BACKENDS)
+    for name in BACKENDS:
+        backend = registry.make_backend(name)
+        assert isinstance(backend, wbik.qp.QPBackend) and backend.name == name
+        assert registry.missing_reason(name) == ""
+
+
+def test_bare_solver_name_suggests_the_family_member():
+    members = [n for n in BACKENDS if ":" in n]
+    assert members
+    family, _, bare = members[0].partition(":")
+    if bare in BACKENDS:  # a bare name that is a backend of its own needs no suggestion
+        bare = next(n.partition(":")[2] for n in members if n.partition(":")[2] not in BACKENDS)
+    with pytest.raises(SolverNotFoundError) as info:
+        wbik.qp.make_backend(bare)
+    message = str(info.value)
+    assert "did you mean" in message
+    for name in (n for n in BACKENDS if n.partition(":")[2] == bare):
+        assert repr(name) in message.split("available:")[0]
+    assert message.split("available: ")[1] == ", ".join(BACKENDS)
+    # a name far from every backend gets no suggestion, only the list
+    with pytest.raises(SolverNotFoundError, match=r"'gurobi-ish'; available: "):
+        wbik.qp.make_backend("gurobi-ish")
+
+
+def test_missing_reasons_come_from_the_table(monkeypatch):
+    """A backend whose package does not import is missing with its entry's reason; a new
+    entry is all a backend needs to be listed, made and reported."""
+    assert registry.missing_reason("nosuchqp") is None
+    assert registry.missing_reason("qpsolvers:") is None
+    assert "pip install nosuch" in registry.missing_reason("qpsolvers:nosuch")
+    assert "no conic plugin 'nosuch'" in registry.missing_reason("casadi:nosuch")
+    gone = registry.BackendEntry(
+        "gone", "wbik.qp.daqp_backend:DAQPBackend", requires="wbik_no_such_module", missing="m"
+    )
+    extra = registry.BackendEntry(
+        "extra", "wbik.qp.daqp_backend:DAQPBackend", requires="daqp", missing="unused"
+    )
+    monkeypatch.setattr(registry, "BACKENDS", (*registry.BACKENDS, gone, extra))
+    registry.available_backends.cache_clear()
+    try:
+        assert registry.available_backends() == (*BACKENDS, "extra")
+        assert registry.missing_reason("gone") == "m"
+        assert registry.missing_reason("extra") == ""
+        assert type(registry.make_backend("extra")).__name__ == "DAQPBackend"
+        from wbik.bench.backends import resolve_backends
+
+        assert resolve_backends(["extra", "gone"]) == (["extra"], {"gone": "m"})
+    finally:
+        monkeypatch.undo()
+        registry.available_backends.cache_clear()
+    assert registry.available_backends() == BACKENDS

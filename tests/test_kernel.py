@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_backends import N_STACKS, build_case
+from _wbik_helpers import N_STACKS, build_case
 
 import wbik
 from wbik import _kernel
