@@ -66,6 +66,9 @@ class Robot:
         or ``pin.VISUAL`` on this (reduced) model. Called lazily, once per kind.
     """
 
+    #: The registry entry (robots/*.toml) of a robot made by :func:`load_robot`; unset otherwise.
+    spec: dict[str, Any]
+
     def __init__(
         self,
         model: pin.Model,
@@ -535,12 +538,12 @@ def _apply_velocity_limits(
     if base != "fixed":
         j = model.joints[1]
         if base_limit is not None:
-            base_limit = np.asarray(base_limit, dtype=float)
-            if base_limit.shape != (j.nv,):
+            limit = np.asarray(base_limit, dtype=float)
+            if limit.shape != (j.nv,):
                 raise InvalidInputError(
-                    f"base_velocity_limit needs {j.nv} values for a {base} base, got {base_limit.size}"
+                    f"base_velocity_limit needs {j.nv} values for a {base} base, got {limit.size}"
                 )
-            vmax[j.idx_v : j.idx_v + j.nv] = base_limit
+            vmax[j.idx_v : j.idx_v + j.nv] = limit
         else:
             vmax[j.idx_v : j.idx_v + j.nv] = np.inf
     model.velocityLimit = vmax

@@ -116,7 +116,10 @@ def _merge(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.n
     return np.vstack(verts), np.vstack(faces)
 
 
-def _floor(centre: np.ndarray, half: float, pitch: float = 0.5):
+_Mesh = tuple[np.ndarray, np.ndarray]
+
+
+def _floor(centre: np.ndarray, half: float, pitch: float = 0.5) -> tuple[_Mesh, _Mesh]:
     """A floor at z = 0: a thin plate, and strips every ``pitch`` m (two meshes)."""
     V, F = _box(np.array([half, half, 0.004]))
     plate = (V + [centre[0], centre[1], -0.0045], F)
@@ -293,7 +296,7 @@ class _Commands:
         )
 
 
-def _hex(rgba: Sequence[float]) -> int:
+def _hex(rgba: Sequence[float] | np.ndarray) -> int:
     r, g, b = (int(round(255 * min(max(float(c), 0.0), 1.0))) for c in list(rgba)[:3])
     return (r << 16) | (g << 8) | b
 
@@ -354,7 +357,7 @@ document.body.dataset.wbik = "ready:" + wbikCommands.length;
 
 def animation_html(
     robot: Robot,
-    times: Sequence[float],
+    times: Sequence[float] | np.ndarray,
     qs: np.ndarray,
     *,
     obstacles: Sequence[BoxObstacle] = (),

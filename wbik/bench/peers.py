@@ -22,6 +22,7 @@ norms, as in :mod:`wbik.bench.scenarios`). Ratios are ``peer / wbik`` (above 1: 
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import time
 from collections.abc import Callable, Sequence
@@ -131,7 +132,7 @@ class PinkSide:
         self.mirrors: list[tuple[Any, Any]] = []
 
         def make(name: str, hard: bool = False):
-            task = scenario.tasks[name]
+            task: Any = scenario.tasks[name]  # dispatched on type(task) below
             task.bind(robot)
             kind = type(task)
             if hard and (kind in (PositionTask, OrientationTask) or not np.all(task.mask)):
@@ -263,7 +264,7 @@ class PlacoSide:
         self.sync()
 
     def _make(self, name: str, priority: str):
-        task = self.scenario.tasks[name]
+        task: Any = self.scenario.tasks[name]  # dispatched on type(task) below
         task.bind(self.scenario.robot)
         kind = type(task)
         if not np.all(task.mask) and kind is not DampingTask:
@@ -469,12 +470,13 @@ def run_peers(
             if missing[n]:
                 entry["peers"][n] = {"status": "missing", "reason": missing[n]}
                 continue
+            make: Callable[[], Any]
             try:
                 if n == "pink":
                     solver = pink_solver(qp)
-                    make = lambda s=solver, sc=scenario: PinkSide(sc, s)  # noqa: E731
+                    make = functools.partial(PinkSide, scenario, solver)
                 else:
-                    make = lambda sc=scenario: PlacoSide(sc)  # noqa: E731
+                    make = functools.partial(PlacoSide, scenario)
                 side = make()  # raises NotExpressible before any run
                 entry["peers"][n] = {"status": "ok", "mapping": side.mapping}
                 if n == "pink":
@@ -485,7 +487,7 @@ def run_peers(
             except Exception as exc:
                 entry["peers"][n] = {"status": "error", "reason": f"{type(exc).__name__}: {exc}"}
         if makers:
-            wbik = _best_of(scenario, lambda sc=scenario: WbikSide(sc, qp), steps, repeats)
+            wbik = _best_of(scenario, functools.partial(WbikSide, scenario, qp), steps, repeats)
             entry["wbik"] = wbik
             for n, make in makers.items():
                 try:

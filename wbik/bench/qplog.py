@@ -27,14 +27,14 @@ import re
 import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from wbik.bench.backends import resolve_backends
 from wbik.bench.scenarios import percentiles_us
 from wbik.qp import make_backend
-from wbik.qp.recording import QP_FIELDS, QPRecord, QPRecorder
+from wbik.qp.recording import QP_FIELDS, QPArrays, QPRecord, QPRecorder
 
 FORMAT = "wbik-qp-log/1"
 _FIELDS = (*QP_FIELDS, "x")
@@ -56,7 +56,7 @@ def save_log(recorder: QPRecorder, folder: str | Path, run: dict[str, Any]) -> P
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{_safe(run['scenario'])}__{_safe(run['qp'])}__{run['start']}.npz"
     records = recorder.records
-    arrays: dict[str, np.ndarray] = {}
+    arrays: dict[str, Any] = {}  # Any: numpy types savez's ** as its allow_pickle
     for f in _FIELDS:
         shapes, chunks = [], []
         for r in records:
@@ -97,7 +97,8 @@ def load_log(path: str | Path) -> tuple[dict[str, Any], list[QPRecord]]:
         fields: dict[str, list] = {}
         for f in _FIELDS:
             data, shapes = z[f"{f}__data"], z[f"{f}__shape"]
-            out, pos = [], 0
+            out: list[np.ndarray | None] = []
+            pos = 0
             for rows, cols in shapes:
                 if rows < 0:
                     out.append(None)
@@ -111,7 +112,7 @@ def load_log(path: str | Path) -> tuple[dict[str, Any], list[QPRecord]]:
     for i in range(meta["count"]):
         records.append(
             QPRecord(
-                *(fields[f][i] for f in QP_FIELDS), level=meta["level"][i],
+                *cast(QPArrays, tuple(fields[f][i] for f in QP_FIELDS)), level=meta["level"][i],
                 step=meta["step"][i], warm=meta["warm"][i], x=fields["x"][i],
                 status=meta["status"][i], time=meta["time"][i],
             )
@@ -224,8 +225,8 @@ def replay(
         say(f"bench qps [{b}/{len(usable)}] {name}: {n_problems} QPs from {len(files)} file(s)")
         sols: dict[tuple[int, int], tuple[np.ndarray | None, float]] = {}
         for fi, (_, _, records) in enumerate(logs):
-            for ri, solved in enumerate(replay_records(records, name, cold=cold, eps=eps)):
-                sols[(fi, ri)] = solved
+            for ri, found in enumerate(replay_records(records, name, cold=cold, eps=eps)):
+                sols[(fi, ri)] = found
         solutions[name] = sols
     # Best cost within the primal tolerance, over every backend and the run itself.
     best: dict[tuple[int, int], float] = {}

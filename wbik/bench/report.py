@@ -155,7 +155,7 @@ def peers_table(peers: list[dict[str, Any]], markdown: bool = False, clock: str 
 
 def reach_table(reach: dict[str, Any], markdown: bool = False) -> str:
     """Per robot: solve rate and mean time from the mid-range start and from random starts."""
-    by = {}
+    by: dict[str, dict[str, Any]] = {}
     for r in reach["results"]:
         by.setdefault(r["robot"], {})[r["start"]] = r
     starts = reach["settings"]["starts"]

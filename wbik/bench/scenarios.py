@@ -30,7 +30,7 @@ import platform
 import sys
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -159,7 +159,8 @@ def run_case(
     solver = Solver(scenario.stack, qp, **_solver_options(scenario, shortcut, polish))
     wrappers = instrument(solver, warm=warm, recorder=recorder)
     probe = _Probe(solver, wrappers, recorder)
-    scenario.make_solver = lambda qp=None: probe  # Scenario.run asks for its solver here
+    # Scenario.run asks for its solver here; the probe stands in for a Solver (Any: duck-typed).
+    cast(Any, scenario).make_solver = lambda qp=None: probe
     try:
         result = scenario.run(qp, steps=steps, progress=progress)
     except Exception as exc:  # a backend that crashes is a result, not the end of the bench
@@ -311,7 +312,7 @@ def run_bench(
                 )  # fmt: skip
                 if progress is not None and hasattr(progress, "close"):
                     progress.close()
-                if recorder is not None:
+                if recorder is not None and save_qps is not None:
                     from wbik.bench.qplog import save_log
 
                     path = save_log(recorder, save_qps, run)

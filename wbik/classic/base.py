@@ -368,9 +368,9 @@ class IKMethod:
         Whether a free-flyer or planar base moves (default: held at ``q0``).
     """
 
-    name: ClassVar[str] = "method"
+    name: str = "method"
     #: Whether the method solves pose targets (otherwise it solves the position part).
-    solves_pose: ClassVar[bool] = True
+    solves_pose: bool = True
     #: Whether iterations mean anything (closed forms: False).
     iterative: ClassVar[bool] = True
 
@@ -427,7 +427,7 @@ class IKMethod:
             target = target.position_only()
         q0 = self.check_q(self.robot.q_ref if q0 is None else q0)
         t0 = time.perf_counter()
-        best = None
+        best: tuple[np.ndarray, float, float, bool, str, list, dict] | None = None
         start = q0
         iterations = 0
         for attempt in range(self.restarts + 1):
@@ -447,6 +447,7 @@ class IKMethod:
                 break
             start = self.robot.random_configuration(self.rng)
         elapsed = time.perf_counter() - t0
+        assert best is not None  # the loop runs at least once
         q, ep, er, ok, status, history, info = best
         if ok and status in ("max_iterations", "stagnated", "failed", "infeasible", "approximate"):
             status = "converged"  # within tolerance whatever the solver's own verdict

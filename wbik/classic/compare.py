@@ -28,7 +28,7 @@ import argparse
 import json
 import sys
 import time
-from typing import Any, TextIO
+from typing import Any, TextIO, cast
 
 import numpy as np
 
@@ -254,7 +254,7 @@ def run_robot(name: str, args: argparse.Namespace, progress: Progress) -> dict[s
         summary["stretch"] = _singular_report(s)
         summary["beyond"] = _singular_report(method.solve(parse_target(beyond, kind), q0))
         if key == "learned":
-            summary["training_time_s"] = method.training_time
+            summary["training_time_s"] = cast(Any, method).training_time  # a LearnedIK
             summary["position_error_p10_p50_p90"] = [
                 _percentile([r.position_error for r in results], p) for p in (10, 50, 90)
             ]

@@ -256,11 +256,12 @@ class LearnedIK(IKMethod):
 
     def save(self, path: str | Path) -> None:
         """Write the network and its scalings to ``path`` (.npz)."""
-        self._require_net()
+        net = self._require_net()
+        layers: dict[str, Any] = {f"arr_{i}": p for i, p in enumerate(net.params)}
         np.savez(
             path,
-            **{f"arr_{i}": p for i, p in enumerate(self.net.params)},
-            sizes=np.array(self.net.sizes),
+            **layers,
+            sizes=np.array(net.sizes),
             xm=self._xm,
             xs=self._xs,
             ym=self._ym,
@@ -280,19 +281,20 @@ class LearnedIK(IKMethod):
             raise InvalidInputError(f"{path}: network outputs do not match this robot's chain")
         self.net = net
 
-    def _require_net(self) -> None:
+    def _require_net(self) -> MLP:
         if self.net is None:
             raise InvalidInputError("LearnedIK: the network is not trained (call train or load)")
+        return self.net
 
     # ------------------------------------------------------------------ inference
     def predict(self, target: Target, q_base: np.ndarray | None = None) -> np.ndarray:
         """The network's configuration for ``target`` (other joints from ``q_base``)."""
-        self._require_net()
+        net = self._require_net()
         R = target.rotation if self.mode == "pose" else None
         if self.mode == "pose" and R is None:
             raise InvalidInputError("LearnedIK trained on poses needs a pose target")
         x = (pose_features(R, target.position) - self._xm) / self._xs
-        y = self.net.predict(x)[0] * self._ys + self._ym
+        y = net.predict(x)[0] * self._ys + self._ym
         return self._decode(y, self.robot.q_ref if q_base is None else q_base)
 
     def _solve(self, target: Target, q0: np.ndarray):
@@ -338,7 +340,7 @@ class LearnedWarmStartIK(IKMethod):
         self.learned = learned
         self.fallback = bool(fallback)
         self.solves_pose = learned.solves_pose
-        opts = {"tolerance": self.tolerance, "max_iterations": self.max_iterations}
+        opts: dict[str, Any] = {"tolerance": self.tolerance, "max_iterations": self.max_iterations}
         opts.update(qp_options or {})
         self.qp = QPStackIK(learned.robot, learned.frame, **opts)
 

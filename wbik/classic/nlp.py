@@ -23,7 +23,7 @@ both subject to the joint limits as bounds :math:`x_{min} \le x \le x_{max}` and
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import casadi as ca
 import numpy as np
@@ -179,7 +179,7 @@ class NLPIK(IKMethod):
             err.append(log3(Rt.T @ R))
         e = ca.vertcat(*err)
         posture = 0.5 * self.wq * ca.sumsqr(x - xpost)
-        g = [ca.sumsqr(x[s]) - 1 for s in self._unit]
+        g: Any = [ca.sumsqr(x[s]) - 1 for s in self._unit]
         if self.formulation == "least_squares":
             f = 0.5 * self.wp * ca.sumsqr(ep) + posture
             if pose:
@@ -190,7 +190,7 @@ class NLPIK(IKMethod):
         g = ca.vertcat(*g) if g else ca.SX.zeros(0, 1)
         params = ca.vertcat(qf, pt, ca.reshape(Rt, 9, 1), xpost)
         recorder = _Recorder(nx, g.shape[0], params.shape[0])
-        options = {
+        options: dict[str, Any] = {
             "ipopt.print_level": 0,
             "ipopt.sb": "yes",
             "print_time": False,
@@ -215,7 +215,7 @@ class NLPIK(IKMethod):
         if pose not in self._solvers:
             self._solvers[pose] = self._build(pose)
         solver, recorder, ng = self._solvers[pose]
-        R = target.rotation if pose else np.eye(3)
+        R = cast(np.ndarray, target.rotation) if pose else np.eye(3)
         params = np.concatenate([q0, target.position, R.ravel(order="F"), self.posture[self._xq]])
         x0 = np.clip(q0[self._xq], self._lbx, self._ubx)
         recorder.xs = []

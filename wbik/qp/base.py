@@ -50,8 +50,9 @@ class QPBackend:
     #: differs from the first try).
     warm_starts = True
 
-    def __init__(self, eps: float = 1e-9, max_iter: int = 10000):
+    def __init__(self, eps: float = 1e-9, max_iter: int | None = 10000):
         self.eps = eps
+        #: Iteration bound (``None``: the solver's own, for one that takes none).
         self.max_iter = max_iter
 
     def solve(

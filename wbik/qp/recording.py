@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
@@ -27,6 +28,11 @@ from wbik.qp.base import QPBackend, QPSolution
 
 #: The fields of one QP, in the order of :meth:`QPBackend.solve`.
 QP_FIELDS = ("H", "g", "A", "b", "C", "l", "u", "lb", "ub")
+#: One QP's arrays, in the order of :data:`QP_FIELDS`.
+QPArrays = tuple[
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+]  # fmt: skip
 
 
 @dataclass
@@ -70,9 +76,9 @@ class QPRecord:
     time: float = 0.0
 
     @property
-    def arrays(self) -> tuple[np.ndarray, ...]:
+    def arrays(self) -> QPArrays:
         """``(H, g, A, b, C, l, u, lb, ub)``, ready for ``backend.solve(*record.arrays)``."""
-        return tuple(getattr(self, f) for f in QP_FIELDS)
+        return cast(QPArrays, tuple(getattr(self, f) for f in QP_FIELDS))
 
 
 @dataclass
@@ -84,7 +90,7 @@ class QPRecorder:
 
     def add(self, arrays: tuple, level: int, warm: bool, sol: QPSolution, elapsed: float) -> None:
         """Append a copy of one QP and its solution."""
-        copies = [np.array(a, dtype=float, copy=True) for a in arrays]
+        copies = cast(QPArrays, tuple(np.array(a, dtype=float, copy=True) for a in arrays))
         x = None if sol.x is None else np.array(sol.x, dtype=float, copy=True)
         self.records.append(
             QPRecord(*copies, level=level, step=self.step, warm=warm, x=x,
