@@ -100,7 +100,7 @@ class Configuration:
         Configuration (nq,). Defaults to ``robot.q_ref``.
     """
 
-    def __init__(self, robot: Robot, q: np.ndarray | None = None):
+    def __init__(self, robot: Robot, q: np.ndarray | None = None) -> None:
         self.robot = robot
         self.model = robot.model
         self.data = robot.model.createData()

@@ -24,6 +24,6 @@ class InfeasibleError(WbikError, RuntimeError):
         Names of the constraints or hard tasks that could not hold.
     """
 
-    def __init__(self, message: str, violated: list[str] | None = None):
+    def __init__(self, message: str, violated: list[str] | None = None) -> None:
         super().__init__(message)
         self.violated = list(violated or [])

@@ -13,9 +13,16 @@ with the position limits, the position limits win and the coordinate is reported
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from wbik.exceptions import InvalidInputError
+
+if TYPE_CHECKING:
+    from wbik.configuration import Configuration
 
 #: A coordinate counts as "outside its limit" beyond this (rad or m): below it, rounding.
 _OUTSIDE_TOL = 1e-12
@@ -33,16 +40,26 @@ class JointLimits:
 
     name = "joint_position_limits"
 
-    def __init__(self, margin: float = 0.0):
+    def __init__(self, margin: float = 0.0) -> None:
         if not np.isfinite(margin) or margin < 0:
             raise InvalidInputError("JointLimits: margin must be finite and >= 0")
         self.margin = float(margin)
 
-    def apply(self, configuration, dt, lb, ub, v_prev, report):
+    def apply(
+        self,
+        configuration: Configuration,
+        dt: float,
+        lb: np.ndarray,
+        ub: np.ndarray,
+        v_prev: np.ndarray | None,
+        report: list[str],
+    ) -> None:
         _intersect_position_bounds(configuration, self.margin, lb, ub, report)
 
 
-def _intersect_position_bounds(configuration, margin, lb, ub, report) -> None:
+def _intersect_position_bounds(
+    configuration: Configuration, margin: float, lb: np.ndarray, ub: np.ndarray, report: list[str]
+) -> None:
     """Intersect ``[lb, ub]`` with the position bounds, clipped so that they admit dq = 0."""
     r = configuration.robot
     if not r.limited_q.size:
@@ -72,7 +89,7 @@ def _intersect_position_bounds(configuration, margin, lb, ub, report) -> None:
         ub[idx] = np.minimum(ub[idx], hi)
 
 
-def default_pair(limits) -> tuple[JointLimits, VelocityLimits] | None:
+def default_pair(limits: Sequence[Any]) -> tuple[JointLimits, VelocityLimits] | None:
     """The two limits when ``limits`` are one :class:`JointLimits` and one
     :class:`VelocityLimits` (the default pair, any order), else ``None``."""
     if len(limits) != 2:
@@ -83,7 +100,14 @@ def default_pair(limits) -> tuple[JointLimits, VelocityLimits] | None:
     return kinds[JointLimits], kinds[VelocityLimits]
 
 
-def write_default_pair(configuration, dt, pair, lb, ub, report) -> None:
+def write_default_pair(
+    configuration: Configuration,
+    dt: float,
+    pair: tuple[JointLimits, VelocityLimits],
+    lb: np.ndarray,
+    ub: np.ndarray,
+    report: list[str],
+) -> None:
     """``lb``, ``ub`` of the default pair in one pass: velocity bounds written, then the
     position bounds intersected (what the two ``apply`` give from an unbounded box)."""
     position, velocity = pair
@@ -97,12 +121,20 @@ class VelocityLimits:
 
     name = "velocity_limits"
 
-    def __init__(self, scale: float = 1.0):
+    def __init__(self, scale: float = 1.0) -> None:
         if not np.isfinite(scale) or scale <= 0:
             raise InvalidInputError("VelocityLimits: scale must be > 0")
         self.scale = float(scale)
 
-    def apply(self, configuration, dt, lb, ub, v_prev, report):
+    def apply(
+        self,
+        configuration: Configuration,
+        dt: float,
+        lb: np.ndarray,
+        ub: np.ndarray,
+        v_prev: np.ndarray | None,
+        report: list[str],
+    ) -> None:
         vmax = configuration.robot.velocity_limit * (self.scale * dt)
         np.minimum(ub, vmax, out=ub)
         np.negative(vmax, out=vmax)
@@ -120,13 +152,21 @@ class AccelerationLimits:
 
     name = "acceleration_limits"
 
-    def __init__(self, a_max):
+    def __init__(self, a_max: float | ArrayLike) -> None:
         a = np.asarray(a_max, dtype=float)
         if np.any(np.isnan(a)) or np.any(a <= 0):
             raise InvalidInputError("AccelerationLimits: a_max must be > 0")
         self.a_max = a
 
-    def apply(self, configuration, dt, lb, ub, v_prev, report):
+    def apply(
+        self,
+        configuration: Configuration,
+        dt: float,
+        lb: np.ndarray,
+        ub: np.ndarray,
+        v_prev: np.ndarray | None,
+        report: list[str],
+    ) -> None:
         nv = configuration.model.nv
         a = np.broadcast_to(self.a_max, (nv,))
         if v_prev is None:
@@ -143,6 +183,6 @@ class AccelerationLimits:
         lb[:], ub[:] = new_lb, new_ub
 
 
-def default_limits():
+def default_limits() -> list[JointLimits | VelocityLimits]:
     """Position and velocity limits, what every stack gets unless told otherwise."""
     return [JointLimits(), VelocityLimits()]

@@ -81,7 +81,7 @@ class Robot:
         description: str = "",
         geometry_loader: Any = None,
         srdf: str | None = None,
-    ):
+    ) -> None:
         if base not in BASE_TYPES:
             raise InvalidInputError(f"base must be one of {BASE_TYPES}, got {base!r}")
         self.model = model

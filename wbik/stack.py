@@ -56,7 +56,7 @@ class Stack:
         *,
         hard: Iterable[Task] = (),
         limits: Sequence | None = None,
-    ):
+    ) -> None:
         levels = _task_lists(levels)
         hard = _tasks_of(hard, "hard", "hard=[task]")
         self.levels: list[list[Task]] = [[]]

@@ -186,7 +186,7 @@ _EXT = {np.dtype(np.float32): (0x17, "Float32Array"), np.dtype(np.uint16): (0x14
 class _Commands:
     """Meshcat viewer commands, msgpack-encoded, replayed by the page."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.umsgpack = _require("umsgpack")
         self.blobs: list[bytes] = []
         self._uid = 0

@@ -117,7 +117,7 @@ class PinkSide:
 
     name = "pink"
 
-    def __init__(self, scenario: Scenario, solver: str):
+    def __init__(self, scenario: Scenario, solver: str) -> None:
         import pink
         from pink import tasks as pt
 
@@ -214,7 +214,7 @@ class PlacoSide:
 
     name = "placo"
 
-    def __init__(self, scenario: Scenario):
+    def __init__(self, scenario: Scenario) -> None:
         import placo
 
         from wbik._resources import example_robot_data_dir
@@ -347,7 +347,7 @@ class WbikSide:
 
     name = "wbik"
 
-    def __init__(self, scenario: Scenario, qp: str):
+    def __init__(self, scenario: Scenario, qp: str) -> None:
         self.solver = scenario.make_solver(qp)
         self.configuration = scenario.configuration()
         self.mapping = "the scenario's stack"

@@ -63,7 +63,7 @@ def percentiles_us(seconds: Sequence[float] | np.ndarray) -> dict[str, float]:
 class _Probe:
     """Stands in for the scenario's solver: steps the real one and notes what each step did."""
 
-    def __init__(self, solver: Solver, wrappers: list, recorder: QPRecorder | None):
+    def __init__(self, solver: Solver, wrappers: list, recorder: QPRecorder | None) -> None:
         self.solver = solver
         self.qp = solver.qp
         self.wrappers = wrappers

@@ -67,6 +67,10 @@ STATUSES = (
 )
 
 
+#: What :meth:`IKMethod._solve` returns: ``(q, status, history, info)``.
+Outcome = tuple[np.ndarray, str, list[tuple[float, float]], dict[str, Any]]
+
+
 @dataclass
 class Target:
     """A parsed IK target: a position (3,) [m] and, for a pose, a rotation (3, 3)."""
@@ -229,7 +233,7 @@ class Chain:
         Whether a free-flyer or planar base is a decision variable (default: held at ``q0``).
     """
 
-    def __init__(self, robot: Robot, frame: str, *, include_base: bool = False):
+    def __init__(self, robot: Robot, frame: str, *, include_base: bool = False) -> None:
         if not isinstance(robot, Robot):
             raise InvalidInputError(f"robot must be a wbik.Robot, got {type(robot).__name__}")
         self.robot = robot
@@ -384,7 +388,7 @@ class IKMethod:
         restarts: int = 0,
         seed: int | None = 0,
         include_base: bool = False,
-    ):
+    ) -> None:
         if not isinstance(robot, Robot):
             raise InvalidInputError(f"robot must be a wbik.Robot, got {type(robot).__name__}")
         if frame is None:
@@ -484,9 +488,7 @@ class IKMethod:
         return arr
 
     # ------------------------------------------------------------------ to implement
-    def _solve(
-        self, target: Target, q0: np.ndarray
-    ) -> tuple[np.ndarray, str, list[tuple[float, float]], dict[str, Any]]:
+    def _solve(self, target: Target, q0: np.ndarray) -> Outcome:
         """Return ``(q, status, history, info)``; ``history`` holds (position, rotation) errors."""
         raise NotImplementedError
 
@@ -510,7 +512,7 @@ def positive(value: Any, what: str, *, allow_zero: bool = False) -> float:
 class Stagnation:
     """Stopping rule: no relative improvement of ``min_decrease`` in ``patience`` iterations."""
 
-    def __init__(self, patience: int = 20, min_decrease: float = 1e-3):
+    def __init__(self, patience: int = 20, min_decrease: float = 1e-3) -> None:
         self.patience = patience
         self.min_decrease = min_decrease
         self.best = np.inf
@@ -544,7 +546,7 @@ class JacobianIteration(IKMethod):
         patience: int = 20,
         max_step: float | None = None,
         **kwargs: Any,
-    ):
+    ) -> None:
         super().__init__(robot, frame, **kwargs)
         self.clamp_limits = bool(clamp_limits)
         self.patience = int(patience)
@@ -555,7 +557,7 @@ class JacobianIteration(IKMethod):
         """The update (n,) over the chain columns from Jacobian ``J`` and error ``e``."""
         raise NotImplementedError
 
-    def _solve(self, target, q0):
+    def _solve(self, target: Target, q0: np.ndarray) -> Outcome:
         chain = self.chain
         q = q0.copy()
         if self.clamp_limits:

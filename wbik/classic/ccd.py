@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from wbik.classic.base import IKMethod, Stagnation
+from wbik.classic.base import IKMethod, Outcome, Stagnation, Target
 
 
 def cross(a: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -58,7 +58,7 @@ class CCDIK(IKMethod):
         self.patience = int(patience)
         self._reversed = list(reversed(self.chain.joints))
 
-    def _solve(self, target, q0):
+    def _solve(self, target: Target, q0: np.ndarray) -> Outcome:
         chain, model, data = self.chain, self.chain.model, self.chain.data
         t = target.position
         q = chain.clamp(q0.copy())

@@ -59,7 +59,7 @@ ROWS: list[tuple[str, str, dict[str, Any], str]] = [
 class Progress:
     """A one-line progress report on stderr, refreshed at most once a second."""
 
-    def __init__(self, stream: TextIO | None = None, quiet: bool = False):
+    def __init__(self, stream: TextIO | None = None, quiet: bool = False) -> None:
         self.stream = sys.stderr if stream is None else stream
         self.quiet = quiet
         self._last = 0.0

@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from wbik.classic.base import IKMethod, Stagnation
+from wbik.classic.base import IKMethod, Outcome, Stagnation, Target
 from wbik.classic.ccd import cross, rotate
 
 #: Joint origins closer than this [m] belong to one group.
@@ -125,7 +125,7 @@ class FABRIKIK(IKMethod):
                 # group do not (they are nearer the root)
                 pts = o + rotate(a, new - value, U)
 
-    def _solve(self, target, q0):
+    def _solve(self, target: Target, q0: np.ndarray) -> Outcome:
         t = target.position
         q = self.chain.clamp(q0.copy())
         x = self._points(q)

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from wbik.classic.base import IKMethod, Target
+from wbik.classic.base import IKMethod, Outcome, Target
 from wbik.exceptions import InvalidInputError
 
 
@@ -41,7 +41,7 @@ class MLP:
         Seed of the Glorot-uniform initialisation.
     """
 
-    def __init__(self, sizes: list[int] | tuple[int, ...], seed: int = 0):
+    def __init__(self, sizes: list[int] | tuple[int, ...], seed: int = 0) -> None:
         if len(sizes) < 2 or any(int(s) < 1 for s in sizes):
             raise InvalidInputError(f"MLP sizes must be >= 2 positive widths, got {sizes}")
         rng = np.random.default_rng(seed)
@@ -297,7 +297,7 @@ class LearnedIK(IKMethod):
         y = net.predict(x)[0] * self._ys + self._ym
         return self._decode(y, self.robot.q_ref if q_base is None else q_base)
 
-    def _solve(self, target: Target, q0: np.ndarray):
+    def _solve(self, target: Target, q0: np.ndarray) -> Outcome:
         q = self.predict(target, q0)
         ep, er = self.chain.errors(q, target)
         status = "converged" if max(ep, er) <= self.tolerance else "approximate"
@@ -344,7 +344,7 @@ class LearnedWarmStartIK(IKMethod):
         opts.update(qp_options or {})
         self.qp = QPStackIK(learned.robot, learned.frame, **opts)
 
-    def _solve(self, target: Target, q0: np.ndarray):
+    def _solve(self, target: Target, q0: np.ndarray) -> Outcome:
         start = self.learned.predict(target, q0)
         res = self.qp.solve(target, start)
         history = [tuple(h) for h in res.history]

@@ -28,7 +28,7 @@ from typing import Any, cast
 import casadi as ca
 import numpy as np
 
-from wbik.classic.base import IKMethod, Target, positive
+from wbik.classic.base import IKMethod, Outcome, Target, positive
 from wbik.classic.casadi_fk import UNIT_NORM, SymbolicKinematics, log3
 from wbik.exceptions import InvalidInputError
 
@@ -46,7 +46,7 @@ _STATUS = {
 class _Recorder(ca.Callback):
     """IPOPT iteration callback that keeps every iterate x (for the error history)."""
 
-    def __init__(self, nx: int, ng: int, npar: int):
+    def __init__(self, nx: int, ng: int, npar: int) -> None:
         ca.Callback.__init__(self)
         self.nx, self.ng, self.npar = nx, ng, npar
         self.xs: list[np.ndarray] = []
@@ -210,7 +210,7 @@ class NLPIK(IKMethod):
         ng = g.shape[0]
         return solver, recorder, ng
 
-    def _solve(self, target: Target, q0: np.ndarray):
+    def _solve(self, target: Target, q0: np.ndarray) -> Outcome:
         pose = target.is_pose
         if pose not in self._solvers:
             self._solvers[pose] = self._build(pose)

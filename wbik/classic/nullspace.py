@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from wbik.classic.base import JacobianIteration, Target, positive, svd
+from wbik.classic.base import JacobianIteration, Outcome, Target, positive, svd
 from wbik.classic.dls import DAMPING_RULES, damping_factor
 from wbik.exceptions import InvalidInputError
 
@@ -164,7 +164,7 @@ class NullSpaceIK(JacobianIteration):
         info["objective"] = h
         return primary + gain * (self.projector(J) @ grad)
 
-    def _solve(self, target: Target, q0: np.ndarray):
+    def _solve(self, target: Target, q0: np.ndarray) -> Outcome:
         q, status, history, info = super()._solve(target, q0)
         if status == "converged" and self.secondary_iterations and self.gain > 0:
             chain = self.chain

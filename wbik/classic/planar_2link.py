@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wbik.classic.base import IKMethod
+from wbik.classic.base import IKMethod, Outcome, Target
 from wbik.exceptions import InvalidInputError
 
 #: Tolerance on the cosine law's |cos| - 1 [-]: within it the arm is stretched or folded
@@ -148,7 +148,7 @@ class Planar2LinkIK(IKMethod):
             out.append((q, sol))
         return out
 
-    def _solve(self, target, q0):
+    def _solve(self, target: Target, q0: np.ndarray) -> Outcome:
         found = self.branches(target.position)
         if not found:
             return q0.copy(), "unreachable", [], {"branches": 0}

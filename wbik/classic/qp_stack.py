@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from wbik.classic.base import IKMethod
+from wbik.classic.base import IKMethod, Outcome, Target
 
 
 class QPStackIK(IKMethod):
@@ -34,7 +34,7 @@ class QPStackIK(IKMethod):
         super().__init__(robot, frame, **kwargs)
         self.qp = qp
 
-    def _solve(self, target, q0):
+    def _solve(self, target: Target, q0: np.ndarray) -> Outcome:
         import wbik
 
         if target.is_pose:

@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from wbik.classic.base import IKMethod, parse_target
+from wbik.classic.base import IKMethod, Outcome, Target, parse_target
 from wbik.classic.planar_2link import planar_2link
 from wbik.dh import dh_transform
 from wbik.exceptions import InvalidInputError
@@ -268,7 +268,7 @@ class URAnalyticIK(IKMethod):
             out[i] = pool[np.argmin(np.abs(pool - hint[i]))]
         return out
 
-    def _solve(self, target, q0):
+    def _solve(self, target: Target, q0: np.ndarray) -> Outcome:
         branches, notes = self.solutions(target, q0)
         info = {"branches": len(branches), "notes": notes}
         if not branches:

@@ -50,7 +50,7 @@ class QPBackend:
     #: differs from the first try).
     warm_starts = True
 
-    def __init__(self, eps: float = 1e-9, max_iter: int | None = 10000):
+    def __init__(self, eps: float = 1e-9, max_iter: int | None = 10000) -> None:
         self.eps = eps
         #: Iteration bound (``None``: the solver's own, for one that takes none).
         self.max_iter = max_iter
@@ -77,7 +77,19 @@ class QPBackend:
             self.reset()
             return QPSolution(None, f"error: {type(exc).__name__}: {exc}")
 
-    def _solve(self, H, g, A, b, C, l, u, lb, ub, warm) -> QPSolution:  # noqa: E741
+    def _solve(
+        self,
+        H: np.ndarray,
+        g: np.ndarray,
+        A: np.ndarray,
+        b: np.ndarray,
+        C: np.ndarray,
+        l: np.ndarray,  # noqa: E741
+        u: np.ndarray,
+        lb: np.ndarray,
+        ub: np.ndarray,
+        warm: bool,
+    ) -> QPSolution:
         """The backend's solve (may raise; :meth:`solve` catches)."""
         raise NotImplementedError
 

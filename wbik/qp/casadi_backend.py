@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import casadi as ca
 import numpy as np
 
 from wbik.qp.base import QPBackend, QPSolution, QuietStdout
 
-_OPTIONS = {
+_OPTIONS: dict[str, dict[str, Any]] = {
     "qpoases": {"printLevel": "none", "sparse": False},
     "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9, "polish": True}},
     # ProxQP's default is 10,000 outer iterations of up to 1,500 inner ones (CasADi has no
@@ -31,7 +33,7 @@ _OPTIONS = {
 class CasadiBackend(QPBackend):
     """``casadi.conic`` with the named plugin; dense sparsity patterns, built once per shape."""
 
-    def __init__(self, plugin: str, eps: float = 1e-9, max_iter: int = 10000):
+    def __init__(self, plugin: str, eps: float = 1e-9, max_iter: int = 10000) -> None:
         super().__init__(eps, max_iter)
         self.plugin = plugin
         self.name = f"casadi:{plugin}"
@@ -39,11 +41,23 @@ class CasadiBackend(QPBackend):
         self.reset()
 
     def reset(self) -> None:
-        self._solver = None
-        self._shape = None
-        self._last = None
+        self._solver: Any = None  # a casadi.conic Function for the last shape
+        self._shape: tuple[int, int] | None = None
+        self._last: np.ndarray | None = None
 
-    def _solve(self, H, g, A, b, C, l, u, lb, ub, warm):  # noqa: E741
+    def _solve(
+        self,
+        H: np.ndarray,
+        g: np.ndarray,
+        A: np.ndarray,
+        b: np.ndarray,
+        C: np.ndarray,
+        l: np.ndarray,  # noqa: E741
+        u: np.ndarray,
+        lb: np.ndarray,
+        ub: np.ndarray,
+        warm: bool,
+    ) -> QPSolution:
         n = H.shape[0]
         if self.plugin == "osqp":
             # CasADi's OSQP prints "Polishing not needed" with C printf (fd 1, beyond

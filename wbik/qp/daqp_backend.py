@@ -41,7 +41,7 @@ class DAQPBackend(QPBackend):
     exact = True
     warm_starts = False
 
-    def __init__(self, eps: float = 1e-9, max_iter: int = 10000):
+    def __init__(self, eps: float = 1e-9, max_iter: int = 10000) -> None:
         super().__init__(eps, max_iter)
         import daqp
 
@@ -56,7 +56,19 @@ class DAQPBackend(QPBackend):
             "eta_prox": 1e-10,
         }
 
-    def _solve(self, H, g, A, b, C, l, u, lb, ub, warm):  # noqa: E741
+    def _solve(
+        self,
+        H: np.ndarray,
+        g: np.ndarray,
+        A: np.ndarray,
+        b: np.ndarray,
+        C: np.ndarray,
+        l: np.ndarray,  # noqa: E741
+        u: np.ndarray,
+        lb: np.ndarray,
+        ub: np.ndarray,
+        warm: bool,
+    ) -> QPSolution:
         n = H.shape[0]
         me = A.shape[0]
         boxed = bool(np.isfinite(lb).any() or np.isfinite(ub).any())

@@ -7,6 +7,8 @@ Polishing is on, so solutions on an identified active set are accurate far below
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import osqp
 from scipy import sparse
@@ -25,15 +27,27 @@ class OSQPBackend(QPBackend):
 
     # Degenerate vertices (more active rows than free variables, common when joints sit on
     # their limits below a frozen level) take OSQP 10k to 25k iterations: allow them.
-    def __init__(self, eps: float = 1e-9, max_iter: int = 40000):
+    def __init__(self, eps: float = 1e-9, max_iter: int = 40000) -> None:
         super().__init__(max(eps, OSQP_EPS_FLOOR), max_iter)
         self.reset()
 
     def reset(self) -> None:
-        self._solver = None
-        self._shape = None
+        self._solver: Any = None  # an osqp.OSQP set up for the last shape
+        self._shape: tuple[Any, ...] | None = None
 
-    def _solve(self, H, g, A, b, C, l, u, lb, ub, warm):  # noqa: E741
+    def _solve(
+        self,
+        H: np.ndarray,
+        g: np.ndarray,
+        A: np.ndarray,
+        b: np.ndarray,
+        C: np.ndarray,
+        l: np.ndarray,  # noqa: E741
+        u: np.ndarray,
+        lb: np.ndarray,
+        ub: np.ndarray,
+        warm: bool,
+    ) -> QPSolution:
         n = H.shape[0]
         m = A.shape[0] + C.shape[0]
         M = np.vstack([A, C]) if m else np.zeros((0, n))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from proxsuite import proxqp
 
@@ -27,16 +29,28 @@ class ProxQPBackend(QPBackend):
 
     name = "proxqp"
 
-    def __init__(self, eps: float = 1e-9, max_iter: int = PROXQP_MAX_ITER):
+    def __init__(self, eps: float = 1e-9, max_iter: int = PROXQP_MAX_ITER) -> None:
         super().__init__(max(eps, PROXQP_EPS_FLOOR), max_iter)
-        self._qp = None
-        self._shape = None
+        self._qp: Any = None  # a proxqp.dense.QP for the last shape
+        self._shape: tuple[int, ...] | None = None
 
     def reset(self) -> None:
         self._qp = None
         self._shape = None
 
-    def _solve(self, H, g, A, b, C, l, u, lb, ub, warm):  # noqa: E741
+    def _solve(
+        self,
+        H: np.ndarray,
+        g: np.ndarray,
+        A: np.ndarray,
+        b: np.ndarray,
+        C: np.ndarray,
+        l: np.ndarray,  # noqa: E741
+        u: np.ndarray,
+        lb: np.ndarray,
+        ub: np.ndarray,
+        warm: bool,
+    ) -> QPSolution:
         n, n_eq, n_in = H.shape[0], A.shape[0], C.shape[0]
         args = (
             H,

@@ -60,23 +60,36 @@ class QPSolversBackend(QPBackend):
     unit: ProxQP's outer iterations, DAQP's active-set iterations, ...).
     """
 
-    def __init__(self, solver: str, eps: float = 1e-9, max_iter: int | None = None):
+    def __init__(self, solver: str, eps: float = 1e-9, max_iter: int | None = None) -> None:
         default = MAX_ITER.get(solver, (None, None))[1]
         super().__init__(eps, default if max_iter is None else int(max_iter))
         self.solver = solver
         self.name = f"qpsolvers:{solver}"
         self.exact = solver in ("quadprog", "qpoases")  # daqp stops at ~1e-7: polished
-        self._last = None
+        self._last: np.ndarray | None = None
 
     def reset(self) -> None:
         self._last = None
 
-    def _solve(self, H, g, A, b, C, l, u, lb, ub, warm):  # noqa: E741
+    def _solve(
+        self,
+        H: np.ndarray,
+        g: np.ndarray,
+        A: np.ndarray,
+        b: np.ndarray,
+        C: np.ndarray,
+        l: np.ndarray,  # noqa: E741
+        u: np.ndarray,
+        lb: np.ndarray,
+        ub: np.ndarray,
+        warm: bool,
+    ) -> QPSolution:
         n = H.shape[0]
         up, lo = np.isfinite(u), np.isfinite(l)
         G = np.vstack([C[up], -C[lo]])
         h = np.concatenate([u[up], -l[lo]])
-        box_lb, box_ub = lb, ub
+        box_lb: np.ndarray | None = lb
+        box_ub: np.ndarray | None = ub
         if not (np.isfinite(lb).all() and np.isfinite(ub).all()):
             # Some solvers reject infinite bounds and interior-point ones lose accuracy on huge
             # finite stand-ins: pass the finite bounds as rows instead.

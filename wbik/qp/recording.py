@@ -129,7 +129,7 @@ class InstrumentedBackend(QPBackend):
         level: int = 0,
         warm: bool = True,
         recorder: QPRecorder | None = None,
-    ):
+    ) -> None:
         super().__init__(inner.eps, inner.max_iter)
         self.inner = inner
         self.name = inner.name
@@ -142,7 +142,19 @@ class InstrumentedBackend(QPBackend):
         self.elapsed = 0.0
         self.statuses: dict[str, int] = {}
 
-    def solve(self, H, g, A, b, C, l, u, lb, ub, warm=True):  # noqa: E741
+    def solve(
+        self,
+        H: np.ndarray,
+        g: np.ndarray,
+        A: np.ndarray,
+        b: np.ndarray,
+        C: np.ndarray,
+        l: np.ndarray,  # noqa: E741
+        u: np.ndarray,
+        lb: np.ndarray,
+        ub: np.ndarray,
+        warm: bool = True,
+    ) -> QPSolution:
         warm = bool(warm and self.warm)
         t0 = time.perf_counter()
         sol = self.inner.solve(H, g, A, b, C, l, u, lb, ub, warm=warm)
