@@ -30,7 +30,7 @@ import platform
 import sys
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -60,7 +60,7 @@ def percentiles_us(seconds: Sequence[float] | np.ndarray) -> dict[str, float]:
 class _Probe:
     """Stands in for the scenario's solver: steps the real one and notes what each step did."""
 
-    def __init__(self, solver: Solver, wrappers: list, recorder: QPRecorder | None):
+    def __init__(self, solver: Solver, wrappers: list, recorder: QPRecorder | None) -> None:
         self.solver = solver
         self.qp = solver.qp
         self.wrappers = wrappers
@@ -157,7 +157,8 @@ def run_case(
     solver = Solver(scenario.stack, qp, **_solver_options(scenario, shortcut, polish))
     wrappers = instrument(solver, warm=warm, recorder=recorder)
     probe = _Probe(solver, wrappers, recorder)
-    scenario.make_solver = lambda qp=None: probe  # Scenario.run asks for its solver here
+    # Scenario.run asks for its solver here; the probe stands in for a Solver (Any: duck-typed).
+    cast(Any, scenario).make_solver = lambda qp=None: probe
     try:
         result = scenario.run(qp, steps=steps, progress=progress)
     except Exception as exc:  # a backend that crashes is a result, not the end of the bench
@@ -309,7 +310,7 @@ def run_bench(
                 )  # fmt: skip
                 if progress is not None and hasattr(progress, "close"):
                     progress.close()
-                if recorder is not None:
+                if recorder is not None and save_qps is not None:
                     from wbik.bench.qplog import save_log
 
                     path = save_log(recorder, save_qps, run)

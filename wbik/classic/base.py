@@ -67,6 +67,10 @@ STATUSES = (
 )
 
 
+#: What :meth:`IKMethod._solve` returns: ``(q, status, history, info)``.
+Outcome = tuple[np.ndarray, str, list[tuple[float, float]], dict[str, Any]]
+
+
 @dataclass
 class Target:
     """A parsed IK target: a position (3,) [m] and, for a pose, a rotation (3, 3)."""
@@ -229,7 +233,7 @@ class Chain:
         Whether a free-flyer or planar base is a decision variable (default: held at ``q0``).
     """
 
-    def __init__(self, robot: Robot, frame: str, *, include_base: bool = False):
+    def __init__(self, robot: Robot, frame: str, *, include_base: bool = False) -> None:
         if not isinstance(robot, Robot):
             raise InvalidInputError(f"robot must be a wbik.Robot, got {type(robot).__name__}")
         self.robot = robot
@@ -368,9 +372,9 @@ class IKMethod:
         Whether a free-flyer or planar base moves (default: held at ``q0``).
     """
 
-    name: ClassVar[str] = "method"
+    name: str = "method"
     #: Whether the method solves pose targets (otherwise it solves the position part).
-    solves_pose: ClassVar[bool] = True
+    solves_pose: bool = True
     #: Whether iterations mean anything (closed forms: False).
     iterative: ClassVar[bool] = True
 
@@ -384,7 +388,7 @@ class IKMethod:
         restarts: int = 0,
         seed: int | None = 0,
         include_base: bool = False,
-    ):
+    ) -> None:
         if not isinstance(robot, Robot):
             raise InvalidInputError(f"robot must be a wbik.Robot, got {type(robot).__name__}")
         if frame is None:
@@ -427,7 +431,7 @@ class IKMethod:
             target = target.position_only()
         q0 = self.check_q(self.robot.q_ref if q0 is None else q0)
         t0 = time.perf_counter()
-        best = None
+        best: tuple[np.ndarray, float, float, bool, str, list, dict] | None = None
         start = q0
         iterations = 0
         for attempt in range(self.restarts + 1):
@@ -447,6 +451,7 @@ class IKMethod:
                 break
             start = self.robot.random_configuration(self.rng)
         elapsed = time.perf_counter() - t0
+        assert best is not None  # the loop runs at least once
         q, ep, er, ok, status, history, info = best
         if ok and status in ("max_iterations", "stagnated", "failed", "infeasible", "approximate"):
             status = "converged"  # within tolerance whatever the solver's own verdict
@@ -483,9 +488,7 @@ class IKMethod:
         return arr
 
     # ------------------------------------------------------------------ to implement
-    def _solve(
-        self, target: Target, q0: np.ndarray
-    ) -> tuple[np.ndarray, str, list[tuple[float, float]], dict[str, Any]]:
+    def _solve(self, target: Target, q0: np.ndarray) -> Outcome:
         """Return ``(q, status, history, info)``; ``history`` holds (position, rotation) errors."""
         raise NotImplementedError
 
@@ -509,7 +512,7 @@ def positive(value: Any, what: str, *, allow_zero: bool = False) -> float:
 class Stagnation:
     """Stopping rule: no relative improvement of ``min_decrease`` in ``patience`` iterations."""
 
-    def __init__(self, patience: int = 20, min_decrease: float = 1e-3):
+    def __init__(self, patience: int = 20, min_decrease: float = 1e-3) -> None:
         self.patience = patience
         self.min_decrease = min_decrease
         self.best = np.inf
@@ -543,7 +546,7 @@ class JacobianIteration(IKMethod):
         patience: int = 20,
         max_step: float | None = None,
         **kwargs: Any,
-    ):
+    ) -> None:
         super().__init__(robot, frame, **kwargs)
         self.clamp_limits = bool(clamp_limits)
         self.patience = int(patience)
@@ -554,7 +557,7 @@ class JacobianIteration(IKMethod):
         """The update (n,) over the chain columns from Jacobian ``J`` and error ``e``."""
         raise NotImplementedError
 
-    def _solve(self, target, q0):
+    def _solve(self, target: Target, q0: np.ndarray) -> Outcome:
         chain = self.chain
         q = q0.copy()
         if self.clamp_limits:

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from wbik.classic.base import IKMethod, Target
+from wbik.classic.base import IKMethod, Outcome, Target
 from wbik.exceptions import InvalidInputError
 
 
@@ -41,7 +41,7 @@ class MLP:
         Seed of the Glorot-uniform initialisation.
     """
 
-    def __init__(self, sizes: list[int] | tuple[int, ...], seed: int = 0):
+    def __init__(self, sizes: list[int] | tuple[int, ...], seed: int = 0) -> None:
         if len(sizes) < 2 or any(int(s) < 1 for s in sizes):
             raise InvalidInputError(f"MLP sizes must be >= 2 positive widths, got {sizes}")
         rng = np.random.default_rng(seed)
@@ -256,11 +256,12 @@ class LearnedIK(IKMethod):
 
     def save(self, path: str | Path) -> None:
         """Write the network and its scalings to ``path`` (.npz)."""
-        self._require_net()
+        net = self._require_net()
+        layers: dict[str, Any] = {f"arr_{i}": p for i, p in enumerate(net.params)}
         np.savez(
             path,
-            **{f"arr_{i}": p for i, p in enumerate(self.net.params)},
-            sizes=np.array(self.net.sizes),
+            **layers,
+            sizes=np.array(net.sizes),
             xm=self._xm,
             xs=self._xs,
             ym=self._ym,
@@ -280,22 +281,23 @@ class LearnedIK(IKMethod):
             raise InvalidInputError(f"{path}: network outputs do not match this robot's chain")
         self.net = net
 
-    def _require_net(self) -> None:
+    def _require_net(self) -> MLP:
         if self.net is None:
             raise InvalidInputError("LearnedIK: the network is not trained (call train or load)")
+        return self.net
 
     # ------------------------------------------------------------------ inference
     def predict(self, target: Target, q_base: np.ndarray | None = None) -> np.ndarray:
         """The network's configuration for ``target`` (other joints from ``q_base``)."""
-        self._require_net()
+        net = self._require_net()
         R = target.rotation if self.mode == "pose" else None
         if self.mode == "pose" and R is None:
             raise InvalidInputError("LearnedIK trained on poses needs a pose target")
         x = (pose_features(R, target.position) - self._xm) / self._xs
-        y = self.net.predict(x)[0] * self._ys + self._ym
+        y = net.predict(x)[0] * self._ys + self._ym
         return self._decode(y, self.robot.q_ref if q_base is None else q_base)
 
-    def _solve(self, target: Target, q0: np.ndarray):
+    def _solve(self, target: Target, q0: np.ndarray) -> Outcome:
         q = self.predict(target, q0)
         ep, er = self.chain.errors(q, target)
         status = "converged" if max(ep, er) <= self.tolerance else "approximate"
@@ -338,11 +340,11 @@ class LearnedWarmStartIK(IKMethod):
         self.learned = learned
         self.fallback = bool(fallback)
         self.solves_pose = learned.solves_pose
-        opts = {"tolerance": self.tolerance, "max_iterations": self.max_iterations}
+        opts: dict[str, Any] = {"tolerance": self.tolerance, "max_iterations": self.max_iterations}
         opts.update(qp_options or {})
         self.qp = QPStackIK(learned.robot, learned.frame, **opts)
 
-    def _solve(self, target: Target, q0: np.ndarray):
+    def _solve(self, target: Target, q0: np.ndarray) -> Outcome:
         start = self.learned.predict(target, q0)
         res = self.qp.solve(target, start)
         history = [tuple(h) for h in res.history]
