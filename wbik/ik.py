@@ -101,7 +101,7 @@ def solve_ik(
     if pose_plan is not None:
         q_start = robot.q_ref if q0 is None else np.asarray(q0, dtype=float)
         if q_start.shape != (robot.nq,) or not np.isfinite(q_start @ q_start):
-            q_start = check_vector(q0, robot.nq, "q0")
+            q_start = check_vector(q_start, robot.nq, "q0")
         out = pose_plan.solve(
             q_start, tolerance=tolerance, max_iterations=max_iterations,
             time_budget=time_budget, restarts=restarts, rng=rng, damping=damping,

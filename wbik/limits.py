@@ -53,13 +53,17 @@ class JointLimits:
         lb: np.ndarray,
         ub: np.ndarray,
         v_prev: np.ndarray | None,
-        report: list[str],
+        report: list[Violation],
     ) -> None:
         _intersect_position_bounds(configuration, self.margin, lb, ub, report)
 
 
 def _intersect_position_bounds(
-    configuration: Configuration, margin: float, lb: np.ndarray, ub: np.ndarray, report: list[str]
+    configuration: Configuration,
+    margin: float,
+    lb: np.ndarray,
+    ub: np.ndarray,
+    report: list[Violation],
 ) -> None:
     """Intersect ``[lb, ub]`` with the position bounds, clipped so that they admit dq = 0."""
     r = configuration.robot
@@ -107,7 +111,7 @@ def write_default_pair(
     pair: tuple[JointLimits, VelocityLimits],
     lb: np.ndarray,
     ub: np.ndarray,
-    report: list[str],
+    report: list[Violation],
 ) -> None:
     """``lb``, ``ub`` of the default pair in one pass: velocity bounds written, then the
     position bounds intersected (what the two ``apply`` give from an unbounded box)."""
@@ -134,7 +138,7 @@ class VelocityLimits:
         lb: np.ndarray,
         ub: np.ndarray,
         v_prev: np.ndarray | None,
-        report: list[str],
+        report: list[Violation],
     ) -> None:
         vmax = configuration.robot.velocity_limit * (self.scale * dt)
         np.minimum(ub, vmax, out=ub)
@@ -166,7 +170,7 @@ class AccelerationLimits:
         lb: np.ndarray,
         ub: np.ndarray,
         v_prev: np.ndarray | None,
-        report: list[str],
+        report: list[Violation],
     ) -> None:
         nv = configuration.model.nv
         a = np.broadcast_to(self.a_max, (nv,))

@@ -107,14 +107,14 @@ class RowLayout:
         self.numbered = [(k, b) for k, pair in enumerate(self.blocks) for b in pair if b.m]
         no_rows = np.zeros((0, nv))
         self.levels: list[LevelRows] = []
-        for k, (eq, ineq) in enumerate(self.blocks):
+        for k, (eq_block, in_block) in enumerate(self.blocks):
             C, c_lo, c_hi, wc = (
                 (no_rows, _EMPTY, _EMPTY, _EMPTY)
                 if k == 0
-                else (ineq.J, ineq.lo, ineq.hi, ineq.cost)
+                else (in_block.J, in_block.lo, in_block.hi, in_block.cost)
             )
-            self.levels.append(LevelRows(eq.J, eq.lo, eq.cost, C, c_lo, c_hi, wc))
-        self._damped = [(k, eq.damped) for k, (eq, _) in enumerate(self.blocks) if eq.damped]
+            self.levels.append(LevelRows(eq_block.J, eq_block.lo, eq_block.cost, C, c_lo, c_hi, wc))
+        self._damped = [(k, b.damped) for k, (b, _) in enumerate(self.blocks) if b.damped]
         self.damped_levels = [k for k, _ in self._damped]
         self.eq_offsets, self.in_offsets = eq_off, in_off
         last = len(self.levels) - 1

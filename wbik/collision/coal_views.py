@@ -50,7 +50,7 @@ def _strided(address: int, shape: tuple[int, ...], strides: tuple[int, ...]) -> 
     Used only for layouts checked against Pinocchio's and coal's own accessors first.
     """
     span = (shape[0] - 1) * strides[0] + 8 * (shape[1] if len(shape) > 1 else 1)
-    raw = np.frombuffer((ctypes.c_char * span).from_address(address), dtype=np.float64)
+    raw = np.frombuffer((ctypes.c_char * span).from_address(address), dtype=np.float64)  # type: ignore[call-overload]  # ctypes arrays are buffers
     view = np.lib.stride_tricks.as_strided(raw, shape=shape, strides=strides)
     view.flags.writeable = False
     return view
@@ -113,7 +113,7 @@ def distance_views(gm, gd, checks: int):
         for j in range(-(stride // 8) + 1, stride // 8 - width + 1):
             if all(
                 np.array_equal(
-                    np.frombuffer((ctypes.c_double * width).from_address(
+                    np.frombuffer((ctypes.c_double * width).from_address(  # type: ignore[call-overload]  # ctypes arrays are buffers
                         base + k * stride + 8 * j), dtype=np.float64),
                     np.atleast_1d(read(r)),
                 )

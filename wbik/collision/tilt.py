@@ -101,7 +101,7 @@ def tilt_vertices(geometry: coal.CollisionGeometry) -> tuple[np.ndarray, float] 
 
 class TiltTables(NamedTuple):
     """Per pair (arrays of the pair count): the tracked side (+1 first, -1 second, 0 none),
-    its geometry index, inflation radius [m], the segment ``start:start + count`` of its
+    its geometry index, inflation radius [m], the segment ``start:start + counts`` of its
     vertices in ``V`` and ``span`` (a bound on their offset from a witness [m]); ``V`` (v, 3)
     every tracked geometry's vertices once, ``V2`` their squared norms."""
 
@@ -109,7 +109,7 @@ class TiltTables(NamedTuple):
     geom: np.ndarray
     infl: np.ndarray
     start: np.ndarray
-    count: np.ndarray
+    counts: np.ndarray
     span: np.ndarray
     V: np.ndarray
     V2: np.ndarray
