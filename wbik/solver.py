@@ -207,19 +207,20 @@ class Solver:
             self._bind(configuration.robot)
         notes: list[Violation] = []
         lb, ub = self._lb, self._ub
-        pair = self._pair is not None and self.stack.limits == self._pair_key
+        # the default limit pair, while the stack's limits are still that pair
+        pair = self._pair if self.stack.limits == self._pair_key else None
         compiled = self.jit and self._compiled.applies
         if not (compiled and pair):  # else the compiled path writes the box
             self._write_box(configuration, dt, pair, lb, ub, notes)
         self._layout.fill(configuration, dt)
         result, qp_from = None, None
         if compiled:
-            box = (self._pair[1].scale * dt, self._pair[0].margin) if pair else None
+            box = (pair[1].scale * dt, pair[0].margin) if pair else None
             result, qp_from, outside = self._compiled.solve(
                 configuration, dt, lb, ub, self.damping, box
             )
-            if outside:  # the compiled box found a joint outside: the NumPy writer names it
-                write_default_pair(configuration, dt, self._pair, lb, ub, notes)
+            if outside and pair:  # the compiled box found a joint outside: name it
+                write_default_pair(configuration, dt, pair, lb, ub, notes)
         notes += self._hard_rows_outside()
         if result is None:
             result = self._numpy_cascade(lb, ub, qp_from)
@@ -280,7 +281,7 @@ class Solver:
         """The joint box ``lb <= dq <= ub`` from the stack's limits (the default pair in one
         pass)."""
         if pair:
-            write_default_pair(configuration, dt, self._pair, lb, ub, notes)
+            write_default_pair(configuration, dt, pair, lb, ub, notes)
             return
         lb.fill(-np.inf)
         ub.fill(np.inf)
