@@ -1,4 +1,4 @@
-"""The compiled closed-form cascade (wbik._kernel) against the NumPy cascade (wbik.cascade).
+"""The compiled closed-form cascade (wbik.cascade.kernel) against the NumPy cascade (wbik.cascade).
 
 ``Solver(jit=True)`` (the default) takes the compiled path when every level's closed form
 holds; ``jit=False`` always runs :func:`wbik.cascade.solve_cascade`, which the strictness,
@@ -14,8 +14,9 @@ import pytest
 from _wbik_helpers import N_STACKS, build_case
 
 import wbik
-from wbik import _kernel
+from wbik.cascade import kernel as _kernel
 from wbik.collision import kernels as collision_kernels
+from wbik.tasks import manipulability_kernel
 
 TOL = 1e-10
 
@@ -115,7 +116,7 @@ def test_warm_up_compiles_every_kernel_and_one_specialisation_serves_all_stacks(
     kernels = (
         _kernel.closed_form, collision_kernels.collision_block, collision_kernels.distance_rows,
         collision_kernels.tilt_rows, collision_kernels.advance_bounds,
-        collision_kernels.may_be_under, _kernel.manipulability_gradient,
+        collision_kernels.may_be_under, manipulability_kernel.manipulability_gradient,
         collision_kernels.activation_changes, collision_kernels.read_results,
     )  # fmt: skip
     before = [len(k.signatures) for k in kernels]

@@ -26,7 +26,7 @@ if TYPE_CHECKING:
     from wbik.configuration import Configuration
 
 #: A coordinate counts as "outside its limit" beyond this (rad or m): below it, rounding.
-_OUTSIDE_TOL = 1e-12
+OUTSIDE_TOL = 1e-12
 _MAX, _MIN = np.maximum.reduce, np.minimum.reduce
 
 
@@ -75,8 +75,8 @@ def _intersect_position_bounds(
     if margin:
         lo += margin
         hi -= margin
-    if _MAX(lo) > _OUTSIDE_TOL or _MIN(hi) < -_OUTSIDE_TOL:
-        outside = (lo > _OUTSIDE_TOL) | (hi < -_OUTSIDE_TOL)
+    if _MAX(lo) > OUTSIDE_TOL or _MIN(hi) < -OUTSIDE_TOL:
+        outside = (lo > OUTSIDE_TOL) | (hi < -OUTSIDE_TOL)
         names = r.model.names
         for i in np.flatnonzero(outside):
             jid = next(

@@ -76,7 +76,7 @@ class Solver:
         The level's ``qp_status`` names both. ``None`` to report the failure instead (the
         level then keeps the levels above's optimum: ``"degraded"``).
     jit : bool
-        Take the compiled closed-form path (:mod:`wbik._kernel`, numba) when every level's
+        Take the compiled closed-form path (:mod:`wbik.cascade.kernel`, numba) when every level's
         closed form holds, the common step: the same step as the NumPy cascade, without its
         per-operation cost. Compiled on first use and cached on disk (:func:`warm_up` does it
         up front). Needs ``shortcut``.

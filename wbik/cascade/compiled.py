@@ -1,5 +1,5 @@
 """The compiled closed-form cascade: the common step (every level's closed form feasible) in
-one compiled call (:func:`wbik._kernel.closed_form`), behind one entry, :meth:`CompiledCascade.solve`.
+one compiled call (:func:`wbik.cascade.kernel.closed_form`), behind one entry, :meth:`CompiledCascade.solve`.
 
 The equality rows above the last level are weighted and factorised here (one Householder QR by
 LAPACK, in preallocated buffers); the kernel then computes each level's closed form in the
@@ -88,9 +88,9 @@ class CompiledCascade:
             Q[:, :m] = qr
             Q, _, _ = _lapack.dorgqr(Q, tau, lwork=64 * n, overwrite_a=1)
         if self._kernel is None:
-            from wbik import _kernel  # numba loads on the first step, not on `import wbik`
+            from wbik.cascade import kernel  # numba loads on the first step, not on `import wbik`
 
-            self._kernel = _kernel
+            self._kernel = kernel
         params = self._box_params
         if box is not None:
             params[0] = 1.0

@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 
 #: Reassociation and fused multiply-add let the dot-product loops vectorise; NaN and inf keep
-#: their IEEE meaning (no "nnan"/"ninf"). The flags of :mod:`wbik._kernel`.
+#: their IEEE meaning (no "nnan"/"ninf"). The flags of :mod:`wbik.cascade.kernel`.
 FASTMATH = {"reassoc", "contract"}
 
 

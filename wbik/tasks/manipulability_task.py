@@ -113,9 +113,9 @@ class ManipulabilityKernel:
         self._sel = _ROWS[rows]
         self._m = self._sel.stop - self._sel.start
         self._grad = np.zeros(self.k)
-        from wbik import _kernel  # compiled (numba): imported when the first task binds
+        from wbik.tasks import manipulability_kernel  # numba: imported when the first task binds
 
-        self._compiled = _kernel
+        self._compiled = manipulability_kernel
 
     def jacobian(self, data) -> np.ndarray:
         """The (6, k) frame Jacobian on the frame's support columns."""
@@ -124,7 +124,7 @@ class ManipulabilityKernel:
 
     def gradient(self, data) -> tuple[float, np.ndarray]:
         r"""``(w, grad)``, ``grad`` (k,) over the support columns :attr:`active` (compiled:
-        :func:`wbik._kernel.manipulability_gradient`; ``grad`` is its buffer, overwritten by
+        :func:`wbik.tasks.manipulability_kernel.manipulability_gradient`; ``grad`` is its buffer, overwritten by
         the next call).
 
         The weight matrix ``M`` (``dw = <M, dJr>_F``) comes from a Cholesky solve of the
