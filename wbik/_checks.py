@@ -9,8 +9,10 @@ valid case first with scalar operations and only diagnose when it fails.
 
 from __future__ import annotations
 
+import difflib
 import math
 import numbers
+from collections.abc import Iterable
 
 import numpy as np
 
@@ -39,6 +41,12 @@ def check_dt(dt, what: str = "dt") -> float:
     if not 0.0 < x < math.inf:
         raise InvalidInputError(f"{what} must be finite and > 0 (seconds), got {dt!r}")
     return x
+
+
+def did_you_mean(name: str, choices: Iterable[str]) -> str:
+    """``" (did you mean 'a', 'b'?)"``: the (at most 3) closest of ``choices``, or ``""``."""
+    close = difflib.get_close_matches(str(name), [str(c) for c in choices], n=3)
+    return f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
 
 
 def range_terms(positive: bool, minimum: float | None, maximum: float | None) -> list[str]:

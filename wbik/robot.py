@@ -10,7 +10,6 @@ Robots come from the registry (``robots/*.toml``, see :func:`load_robot`), from 
 
 from __future__ import annotations
 
-import difflib
 import fnmatch
 import functools
 import os
@@ -18,13 +17,14 @@ import pickle
 import sys
 import tempfile
 import threading
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
+from wbik._checks import did_you_mean
 from wbik._resources import example_robot_data_dir, robots_dir
 from wbik.exceptions import InvalidInputError
 
@@ -37,11 +37,6 @@ BASE_TYPES = ("fixed", "planar", "free_flyer")
 FAMILIES = ("arm", "mobile_manipulator", "humanoid", "legged", "other")
 #: Limits at or beyond this magnitude mean "no limit" (Pinocchio stores +-DBL_MAX there).
 _INFINITE = 1e10
-
-
-def _did_you_mean(name: str, choices: Iterable[str]) -> str:
-    close = difflib.get_close_matches(name, list(choices), n=3)
-    return f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
 
 
 class Robot:
@@ -96,7 +91,7 @@ class Robot:
                 if not model.existFrame(frame):
                     raise InvalidInputError(
                         f"robot {name!r}: frame {frame!r} (role {role!r}) is not in the model"
-                        + _did_you_mean(frame, (f.name for f in model.frames))
+                        + did_you_mean(frame, (f.name for f in model.frames))
                     )
         self._geometry_loader = geometry_loader
         self._geometry: dict[Any, pin.GeometryModel] = {}
@@ -159,7 +154,7 @@ class Robot:
         if not isinstance(name, str) or not self.model.existFrame(name):
             raise InvalidInputError(
                 f"unknown frame {name!r} on robot {self.name!r}"
-                + _did_you_mean(str(name), (f.name for f in self.model.frames))
+                + did_you_mean(str(name), (f.name for f in self.model.frames))
             )
         try:
             return self.model.getFrameId(name)
@@ -175,7 +170,7 @@ class Robot:
         if not isinstance(name, str) or not self.model.existJointName(name):
             raise InvalidInputError(
                 f"unknown joint {name!r} on robot {self.name!r}"
-                + _did_you_mean(str(name), self.joint_names)
+                + did_you_mean(str(name), self.joint_names)
             )
         return self.model.getJointId(name)
 
@@ -366,7 +361,7 @@ class Robot:
             if not hits:
                 raise InvalidInputError(
                     f"lock_joints: no joint matches {pattern!r} in {path.name}"
-                    + _did_you_mean(pattern, names)
+                    + did_you_mean(pattern, names)
                 )
             lock_ids += [full.getJointId(n) for n in hits]
         lock_ids = sorted(set(lock_ids))
@@ -464,7 +459,7 @@ def _set_joint_value(model: pin.Model, q: np.ndarray, joint: str, value: Any, ro
     if not model.existJointName(joint):
         raise InvalidInputError(
             f"robot {robot!r}: unknown joint {joint!r} in joint values"
-            + _did_you_mean(joint, list(model.names))
+            + did_you_mean(joint, list(model.names))
         )
     j = model.joints[model.getJointId(joint)]
     value = np.atleast_1d(np.asarray(value, dtype=float))
@@ -558,7 +553,7 @@ def robot_spec(name: str) -> dict[str, Any]:
     if not path.is_file():
         raise InvalidInputError(
             f"unknown robot {name!r}; registry robots: {', '.join(robot_names())}"
-            + _did_you_mean(name, robot_names())
+            + did_you_mean(name, robot_names())
         )
     with path.open("rb") as f:
         try:

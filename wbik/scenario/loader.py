@@ -12,13 +12,14 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from wbik._checks import did_you_mean
 from wbik._resources import tasks_dir
 from wbik.configuration import Configuration, unit_norm_groups
 from wbik.exceptions import InvalidInputError
 from wbik.limits import AccelerationLimits, JointLimits, VelocityLimits
 from wbik.robot import load_robot, robot_names
 from wbik.scenario.motions import Circle, Fixed, Line, Motion, Target, Waypoints
-from wbik.scenario.reader import KeyPath, Reader, ScenarioError, describe, did_you_mean, format_key
+from wbik.scenario.reader import KeyPath, Reader, ScenarioError, describe, format_key
 from wbik.scenario.results import Criteria
 from wbik.scenario.runner import MAX_STEPS, BoxObstacle, Scenario
 from wbik.solver import Solver

@@ -8,7 +8,6 @@ builds those errors from a key path (``("tasks", "hand", "frame")``) with :class
 
 from __future__ import annotations
 
-import difflib
 import math
 import re
 from collections.abc import Iterable, Mapping, Sequence
@@ -17,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from wbik._checks import range_terms
+from wbik._checks import did_you_mean, range_terms
 from wbik.exceptions import InvalidInputError
 
 
@@ -143,11 +142,6 @@ def describe(value: Any) -> str:
     if isinstance(value, dict):
         return "a table"
     return type(value).__name__
-
-
-def did_you_mean(name: str, choices: Iterable[str]) -> str:
-    close = difflib.get_close_matches(str(name), [str(c) for c in choices], n=3)
-    return f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
 
 
 _REQUIRED = object()
