@@ -3,7 +3,6 @@ stack, limits, solver settings and criteria that a user would write by hand."""
 
 from __future__ import annotations
 
-import math
 import re
 import sys
 from pathlib import Path
@@ -18,28 +17,15 @@ from wbik.configuration import Configuration, unit_norm_groups
 from wbik.exceptions import InvalidInputError
 from wbik.limits import AccelerationLimits, JointLimits, VelocityLimits
 from wbik.robot import load_robot, robot_names
-from wbik.scenario.motions import Circle, Fixed, Line, Motion, Target, Waypoints
+from wbik.scenario.motions import Target
 from wbik.scenario.reader import KeyPath, Reader, ScenarioError, describe, format_key
 from wbik.scenario.results import Criteria
 from wbik.scenario.runner import MAX_STEPS, BoxObstacle, Scenario
+from wbik.scenario.targets import TargetReader
+from wbik.scenario.task_tables import make_task
 from wbik.solver import Solver
 from wbik.stack import Stack
-from wbik.tasks import (
-    CoMPolygonTask,
-    CoMTask,
-    DampingTask,
-    FrameTask,
-    JointTask,
-    LinearTask,
-    ManipulabilityConstraint,
-    ManipulabilityTask,
-    OrientationTask,
-    PositionTask,
-    PostureTask,
-    RelativeFrameTask,
-    Task,
-)
-from wbik.tasks.collision_task import MAX_ROWS
+from wbik.tasks import Task
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -85,32 +71,6 @@ _TOP_KEYS = (
     "name", "description", "robot", "duration", "dt", "qp", "hard", "levels", "tasks",
     "initial", "solver", "limits", "obstacles", "success",
 )  # fmt: skip
-_COMMON = ("type", "cost", "gain", "mask", "lower", "upper", "lm_damping")
-_TASK_KEYS: dict[str, tuple[str, ...]] = {
-    "frame": _COMMON + ("frame", "position_cost", "orientation_cost", "target"),
-    "position": _COMMON + ("frame", "target"),
-    "orientation": _COMMON + ("frame", "target"),
-    "relative_frame": _COMMON + ("frame", "root", "position_cost", "orientation_cost", "target"),
-    "com": _COMMON + ("target",),
-    "com_polygon": ("type", "cost", "gain", "lm_damping", "contacts", "foot_size", "margin"),
-    "posture": _COMMON + ("joints", "target"),
-    "joint": _COMMON + ("joints",),
-    "damping": ("type", "cost"),
-    "linear": ("type", "cost", "mask", "lower", "upper", "A", "b"),
-    "collision": (
-        "type", "cost", "obstacles", "links", "self_collision", "security_distance",
-        "influence_distance", "xi", "max_rows", "max_tilt",
-    ),
-    "manipulability": ("type", "cost", "gain", "frame", "rows", "alpha", "max_step", "joints"),
-    "manipulability_constraint": ("type", "cost", "gain", "frame", "w_min", "rows", "joints"),
-}  # fmt: skip
-_MOTIONS = ("fixed", "line", "circle", "waypoints")
-_MOTION_KEYS = {
-    "fixed": ("motion", "position", "offset", "rpy"),
-    "line": ("motion", "position", "offset", "rpy", "start_time", "end_time", "interpolation"),
-    "circle": ("motion", "rpy", "radius", "period", "plane", "start_time"),
-    "waypoints": ("motion", "points", "offsets", "times", "rpy", "interpolation"),
-}
 _SOLVER_KEYS = ("damping", "shortcut", "strict", "tolerance", "eps", "contact_refinement")
 _SUCCESS_KEYS = (
     "final_error", "max_error", "max_drift", "min_travel", "min_clearance", "within_limits",
@@ -228,8 +188,10 @@ class _Loader:
 
         tasks: dict[str, Task] = {}
         targets: list[Target] = []
+        target_reader = TargetReader(r, robot, q0, self.duration)
         for tname, spec in task_specs.items():
-            task, target = self._task(tname, r.table(spec, ("tasks", tname)), conf)
+            table = r.table(spec, ("tasks", tname))
+            task, target = make_task(r, robot, self.obstacles, target_reader, tname, table, conf)
             tasks[tname] = task
             if target is not None:
                 targets.append(target)
@@ -415,7 +377,7 @@ class _Loader:
             table = r.table(r.get(spec, k, (), {}), ("success", k))
             for frame, tol in table.items():
                 key = ("success", k, frame)
-                self._frame(frame, key)
+                r.frame(frame, key, self.robot)
                 getattr(crit, k)[frame] = r.number(tol, key, minimum=0.0, unit="m")
         if "min_clearance" in spec:
             crit.min_clearance = r.number(
@@ -427,328 +389,3 @@ class _Loader:
             if k in spec:
                 setattr(crit, k, r.integer(spec[k], ("success", k)))
         return crit
-
-    # ------------------------------------------------------------------ names on the robot
-    def _frame(self, value: Any, key: KeyPath) -> str:
-        name = self.r.string(value, key)
-        if not self.robot.model.existFrame(name):
-            frames = [f.name for f in self.robot.model.frames]
-            raise self.r.error(
-                key,
-                f"unknown frame {name!r} on robot {self.robot.name!r}{did_you_mean(name, frames)}",
-            )
-        return name
-
-    def _joint(self, value: Any, key: KeyPath) -> str:
-        name = self.r.string(value, key)
-        if not self.robot.model.existJointName(name):
-            raise self.r.error(
-                key,
-                f"unknown joint {name!r} on robot {self.robot.name!r}"
-                + did_you_mean(name, self.robot.joint_names),
-            )
-        return name
-
-    # ------------------------------------------------------------------ tasks
-    def _task(self, tname: str, spec: dict, conf: Configuration) -> tuple[Task, Target | None]:
-        r = self.r
-        key = ("tasks", tname)
-        if "type" not in spec:
-            raise r.error(
-                key,
-                f"missing key 'type' in tasks.{tname}; expected one of: {', '.join(_TASK_KEYS)}",
-            )
-        kind = r.string(spec["type"], key + ("type",), list(_TASK_KEYS))
-        r.keys(spec, _TASK_KEYS[kind], key, f"a {kind!r} task")
-        kw: dict[str, Any] = {"name": tname}
-        if "cost" in spec:
-            kw["cost"] = r.scalar_or_vector(spec["cost"], key + ("cost",))
-        if "gain" in spec:
-            kw["gain"] = r.number(spec["gain"], key + ("gain",), minimum=0.0, maximum=1.0)
-        if "lm_damping" in spec:
-            kw["lm_damping"] = r.number(spec["lm_damping"], key + ("lm_damping",), minimum=0.0)
-        if "mask" in spec:
-            m = spec["mask"]
-            if not isinstance(m, list) or not all(isinstance(x, bool) for x in m):
-                raise r.error(key + ("mask",), f"expected an array of booleans, got {describe(m)}")
-            kw["mask"] = np.array(m, dtype=bool)
-        for side, empty in (("lower", math.inf), ("upper", -math.inf)):
-            if side in spec:
-                kw[side] = r.scalar_or_vector(spec[side], key + (side,), finite=False)
-                if np.any(np.asarray(kw[side]) == empty):
-                    raise r.error(
-                        key + (side,),
-                        f"{side} = {empty:g} leaves nothing feasible (an open side is "
-                        f"{-empty:g}, or leave {side} out)",
-                    )
-        try:
-            task = self._make(kind, spec, key, kw)
-            task.bind(self.robot)
-        except ScenarioError:
-            raise
-        except InvalidInputError as exc:
-            raise r.error(key, str(exc)) from None
-        try:
-            target = self._target(kind, task, spec, key, conf)
-        except ScenarioError:
-            raise
-        except InvalidInputError as exc:  # a target the task refuses (e.g. not finite)
-            raise r.error(key + ("target",), str(exc)) from None
-        return task, target
-
-    def _make(self, kind: str, spec: dict, key: KeyPath, kw: dict) -> Task:
-        r = self.r
-        if kind in ("frame", "relative_frame"):
-            for k in ("position_cost", "orientation_cost"):
-                if k in spec:
-                    kw[k] = r.scalar_or_vector(spec[k], key + (k,))
-        if kind == "frame":
-            return FrameTask(self._frame(r.get(spec, "frame", key), key + ("frame",)), **kw)
-        if kind == "position":
-            return PositionTask(self._frame(r.get(spec, "frame", key), key + ("frame",)), **kw)
-        if kind == "orientation":
-            return OrientationTask(self._frame(r.get(spec, "frame", key), key + ("frame",)), **kw)
-        if kind == "relative_frame":
-            frame = self._frame(r.get(spec, "frame", key), key + ("frame",))
-            root = self._frame(r.get(spec, "root", key), key + ("root",))
-            return RelativeFrameTask(frame, root, **kw)
-        if kind == "com":
-            return CoMTask(**kw)
-        if kind == "com_polygon":
-            contacts = r.names(r.get(spec, "contacts", key), key + ("contacts",), "frame names")
-            for i, f in enumerate(contacts):
-                self._frame(f, key + ("contacts", i))
-            if "foot_size" in spec:
-                fs = r.vector(spec["foot_size"], key + ("foot_size",), 2, unit="m")
-                if np.any(fs <= 0):
-                    raise r.error(key + ("foot_size",), "expected [length, width] > 0 (m)")
-                kw["foot_size"] = tuple(fs)
-            if "margin" in spec:
-                kw["margin"] = r.number(spec["margin"], key + ("margin",), unit="m")
-            return CoMPolygonTask(contacts, **kw)
-        if kind == "posture":
-            if "joints" in spec:
-                names = r.names(spec["joints"], key + ("joints",), "joint names")
-                for i, j in enumerate(names):
-                    self._joint(j, key + ("joints", i))
-                kw["joints"] = names
-            return PostureTask(**kw)
-        if kind == "joint":
-            table = r.table(r.get(spec, "joints", key), key + ("joints",))
-            values = {}
-            for j, v in table.items():
-                self._joint(j, key + ("joints", j))
-                values[j] = r.number(v, key + ("joints", j), unit="rad or m")
-            if not values:
-                raise r.error(key + ("joints",), "expected at least one joint = value")
-            return JointTask(values, **kw)
-        if kind == "damping":
-            return DampingTask(**kw)
-        if kind == "linear":
-            A = r.get(spec, "A", key)
-            if not isinstance(A, list) or not A:
-                raise r.error(
-                    key + ("A",), f"expected an array of rows (nv numbers each), got {describe(A)}"
-                )
-            rows = [r.vector(row, key + ("A", i), self.robot.nv) for i, row in enumerate(A)]
-            b = r.vector(spec["b"], key + ("b",), len(rows)) if "b" in spec else None
-            return LinearTask(np.array(rows), b, **kw)
-        if kind == "collision":
-            return self._collision(spec, key, kw)
-        if kind in ("manipulability", "manipulability_constraint"):
-            return self._manipulability(kind, spec, key, kw)
-        raise AssertionError(kind)  # pragma: no cover
-
-    def _manipulability(self, kind: str, spec: dict, key: KeyPath, kw: dict) -> Task:
-        r = self.r
-        frame = self._frame(r.get(spec, "frame", key), key + ("frame",))
-        if "rows" in spec:
-            kw["rows"] = r.string(spec["rows"], key + ("rows",), ["all", "translation", "rotation"])
-        if "joints" in spec:
-            names = r.names(spec["joints"], key + ("joints",), "joint names")
-            for i, j in enumerate(names):
-                self._joint(j, key + ("joints", i))
-            kw["joints"] = names
-        if kind == "manipulability_constraint":
-            units = 'm^3, or 1 for rows = "rotation"'
-            w_min = r.number(r.get(spec, "w_min", key), key + ("w_min",), minimum=0.0, unit=units)
-            return ManipulabilityConstraint(frame, w_min, **kw)
-        if "alpha" in spec:
-            kw["alpha"] = r.number(spec["alpha"], key + ("alpha",), minimum=0.0, unit="rad^2")
-        if "max_step" in spec:
-            kw["max_step"] = r.number(
-                spec["max_step"], key + ("max_step",), positive=True, unit="rad"
-            )
-        return ManipulabilityTask(frame, **kw)
-
-    def _collision(self, spec: dict, key: KeyPath, kw: dict) -> Task:
-        r = self.r
-        try:
-            from wbik.tasks.collision_task import CollisionAvoidanceTask
-        except ImportError:  # pragma: no cover - depends on the optional module
-            raise r.error(key + ("type",), "collision tasks need wbik.collision") from None
-        names = [ob.name for ob in self.obstacles]
-        wanted = r.names(
-            r.get(spec, "obstacles", key, names), key + ("obstacles",), "obstacle names"
-        )
-        obstacles = []
-        for i, n in enumerate(wanted):
-            if n not in names:
-                raise r.error(
-                    key + ("obstacles", i),
-                    f"no obstacle named {n!r}{did_you_mean(n, names)}; "
-                    f"obstacles: {', '.join(names) or 'none ([[obstacles]] tables)'}",
-                )
-            obstacles.append(next(o for o in self.obstacles if o.name == n).to_collision())
-        if "links" in spec:
-            links = spec["links"]
-            kw["links"] = (
-                links if links == "all" else r.names(links, key + ("links",), "link names")
-            )
-        if "self_collision" in spec:
-            kw["self_collision"] = r.boolean(spec["self_collision"], key + ("self_collision",))
-        for k, unit in (("security_distance", "m"), ("influence_distance", "m"), ("xi", "m/s")):
-            if k in spec:
-                kw[k] = r.number(spec[k], key + (k,), minimum=0.0, unit=unit)
-        for k in ("max_rows", "max_tilt"):
-            if k in spec:
-                kw[k] = r.integer(spec[k], key + (k,), minimum=0, maximum=MAX_ROWS)
-        if "cost" in kw and np.ndim(kw["cost"]):
-            raise r.error(key + ("cost",), "expected a number (slack cost, 1/m)")
-        return CollisionAvoidanceTask(obstacles=obstacles, **kw)
-
-    # ------------------------------------------------------------------ targets
-    def _target(
-        self, kind: str, task: Task, spec: dict, key: KeyPath, conf: Configuration
-    ) -> Target | None:
-        r = self.r
-        tkey = key + ("target",)
-        raw = spec.get("target")
-        if kind == "posture":
-            return self._posture_target(task, raw, tkey)
-        if kind in (
-            "joint", "damping", "linear", "com_polygon", "collision", "manipulability",
-            "manipulability_constraint",
-        ):  # fmt: skip
-            return None
-        if kind in ("position", "com") and task.is_inequality and raw is None:
-            task.set_target(np.zeros(3))  # bounds are then world coordinates
-            return None
-        task.set_target_from_configuration(conf)
-        if raw is None:
-            return None
-        t = r.table(raw, tkey)
-        motion = r.string(t.get("motion", "fixed"), tkey + ("motion",), _MOTIONS)
-        r.keys(t, _MOTION_KEYS[motion], tkey, f"a {motion!r} target")
-        if kind == "orientation":
-            if motion != "fixed" or set(t) - {"motion", "rpy"}:
-                raise r.error(
-                    tkey, "an orientation target takes only rpy = [roll, pitch, yaw] (rad)"
-                )
-            if "rpy" in t:
-                task.set_target(
-                    pin.rpy.rpyToMatrix(*r.vector(t["rpy"], tkey + ("rpy",), 3, unit="rad"))
-                )
-            return None
-        if "rpy" in t and kind not in ("frame", "relative_frame"):
-            raise r.error(tkey + ("rpy",), f"a {kind!r} task has no orientation target")
-        current = task.target
-        if kind in ("frame", "relative_frame"):
-            p0, rotation = current.translation.copy(), current.rotation.copy()
-            if "rpy" in t:
-                rotation = pin.rpy.rpyToMatrix(*r.vector(t["rpy"], tkey + ("rpy",), 3, unit="rad"))
-            tkind = "pose"
-        else:
-            p0, rotation, tkind = np.array(current, dtype=float), None, "point"
-        motion_obj = self._motion(motion, t, tkey, p0)
-        target = Target(task, tkind, motion_obj, rotation, world=kind != "relative_frame")
-        target.apply(0.0)
-        return target
-
-    def _end_point(self, t: dict, key: KeyPath, p0: np.ndarray) -> np.ndarray:
-        r = self.r
-        if "position" in t and "offset" in t:
-            raise r.error(key + ("offset",), "give either position (absolute) or offset, not both")
-        if "position" in t:
-            return r.vector(t["position"], key + ("position",), 3, unit="m")
-        if "offset" in t:
-            return p0 + r.vector(t["offset"], key + ("offset",), 3, unit="m")
-        return p0.copy()
-
-    def _motion(self, motion: str, t: dict, key: KeyPath, p0: np.ndarray) -> Motion:
-        r = self.r
-        if motion == "fixed":
-            return Fixed(self._end_point(t, key, p0))
-        start = r.number(t.get("start_time", 0.0), key + ("start_time",), minimum=0.0, unit="s")
-        if motion == "line":
-            if "position" not in t and "offset" not in t:
-                raise r.error(
-                    key, "a line target needs position = [x, y, z] or offset = [dx, dy, dz] (m)"
-                )
-            end = r.number(t.get("end_time", self.duration), key + ("end_time",), unit="s")
-            if not end > start:
-                raise r.error(key + ("end_time",), f"expected end_time > start_time ({start:g} s)")
-            interp = r.string(
-                t.get("interpolation", "smooth"), key + ("interpolation",), ["linear", "smooth"]
-            )
-            return Line(p0, self._end_point(t, key, p0), start, end, interp)
-        if motion == "circle":
-            radius = r.number(r.get(t, "radius", key), key + ("radius",), positive=True, unit="m")
-            period = r.number(r.get(t, "period", key), key + ("period",), positive=True, unit="s")
-            plane = r.string(
-                t.get("plane", "yz"), key + ("plane",), ["xy", "yx", "xz", "zx", "yz", "zy"]
-            )
-            return Circle(p0, radius, period, plane, start)
-        # waypoints
-        if ("points" in t) == ("offsets" in t):
-            raise r.error(
-                key, "a waypoints target needs points = [[x, y, z], ...] or offsets = [...] (m)"
-            )
-        pts_key = "points" if "points" in t else "offsets"
-        pts = r.points(t[pts_key], key + (pts_key,))
-        if pts_key == "offsets":
-            pts = pts + p0
-        times = r.vector(r.get(t, "times", key), key + ("times",), len(pts), unit="s")
-        if np.any(np.diff(times) <= 0) or times[0] < 0:
-            raise r.error(key + ("times",), "expected increasing times >= 0 (s)")
-        if times[0] > 0:  # start from where the task is
-            times, pts = np.concatenate([[0.0], times]), np.vstack([p0, pts])
-        if len(times) < 2:
-            raise r.error(key + ("times",), "expected at least two waypoints")
-        interp = r.string(
-            t.get("interpolation", "smooth"),
-            key + ("interpolation",),
-            ["linear", "smooth", "cubic"],
-        )
-        return Waypoints(times, pts, interp)
-
-    def _posture_target(self, task: Task, raw: Any, key: KeyPath) -> None:
-        r, robot = self.r, self.robot
-        if raw is None or raw == "reference":
-            task.set_target(robot.q_ref)
-            return None
-        if raw == "initial":
-            task.set_target(self._q0_cache())
-            return None
-        if isinstance(raw, str):
-            raise r.error(
-                key, f"expected 'reference', 'initial' or {{ joints = {{ ... }} }}, got {raw!r}"
-            )
-        t = r.table(raw, key)
-        r.keys(t, ("joints",), key, "a posture target")
-        q = robot.q_ref.copy()
-        for jname, v in r.table(r.get(t, "joints", key), key + ("joints",)).items():
-            self._joint(jname, key + ("joints", jname))
-            j = robot.model.joints[robot.joint_id(jname)]
-            x = r.number(v, key + ("joints", jname), unit="rad or m")
-            if j.nq == 1:
-                q[j.idx_q] = x
-            elif j.nq == 2 and j.nv == 1:
-                q[j.idx_q : j.idx_q + 2] = np.cos(x), np.sin(x)
-            else:
-                raise r.error(key + ("joints", jname), f"joint {jname!r} is not a 1-DoF joint")
-        task.set_target(q)
-        return None
-
-    def _q0_cache(self) -> np.ndarray:
-        return self._initial(self.doc.get("initial", {}))

@@ -12,12 +12,15 @@ import math
 import re
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from wbik._checks import did_you_mean, range_terms
 from wbik.exceptions import InvalidInputError
+
+if TYPE_CHECKING:
+    from wbik.robot import Robot
 
 
 class ScenarioError(InvalidInputError):
@@ -276,3 +279,25 @@ class Reader:
         if not isinstance(value, list) or not all(isinstance(x, str) for x in value):
             raise self.error(key, f"expected an array of {what} (strings), got {describe(value)}")
         return list(value)
+
+    # ------------------------------------------------------------------ names on a robot
+    def frame(self, value: Any, key: KeyPath, robot: Robot) -> str:
+        """The name of a frame of ``robot``."""
+        name = self.string(value, key)
+        if not robot.model.existFrame(name):
+            frames = [f.name for f in robot.model.frames]
+            raise self.error(
+                key, f"unknown frame {name!r} on robot {robot.name!r}{did_you_mean(name, frames)}"
+            )
+        return name
+
+    def joint(self, value: Any, key: KeyPath, robot: Robot) -> str:
+        """The name of a joint of ``robot``."""
+        name = self.string(value, key)
+        if not robot.model.existJointName(name):
+            raise self.error(
+                key,
+                f"unknown joint {name!r} on robot {robot.name!r}"
+                + did_you_mean(name, robot.joint_names),
+            )
+        return name

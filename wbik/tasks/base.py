@@ -16,12 +16,14 @@ near singularities when the error is large.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
 from wbik._checks import check_number
 from wbik.exceptions import InvalidInputError
+from wbik.tasks.keys import COMMON_KEYS, Key
 
 if TYPE_CHECKING:
     from wbik.configuration import Configuration
@@ -42,6 +44,16 @@ def as_cost(value: float | np.ndarray, dim: int, what: str) -> np.ndarray:
     if not np.all(np.isfinite(arr)) or np.any(arr < 0):
         raise InvalidInputError(f"{what} must be finite and >= 0, got {arr}")
     return arr
+
+
+#: Task classes by scenario-file kind, in the order they were defined (the order in which
+#: scenario-file errors list the kinds): filled by ``Task.__init_subclass__``.
+_KINDS: dict[str, type[Task]] = {}
+
+
+def task_kinds() -> dict[str, type[Task]]:
+    """Every task class a scenario file can name, by its ``toml_kind``."""
+    return dict(_KINDS)
 
 
 class Task:
@@ -72,9 +84,46 @@ class Task:
     InvalidInputError
         A non-finite or out-of-range cost, gain or damping, NaN bounds, ``lower > upper``, or a
         ``mask`` that keeps no axis (the task would have no rows).
+
+    A subclass that sets ``toml_kind`` can be named in a scenario file (``type = "KIND"``):
+    ``toml_keys`` lists the other keys of its table, each a :class:`~wbik.tasks.keys.Key`, and
+    :meth:`from_toml` builds it (see ``docs/scenarios.md``, "Adding a task type").
     """
 
     dim: int = 0
+    #: ``type`` of this task in a scenario file; ``None``: none. Not inherited: a subclass is
+    #: registered only when it sets its own.
+    toml_kind: ClassVar[str | None] = None
+    #: The keys of its scenario-file table besides ``type``, in the order messages list them.
+    toml_keys: ClassVar[Mapping[str, Key]] = COMMON_KEYS
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        kind = cls.__dict__.get("toml_kind")
+        if kind is None:
+            return
+        old = _KINDS.get(kind)
+        if old is not None and (old.__module__, old.__qualname__) != (
+            cls.__module__,
+            cls.__qualname__,
+        ):  # the same class defined again (a reloaded module) replaces itself
+            raise TypeError(
+                f"{cls.__qualname__}: toml_kind {kind!r} is already the kind of "
+                f"{old.__module__}.{old.__qualname__}"
+            )
+        _KINDS[kind] = cls
+
+    @classmethod
+    def from_toml(cls, table: Mapping[str, Any], context) -> Task:
+        """The task of a scenario-file table ``[tasks.NAME]`` (``type = cls.toml_kind``).
+
+        ``context`` (a :class:`wbik.scenario.task_tables.TaskContext`) reads values and
+        raises errors located in the file. The default passes ``name = NAME`` and every key of
+        :attr:`toml_keys` present in ``table`` (or with a default) to the constructor, each as
+        read by its :class:`~wbik.tasks.keys.Key`; the ``target`` key is the loader's, after
+        construction. Override it when one key depends on another (:class:`~wbik.LinearTask`).
+        """
+        return cls(**context.keywords(cls, table))
 
     def __init__(
         self,

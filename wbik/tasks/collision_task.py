@@ -34,6 +34,7 @@ import numpy as np
 from wbik.collision import CollisionScene, Obstacle, PairGroup, PairInfo
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task
+from wbik.tasks.keys import Key
 
 #: Bound of the padding rows: ``0 >= -1`` [m] always holds.
 _PAD = -1.0
@@ -43,6 +44,19 @@ _DEFAULT_MAX_ROWS = 32
 #: entries), and the rows are preallocated (``max_rows = 1e9`` asked for 7.45 GiB).
 MAX_ROWS = 10_000
 _DEFAULT_MAX_TILT = 4
+
+
+def _slack_cost(context, value, key) -> float:
+    """``cost`` of a collision task in a scenario file: one number (1/m)."""
+    cost = context.scalar_or_vector(value, key)
+    if np.ndim(cost):
+        raise context.error(key, "expected a number (slack cost, 1/m)")
+    return cost
+
+
+def _links(context, value, key):
+    """``links`` of a collision task in a scenario file: ``"all"`` or link names."""
+    return value if value == "all" else context.names(value, key, "link names")
 
 
 class CollisionAvoidanceTask(Task):
@@ -94,6 +108,18 @@ class CollisionAvoidanceTask(Task):
     name : str, optional
     """
 
+    toml_kind = "collision"
+    toml_keys = {
+        "cost": Key.custom(_slack_cost),
+        "obstacles": Key.obstacles(),
+        "links": Key.custom(_links),
+        "self_collision": Key.boolean(),
+        "security_distance": Key.number(minimum=0.0, unit="m"),
+        "influence_distance": Key.number(minimum=0.0, unit="m"),
+        "xi": Key.number(minimum=0.0, unit="m/s"),
+        "max_rows": Key.integer(minimum=0, maximum=MAX_ROWS),
+        "max_tilt": Key.integer(minimum=0, maximum=MAX_ROWS),
+    }
     dim = 0  # known at bind
 
     def __init__(

@@ -7,6 +7,7 @@ import numpy as np
 from wbik._checks import check_number, check_vector
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task
+from wbik.tasks.keys import COMMON_KEYS, Key
 
 
 def convex_hull_2d(points: np.ndarray) -> np.ndarray:
@@ -28,6 +29,14 @@ def convex_hull_2d(points: np.ndarray) -> np.ndarray:
             upper.pop()
         upper.append(p)
     return np.array(lower[:-1] + upper[:-1])
+
+
+def _foot_size(context, value, key) -> tuple[float, float]:
+    """``foot_size`` of a scenario file: ``[length, width] > 0`` (m)."""
+    size = context.vector(value, key, 2, unit="m")
+    if np.any(size <= 0):
+        raise context.error(key, "expected [length, width] > 0 (m)")
+    return tuple(size)
 
 
 class CoMPolygonTask(Task):
@@ -63,6 +72,16 @@ class CoMPolygonTask(Task):
         On an empty ``contacts``, a non-finite or non-positive ``foot_size``, a non-finite
         ``margin`` or ``recompute_tolerance``.
     """
+
+    toml_kind = "com_polygon"
+    toml_keys = {
+        "cost": COMMON_KEYS["cost"],
+        "gain": COMMON_KEYS["gain"],
+        "lm_damping": COMMON_KEYS["lm_damping"],
+        "contacts": Key.frames(required=True),
+        "foot_size": Key.custom(_foot_size),
+        "margin": Key.number(unit="m"),
+    }
 
     def __init__(
         self,

@@ -7,6 +7,7 @@ import numpy as np
 from wbik._checks import all_finite
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task
+from wbik.tasks.keys import COMMON_KEYS, Key
 
 
 class CoMTask(Task):
@@ -16,6 +17,8 @@ class CoMTask(Task):
     (3, nv). ``mask=[True, True, False]`` keeps the horizontal axes only.
     """
 
+    toml_kind = "com"
+    toml_keys = {**COMMON_KEYS, "target": Key.target_of("point")}
     dim = 3
 
     def __init__(self, **kwargs):

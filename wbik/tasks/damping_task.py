@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from wbik.tasks.base import Task
+from wbik.tasks.keys import COMMON_KEYS
 
 
 class DampingTask(Task):
@@ -14,6 +15,8 @@ class DampingTask(Task):
     solutions the levels above leave free.
     """
 
+    toml_kind = "damping"
+    toml_keys = {"cost": COMMON_KEYS["cost"]}
     dim = 0
 
     def __init__(self, *, cost: float = 1.0, name: str | None = None):

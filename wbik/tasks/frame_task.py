@@ -10,6 +10,7 @@ import pinocchio as pin
 from wbik._checks import all_finite, check_rotation
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task, as_cost
+from wbik.tasks.keys import COMMON_KEYS, Key
 
 
 def as_se3(target, what: str) -> pin.SE3:
@@ -50,6 +51,14 @@ class FrameTask(Task):
         Costs of the translation [1/m] and rotation [1/rad] axes.
     """
 
+    toml_kind = "frame"
+    toml_keys = {
+        **COMMON_KEYS,
+        "frame": Key.frame(required=True),
+        "position_cost": Key.cost(),
+        "orientation_cost": Key.cost(),
+        "target": Key.target_of("pose"),
+    }
     dim = 6
 
     def __init__(
@@ -129,6 +138,8 @@ class PositionTask(FrameTask):
     LOCAL_WORLD_ALIGNED frame Jacobian. ``PositionTask.inside_box`` keeps the point in a box.
     """
 
+    toml_kind = "position"
+    toml_keys = {**COMMON_KEYS, "frame": Key.frame(required=True), "target": Key.target_of("point")}
     dim = 3
 
     def __init__(self, frame: str, *, cost: float | np.ndarray = 1.0, **kwargs):
@@ -194,6 +205,12 @@ class OrientationTask(FrameTask):
     :math:`J_{\log_3}(R_t^T R_f)` times the angular rows of the LOCAL frame Jacobian.
     """
 
+    toml_kind = "orientation"
+    toml_keys = {
+        **COMMON_KEYS,
+        "frame": Key.frame(required=True),
+        "target": Key.target_of("orientation"),
+    }
     dim = 3
 
     def __init__(self, frame: str, *, cost: float | np.ndarray = 1.0, **kwargs):

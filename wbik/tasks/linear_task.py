@@ -7,6 +7,17 @@ import numpy as np
 from wbik._checks import check_vector
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task
+from wbik.tasks.keys import COMMON_KEYS, Key
+
+
+def _rows(context, value, key) -> np.ndarray:
+    """``A`` of a scenario file: rows of nv numbers."""
+    if not isinstance(value, list) or not value:
+        raise context.error(
+            key, f"expected an array of rows (nv numbers each), got {context.describe(value)}"
+        )
+    nv = context.robot.nv
+    return np.array([context.vector(row, key + (i,), nv) for i, row in enumerate(value)])
 
 
 class LinearTask(Task):
@@ -14,6 +25,21 @@ class LinearTask(Task):
     ``lower <= A v <= upper`` when bounds are given. In displacement form the rows are
     :math:`A\,dq = b\,dt`. The error reported is :math:`A v - b` of the last step's v.
     """
+
+    toml_kind = "linear"
+    toml_keys = {
+        **{k: COMMON_KEYS[k] for k in ("cost", "mask", "lower", "upper")},
+        "A": Key.custom(_rows, required=True),
+        "b": Key.vector(),  # one entry per row of A: from_toml
+    }
+
+    @classmethod
+    def from_toml(cls, table, context) -> LinearTask:
+        """As :meth:`Task.from_toml`, with ``b`` checked to have one entry per row of ``A``."""
+        kw = context.keywords(cls, table, exclude=("b",))
+        if "b" in table:
+            kw["b"] = context.vector(table["b"], context.key + ("b",), len(kw["A"]))
+        return cls(**kw)
 
     def __init__(self, A, b=None, *, lower=None, upper=None, **kwargs):
         try:

@@ -40,6 +40,7 @@ import pinocchio as pin
 
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task
+from wbik.tasks.keys import COMMON_KEYS, Key
 
 _ROWS = {"all": slice(0, 6), "translation": slice(0, 3), "rotation": slice(3, 6)}
 #: Below this ratio of the Cholesky diagonal's extremes the SVD path takes over (near-singular).
@@ -245,6 +246,16 @@ class ManipulabilityTask(_RebindsOnArrival, Task):
         As for every task (cost in 1/rad).
     """
 
+    toml_kind = "manipulability"
+    toml_keys = {
+        "cost": COMMON_KEYS["cost"],
+        "gain": COMMON_KEYS["gain"],
+        "frame": Key.frame(required=True),
+        "rows": Key.choice(["all", "translation", "rotation"]),
+        "alpha": Key.number(minimum=0.0, unit="rad^2"),
+        "max_step": Key.number(positive=True, unit="rad"),
+        "joints": Key.joints(),
+    }
     dim = 0  # known at bind
 
     def __init__(
@@ -336,6 +347,15 @@ class ManipulabilityConstraint(_RebindsOnArrival, Task):
         As for :class:`ManipulabilityTask`.
     """
 
+    toml_kind = "manipulability_constraint"
+    toml_keys = {
+        "cost": COMMON_KEYS["cost"],
+        "gain": COMMON_KEYS["gain"],
+        "frame": Key.frame(required=True),
+        "w_min": Key.number(required=True, minimum=0.0, unit='m^3, or 1 for rows = "rotation"'),
+        "rows": Key.choice(["all", "translation", "rotation"]),
+        "joints": Key.joints(),
+    }
     dim = 1
 
     def __init__(

@@ -11,6 +11,7 @@ from wbik._checks import all_finite, check_number
 from wbik.configuration import _unit_index, check_q
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task
+from wbik.tasks.keys import COMMON_KEYS, Key
 
 
 class PostureTask(Task):
@@ -21,6 +22,8 @@ class PostureTask(Task):
     restricts the task to a subset; by default every non-base joint.
     """
 
+    toml_kind = "posture"
+    toml_keys = {**COMMON_KEYS, "joints": Key.joints(), "target": Key.target_of("posture")}
     dim = 0  # known at bind
 
     def __init__(self, *, joints: Sequence[str] | None = None, **kwargs):
@@ -112,11 +115,25 @@ class PostureTask(Task):
         np.multiply(e[self._sel], -self.gain, out=lo)
 
 
+def _joint_values(context, value, key) -> dict[str, float]:
+    """``joints = { NAME = value }`` of a scenario file: at least one joint of the robot."""
+    values = {}
+    for name, x in context.table(value, key).items():
+        context.joint(name, key + (name,))
+        values[name] = context.number(x, key + (name,), unit="rad or m")
+    if not values:
+        raise context.error(key, "expected at least one joint = value")
+    return values
+
+
 class JointTask(PostureTask):
     """Drive named joints to given values (rad or m; a continuous joint takes its angle).
 
     Example: ``JointTask({"elbow_joint": 1.2, "wrist_1_joint": -1.0})``.
     """
+
+    toml_kind = "joint"
+    toml_keys = {**COMMON_KEYS, "joints": Key.custom(_joint_values, required=True, arg="targets")}
 
     def __init__(self, targets: Mapping[str, float], **kwargs):
         if not targets:

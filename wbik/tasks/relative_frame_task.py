@@ -5,6 +5,7 @@ from __future__ import annotations
 import pinocchio as pin
 
 from wbik.tasks.frame_task import FrameTask, as_se3
+from wbik.tasks.keys import COMMON_KEYS, Key
 
 
 class RelativeFrameTask(FrameTask):
@@ -15,6 +16,16 @@ class RelativeFrameTask(FrameTask):
     :math:`J = J_{\log_6}(T_{tf}) \left({}^f J_f - \mathrm{Ad}_{T_{fr}}\, {}^r J_r\right)`,
     both frame Jacobians LOCAL. Moving both frames together leaves the error unchanged.
     """
+
+    toml_kind = "relative_frame"
+    toml_keys = {
+        **COMMON_KEYS,
+        "frame": Key.frame(required=True),
+        "root": Key.frame(required=True),
+        "position_cost": Key.cost(),
+        "orientation_cost": Key.cost(),
+        "target": Key.target_of("pose", world=False),  # in root's axes
+    }
 
     def __init__(self, frame: str, root: str, **kwargs):
         self.root = root
