@@ -28,9 +28,11 @@ returns a :class:`ScenarioResult` that checks the criteria. The file format is d
 
 The package, one idea a module: :mod:`~wbik.scenario.reader` (TOML with line locations and
 :class:`ScenarioError`), :mod:`~wbik.scenario.motions` (target motions, :class:`Target`),
-:mod:`~wbik.scenario.loader` (:func:`load_stack`), :mod:`~wbik.scenario.runner`
-(:class:`Scenario` and its run, with the time convention), :mod:`~wbik.scenario.results`
-(:class:`ScenarioResult`, criteria and checks).
+:mod:`~wbik.scenario.loader` (:func:`load_stack`: robot, initial state, stack, limits,
+solver settings, criteria), :mod:`~wbik.scenario.task_tables` (``[tasks.NAME]`` tables: the
+task registry, see :meth:`wbik.Task.from_toml`), :mod:`~wbik.scenario.targets` (``target``
+tables), :mod:`~wbik.scenario.runner` (:class:`Scenario` and its run, with the time
+convention), :mod:`~wbik.scenario.results` (:class:`ScenarioResult`, criteria and checks).
 """
 
 from wbik.scenario.loader import INITIAL_UNIT_TOL, load_stack, resolve_scenario, scenario_names

@@ -276,7 +276,12 @@ _START_NOTES = ("(start outside, moving back)", "(violated at start, only moving
 
 
 def step_status(res) -> str:
-    """A step's status, not counting notes about the state it started from."""
+    """A step's status, not counting notes about the state it started from.
+
+    It reads the solver's ``StepResult.violated`` strings: the notes that end with one of
+    ``_START_NOTES`` are about the start state, and ``"level ..."`` ones about a level's QP
+    (the one place that parses those strings, until the solver reports typed records).
+    """
     if res.status == "recovering" or (
         res.status == "infeasible" and all(v.endswith(_START_NOTES) for v in res.violated)
     ):
