@@ -76,6 +76,8 @@ class Key:
         """The value of this key, read by ``context`` (errors name ``key``)."""
         if callable(self.reader):
             return self.reader(context, value, key)
+        if self.reader is None:
+            return value
         return getattr(context, self.reader)(value, key, **self.options)
 
     def __repr__(self) -> str:
