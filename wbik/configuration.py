@@ -136,13 +136,18 @@ class Configuration:
         self._com_ready = False
         self._jacobians_ready = True
 
-    def _placements_only(self) -> None:
-        """Mark that only joint and frame placements are current (the caller ran
-        ``framesForwardKinematics``): Jacobians and CoM are computed when first asked for."""
+    def update_placements(self, q: np.ndarray | None = None) -> None:
+        """Joint and frame placements at ``q`` only (one forward-kinematics pass, no
+        Jacobians), for code that reads poses first: the Jacobians and the CoM are computed
+        when first asked for (:meth:`ensure_jacobians`, :meth:`ensure_com`)."""
+        if q is not None:
+            self.q[:] = self.check_configuration(q)
+        pin.framesForwardKinematics(self.model, self.data, self.q)
         self._com_ready = False
         self._jacobians_ready = False
 
-    def _ensure_jacobians(self) -> None:
+    def ensure_jacobians(self) -> None:
+        """Compute the joint Jacobians at ``q`` if :meth:`update_placements` left them out."""
         if not self._jacobians_ready:
             pin.computeJointJacobians(self.model, self.data, self.q)
             self._jacobians_ready = True
@@ -188,9 +193,10 @@ class Configuration:
         return pin.getFrameJacobian(self.model, self.data, fid, rf)
 
     # ------------------------------------------------------------------ centre of mass
-    def _ensure_com(self) -> None:
+    def ensure_com(self) -> None:
+        """Compute the CoM and its Jacobian at ``q`` (once per configuration)."""
         if not self._com_ready:
-            self._ensure_jacobians()
+            self.ensure_jacobians()
             # From the joint Jacobians _kinematics computed: no second kinematics pass.
             pin.jacobianCenterOfMass(self.model, self.data, False)
             self._com_ready = True
@@ -198,13 +204,13 @@ class Configuration:
     @property
     def com(self) -> np.ndarray:
         """Centre of mass in the world (3,), metres."""
-        self._ensure_com()
+        self.ensure_com()
         return self.data.com[0].copy()
 
     @property
     def com_jacobian(self) -> np.ndarray:
         """Jacobian (3, nv) of the centre of mass in world axes."""
-        self._ensure_com()
+        self.ensure_com()
         return self.data.Jcom.copy()
 
     # ------------------------------------------------------------------ singularity measures

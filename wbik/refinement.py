@@ -121,20 +121,20 @@ class ContactRefinement:
         """Rows ``(J, r)`` of the correction at ``q ⊕ dq``, each hard equality task's measured
         residual and the largest hard-inequality excess."""
         s = self._scratch
-        s.q = pin.integrate(configuration.model, configuration.q, dq)
+        q = pin.integrate(configuration.model, configuration.q, dq)
         blocks_J, blocks_r = [], []
         residuals: dict[str, float] = {}
         errors = []
         if placements is None:
             placements = self._placements
         if placements:
-            pin.framesForwardKinematics(s.model, s.data, s.q)
-            s._placements_only()
+            s.update_placements(q)
             errors = [task.placement_error(s) for task, _, _ in targets]
             if any(e is None for e in errors):
                 self._placements = placements = False
-        if not placements:
-            s._kinematics()
+                s.ensure_jacobians()
+        else:
+            s.update(q)
         for i, (task, sl, target) in enumerate(targets):
             if placements:
                 e = errors[i][task.mask]

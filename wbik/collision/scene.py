@@ -663,8 +663,7 @@ class CollisionScene:
                 dists.append(res.min_distance)
         if not ks:
             return np.zeros((0, self.model.nv)), np.zeros(0)
-        if hasattr(configuration, "_ensure_jacobians"):  # a solver's placements-only scratch
-            configuration._ensure_jacobians()
+        configuration.ensure_jacobians()  # after update_placements (a solver's scratch)
         m = len(ks)
         J, lo, d = np.empty((m, self.model.nv)), np.empty(m), np.array(dists)
         self._kernel.distance_rows(  # the pairs' distance rows (their bounds unused)

@@ -14,6 +14,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pinocchio as pin
 
+from wbik.violations import ViolationKind
+
 if TYPE_CHECKING:
     from wbik.scenario.runner import Scenario
 
@@ -272,22 +274,17 @@ class ScenarioResult:
         return out
 
 
-_START_NOTES = ("(start outside, moving back)", "(violated at start, only moving back)")
-
-
 def step_status(res) -> str:
-    """A step's status, not counting notes about the state it started from.
-
-    It reads the solver's ``StepResult.violated`` strings: the notes that end with one of
-    ``_START_NOTES`` are about the start state, and ``"level ..."`` ones about a level's QP
-    (the one place that parses those strings, until the solver reports typed records).
-    """
+    """A step's status, not counting the records about the state it started from: ``"ok"``
+    when only those are reported, ``"degraded"`` when besides them only a level's QP failed
+    (decided on the records' kinds, :class:`wbik.ViolationKind`)."""
+    kinds = [v.kind for v in res.violations]
     if res.status == "recovering" or (
-        res.status == "infeasible" and all(v.endswith(_START_NOTES) for v in res.violated)
+        res.status == "infeasible" and all(k.about_start for k in kinds)
     ):
         return "ok"
     if res.status == "infeasible" and all(
-        v.endswith(_START_NOTES) or v.startswith("level ") for v in res.violated
+        k.about_start or k is ViolationKind.QP_FAILED for k in kinds
     ):
         return "degraded"
     return res.status

@@ -164,7 +164,7 @@ class CoMPolygonTask(Task):
 
     def compute_error_and_jacobian(self, configuration):
         G, h = self.halfplanes(configuration)
-        configuration._ensure_com()
+        configuration.ensure_com()
         c = configuration.data.com[0][:2]
         Jc = configuration.data.Jcom[:2]
         e = np.full(self.dim, -1.0)  # padding rows: always satisfied, no Jacobian

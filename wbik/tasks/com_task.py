@@ -41,14 +41,14 @@ class CoMTask(Task):
     def compute_error_and_jacobian(self, configuration):
         if self.target is None:
             raise InvalidInputError(f"{self.name}: no target set (call set_target first)")
-        configuration._ensure_com()
+        configuration.ensure_com()
         data = configuration.data
         return data.com[0] - self.target, data.Jcom
 
     def fill_rows(self, configuration, dt, J, lo, hi) -> None:
         if not self._fills_in_place(CoMTask) or self.target is None:
             return super().fill_rows(configuration, dt, J, lo, hi)
-        configuration._ensure_com()
+        configuration.ensure_com()
         data = configuration.data
         J[...] = data.Jcom
         np.subtract(self.target, data.com[0], out=lo)
