@@ -166,7 +166,7 @@ class PosePlan:
         t0 = clock()
         deadline = np.inf if time_budget is None else t0 + time_budget
         for t in self.tg:
-            t.task._require_target()
+            t.task.require_target()
         robot, model, data = self.robot, self.robot.model, self.data
         lo, hi, eye, tg = self.lo, self.hi, self.eye, self.tg
         single, simple = self.single, self.simple

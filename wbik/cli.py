@@ -128,10 +128,10 @@ def _run(args: argparse.Namespace) -> int:
 
 def _demo(args: argparse.Namespace) -> int:
     from wbik.scenario import resolve_scenario
-    from wbik.viz import _require
+    from wbik.viz import require_module
 
-    _require("meshcat")  # fail before the run, not after it
-    _require("matplotlib")
+    require_module("meshcat")  # fail before the run, not after it
+    require_module("matplotlib")
     name = args.scenario or DEMO_SCENARIO
     resolve_scenario(name)
     out = Path(args.out)

@@ -50,7 +50,7 @@ def unit_norm_groups(model: pin.Model) -> list[tuple[str, str, int, int]]:
     return groups
 
 
-def _unit_index(model: pin.Model):
+def unit_index(model: pin.Model):
     """``(groups, gather, starts)``: the groups of :func:`unit_norm_groups`, the indices of their
     entries in q, and where each group starts in that gather (for ``np.add.reduceat``)."""
     groups = unit_norm_groups(model)
@@ -61,7 +61,7 @@ def _unit_index(model: pin.Model):
 
 def check_q(q, index, nq: int, what: str = "q") -> np.ndarray:
     """``q`` as a float vector of ``nq``, finite, with the unit-norm pieces of ``index``
-    (:func:`_unit_index` of the model) of unit norm to ``UNIT_NORM_TOL``; else raise naming
+    (:func:`unit_index` of the model) of unit norm to ``UNIT_NORM_TOL``; else raise naming
     ``what``, the index range, the joint and the norm found."""
     q = check_vector(q, nq, what)
     groups, gather, starts = index
@@ -121,7 +121,7 @@ class Configuration:
         """
         index = getattr(self, "_unit_idx", None)
         if index is None:
-            index = self._unit_idx = _unit_index(self.model)
+            index = self._unit_idx = unit_index(self.model)
         return check_q(q, index, self.model.nq, "q")
 
     def update(self, q: np.ndarray | None = None) -> None:

@@ -69,7 +69,7 @@ def _intersect_position_bounds(
     r = configuration.robot
     if not r.limited_q.size:
         return
-    q = configuration.q[r._limited_q_sel]
+    q = configuration.q[r.limited_q_index]
     lo = r.lower - q
     hi = r.upper - q
     if margin:
@@ -83,7 +83,7 @@ def _intersect_position_bounds(
                 j for j in range(1, r.model.njoints) if r.model.joints[j].idx_q == r.limited_q[i]
             )
             report.append(Violation(ViolationKind.START_OUTSIDE, f"joint limit {names[jid]}"))
-    idx = r._limited_v_sel
+    idx = r.limited_v_index
     np.minimum(lo, 0.0, out=lo)
     np.maximum(hi, 0.0, out=hi)
     if isinstance(idx, slice):  # views: intersect in place

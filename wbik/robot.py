@@ -126,9 +126,10 @@ class Robot:
         self.limited_v = np.array(v_idx, dtype=int)
         self.lower = model.lowerPositionLimit[self.limited_q].copy()
         self.upper = model.upperPositionLimit[self.limited_q].copy()
-        # The same indices as slices where they are contiguous (views instead of copies).
-        self._limited_q_sel = _as_slice(self.limited_q)
-        self._limited_v_sel = _as_slice(self.limited_v)
+        # The same indices as slices where they are contiguous (views instead of copies):
+        # ``q[limited_q_index]`` is ``q[limited_q]``, without a copy when it can.
+        self.limited_q_index = _as_slice(self.limited_q)
+        self.limited_v_index = _as_slice(self.limited_v)
         vmax = model.velocityLimit.copy()
         vmax[~np.isfinite(vmax) | (vmax <= 0) | (vmax >= _INFINITE)] = np.inf
         #: Velocity limit per tangent coordinate (nv,); ``inf`` where there is none.

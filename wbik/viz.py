@@ -49,7 +49,8 @@ class VizUnavailableError(WbikError, ImportError):
     """A picture needs an optional package that is not installed (the ``viz`` extra)."""
 
 
-def _require(module: str):
+def require_module(module: str):
+    """``module``, imported, or :class:`VizUnavailableError` naming the viz extra."""
     import importlib
 
     try:
@@ -187,7 +188,7 @@ class _Commands:
     """Meshcat viewer commands, msgpack-encoded, replayed by the page."""
 
     def __init__(self) -> None:
-        self.umsgpack = _require("umsgpack")
+        self.umsgpack = require_module("umsgpack")
         self.blobs: list[bytes] = []
         self._uid = 0
 
@@ -306,7 +307,7 @@ def _safe(name: str) -> str:
 
 
 def _meshcat_bundle() -> str:
-    meshcat = _require("meshcat")
+    meshcat = require_module("meshcat")
     path = Path(meshcat.__file__).resolve().parent / "viewer" / "dist" / "main.min.js"
     if not path.is_file():  # pragma: no cover - a broken meshcat install
         raise VizUnavailableError(f"meshcat's viewer bundle is missing: {path}")
@@ -555,7 +556,7 @@ def plot_result(result: ScenarioResult, path: str | Path | None = None) -> Figur
         per task labelled ``name (level k)``. Axes 1: title "Solve time per step", x
         "time [s]", y "solve time [ms]".
     """
-    _require("matplotlib")
+    require_module("matplotlib")
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 

@@ -235,9 +235,9 @@ def write_json(path: str | Path, data: Any) -> Path:
 def write_plot(result: dict[str, Any], path: str | Path, clock: str = "wall") -> Path:
     """A PNG of the per-step latency (p50 bar, p95 and p99 marks) of every run, log scale."""
     key = _key(clock)
-    from wbik.viz import _require
+    from wbik.viz import require_module
 
-    _require("matplotlib")
+    require_module("matplotlib")
     import matplotlib
 
     matplotlib.use("Agg")

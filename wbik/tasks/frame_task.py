@@ -101,13 +101,14 @@ class FrameTask(Task):
         self._check_bound(configuration)
         self.target = pin.SE3(configuration.data.oMf[self._fid])
 
-    def _require_target(self):
+    def require_target(self) -> pin.SE3:
+        """The target, or :class:`~wbik.InvalidInputError` when none is set yet."""
         if self.target is None:
             raise InvalidInputError(f"{self.name}: no target set (call set_target first)")
         return self.target
 
     def compute_error_and_jacobian(self, configuration):
-        T_tf = self._require_target().actInv(configuration.data.oMf[self._fid])
+        T_tf = self.require_target().actInv(configuration.data.oMf[self._fid])
         J_local = pin.getFrameJacobian(
             configuration.model, configuration.data, self._fid, pin.LOCAL
         )
@@ -119,7 +120,7 @@ class FrameTask(Task):
         if self.robot is not configuration.robot:
             self.bind(configuration.robot)
         data = configuration.data
-        T_tf = self._require_target().actInv(data.oMf[self._fid])
+        T_tf = self.require_target().actInv(data.oMf[self._fid])
         J_local = pin.getFrameJacobian(configuration.model, data, self._fid, pin.LOCAL)
         np.matmul(pin.Jlog6(T_tf), J_local, out=J)
         np.multiply(pin.log6(T_tf).vector, -self.gain, out=lo)
@@ -127,7 +128,7 @@ class FrameTask(Task):
     def placement_error(self, configuration):
         if type(self).compute_error_and_jacobian is not FrameTask.compute_error_and_jacobian:
             return None
-        T_tf = self._require_target().actInv(configuration.data.oMf[self._fid])
+        T_tf = self.require_target().actInv(configuration.data.oMf[self._fid])
         return pin.log6(T_tf).vector
 
 
@@ -178,7 +179,7 @@ class PositionTask(FrameTask):
         J = pin.getFrameJacobian(
             configuration.model, configuration.data, self._fid, pin.LOCAL_WORLD_ALIGNED
         )
-        return p - self._require_target(), J[:3]
+        return p - self.require_target(), J[:3]
 
     def fill_rows(self, configuration, dt, J, lo, hi) -> None:
         if not self._fills_in_place(PositionTask):
@@ -189,13 +190,13 @@ class PositionTask(FrameTask):
         J[...] = pin.getFrameJacobian(
             configuration.model, data, self._fid, pin.LOCAL_WORLD_ALIGNED
         )[:3]
-        np.subtract(self._require_target(), data.oMf[self._fid].translation, out=lo)
+        np.subtract(self.require_target(), data.oMf[self._fid].translation, out=lo)
         lo *= self.gain  # -gain (p - p*)
 
     def placement_error(self, configuration):
         if type(self).compute_error_and_jacobian is not PositionTask.compute_error_and_jacobian:
             return None
-        return configuration.data.oMf[self._fid].translation - self._require_target()
+        return configuration.data.oMf[self._fid].translation - self.require_target()
 
 
 class OrientationTask(FrameTask):
@@ -240,7 +241,7 @@ class OrientationTask(FrameTask):
         self.target = configuration.data.oMf[self._fid].rotation.copy()
 
     def compute_error_and_jacobian(self, configuration):
-        R_tf = self._require_target().T @ configuration.data.oMf[self._fid].rotation
+        R_tf = self.require_target().T @ configuration.data.oMf[self._fid].rotation
         J = pin.getFrameJacobian(configuration.model, configuration.data, self._fid, pin.LOCAL)
         return pin.log3(R_tf), pin.Jlog3(R_tf) @ J[3:]
 
@@ -250,7 +251,7 @@ class OrientationTask(FrameTask):
         if self.robot is not configuration.robot:
             self.bind(configuration.robot)
         data = configuration.data
-        R_tf = self._require_target().T @ data.oMf[self._fid].rotation
+        R_tf = self.require_target().T @ data.oMf[self._fid].rotation
         J_local = pin.getFrameJacobian(configuration.model, data, self._fid, pin.LOCAL)
         np.matmul(pin.Jlog3(R_tf), J_local[3:], out=J)
         np.multiply(pin.log3(R_tf), -self.gain, out=lo)
@@ -258,5 +259,5 @@ class OrientationTask(FrameTask):
     def placement_error(self, configuration):
         if type(self).compute_error_and_jacobian is not OrientationTask.compute_error_and_jacobian:
             return None
-        R_tf = self._require_target().T @ configuration.data.oMf[self._fid].rotation
+        R_tf = self.require_target().T @ configuration.data.oMf[self._fid].rotation
         return pin.log3(R_tf)

@@ -8,7 +8,7 @@ import numpy as np
 import pinocchio as pin
 
 from wbik._checks import all_finite, check_number
-from wbik.configuration import _unit_index, check_q
+from wbik.configuration import check_q, unit_index
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task
 from wbik.tasks.keys import COMMON_KEYS, Key
@@ -61,7 +61,7 @@ class PostureTask(Task):
         self._J = np.zeros((self.dim, robot.nv))
         self._J[np.arange(self.dim), self._idx] = 1.0
         self._written = None  # the solver block view that holds these rows already
-        self._unit_idx = _unit_index(robot.model)
+        self._unit_idx = unit_index(robot.model)
         if self.target is not None:
             check_q(self.target, self._unit_idx, robot.nq, f"{self.name}: target")
 

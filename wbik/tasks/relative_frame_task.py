@@ -51,7 +51,7 @@ class RelativeFrameTask(FrameTask):
     def compute_error_and_jacobian(self, configuration):
         model, data = configuration.model, configuration.data
         T_rf = data.oMf[self._rid].actInv(data.oMf[self._fid])
-        T_tf = self._require_target().actInv(T_rf)
+        T_tf = self.require_target().actInv(T_rf)
         J_f = pin.getFrameJacobian(model, data, self._fid, pin.LOCAL)
         J_r = pin.getFrameJacobian(model, data, self._rid, pin.LOCAL)
         J_rel = J_f - T_rf.inverse().action @ J_r
