@@ -18,7 +18,7 @@ equality tasks are the errors measured at the returned configuration.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
@@ -59,6 +59,19 @@ class Refined:
         )
 
 
+@dataclass
+class _Measured:
+    """The hard tasks at one point: equality misses (and their rows when Jacobians were
+    computed), inequality excesses and rows."""
+
+    residuals: dict[str, float] = field(default_factory=dict)
+    excess: dict[str, float] = field(default_factory=dict)
+    eq_r: list = field(default_factory=list)
+    eq_J: list = field(default_factory=list)
+    in_J: list = field(default_factory=list)
+    in_r: list = field(default_factory=list)
+
+
 class ContactRefinement:
     """The post-step correction of one solver's hard tasks (level 0).
 
@@ -90,12 +103,18 @@ class ContactRefinement:
         for task, sl in zip(eq.tasks, eq.slices):
             if task.gain > 0:
                 targets.append((task, sl, (task.gain - 1.0) / task.gain * eq.lo[sl]))
-        J, r, residuals, excess = self._defects(configuration, dq, dt, targets)
-        best = Refined(dq, residuals, excess, False)
+        measured = self._measure(configuration, dq, dt, targets)
+        best = Refined(dq, measured.residuals, measured.excess, False)
         for i in range(MAX_ITERATIONS):
             # One correction whenever a hard task is off at all (a next step that starts
             # outside a band only moves back); more only while one is off beyond tolerance.
-            if not r.size or best.worst <= (tolerance if i else 0.0):
+            if best.worst <= (tolerance if i else 0.0):
+                break
+            # The first correction uses the step's own rows at q (the error left is
+            # O(|dq|^3)); later ones the rows at the corrected point, Jacobians there (the
+            # step's rows converge only linearly, at a rate of about |dq|).
+            J, r = self._rows(measured, targets, dt, exact=i > 0)
+            if not r.size:
                 break
             delta = self._correction(J, r, lb - best.dq, ub - best.dq)
             if delta is None:
@@ -106,67 +125,76 @@ class ContactRefinement:
             model = configuration.model
             q_new = pin.integrate(model, self._scratch.q, delta)
             dq_new = np.minimum(np.maximum(pin.difference(model, configuration.q, q_new), lb), ub)
-            # After the first correction, the rows at the corrected point (Jacobians there):
-            # the step's own rows at q converge only linearly, at a rate of about |dq|.
-            J, r, res_new, exc_new = self._defects(
-                configuration, dq_new, dt, targets, placements=False
-            )
-            refined = Refined(dq_new, res_new, exc_new, True)
+            candidate = self._measure(configuration, dq_new, dt, targets)
+            refined = Refined(dq_new, candidate.residuals, candidate.excess, True)
             if not refined.worst < best.worst:  # strictly better, NaN-safe
                 break
-            best = refined
+            best, measured = refined, candidate
         return best
 
-    def _defects(self, configuration, dq, dt, targets, placements=None):
-        """Rows ``(J, r)`` of the correction at ``q ⊕ dq``, each hard equality task's measured
-        residual and the largest hard-inequality excess."""
+    def _measure(self, configuration, dq, dt, targets) -> _Measured:
+        """The hard tasks at ``q ⊕ dq`` (the scratch configuration is left there): each
+        equality task's miss of its one-step target, each inequality task's excess and the
+        rows that bring it back. Frame placements only, where the tasks allow."""
         s = self._scratch
+        assert s is not None  # made by apply
         q = pin.integrate(configuration.model, configuration.q, dq)
-        blocks_J, blocks_r = [], []
-        residuals: dict[str, float] = {}
-        errors = []
-        if placements is None:
-            placements = self._placements
-        if placements:
+        out = _Measured()
+        errors: list = []
+        if self._placements:
             s.update_placements(q)
             errors = [task.placement_error(s) for task, _, _ in targets]
             if any(e is None for e in errors):
-                self._placements = placements = False
+                self._placements = False
                 s.ensure_jacobians()
         else:
             s.update(q)
-        for i, (task, sl, target) in enumerate(targets):
-            if placements:
+        for i, (task, _, target) in enumerate(targets):
+            if self._placements:
                 e = errors[i][task.mask]
-                J_t = self.eq.J[sl]  # the step's own rows at q: the error left is O(|dq|^3)
             else:
                 J_t, lo, _, _ = task.compute_rows(s, dt)
                 e = -lo / task.gain
+                out.eq_J.append(J_t)
             d = target - e
-            residuals[task.name] = float(np.linalg.norm(d))
-            blocks_J.append(J_t)
-            blocks_r.append(d)
-        excess: dict[str, float] = {}
+            out.residuals[task.name] = float(np.linalg.norm(d))
+            out.eq_r.append(d)
         for task in self.ineq.tasks:
             if hasattr(task, "correction_rows"):
                 # Collision avoidance re-queries only the pairs that had rows: J delta = r.
                 J_t, r_t = task.correction_rows(s, dt)
                 if r_t.size:
-                    excess[task.name] = float(r_t.max())
-                    blocks_J.append(J_t)
-                    blocks_r.append(r_t)
+                    out.excess[task.name] = float(r_t.max())
+                    out.in_J.append(J_t)
+                    out.in_r.append(r_t)
             elif task.gain > 0:
                 J_t, lo, hi, _ = task.compute_rows(s, dt)
                 low, high = lo > _BAND_TOL, hi < -_BAND_TOL
                 if low.any() or high.any():
                     bad = low | high
-                    out = np.where(low, lo, hi)[bad] / task.gain
-                    excess[task.name] = float(np.abs(out).max())
-                    blocks_J.append(J_t[bad])
-                    blocks_r.append(out)
+                    r_t = np.where(low, lo, hi)[bad] / task.gain
+                    out.excess[task.name] = float(np.abs(r_t).max())
+                    out.in_J.append(J_t[bad])
+                    out.in_r.append(r_t)
+        return out
+
+    def _rows(self, measured: _Measured, targets, dt, exact: bool):
+        """The correction's rows ``J delta = r`` from a measurement (the scratch configuration
+        still at its point): the equality tasks' rows at q (the step's own) or, ``exact``, at
+        that point."""
+        eq_J = measured.eq_J
+        if not eq_J:  # measured from placements only
+            if exact:
+                s = self._scratch
+                assert s is not None  # made by apply
+                s.ensure_jacobians()
+                eq_J = [task.compute_rows(s, dt)[0] for task, _, _ in targets]
+            else:
+                eq_J = [self.eq.J[sl] for _, sl, _ in targets]
+        blocks_J, blocks_r = [*eq_J, *measured.in_J], [*measured.eq_r, *measured.in_r]
         if not blocks_J:
-            return None, np.zeros(0), residuals, excess
-        return np.vstack(blocks_J), np.concatenate(blocks_r), residuals, excess
+            return None, np.zeros(0)
+        return np.vstack(blocks_J), np.concatenate(blocks_r)
 
     def _correction(self, J, r, lo, hi) -> np.ndarray | None:
         """``argmin |J d - r|^2 + mu |d|^2`` over ``lo <= d <= hi`` (``lo <= 0 <= hi``)."""
