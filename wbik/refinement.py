@@ -18,10 +18,12 @@ equality tasks are the errors measured at the returned configuration.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg import lapack as _lapack
 
 from wbik.configuration import Configuration
 from wbik.qp import make_backend
@@ -30,6 +32,7 @@ from wbik.qp.certify import certify
 #: Tikhonov term of the box-constrained correction (relative to the largest diagonal entry of
 #: J^T J): makes the QP definite and picks the smallest correction among equal fits.
 CORRECTION_REGULARISATION = 1e-10
+_ALL = np.logical_and.reduce  # .all() without the Python wrapper
 #: Gauss-Newton corrections at most per step (one suffices for control-rate steps).
 MAX_ITERATIONS = 3
 #: Band (task units) below which a hard inequality row counts as inside: rounding.
@@ -141,14 +144,15 @@ class ContactRefinement:
         q = pin.integrate(configuration.model, configuration.q, dq)
         out = _Measured()
         errors: list = []
+        s.q[:] = q  # from pin.integrate: a valid configuration, no check needed
         if self._placements:
-            s.update_placements(q)
+            s.update_placements()
             errors = [task.placement_error(s) for task, _, _ in targets]
             if any(e is None for e in errors):
                 self._placements = False
                 s.ensure_jacobians()
         else:
-            s.update(q)
+            s.update()
         for i, (task, _, target) in enumerate(targets):
             if self._placements:
                 e = errors[i][task.mask]
@@ -157,7 +161,7 @@ class ContactRefinement:
                 e = -lo / task.gain
                 out.eq_J.append(J_t)
             d = target - e
-            out.residuals[task.name] = float(np.linalg.norm(d))
+            out.residuals[task.name] = math.sqrt(float(d @ d))
             out.eq_r.append(d)
         for task in self.ineq.tasks:
             if hasattr(task, "correction_rows"):
@@ -200,11 +204,9 @@ class ContactRefinement:
         """``argmin |J d - r|^2 + mu |d|^2`` over ``lo <= d <= hi`` (``lo <= 0 <= hi``)."""
         G = J @ J.T
         G.flat[:: G.shape[0] + 1] += 1e-12 * max(float(G.diagonal().max()), 1.0)
-        try:
-            delta = J.T @ np.linalg.solve(G, r)
-        except np.linalg.LinAlgError:
-            delta = np.linalg.lstsq(J, r, rcond=None)[0]
-        if np.isfinite(delta).all() and (delta >= lo).all() and (delta <= hi).all():
+        _, y, info = _lapack.dposv(G, r)  # Cholesky: G is symmetric positive definite
+        delta = J.T @ y if info == 0 else np.linalg.lstsq(J, r, rcond=None)[0]
+        if _ALL(delta >= lo) and _ALL(delta <= hi):  # False on NaN
             return delta
         # The least-norm correction leaves the box: clipping it would break the rows it
         # corrects (a foot pushed off its target), so solve the bounded least squares.
