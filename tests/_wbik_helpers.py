@@ -18,10 +18,12 @@ import functools
 import multiprocessing as mp
 import traceback
 
+import coal
 import numpy as np
 import pinocchio as pin
 
 import wbik
+from wbik.collision import Obstacle, convex_collision_model
 
 FD_STEP = 1e-6
 
@@ -321,3 +323,66 @@ def build_case(seed: int):
     if name == "tiago":  # nothing else fixes the planar base in the last level
         levels[-1].append(wbik.DampingTask(cost=0.1))
     return robot, wbik.Stack(hard=hard, levels=levels), conf, dt
+
+
+# ---------------------------------------------------------------------- collision references
+#: Security and influence distances [m] and damper speed [m/s] of the collision tests.
+D_S, D_I, XI = 0.02, 0.08, 0.5
+
+
+class Reference:
+    """Exact distances of a task's pairs by ``coal.distance``, placed from forward kinematics."""
+
+    def __init__(self, robot, pairs, obstacles=(), tol: float = 1e-12):
+        self.robot, self.data = robot, robot.model.createData()
+        robot_geoms = {g.name: g for g in convex_collision_model(robot)}
+        self.obstacles = {o.name: o for o in obstacles}
+        self.pairs = [(robot_geoms[p.first], robot_geoms.get(p.second, p.second)) for p in pairs]
+        self.req = coal.DistanceRequest()
+        self.req.gjk_tolerance = self.req.epa_tolerance = tol
+        self.req.gjk_max_iterations = 2000
+
+    def _place(self, g):
+        if isinstance(g, str):  # an obstacle, by name
+            o = self.obstacles[g]
+            return o.geometry, o.pose
+        return g.geometry, self.data.oMi[g.parentJoint] * g.placement
+
+    def __call__(self, q) -> np.ndarray:
+        pin.forwardKinematics(self.robot.model, self.data, q)
+        out = np.empty(len(self.pairs))
+        for k, (a, b) in enumerate(self.pairs):
+            (ga, Ma), (gb, Mb) = self._place(a), self._place(b)
+            res = coal.DistanceResult()
+            coal.distance(
+                ga,
+                coal.Transform3s(Ma.rotation, Ma.translation),
+                gb,
+                coal.Transform3s(Mb.rotation, Mb.translation),
+                self.req,
+                res,
+            )
+            out[k] = res.min_distance
+        return out
+
+
+def panda_wall(gap: float):
+    """A Panda at q_ref and a 4 cm wall ``gap`` metres ahead of its hand."""
+    robot = wbik.load_robot("panda")
+    conf = wbik.Configuration(robot)
+    p0 = conf.frame_pose("panda_hand_tcp").translation.copy()
+    wall = Obstacle.box((0.04, 1.0, 1.0), (p0[0] + gap + 0.02, 0.0, 0.6), name="wall")
+    return robot, conf, p0, wall
+
+
+def wall_stack(wall, target, avoid: bool):
+    """The hand to ``target`` over a posture, with (``avoid``) a hard collision task on the wall."""
+    hand = wbik.PositionTask("panda_hand_tcp")
+    hand.set_target(target)
+    posture = wbik.PostureTask(cost=1e-2)
+    posture.set_target(wbik.load_robot("panda").q_ref)
+    task = wbik.CollisionAvoidanceTask(
+        self_collision=False, obstacles=[wall], security_distance=D_S,
+        influence_distance=D_I, xi=XI,
+    )  # fmt: skip
+    return wbik.Stack(hard=[task] if avoid else [], levels=[[hand, posture]]), task

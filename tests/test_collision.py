@@ -14,6 +14,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 import pytest
+from _wbik_helpers import D_I, D_S, XI, Reference, panda_wall, wall_stack
 
 import wbik
 from wbik.collision import (
@@ -25,7 +26,6 @@ from wbik.collision import (
     velocity_damper_bound,
 )
 
-D_S, D_I, XI = 0.02, 0.08, 0.5  # m, m, m/s
 TALOS_ARM = ["arm_left_*", "wrist_left_*", "gripper_left_*"]
 TALOS_BODY = ["torso_*", "base_link"]
 
@@ -34,42 +34,6 @@ QP_TALOS = "proxqp"
 
 
 # ---------------------------------------------------------------------- independent references
-class Reference:
-    """Exact distances of a task's pairs by ``coal.distance``, placed from forward kinematics."""
-
-    def __init__(self, robot, pairs, obstacles=(), tol: float = 1e-12):
-        self.robot, self.data = robot, robot.model.createData()
-        robot_geoms = {g.name: g for g in convex_collision_model(robot)}
-        self.obstacles = {o.name: o for o in obstacles}
-        self.pairs = [(robot_geoms[p.first], robot_geoms.get(p.second, p.second)) for p in pairs]
-        self.req = coal.DistanceRequest()
-        self.req.gjk_tolerance = self.req.epa_tolerance = tol
-        self.req.gjk_max_iterations = 2000
-
-    def _place(self, g):
-        if isinstance(g, str):  # an obstacle, by name
-            o = self.obstacles[g]
-            return o.geometry, o.pose
-        return g.geometry, self.data.oMi[g.parentJoint] * g.placement
-
-    def __call__(self, q) -> np.ndarray:
-        pin.forwardKinematics(self.robot.model, self.data, q)
-        out = np.empty(len(self.pairs))
-        for k, (a, b) in enumerate(self.pairs):
-            (ga, Ma), (gb, Mb) = self._place(a), self._place(b)
-            res = coal.DistanceResult()
-            coal.distance(
-                ga,
-                coal.Transform3s(Ma.rotation, Ma.translation),
-                gb,
-                coal.Transform3s(Mb.rotation, Mb.translation),
-                self.req,
-                res,
-            )
-            out[k] = res.min_distance
-        return out
-
-
 def fd_distance_jacobian(ref: Reference, q: np.ndarray, h: float = 1e-5) -> np.ndarray:
     """Central differences (pairs, nv) of the reference distances along tangent directions."""
     model = ref.robot.model
@@ -286,31 +250,11 @@ def test_pairs_in_contact_at_the_reference_are_reported():
 
 
 # ---------------------------------------------------------------------- closed loop
-def _panda_wall(gap: float):
-    robot = wbik.load_robot("panda")
-    conf = wbik.Configuration(robot)
-    p0 = conf.frame_pose("panda_hand_tcp").translation.copy()
-    wall = Obstacle.box((0.04, 1.0, 1.0), (p0[0] + gap + 0.02, 0.0, 0.6), name="wall")
-    return robot, conf, p0, wall
-
-
-def _wall_stack(wall, target, avoid: bool):
-    hand = wbik.PositionTask("panda_hand_tcp")
-    hand.set_target(target)
-    posture = wbik.PostureTask(cost=1e-2)
-    posture.set_target(wbik.load_robot("panda").q_ref)
-    task = wbik.CollisionAvoidanceTask(
-        self_collision=False, obstacles=[wall], security_distance=D_S,
-        influence_distance=D_I, xi=XI,
-    )  # fmt: skip
-    return wbik.Stack(hard=[task] if avoid else [], levels=[[hand, posture]]), task
-
-
 @pytest.mark.parametrize("qp", ["proxqp", "osqp"])
 def test_arm_driven_behind_a_box_stops_at_the_security_distance(qp):
-    robot, conf, p0, wall = _panda_wall(0.15)
+    robot, conf, p0, wall = panda_wall(0.15)
     face = p0[0] + 0.15
-    stack, task = _wall_stack(wall, p0 + [0.35, 0.0, 0.0], avoid=True)
+    stack, task = wall_stack(wall, p0 + [0.35, 0.0, 0.0], avoid=True)
     solver = wbik.Solver(stack, qp)
     task.bind(robot)
     ref = Reference(robot, task.pairs, [wall])
@@ -330,15 +274,15 @@ def test_arm_driven_behind_a_box_stops_at_the_security_distance(qp):
 @pytest.mark.parametrize("qp", ["proxqp", "osqp"])
 def test_one_large_step_does_not_tunnel(qp):
     for gap in (0.06, 0.12, 0.3):
-        robot, conf, p0, wall = _panda_wall(gap)
+        robot, conf, p0, wall = panda_wall(gap)
         target = p0 + [gap + 0.25, 0.0, 0.0]  # behind the wall
         face = p0[0] + gap
         # The same step without the rows goes through (the check can fail).
-        blind, _ = _wall_stack(wall, target, avoid=False)
+        blind, _ = wall_stack(wall, target, avoid=False)
         q_blind = conf.integrate(wbik.Solver(blind, qp).step(conf, 0.5).velocity, 0.5)
         hand = wbik.Configuration(robot, q_blind).frame_pose("panda_hand_tcp").translation
         assert hand[0] > face + 0.04
-        stack, task = _wall_stack(wall, target, avoid=True)
+        stack, task = wall_stack(wall, target, avoid=True)
         task.bind(robot)
         d0 = Reference(robot, task.pairs, [wall])(conf.q).min()
         solver = wbik.Solver(stack, qp)
@@ -359,8 +303,8 @@ def test_one_large_step_does_not_tunnel(qp):
 
 
 def test_start_inside_the_security_distance_only_forbids_getting_closer():
-    robot, conf, p0, wall = _panda_wall(0.06)  # the fingers 1.6 cm from the wall: d < d_s
-    stack, task = _wall_stack(wall, p0 + [0.3, 0.0, 0.2], avoid=True)
+    robot, conf, p0, wall = panda_wall(0.06)  # the fingers 1.6 cm from the wall: d < d_s
+    stack, task = wall_stack(wall, p0 + [0.3, 0.0, 0.2], avoid=True)
     solver = wbik.Solver(stack, "proxqp")
     task.bind(robot)
     ref = Reference(robot, task.pairs, [wall])
@@ -593,8 +537,8 @@ def test_queries_in_one_call_give_the_rows_of_one_query_per_pair():
 
 
 def test_correction_rows_bring_a_pair_back_to_the_security_distance():
-    robot, conf, p0, wall = _panda_wall(0.12)
-    stack, task = _wall_stack(wall, p0 + [0.4, 0.0, 0.0], avoid=True)
+    robot, conf, p0, wall = panda_wall(0.12)
+    stack, task = wall_stack(wall, p0 + [0.4, 0.0, 0.0], avoid=True)
     J, lo, _, _ = task.compute_rows(conf, 0.01)
     ref = Reference(robot, task.pairs, [wall])
     # Move the arm straight at the wall, 1 cm past the security distance.

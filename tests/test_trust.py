@@ -7,19 +7,15 @@ coal's distances for a collision pair, the closed form where there is one.
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 import pinocchio as pin
 import pytest
+from _wbik_helpers import D_S, Reference, panda_wall, wall_stack
 from scipy.optimize import lsq_linear
 
 import wbik
 from wbik.qp import available_backends, make_backend
 from wbik.qp.certify import certify
-
-sys.path.insert(0, __file__.rsplit("/", 1)[0])
-from test_collision import D_S, Reference, _panda_wall, _wall_stack  # noqa: E402
 
 DT = 0.01
 
@@ -163,8 +159,8 @@ def test_hard_collision_rows_hold_at_large_steps_or_say_so(dt):
     """Item 4: a hard collision task at large steps: every step reported "ok" keeps the pair
     at the security distance (coal's distance), or the report says it did not."""
     for gap in (0.076, 0.1, 0.15, 0.2):
-        robot, conf, p0, wall = _panda_wall(gap)
-        stack, task = _wall_stack(wall, p0 + [gap + 0.3, 0.05, -0.05], avoid=True)
+        robot, conf, p0, wall = panda_wall(gap)
+        stack, task = wall_stack(wall, p0 + [gap + 0.3, 0.05, -0.05], avoid=True)
         task.bind(robot)
         ref = Reference(robot, task.pairs, [wall])
         solver = wbik.Solver(stack)
