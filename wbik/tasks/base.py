@@ -287,7 +287,7 @@ class Task:
         """
         return None
 
-    def _fills_in_place(self, owner: type) -> bool:
+    def _fills_in_place(self, owner: type[Task]) -> bool:
         """Whether ``owner``'s in-place :meth:`fill_rows` applies: every axis, an equality, and
         ``owner``'s own error (a subclass computing another one takes the generic copy)."""
         ok = self._in_place

@@ -28,6 +28,7 @@ Examples
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -163,7 +164,9 @@ class CollisionAvoidanceTask(Task):
             raise InvalidInputError("warm_start must be 'support' or 'cached'")
         self.max_rows = max_rows
         self.max_tilt = max_tilt
-        self._options = dict(convex=convex, broad_phase=broad_phase, warm_start=warm_start)
+        self._options: dict[str, Any] = dict(
+            convex=convex, broad_phase=broad_phase, warm_start=warm_start
+        )
         self._requests: list[tuple] = []
         super().__init__(cost=cost, gain=1.0, name=name)
         self.scene: CollisionScene | None = None
@@ -280,6 +283,7 @@ class CollisionAvoidanceTask(Task):
     def _scene(self, configuration) -> CollisionScene:
         if self.robot is not configuration.robot or self._dirty or self.scene is None:
             self.bind(configuration.robot)
+        assert self.scene is not None  # made by bind
         return self.scene
 
     @property
@@ -296,6 +300,7 @@ class CollisionAvoidanceTask(Task):
     def active_pairs(self) -> list[tuple[PairInfo, float]]:
         """Pairs that got rows in the last :meth:`compute_rows`, with their distance [m]."""
         idx, d = self._last
+        assert self.scene is not None  # rows were computed
         seen: dict[int, float] = {}
         for k, x in zip(idx.tolist(), d.tolist()):
             seen.setdefault(k, x)

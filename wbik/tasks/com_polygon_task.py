@@ -19,7 +19,8 @@ def convex_hull_2d(points: np.ndarray) -> np.ndarray:
     def cross(o, a, b):
         return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
 
-    lower, upper = [], []
+    lower: list = []
+    upper: list = []
     for p in pts:
         while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
             lower.pop()
@@ -97,7 +98,9 @@ class CoMPolygonTask(Task):
                 f"CoMPolygonTask needs a list of contact frames (at least one), got {contacts!r}"
             )
         self.contacts = list(contacts)
-        self.foot_size = check_vector(foot_size, 2, "CoMPolygonTask: foot_size (length, width)")
+        self.foot_size = check_vector(
+            np.asarray(foot_size, dtype=float), 2, "CoMPolygonTask: foot_size (length, width)"
+        )
         if np.any(self.foot_size <= 0):
             raise InvalidInputError(
                 f"CoMPolygonTask: foot_size (length, width) must be > 0 (m), got "
@@ -154,6 +157,7 @@ class CoMPolygonTask(Task):
             self._cache_key is not None
             and np.abs(key - self._cache_key).max() <= self.recompute_tolerance
         ):
+            assert self._cache is not None  # set with the key
             return self._cache
         V = self.polygon(configuration)
         edges = np.roll(V, -1, axis=0) - V

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -207,6 +208,9 @@ class _RebindsOnArrival:
     """Pickling and ``copy.deepcopy`` leave the kernel behind (it holds the Pinocchio model
     and the compiled module): the copy binds again to its robot on arrival."""
 
+    robot: Any
+    bind: Any
+
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_kernel": None}
 
@@ -303,6 +307,7 @@ class ManipulabilityTask(_RebindsOnArrival, Task):
     def manipulability(self, configuration) -> float:
         """The index w at ``configuration`` (units of the kept rows, see the module notes)."""
         self._check_bound(configuration)
+        assert self._kernel is not None  # made by bind
         return self._kernel.value(configuration.data)
 
     def compute_error_and_jacobian(self, configuration):

@@ -40,7 +40,7 @@ class PostureTask(Task):
         names = self.joints
         if names is None:
             names = robot.joint_names[1:] if robot.base != "fixed" else robot.joint_names
-        idx = []
+        idx: list[int] = []
         for name in names:
             jid = robot.joint_id(name)
             if robot.base != "fixed" and jid == 1:
@@ -169,7 +169,7 @@ class JointTask(PostureTask):
                 raise InvalidInputError(f"{self.name}: joint {name!r} is not a 1-DoF joint")
         self.target = q
 
-    def set_target(self, targets: Mapping[str, float]) -> None:  # type: ignore[override]
+    def set_target(self, targets: Mapping[str, float]) -> None:
         """Set new values for (some of) the task's joints."""
         values = self._values(targets, self.name)
         unknown = set(values) - set(self.values)
