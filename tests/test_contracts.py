@@ -97,3 +97,32 @@ def test_default_box_writers_agree_with_the_formula(robot_name):
         jitted = wbik.Solver(stack, jit=True).step(conf, dt)
         plain = wbik.Solver(stack, jit=False).step(conf, dt)
         np.testing.assert_allclose(jitted.dq, plain.dq, atol=1e-12)
+
+
+def test_a_subclass_with_its_own_error_gets_the_generic_rows():
+    """The rows a solver writes for a subclass that redefines the error are that error's rows
+    (the parent's in-place fast path is not inherited), and equal ``compute_rows``."""
+
+    class Offset(wbik.PositionTask):
+        def compute_error_and_jacobian(self, configuration):
+            e, J = super().compute_error_and_jacobian(configuration)
+            return e + np.array([0.1, 0.0, 0.0]), J
+
+    robot = wbik.load_robot("ur5")
+    conf = wbik.Configuration(robot)
+    plain, offset = wbik.PositionTask("tool0", name="plain"), Offset("tool0", name="offset")
+    for task in (plain, offset):
+        task.set_target(conf.frame_pose("tool0").translation)
+        task.bind(robot)
+    assert Offset.fill_rows is wbik.Task.fill_rows
+    assert wbik.PositionTask.fill_rows is not wbik.Task.fill_rows
+    J, lo = np.empty((3, robot.nv)), np.empty(3)
+    offset.fill_rows(conf, 0.01, J, lo, lo)
+    J_ref, lo_ref, _, _ = offset.compute_rows(conf, 0.01)
+    np.testing.assert_array_equal(J, J_ref)
+    np.testing.assert_array_equal(lo, lo_ref)
+    np.testing.assert_allclose(lo, [-0.1, 0.0, 0.0], atol=1e-15)  # -gain * (0 + offset)
+    # and a solver steps on the offset error: the tool moves -0.1 m along x
+    res = wbik.Solver(wbik.Stack(levels=[[offset]], limits=[])).step(conf, 0.01)
+    J_pos = offset.compute_jacobian(conf)
+    np.testing.assert_allclose(J_pos @ res.dq, [-0.1, 0.0, 0.0], atol=1e-9)

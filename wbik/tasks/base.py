@@ -59,6 +59,12 @@ def task_kinds() -> dict[str, type[Task]]:
 class Task:
     """Base class: subclasses implement :meth:`compute_error_and_jacobian` and set ``dim``.
 
+    That is the whole contract; everything else has a generic version. Two fast paths are
+    optional: :meth:`fill_rows` (write the rows in place) and :meth:`placement_error` (the
+    error from frame placements alone, for the solver's post-step correction). A subclass that
+    redefines the error (or :meth:`compute_rows`) gets the generic ones back unless it writes
+    its own. A scenario-file kind is declared with ``toml_kind`` and ``toml_keys``.
+
     Parameters
     ----------
     cost : float or array
@@ -99,6 +105,13 @@ class Task:
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
+        # The fast paths (fill_rows in place, placement_error) are the maths of the class that
+        # wrote them: a subclass with its own error or rows gets the generic ones back, unless
+        # it writes its own too.
+        if "compute_error_and_jacobian" in cls.__dict__ or "compute_rows" in cls.__dict__:
+            for fast in ("fill_rows", "placement_error"):
+                if fast not in cls.__dict__:
+                    setattr(cls, fast, getattr(Task, fast))
         kind = cls.__dict__.get("toml_kind")
         if kind is None:
             return
@@ -179,7 +192,6 @@ class Task:
         self._cost_m = self.cost[self.mask]
         # Every axis, equality: the tasks' in-place fill_rows applies as it stands.
         self._plain = self._all_axes and self.lower is None and self.upper is None
-        self._in_place: bool | None = None
 
     def _label(self) -> str:
         """The task's name for messages (its class before the name is set)."""
@@ -269,7 +281,9 @@ class Task:
         """Write :meth:`compute_rows`'s ``J``, ``lo`` and ``hi`` into the given arrays.
 
         What a :class:`~wbik.Solver` calls every step, on views of its preallocated row blocks
-        (``hi is lo`` in an equality block). Tasks override it to write in place.
+        (``hi is lo`` in an equality block). Tasks override it to write in place (their fast
+        path; a subclass that changes the error or the rows falls back to this one, see
+        ``__init_subclass__``).
         """
         Jt, low, high, _ = self.compute_rows(configuration, dt)
         J[...] = Jt
@@ -287,16 +301,11 @@ class Task:
         """
         return None
 
-    def _fills_in_place(self, owner: type[Task]) -> bool:
-        """Whether ``owner``'s in-place :meth:`fill_rows` applies: every axis, an equality, and
-        ``owner``'s own error (a subclass computing another one takes the generic copy)."""
-        ok = self._in_place
-        if ok is None:  # decided once: the class and the task's axes and bounds are fixed
-            ok = self._in_place = (
-                self._plain
-                and type(self).compute_error_and_jacobian is owner.compute_error_and_jacobian
-            )
-        return ok
+    @property
+    def fills_in_place(self) -> bool:
+        """Whether a class's in-place :meth:`fill_rows` applies to this task: every axis kept,
+        an equality, no bounds (the other cases take the generic copy)."""
+        return self._plain
 
     def violation(self, configuration: Configuration) -> float:
         """How far the task is from holding: ``|e|`` (equality) or the band excess (inequality)."""

@@ -46,7 +46,7 @@ class CoMTask(Task):
         return data.com[0] - self.target, data.Jcom
 
     def fill_rows(self, configuration, dt, J, lo, hi) -> None:
-        if not self._fills_in_place(CoMTask) or self.target is None:
+        if not self.fills_in_place or self.target is None:
             return super().fill_rows(configuration, dt, J, lo, hi)
         configuration.ensure_com()
         data = configuration.data

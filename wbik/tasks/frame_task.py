@@ -115,7 +115,7 @@ class FrameTask(Task):
         return pin.log6(T_tf).vector, pin.Jlog6(T_tf) @ J_local
 
     def fill_rows(self, configuration, dt, J, lo, hi) -> None:
-        if not self._fills_in_place(FrameTask):
+        if not self.fills_in_place:
             return super().fill_rows(configuration, dt, J, lo, hi)
         if self.robot is not configuration.robot:
             self.bind(configuration.robot)
@@ -126,8 +126,6 @@ class FrameTask(Task):
         np.multiply(pin.log6(T_tf).vector, -self.gain, out=lo)
 
     def placement_error(self, configuration):
-        if type(self).compute_error_and_jacobian is not FrameTask.compute_error_and_jacobian:
-            return None
         T_tf = self.require_target().actInv(configuration.data.oMf[self._fid])
         return pin.log6(T_tf).vector
 
@@ -182,7 +180,7 @@ class PositionTask(FrameTask):
         return p - self.require_target(), J[:3]
 
     def fill_rows(self, configuration, dt, J, lo, hi) -> None:
-        if not self._fills_in_place(PositionTask):
+        if not self.fills_in_place:
             return Task.fill_rows(self, configuration, dt, J, lo, hi)
         if self.robot is not configuration.robot:
             self.bind(configuration.robot)
@@ -194,8 +192,6 @@ class PositionTask(FrameTask):
         lo *= self.gain  # -gain (p - p*)
 
     def placement_error(self, configuration):
-        if type(self).compute_error_and_jacobian is not PositionTask.compute_error_and_jacobian:
-            return None
         return configuration.data.oMf[self._fid].translation - self.require_target()
 
 
@@ -246,7 +242,7 @@ class OrientationTask(FrameTask):
         return pin.log3(R_tf), pin.Jlog3(R_tf) @ J[3:]
 
     def fill_rows(self, configuration, dt, J, lo, hi) -> None:
-        if not self._fills_in_place(OrientationTask):
+        if not self.fills_in_place:
             return Task.fill_rows(self, configuration, dt, J, lo, hi)
         if self.robot is not configuration.robot:
             self.bind(configuration.robot)
@@ -257,7 +253,5 @@ class OrientationTask(FrameTask):
         np.multiply(pin.log3(R_tf), -self.gain, out=lo)
 
     def placement_error(self, configuration):
-        if type(self).compute_error_and_jacobian is not OrientationTask.compute_error_and_jacobian:
-            return None
         R_tf = self.require_target().T @ configuration.data.oMf[self._fid].rotation
         return pin.log3(R_tf)

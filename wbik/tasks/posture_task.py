@@ -95,18 +95,12 @@ class PostureTask(Task):
         return e, self._J
 
     def placement_error(self, configuration):
-        if self.target is None or type(self).compute_error_and_jacobian is not (
-            PostureTask.compute_error_and_jacobian
-        ):
+        if self.target is None:
             return None
         return pin.difference(configuration.model, self.target, configuration.q)[self._sel]
 
     def fill_rows(self, configuration, dt, J, lo, hi) -> None:
-        if (
-            not self._fills_in_place(PostureTask)
-            or self.target is None
-            or self.robot is not configuration.robot
-        ):
+        if not self.fills_in_place or self.target is None or self.robot is not configuration.robot:
             return super().fill_rows(configuration, dt, J, lo, hi)
         if J is not self._written:  # the rows of the identity: written once per block
             J[...] = self._J
