@@ -7,7 +7,7 @@ Profiles (registered in ``tests/conftest.py``): ``ci`` (the default, under a min
 Properties of one step from a random state:
 - the velocity is finite and only documented exceptions (:class:`wbik.WbikError`) are raised;
 - from inside the limits, the integrated configuration stays inside them (1e-9);
-- level k's optimum equals what the levels 1..k alone give (strict priorities: the levels
+- level k's optimum (equalities and inequality bands) equals what the levels 1..k alone give (strict priorities: the levels
   below never degrade it), checked against each task's own Jacobian and error;
 - every backend reaches the exact active-set solver's (DAQP) level optima;
 - the same inputs give the same output (every level's optimum; the velocity itself with the
@@ -63,7 +63,9 @@ def problems(draw):
             robot.upper[i] + over if rng.random() < 0.5 else robot.lower[i] - over
         )
     frames = _frames(robot)
-    kind = st.sampled_from(["frame", "position", "orientation", "com", "posture"])
+    kind = st.sampled_from(
+        ["frame", "position", "orientation", "com", "posture", "position_band", "com_band"]
+    )
     levels = draw(
         st.lists(
             st.lists(
@@ -78,6 +80,8 @@ def problems(draw):
     hard = []
     if "feet" in robot.frames and draw(st.booleans()):
         hard = [("hold", f, 0.0) for f in robot.frames["feet"]]
+    if draw(st.booleans()):  # a hard inequality: the CoM kept in a box around a target
+        hard.append(("com_band", frames[0], draw(st.floats(0.0, 0.3))))
     dt = 10 ** draw(st.floats(-4.0, np.log10(0.5)))
     backend = draw(st.sampled_from(BACKENDS))
     return name, q, levels, hard, dt, backend, seed
@@ -93,6 +97,11 @@ def _build(robot, conf, recipe, rng, name):
         return task
     if kind == "com":
         task = wbik.CoMTask(gain=gain, name=name)
+        task.set_target(conf.com + reach * rng.normal(size=3) / np.sqrt(3))
+        return task
+    if kind == "com_band":  # an inequality: |c - c*| <= b per axis, c* up to 0.3 m away
+        b = float(rng.uniform(0.01, 0.2))
+        task = wbik.CoMTask(gain=gain, lower=-b, upper=b, name=name)
         task.set_target(conf.com + reach * rng.normal(size=3) / np.sqrt(3))
         return task
     if kind == "hold":
@@ -111,6 +120,10 @@ def _build(robot, conf, recipe, rng, name):
     elif kind == "position":
         task = wbik.PositionTask(frame, gain=gain, name=name)
         task.set_target(target.translation)
+    elif kind == "position_band":  # an inequality band of half-width b around the target
+        b = float(rng.uniform(0.01, 0.2))
+        task = wbik.PositionTask(frame, gain=gain, lower=-b, upper=b, name=name)
+        task.set_target(target.translation)
     else:
         task = wbik.OrientationTask(frame, gain=gain, name=name)
         task.set_target(target)
@@ -127,13 +140,15 @@ def _stack(robot, conf, levels, hard, seed, upto=None):
     return wbik.Stack(hard=hard_tasks, levels=built[:upto] if upto else built), built, hard_tasks
 
 
-def _objective(tasks, conf, dq) -> float:
-    """Level objective sum |cost (J dq + gain e)|^2 from each task's own Jacobian and error."""
+def _objective(tasks, conf, dq, dt=0.01) -> float:
+    """Level objective from each task's own rows ``lo <= J dq <= hi``: sum of |cost * excess|^2
+    (for an equality ``lo == hi == -gain e``, the excess is ``|J dq + gain e|``; for a band,
+    the slack the level pays)."""
     total = 0.0
     for t in tasks:
-        J = t.compute_jacobian(conf)[t.mask]
-        e = t.compute_error(conf)[t.mask]
-        r = t.cost[t.mask] * (J @ dq + t.gain * e)
+        J, lo, hi, cost = t.compute_rows(conf, dt)
+        c = J @ dq
+        r = cost * (np.maximum(lo - c, 0.0) + np.maximum(c - hi, 0.0))
         total += float(r @ r)
     return total
 
