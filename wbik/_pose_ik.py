@@ -177,6 +177,7 @@ class PosePlan:
         fk, ufp = pin.forwardKinematics, pin.updateFramePlacement
         frame = self.frame
         if frame:
+            assert single is not None  # a frame plan has its one target
             act, log6, fid = single.task.target.actInv, pin.log6, single.fid
             cfj, local = pin.computeFrameJacobian, pin.LOCAL
 
@@ -272,6 +273,7 @@ class PosePlan:
         elapsed = clock() - t0
         q = best_q.copy()
         if success and frame:
+            assert single is not None
             errors = {single.task.name: e_max}
         else:
             fk(model, data, q)
@@ -280,11 +282,14 @@ class PosePlan:
                 ufp(model, data, t.fid)
                 err, _ = t.error(data)
                 errors[t.task.name] = float(abs(err).max()) if err.size else 0.0
-        worst = np.abs(np.array(history)).max(axis=1) if history and m else np.zeros(len(history))
-        return q, success, errors, iterations, attempts, elapsed, worst.tolist()
+        per_iteration = (
+            np.abs(np.array(history)).max(axis=1) if history and m else np.zeros(len(history))
+        )
+        return q, success, errors, iterations, attempts, elapsed, per_iteration.tolist()
 
 
-_PLANS: dict[tuple, PosePlan | None] = {}
+#: (robot, stack, plan) by the identities of the problem (the objects kept to check them).
+_PLANS: dict[tuple, tuple[object, object, PosePlan | None]] = {}
 _PLAN_CACHE_SIZE = 32
 
 
