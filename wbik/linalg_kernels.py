@@ -1,17 +1,18 @@
-"""Small dense linear algebra for the compiled kernels (numba): a Cholesky factorisation in
-place and its solve, shared by the cascade's and the manipulability's kernels."""
+"""What the compiled kernels (numba) share: their fastmath flags, and a Cholesky
+factorisation in place with its solve (the cascade's and the manipulability's kernels)."""
 
 from __future__ import annotations
 
 import numpy as np
 from numba import njit
 
-#: Reassociation and fused multiply-add let the loops vectorise; NaN and inf keep their IEEE
-#: meaning (the callers' non-finite checks rely on it).
-_FAST = {"reassoc", "contract"}
+#: The fastmath flags of every wbik kernel: reassociation and fused multiply-add let the loops
+#: vectorise; NaN and inf keep their IEEE meaning (no "nnan"/"ninf"), which the solver's
+#: non-finite checks rely on.
+FASTMATH = {"reassoc", "contract"}
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, fastmath=FASTMATH)
 def cholesky(H):
     """In-place lower Cholesky factor of the SPD matrix ``H``; False when a pivot is <= 0."""
     k = H.shape[0]
@@ -31,7 +32,7 @@ def cholesky(H):
     return True
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, fastmath=FASTMATH)
 def cho_solve(L, b):
     """Solve ``L L^T y = b`` with the lower factor ``L``."""
     k = b.size

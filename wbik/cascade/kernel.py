@@ -25,16 +25,13 @@ from numba import njit
 
 from wbik.cascade.records import FEAS_TOL, RANK_RTOL
 from wbik.limits import OUTSIDE_TOL
-from wbik.linalg_kernels import cho_solve, cholesky
+from wbik.linalg_kernels import FASTMATH, cho_solve, cholesky
 
 #: Return codes of :func:`closed_form` besides a level index k >= 0 (the level's rows need the
 #: NumPy cascade: rank-revealing pivots): every level solved, or ``INFEASIBLE - k`` when level
 #: k's closed-form solution leaves the box or its inequality rows (the level needs a QP).
 DONE = -1
 INFEASIBLE = -2
-#: Reassociation and fused multiply-add let the dot-product loops vectorise; NaN and inf keep
-#: their IEEE meaning (no "nnan"/"ninf"), which the solver's non-finite checks rely on.
-_FAST = {"reassoc", "contract"}
 
 
 @njit(cache=True)
@@ -48,7 +45,7 @@ def _dls_small(C, r, eps):
     return cho_solve(H, C.T @ r), True
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, fastmath=FASTMATH)
 def _feasible(x, lb, ub, C, lo, hi, start, stop):
     """Box exactly; rows ``start:stop`` of ``C`` to ``FEAS_TOL``."""
     for i in range(x.size):

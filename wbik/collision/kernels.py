@@ -17,9 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-#: Reassociation and fused multiply-add let the dot-product loops vectorise; NaN and inf keep
-#: their IEEE meaning (no "nnan"/"ninf"). The flags of :mod:`wbik.cascade.kernel`.
-FASTMATH = {"reassoc", "contract"}
+from wbik.linalg_kernels import FASTMATH
 
 
 @njit(cache=True, fastmath=FASTMATH)

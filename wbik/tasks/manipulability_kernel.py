@@ -9,14 +9,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from wbik.linalg_kernels import cho_solve, cholesky
-
-#: Reassociation and fused multiply-add let the loops vectorise; NaN and inf keep their IEEE
-#: meaning.
-_FAST = {"reassoc", "contract"}
+from wbik.linalg_kernels import FASTMATH, cho_solve, cholesky
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, fastmath=FASTMATH)
 def _weight_matrix(Jr, chol_rtol, M):
     r"""``w`` and ``M`` (written into ``M``, shape of ``Jr``) with ``dw = <M, dJr>_F`` for the
     (m, k) rows ``Jr`` of a Jacobian: :math:`w = \sqrt{\det(J J^T)}`, ``M = w (J^+)^T`` by a
@@ -68,7 +64,7 @@ def _weight_matrix(Jr, chol_rtol, M):
     return w
 
 
-@njit(cache=True, fastmath=_FAST)
+@njit(cache=True, fastmath=FASTMATH)
 def manipulability_gradient(J, active, r0, m, keep, AT, last, chol_rtol, grad):
     r"""Yoshikawa's index of rows ``r0 : r0 + m`` of the (6, k) support Jacobian ``J6 =
     J[:, active]`` (on its columns ``keep``) and its gradient, written into ``grad`` (k,);
