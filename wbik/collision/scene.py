@@ -677,12 +677,7 @@ class CollisionScene:
 
         Same return as :meth:`rows`; the broad phase starts over afterwards.
         """
-        if not self._built:
-            self.build()
-        if self.obstacles:
-            self._sync_obstacles()
-        gm, gd = self.geom_model, self.geom_data
-        pin.updateGeometryPlacements(self.model, configuration.data, gm, gd)
+        self._place(configuration)
         self._threshold(dt)
         n = len(self._pairs)
         if not n:
@@ -725,13 +720,19 @@ class CollisionScene:
         return out
 
     # ------------------------------------------------------------------ exact queries
-    def _query(self, configuration, k: int):
+    def _place(self, configuration) -> None:
+        """Built, obstacles synced and every geometry placed at ``configuration`` (what each
+        exact query needs first)."""
         if not self._built:
             self.build()
         if self.obstacles:
             self._sync_obstacles()
-        gm, gd = self.geom_model, self.geom_data
-        pin.updateGeometryPlacements(self.model, configuration.data, gm, gd)
+        pin.updateGeometryPlacements(
+            self.model, configuration.data, self.geom_model, self.geom_data
+        )
+
+    def _query(self, configuration, k: int):
+        self._place(configuration)
         return self._valid(int(k))
 
     def _valid(self, k: int):
@@ -746,12 +747,7 @@ class CollisionScene:
 
     def distances(self, configuration) -> np.ndarray:
         """Exact distance [m] of every watched pair (no broad phase), in :attr:`pairs` order."""
-        if not self._built:
-            self.build()
-        if self.obstacles:
-            self._sync_obstacles()
-        gm, gd = self.geom_model, self.geom_data
-        pin.updateGeometryPlacements(self.model, configuration.data, gm, gd)
+        self._place(configuration)
         return np.array([self._valid(k).min_distance for k in range(len(self._pairs))])
 
     def witness(self, configuration, k: int):

@@ -49,12 +49,13 @@ def _excess(v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
     return max(float((np.maximum(lo - v, v - hi) / (1.0 + np.abs(v))).max()), 0.0)
 
 
-def primal_violation(qp: tuple, x: np.ndarray) -> float:
-    """Largest scaled violation of the equality, inequality and box rows at ``x``."""
+def primal_violation(qp: tuple, x: np.ndarray, c: np.ndarray | None = None) -> float:
+    """Largest scaled violation of the equality, inequality and box rows at ``x`` (``c`` is
+    ``C x`` when the caller has it)."""
     H, g, A, b, C, lo, hi, lb, ub = qp
     worst = _excess(x, lb, ub)
     if C.shape[0]:
-        worst = max(worst, _excess(C @ x, lo, hi))
+        worst = max(worst, _excess(C @ x if c is None else c, lo, hi))
     if A.shape[0]:
         worst = max(worst, _excess(A @ x, b, b))
     return worst
@@ -83,14 +84,14 @@ def certify(
     if x is None or x.shape != qp[1].shape or not np.isfinite(x).all():
         return Certificate(np.inf, np.inf, np.inf, False)
     H, g, A, b, C, lo, hi, lb, ub = qp
-    primal = primal_violation(qp, x)
+    c = C @ x if C.shape[0] else np.zeros(0)
+    primal = primal_violation(qp, x, c)
     grad = H @ x + g
     gscale = (
         1.0
         + float(np.abs(g).max(initial=0.0))
         + float(np.abs(H).max(initial=0.0)) * (1.0 + float(np.abs(x).max(initial=0.0)))
     )
-    c = C @ x if C.shape[0] else np.zeros(0)
     if duals is not None:
         y, z, zb = duals
         if not (np.isfinite(y).all() and np.isfinite(z).all() and np.isfinite(zb).all()):
