@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from _wbik_helpers import D_S, Reference, panda_wall, wall_stack
+from _wbik_helpers import D_S, Reference, box_bounds, panda_wall, wall_stack
 from scipy.optimize import lsq_linear
 
 import wbik
@@ -36,17 +36,6 @@ def _weighted_residual(task, conf, dq) -> float:
     return float(np.linalg.norm(W * (J @ dq + task.gain * e)))
 
 
-def _box(robot, q, dt):
-    """The default joint box on dq: position and velocity limits (limits.py's formula)."""
-    lb = -robot.velocity_limit * dt
-    ub = robot.velocity_limit * dt
-    idx_v = robot.limited_v
-    qs = q[robot.limited_q]
-    lb[idx_v] = np.maximum(lb[idx_v], np.minimum(robot.lower - qs, 0.0))
-    ub[idx_v] = np.minimum(ub[idx_v], np.maximum(robot.upper - qs, 0.0))
-    return lb, ub
-
-
 def _out_of_reach(robot_name: str):
     robot = wbik.load_robot(robot_name)
     conf = wbik.Configuration(robot)
@@ -70,7 +59,7 @@ def test_default_backend_is_exact_when_velocity_limits_saturate(robot_name):
         res = default.step(conf, DT)
         ref = exact.step(conf, DT)
         rerun = again.step(conf, DT)
-        lb, ub = _box(robot, conf.q, DT)
+        lb, ub = box_bounds(robot, conf.q, DT)
         optimum = _level_optimum(tool, conf, lb, ub)
         worst_obj = max(worst_obj, abs(_weighted_residual(tool, conf, res.dq) - optimum))
         worst_v = max(worst_v, float(np.abs(res.velocity - ref.velocity).max()))
@@ -102,17 +91,24 @@ def test_rank_deficient_level_is_solved_not_dropped():
             assert np.abs(res.velocity[1:]).max() < 1e-9
 
 
-def _talos_fast_reach(refine: bool, steps: int = 200):
+def _talos_feet_and_polygon():
+    """TALOS at q_ref, both feet held where they are, the CoM polygon task, a hand task and a
+    posture to q_ref (the README's humanoid stack, torso aside)."""
     robot = wbik.load_robot("talos")
     conf = wbik.Configuration(robot)
     feet = [wbik.FrameTask(f) for f in robot.frames["feet"]]
-    for f in feet:
-        f.set_target_from_configuration(conf)
+    for foot in feet:
+        foot.set_target_from_configuration(conf)
     com = wbik.CoMPolygonTask(robot.frames["feet"], foot_size=(0.2, 0.1), margin=0.02)
     hand = wbik.PositionTask("gripper_left_joint")
-    p0 = conf.frame_pose("gripper_left_joint").translation.copy()
     posture = wbik.PostureTask(cost=0.1)
     posture.set_target(robot.q_ref)
+    return robot, conf, feet, com, hand, posture
+
+
+def _talos_fast_reach(refine: bool, steps: int = 200):
+    robot, conf, feet, com, hand, posture = _talos_feet_and_polygon()
+    p0 = conf.frame_pose("gripper_left_joint").translation.copy()
     solver = wbik.Solver(
         wbik.Stack(hard=[*feet, com], levels=[[hand], [posture]]), contact_refinement=refine
     )
@@ -248,18 +244,10 @@ def test_casadi_answers_never_slide_the_feet(qp):
     """Item 5: the README's TALOS stack (feet hard, CoM polygon, hand, torso, posture) through
     CasADi plugins whose answers can violate the frozen rows: the feet do not move (Pinocchio's
     placements against the targets), because such answers are caught and re-solved."""
-    robot = wbik.load_robot("talos")
-    conf = wbik.Configuration(robot)
-    feet = [wbik.FrameTask(f) for f in robot.frames["feet"]]
-    for foot in feet:
-        foot.set_target_from_configuration(conf)
-    com = wbik.CoMPolygonTask(robot.frames["feet"], foot_size=(0.2, 0.1), margin=0.02)
-    hand = wbik.PositionTask("gripper_left_joint")
+    robot, conf, feet, com, hand, posture = _talos_feet_and_polygon()
     hand.set_target(conf.frame_pose("gripper_left_joint").translation + [0.1, 0.0, 0.1])
     torso = wbik.OrientationTask("torso_2_link")
     torso.set_target_from_configuration(conf)
-    posture = wbik.PostureTask(cost=0.1)
-    posture.set_target(robot.q_ref)
     stack = wbik.Stack(hard=feet, levels=[[com, hand], [torso], [posture]])
     solver = wbik.Solver(stack, qp=qp, shortcut=False)
     targets = [conf.frame_pose(f.frame).copy() for f in feet]
