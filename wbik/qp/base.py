@@ -43,8 +43,9 @@ class QPBackend:
     """Base class of the backends; subclasses implement :meth:`_solve`."""
 
     name = "base"
-    #: An active-set backend returns the exact optimum of the active set it finds: polishing
-    #: its answers would only repeat the work (it still polishes a failed solve's last iterate).
+    #: An active-set backend returns the exact optimum of the active set it finds: its answer
+    #: is certified as it is (cheap, with its multipliers) and polished only when that fails;
+    #: an iterative backend's answer is polished first.
     exact = False
     #: Whether :meth:`solve` starts from the previous answer when ``warm`` (a cold retry then
     #: differs from the first try).

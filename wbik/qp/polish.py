@@ -6,7 +6,8 @@ stop 1e-4 away from the optimum or report a false infeasibility. Polishing guess
 from the approximate point, solves the equality-constrained QP on it exactly, and accepts the
 result only when it is feasible and its KKT multipliers have the right signs (found by
 non-negative least squares, so degenerate, linearly dependent active sets are handled). A polish
-that cannot certify its point returns ``None`` and the backend's own answer is kept.
+that cannot certify its point returns ``None``; the cascade then retries the backend cold or
+hands the level to its fallback (:func:`wbik.cascade.level_qp.solve_certified`).
 
 For ``min 1/2 x^T H x + g^T x  s.t.  l <= C x <= u`` a point is optimal iff it is feasible and
 ``H x + g = C_l^T y_l - C_u^T y_u`` with ``y >= 0`` over the rows active at ``l`` and ``u``.
