@@ -1,6 +1,6 @@
-"""Private names (a leading underscore) used outside the module that defines them: `python .ci/private_names.py [wbik]`."""
+"""Private names (a leading underscore) used outside the module that defines them: `python .ci/private_names.py [src/wbik]`."""
 import ast, pathlib, collections, sys
-root = pathlib.Path(sys.argv[1] if len(sys.argv)>1 else "wbik")
+root = pathlib.Path(sys.argv[1] if len(sys.argv)>1 else "src/wbik")
 defs = {}
 uses = collections.Counter(); where = collections.defaultdict(set)
 for f in root.rglob("*.py"):

@@ -4,7 +4,7 @@ A ``def`` (or ``async def``, methods and nested functions included) counts as ty
 has a return annotation and every parameter except a leading ``self``/``cls`` (positional,
 keyword-only, ``*args``, ``**kwargs``) carries an annotation.
 
-    python .ci/typed_share.py [ROOT]        # ROOT defaults to wbik/ next to .ci/
+    python .ci/typed_share.py [ROOT]        # ROOT defaults to src/wbik/ next to .ci/
     python .ci/typed_share.py --per-file    # also one line per module
 """
 
@@ -35,7 +35,7 @@ def count(path: Path) -> tuple[int, int]:
 def main(argv: list[str]) -> int:
     per_file = "--per-file" in argv
     args = [a for a in argv if a != "--per-file"]
-    root = Path(args[0]) if args else Path(__file__).resolve().parent.parent / "wbik"
+    root = Path(args[0]) if args else Path(__file__).resolve().parent.parent / "src" / "wbik"
     typed = total = 0
     for path in sorted(root.rglob("*.py")):
         t, n = count(path)

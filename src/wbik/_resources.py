@@ -1,7 +1,8 @@
 """Where wbik's shipped data (robots/*.toml, tasks/*.toml) lives.
 
 In a wheel the data sits inside the package (``wbik/robots``, ``wbik/tasks_data``); in a source
-checkout or editable install it sits at the repository top level (``robots/``, ``tasks/``).
+checkout or editable install it sits at the repository top level (``robots/``, ``tasks/``),
+two levels above the package (``src/wbik``).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ _PKG = Path(__file__).resolve().parent
 
 
 def _data_dir(installed: str, source: str) -> Path:
-    for candidate in (_PKG / installed, _PKG.parent / source):
+    for candidate in (_PKG / installed, _PKG.parent.parent / source):
         if candidate.is_dir():
             return candidate
     raise FileNotFoundError(f"wbik data folder '{source}' not found next to {_PKG}")
