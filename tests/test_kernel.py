@@ -1,4 +1,5 @@
-"""The compiled closed-form cascade (wbik.cascade.kernel) against the NumPy cascade (wbik.cascade).
+"""The compiled closed-form cascade (wbik.cascade.compiled, the native core's ClosedForm) against
+the NumPy cascade (wbik.cascade.reference), and the numba kernels' compilation.
 
 ``Solver(jit=True)`` (the default) takes the compiled path when every level's closed form
 holds; ``jit=False`` always runs :func:`wbik.cascade.solve_cascade`, which the strictness,
@@ -14,25 +15,36 @@ import pytest
 from _wbik_helpers import N_STACKS, build_case
 
 import wbik
-from wbik.cascade import kernel as _kernel
+from wbik import native
+from wbik.cascade import compiled
 from wbik.collision import kernels as collision_kernels
 from wbik.tasks import manipulability_kernel
 
 TOL = 1e-10
 
 
-@pytest.fixture
-def kernel_calls(monkeypatch):
-    """Record the codes the real kernel returns (DONE: the compiled path gave the step)."""
-    codes: list[int] = []
-    real = _kernel.closed_form
+_NATIVE_CLOSED_FORM = native.ClosedForm
 
-    def recording(*args):
-        out = real(*args)
-        codes.append(int(out[0]))
+
+class _Recording:
+    """A native ClosedForm that records the codes it returns."""
+
+    def __init__(self, codes, *args, **kwargs):
+        self._real = _NATIVE_CLOSED_FORM(*args, **kwargs)
+        self._codes = codes
+        self.rows_above_last = self._real.rows_above_last
+
+    def solve(self, *args):
+        out = self._real.solve(*args)
+        self._codes.append(int(out[0]))
         return out
 
-    monkeypatch.setattr(_kernel, "closed_form", recording)
+
+@pytest.fixture
+def kernel_calls(monkeypatch):
+    """Record the codes the native closed form returns (DONE: the compiled path gave the step)."""
+    codes: list[int] = []
+    monkeypatch.setattr(compiled.native, "ClosedForm", lambda *a, **k: _Recording(codes, *a, **k))
     return codes
 
 
@@ -61,7 +73,7 @@ def test_random_stacks_same_step(gain, kernel_calls):
         jit = wbik.Solver(stack, "proxqp").step(conf, dt)
         ref = wbik.Solver(stack, "proxqp", jit=False).step(conf, dt)
         _compare(jit, ref, f"stack {seed}")
-        taken += kernel_calls[before:] == [_kernel.DONE]
+        taken += kernel_calls[before:] == [native.DONE]
     if gain is not None:  # the compiled path must actually be exercised
         assert taken >= N_STACKS // 2, taken
 
@@ -97,15 +109,16 @@ def test_humanoid_trajectories_same_steps(layout, kernel_calls):
         _compare(jit, ref, f"{layout} step {i}")
         for c, r in zip(confs, (jit, ref)):
             c.integrate_inplace(r.velocity, 0.01)
-    assert kernel_calls.count(_kernel.DONE) >= 90, kernel_calls[:20]
+    assert kernel_calls.count(native.DONE) >= 90, kernel_calls[:20]
 
 
 def test_solver_reads_the_kernel_codes():
-    """The compiled cascade keeps the kernel's return codes as an enum (no numba import on
-    ``import wbik``): they must be the kernel's."""
-    from wbik.cascade.compiled import KernelCode
-
-    assert (KernelCode.DONE, KernelCode.INFEASIBLE) == (_kernel.DONE, _kernel.INFEASIBLE)
+    """The compiled cascade keeps the native closed form's return codes as an enum: they must
+    be the native core's."""
+    assert (compiled.KernelCode.DONE, compiled.KernelCode.INFEASIBLE) == (
+        native.DONE,
+        native.INFEASIBLE,
+    )
 
 
 def test_warm_up_compiles_every_kernel_and_one_specialisation_serves_all_stacks():
@@ -114,7 +127,7 @@ def test_warm_up_compiles_every_kernel_and_one_specialisation_serves_all_stacks(
     compiling another specialisation (seconds, in the middle of a control loop)."""
     wbik.warm_up()
     kernels = (
-        _kernel.closed_form, collision_kernels.collision_block, collision_kernels.distance_rows,
+        collision_kernels.collision_block, collision_kernels.distance_rows,
         collision_kernels.tilt_rows, collision_kernels.advance_bounds,
         collision_kernels.may_be_under, manipulability_kernel.manipulability_gradient,
         collision_kernels.activation_changes, collision_kernels.read_results,

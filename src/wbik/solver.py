@@ -76,10 +76,10 @@ class Solver:
         The level's ``qp_status`` names both. ``None`` to report the failure instead (the
         level then keeps the levels above's optimum: ``"degraded"``).
     jit : bool
-        Take the compiled closed-form path (:mod:`wbik.cascade.kernel`, numba) when every level's
+        Take the native closed-form path (:mod:`wbik.cascade.compiled`, C++) when every level's
         closed form holds, the common step: the same step as the NumPy cascade, without its
-        per-operation cost. Compiled on first use and cached on disk (:func:`warm_up` does it
-        up front). Needs ``shortcut``.
+        per-operation cost. ``False`` runs the NumPy cascade only (the reference). Needs
+        ``shortcut``.
 
     Notes
     -----
@@ -89,7 +89,8 @@ class Solver:
     read-only or built once and then read: the :class:`~wbik.Robot` (its ``pinocchio.Model``
     is never written; geometry loads once, under a lock, as :func:`~wbik.load_robot` does),
     the convex hulls of :func:`~wbik.collision.convex_collision_model`, cached identity
-    matrices of :mod:`wbik.cascade` and the compiled kernels (numba compiles under its own lock).
+    matrices of :mod:`wbik.cascade` and the compiled kernels (numba compiles under its own lock;
+    the native core releases the GIL in its closed form and shares no state between solvers).
     Obstacles shared between tasks must not be moved while a step runs. Backends never
     touch the process's file descriptors; the Python-level output some solvers print is
     dropped for the solving thread only (:class:`wbik.qp.base.QuietStdout`). A Solver,
@@ -152,7 +153,6 @@ class Solver:
         if self.fallback:
             make_backend(self.fallback, eps)
         self._fallbacks: list = []
-        self._kernel = None
         self._backends: list = []
         self._robot = None
         self._version = -1
@@ -331,7 +331,7 @@ class Solver:
     # ------------------------------------------------------------------ pickling and copies
     def __getstate__(self) -> dict:
         """What pickling and ``copy.deepcopy`` carry: the public attributes (the stack, the
-        settings, ``v_prev``). The private ones (QP backend objects, compiled-kernel handle,
+        settings, ``v_prev``). The private ones (QP backend objects, the native closed form,
         row buffers, scratch configuration) derive from them and are rebuilt at the next step,
         which binds the solver again: the backends start cold (see the class notes)."""
         state = {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
@@ -342,7 +342,6 @@ class Solver:
         self.__dict__.update(state)
         # As after __init__: unbound, the next step binds (configuration.robot is not None).
         self._fallbacks = []
-        self._kernel = None
         self._backends = []
         self._robot = None
         self._version = -1

@@ -22,7 +22,7 @@ When the level's equality least-squares solution inside the free space satisfies
 and inequality row, it is the exact optimum of the QP above (a convex problem whose
 unconstrained minimiser is feasible), so the QP backend is skipped for that level
 (``shortcut=True``). Otherwise the backend solves the level, in the coordinates ``z``. The
-compiled path of :mod:`wbik.cascade.kernel` computes the same closed forms in one call.
+compiled path of :mod:`wbik.cascade.compiled` (native) computes the same closed forms in one call.
 """
 
 from __future__ import annotations

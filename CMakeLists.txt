@@ -1,0 +1,59 @@
+# The native core, wbik._core: C++17 on Pinocchio's C++ API, bound with nanobind, built by
+# scikit-build-core (`pip install .`). It compiles against the `pin` wheel that the build
+# installs (pyproject's build-system.requires pins the same range as the run-time dependency,
+# and wbik checks at import that the two versions agree: Pinocchio's C++ ABI changes between
+# releases).
+cmake_minimum_required(VERSION 3.18)
+project(wbik_core LANGUAGES CXX)
+
+if(NOT CMAKE_CXX_COMPILER)
+  message(FATAL_ERROR "wbik's native core needs a C++17 compiler (g++ >= 9 or clang++ >= 10); "
+                      "none was found. Install one (Debian: apt install g++) and retry.")
+endif()
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+
+find_package(Python 3.10 REQUIRED COMPONENTS Interpreter Development.Module)
+
+# Where the cmeel wheels (pin, its dependencies, cmeel-eigen) put their CMake packages: the
+# site-packages that holds `pinocchio`, found without importing it.
+execute_process(
+  COMMAND "${Python_EXECUTABLE}" -c
+          "import importlib.util, pathlib; s = importlib.util.find_spec('pinocchio'); print(pathlib.Path(s.origin).resolve().parents[4]) if s else print('')"
+  OUTPUT_VARIABLE WBIK_CMEEL_PREFIX OUTPUT_STRIP_TRAILING_WHITESPACE)
+if(NOT WBIK_CMEEL_PREFIX)
+  message(FATAL_ERROR "wbik's native core builds against the `pin` wheel, which is not installed "
+                      "in ${Python_EXECUTABLE}'s environment")
+endif()
+list(APPEND CMAKE_PREFIX_PATH "${WBIK_CMEEL_PREFIX}")
+
+execute_process(
+  COMMAND "${Python_EXECUTABLE}" -m nanobind --cmake_dir
+  OUTPUT_VARIABLE nanobind_ROOT OUTPUT_STRIP_TRAILING_WHITESPACE)
+find_package(nanobind CONFIG REQUIRED)
+find_package(pinocchio CONFIG REQUIRED)
+
+nanobind_add_module(
+  _core NB_STATIC
+  src/native/module.cpp
+  src/native/closed_form.cpp
+)
+target_include_directories(_core PRIVATE src/native)
+target_link_libraries(_core PRIVATE pinocchio::pinocchio_default)
+# hpp/fcl headers (Pinocchio 3.8 still includes them) print a deprecation note per unit.
+target_compile_definitions(_core PRIVATE WBIK_PINOCCHIO_VERSION="${pinocchio_VERSION}"
+                                         COAL_DISABLE_HPP_FCL_WARNINGS)
+if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+  target_compile_options(_core PRIVATE -O2 -Wall -Wextra -Wno-unused-parameter)
+endif()
+# The Pinocchio libraries sit in <site-packages>/cmeel.prefix/lib, next to wbik/ at run time.
+set_target_properties(_core PROPERTIES INSTALL_RPATH "$ORIGIN/../cmeel.prefix/lib")
+
+install(TARGETS _core LIBRARY DESTINATION wbik)
+# robots/ and tasks/ are data at the repository top level; the wheel carries them inside the
+# package so an installed wbik finds them from any working directory.
+install(DIRECTORY robots/ DESTINATION wbik/robots)
+install(DIRECTORY tasks/ DESTINATION wbik/tasks_data)

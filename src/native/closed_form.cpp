@@ -1,0 +1,158 @@
+#include "closed_form.hpp"
+
+#include <Eigen/Cholesky>
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+namespace wbik {
+
+bool DefaultBox::write(const MapVector& q, const MapVector& vlim, double vdt, double margin,
+                       double outside_tol, MapVectorOut& lb, MapVectorOut& ub) const {
+  ub = vlim * vdt;
+  lb = -ub;
+  bool outside = false;
+  for (Eigen::Index k = 0; k < index.cols(); ++k) {
+    const double qk = q[index(0, k)];
+    const double lo = limits(0, k) - qk + margin;
+    const double hi = limits(1, k) - qk - margin;
+    if (lo > outside_tol || hi < -outside_tol) outside = true;
+    const auto i = index(1, k);
+    lb[i] = std::max(lb[i], std::min(lo, 0.0));
+    ub[i] = std::min(ub[i], std::max(hi, 0.0));
+  }
+  return outside;
+}
+
+ClosedForm::ClosedForm(const std::vector<int64_t>& meta, int nv, DefaultBox box, Tolerances tol)
+    : L_(static_cast<int>(meta.at(0))),
+      last_(static_cast<int>(meta.at(1))),
+      n_(nv),
+      box_(std::move(box)),
+      tol_(tol) {
+  eq_off_.assign(meta.begin() + 2, meta.begin() + 3 + L_);
+  in_off_.assign(meta.begin() + 3 + L_, meta.begin() + 4 + 2 * L_);
+  m_ = last_ >= 0 ? static_cast<int>(eq_off_[last_]) : 0;
+  const auto me_all = eq_off_[L_];
+  WA_.resize(me_all, n_);
+  wb_.resize(me_all);
+  WAt_.resize(n_, m_);
+  Q_.resize(n_, n_);
+  qr_ = Eigen::HouseholderQR<Eigen::MatrixXd>(n_, m_);
+}
+
+bool ClosedForm::feasible(const Eigen::VectorXd& x, const MapVectorOut& lb,
+                          const MapVectorOut& ub, const MapRowMatrix& J, int start,
+                          int stop) const {
+  // The box exactly (x is clipped to it at the end, so only rounding may leave it); the
+  // inequality rows to feas_tol.
+  for (int i = 0; i < n_; ++i)
+    if (x[i] < lb[i] || x[i] > ub[i]) return false;
+  for (int i = start; i < stop; ++i) {
+    const double c = J.row(i).dot(x);
+    if (c < lo_w_[i] - tol_.feas_tol || c > hi_w_[i] + tol_.feas_tol) return false;
+  }
+  return true;
+}
+
+int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVector& hi,
+                      const MapVector& w, const MapVector& eps, MapVectorOut& lb,
+                      MapVectorOut& ub, const MapVector& q, const MapVector& vlim,
+                      const MapVector& params, MapVectorOut& x_out,
+                      Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>>& ranks,
+                      bool& outside) {
+  const int n = n_;
+  outside = false;
+  if (params[0] != 0.0)
+    outside = box_.write(q, vlim, params[1], params[2], tol_.outside_tol, lb, ub);
+  ranks.setZero();
+  x_out.setZero();
+  if (last_ < 0) return kDone;
+  const auto me_all = eq_off_[L_];
+  WA_ = w.head(me_all).asDiagonal() * J.topRows(me_all);
+  wb_ = w.head(me_all).cwiseProduct(lo.head(me_all));
+  // Inequality bounds: the hard ones clipped to admit x = 0, frozen ones widened below.
+  lo_w_ = lo;
+  hi_w_ = hi;
+  for (auto i = in_off_[0]; i < in_off_[1]; ++i) {
+    lo_w_[i] = std::min(lo_w_[i], 0.0);
+    hi_w_[i] = std::max(hi_w_[i], 0.0);
+  }
+  const int m = m_;
+  if (m >= n) return 0;
+  if (m > 0) {
+    WAt_ = WA_.topRows(m).transpose();
+    qr_.compute(WAt_);
+    Q_ = qr_.householderQ();
+    const auto& R = qr_.matrixQR();
+    for (int k = 0; k < last_; ++k) {
+      const auto a = eq_off_[k], b = eq_off_[k + 1];
+      if (b <= a) continue;
+      // A level's rank from its QR pivots, relative to its unprojected rows below the first
+      // block (as wbik.cascade.spaces.StackedBasis decides).
+      double top = a > 0 ? WA_.middleRows(a, b - a).cwiseAbs().maxCoeff() : 0.0;
+      double low = std::numeric_limits<double>::infinity();
+      for (auto i = a; i < b; ++i) {
+        const double v = std::abs(R(i, i));
+        top = std::max(top, v);
+        low = std::min(low, v);
+      }
+      if (low <= 1e3 * tol_.rank_rtol * top) return k;
+    }
+  }
+  Eigen::VectorXd& x = xw_;
+  x.setZero(n);
+  for (int k = 0; k <= last_; ++k) {
+    const auto a = eq_off_[k], b = eq_off_[k + 1];
+    if (b > a) {
+      const auto rows = b - a;
+      const Eigen::VectorXd r = wb_.segment(a, rows) - WA_.middleRows(a, rows) * x;
+      if (k < last_) {
+        const auto Qk = Q_.middleCols(a, rows);
+        const Eigen::MatrixXd C = WA_.middleRows(a, rows) * Qk;
+        Eigen::MatrixXd H = C.transpose() * C;
+        H.diagonal().array() += eps[k];
+        Eigen::LLT<Eigen::MatrixXd> llt(H);
+        if (llt.info() != Eigen::Success) return k;
+        x += Qk * llt.solve(C.transpose() * r);
+        ranks[k] = rows;
+      } else {
+        const int d = n - m;
+        // Fewer rows than free directions: the row basis (rank-revealing) is NumPy's job.
+        if (rows < d) return k;
+        const double ref = m > 0 ? WA_.middleRows(a, rows).cwiseAbs().maxCoeff() : 0.0;
+        Eigen::MatrixXd M;
+        if (m > 0)
+          M = WA_.middleRows(a, rows) * Q_.rightCols(d);
+        else
+          M = WA_.middleRows(a, rows);
+        Eigen::MatrixXd H = M.transpose() * M;
+        H.diagonal().array() += eps[k];
+        Eigen::LLT<Eigen::MatrixXd> llt(H);
+        if (llt.info() != Eigen::Success) return k;
+        // Conditioning from the factor's diagonal, as the Python reference measures it.
+        const auto diag = llt.matrixLLT().diagonal();
+        const double low = diag.minCoeff(), high = diag.maxCoeff();
+        if (low * low <= 1e-6 * std::max(high * high, ref * ref)) return k;
+        const Eigen::VectorXd z = llt.solve(M.transpose() * r);
+        if (m > 0)
+          x += Q_.rightCols(d) * z;
+        else
+          x += z;
+      }
+    }
+    if (!feasible(x, lb, ub, J, static_cast<int>(in_off_[0]), static_cast<int>(in_off_[k + 1])))
+      return kInfeasible - k;
+    if (0 < k && k < last_) {
+      for (auto i = in_off_[k]; i < in_off_[k + 1]; ++i) {
+        const double c = J.row(i).dot(x);
+        lo_w_[i] = std::min(lo_w_[i], c);
+        hi_w_[i] = std::max(hi_w_[i], c);
+      }
+    }
+  }
+  x_out = x.cwiseMax(lb).cwiseMin(ub);
+  return kDone;
+}
+
+}  // namespace wbik

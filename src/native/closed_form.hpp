@@ -1,0 +1,75 @@
+// The strict cascade's closed form: every level's damped least squares in the free space of the
+// levels above it, checked against the joint box and the inequality rows. The maths is that of
+// wbik.cascade.spaces.StackedBasis (docs/design.md, "the closed-form shortcut"); the NumPy
+// cascade (wbik.cascade.reference) is the reference the tests hold this code to.
+#pragma once
+
+#include <Eigen/Core>
+#include <Eigen/Householder>
+#include <Eigen/QR>
+#include <cstdint>
+#include <vector>
+
+namespace wbik {
+
+using RowMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using MapRowMatrix = Eigen::Map<const RowMatrix>;
+using MapVector = Eigen::Map<const Eigen::VectorXd>;
+using MapVectorOut = Eigen::Map<Eigen::VectorXd>;
+
+// Return codes besides a level index k >= 0 (that level's rows need the NumPy cascade:
+// rank-revealing pivots). INFEASIBLE - k: level k's closed form leaves the box or its rows.
+constexpr int kDone = -1;
+constexpr int kInfeasible = -2;
+
+// Thresholds, given by Python (wbik.cascade.records and wbik.limits hold the one copy).
+struct Tolerances {
+  double rank_rtol;    // relative pivot size below which a level is rank deficient
+  double feas_tol;     // slack on the inequality rows
+  double outside_tol;  // a joint further than this outside its limits is reported
+};
+
+// The default joint box: velocity limits times dt, and position limits (minus a margin) as
+// bounds on dq, widened to admit dq = 0 for a joint that starts outside.
+struct DefaultBox {
+  RowMatrix limits;                            // 2 x k: lower, upper position limits
+  Eigen::Matrix<int64_t, 2, Eigen::Dynamic> index;  // 2 x k: q index, v index
+  // Writes lb, ub; true when some joint starts outside its limits (the caller names it).
+  bool write(const MapVector& q, const MapVector& vlim, double vdt, double margin,
+             double outside_tol, MapVectorOut& lb, MapVectorOut& ub) const;
+};
+
+class ClosedForm {
+ public:
+  // meta = [L, last, eq_off[0..L], in_off[0..L]]: row offsets of each level's equality rows
+  // then inequality rows in the stacked J, `last` the last level with rows.
+  ClosedForm(const std::vector<int64_t>& meta, int nv, DefaultBox box, Tolerances tol);
+
+  // The cascade at one step. `params` = [write box (0/1), dt scale, margin]; x and ranks are
+  // outputs. Returns the code; `outside` says the box found a joint outside its limits.
+  int solve(const MapRowMatrix& J, const MapVector& lo, const MapVector& hi, const MapVector& w,
+            const MapVector& eps, MapVectorOut& lb, MapVectorOut& ub, const MapVector& q,
+            const MapVector& vlim, const MapVector& params, MapVectorOut& x,
+            Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>>& ranks, bool& outside);
+
+  int levels() const { return L_; }
+  int nv() const { return n_; }
+  // Equality rows above the last level: with as many as nv, no level keeps any freedom.
+  int rows_above_last() const { return m_; }
+
+ private:
+  bool feasible(const Eigen::VectorXd& x, const MapVectorOut& lb, const MapVectorOut& ub,
+                const MapRowMatrix& J, int start, int stop) const;
+
+  int L_, last_, n_, m_;
+  std::vector<int64_t> eq_off_, in_off_;
+  DefaultBox box_;
+  Tolerances tol_;
+  // Per-step buffers, sized once.
+  RowMatrix WA_;
+  Eigen::VectorXd wb_, lo_w_, hi_w_, xw_;
+  Eigen::MatrixXd WAt_, Q_;
+  Eigen::HouseholderQR<Eigen::MatrixXd> qr_;
+};
+
+}  // namespace wbik

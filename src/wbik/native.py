@@ -1,0 +1,49 @@
+"""The native core's one entry: :mod:`wbik._core` (C++17 on Pinocchio's C++ API, nanobind).
+
+``pip install .`` compiles it against the installed ``pin`` wheel; this module loads it after
+Pinocchio (whose shared libraries it links) and checks that both were built from the same
+Pinocchio release, since Pinocchio's C++ ABI changes between releases. Everything else in wbik
+reaches the native core through the names exported here.
+"""
+
+from __future__ import annotations
+
+import pinocchio
+
+try:
+    from wbik import _core
+except ImportError as exc:  # a source tree on sys.path, or a failed build
+    raise ImportError(
+        "wbik's native core (wbik._core) is missing: install wbik with `pip install .` (it "
+        "compiles the core; a C++17 compiler such as g++ is needed) and import the installed "
+        f"package rather than a source folder on sys.path ({exc})"
+    ) from exc
+
+if _core.PINOCCHIO_VERSION != pinocchio.__version__:
+    raise ImportError(
+        f"wbik's native core was built against Pinocchio {_core.PINOCCHIO_VERSION} but "
+        f"Pinocchio {pinocchio.__version__} is installed: reinstall wbik (`pip install .`) so "
+        "that it compiles against this one"
+    )
+
+#: The closed-form cascade of one row layout (see :class:`wbik.cascade.compiled.CompiledCascade`).
+ClosedForm = _core.ClosedForm
+#: A Pinocchio model and its data on the C++ side (see :func:`serialize_model`).
+Kinematics = _core.Kinematics
+#: The Pinocchio release the core was compiled against.
+PINOCCHIO_VERSION: str = _core.PINOCCHIO_VERSION
+#: ``ClosedForm.solve``'s codes besides a level index (see :class:`~wbik.cascade.compiled.KernelCode`).
+DONE: int = _core.DONE
+INFEASIBLE: int = _core.INFEASIBLE
+
+
+def serialize_model(model: pinocchio.Model) -> bytes:
+    """``model`` as Pinocchio's binary archive, which :class:`Kinematics` reads back."""
+    buffer = pinocchio.serialization.StreamBuffer()
+    model.saveToBinary(buffer)
+    return bytes(buffer.tobytes())
+
+
+__all__ = [
+    "DONE", "INFEASIBLE", "PINOCCHIO_VERSION", "ClosedForm", "Kinematics", "serialize_model",
+]  # fmt: skip

@@ -1,0 +1,62 @@
+"""The native core (wbik._core through wbik.native): built against the Pinocchio in use, its
+model the one Python's Pinocchio holds, its inputs checked."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from _wbik_helpers import cached_robot
+
+import wbik
+from wbik import native
+
+
+def test_core_is_built_against_the_installed_pinocchio():
+    assert native.PINOCCHIO_VERSION == pin.__version__
+
+
+@pytest.mark.parametrize("name", ["ur5", "panda", "talos", "g1", "tiago"])
+def test_native_kinematics_match_pinocchio(name):
+    """The model goes over as Pinocchio's binary archive (free-flyer infinite limits included):
+    every frame's placement at random configurations equals Python Pinocchio's."""
+    robot = cached_robot(name)
+    model = robot.model
+    kin = native.Kinematics(native.serialize_model(model))
+    assert (kin.nq, kin.nv) == (model.nq, model.nv)
+    data = model.createData()
+    rng = np.random.default_rng(0)
+    lo = np.clip(model.lowerPositionLimit, -np.pi, np.pi)  # free joints: huge or no limits
+    hi = np.clip(model.upperPositionLimit, -np.pi, np.pi)
+    for _ in range(5):
+        q = pin.normalize(model, rng.uniform(lo, hi))
+        kin.update(q)
+        pin.framesForwardKinematics(model, data, q)
+        for i in range(model.nframes):
+            np.testing.assert_allclose(kin.frame_placement(i), data.oMf[i].homogeneous, atol=1e-12)
+
+
+def test_native_inputs_are_checked():
+    robot = cached_robot("ur5")
+    kin = native.Kinematics(native.serialize_model(robot.model))
+    with pytest.raises(ValueError, match="q has the wrong size"):
+        kin.update(np.zeros(robot.model.nq + 1))
+    with pytest.raises(ValueError, match="no such frame"):
+        kin.frame_placement(robot.model.nframes)
+    with pytest.raises(ValueError, match="meta"):
+        native.ClosedForm(
+            [2, 0, 0], 6, np.zeros((2, 0)), np.zeros((2, 0), np.int64), 1e-9, 1e-9, 1e-9
+        )
+
+
+def test_the_solver_uses_the_native_closed_form():
+    """A one-level UR5 posture step is the native path's (its level, after the empty hard
+    level, reported closed_form) and equals the NumPy cascade's step."""
+    robot = cached_robot("ur5")
+    conf = wbik.Configuration(robot)
+    task = wbik.PostureTask()
+    task.set_target(robot.q_ref + 1e-3)  # reachable within the velocity limits: no QP
+    native_step = wbik.Solver(wbik.Stack([[task]])).step(conf, 0.01)
+    numpy_step = wbik.Solver(wbik.Stack([[task]]), jit=False).step(conf, 0.01)
+    assert [i.method for i in native_step.levels] == ["empty", "closed_form"]
+    np.testing.assert_allclose(native_step.velocity, numpy_step.velocity, atol=1e-10)
