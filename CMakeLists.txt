@@ -39,7 +39,9 @@ find_package(pinocchio CONFIG REQUIRED)
 nanobind_add_module(
   _core NB_STATIC
   src/native/module.cpp
+  src/native/bind_cascade.cpp
   src/native/closed_form.cpp
+  src/native/kinematics.cpp
 )
 target_include_directories(_core PRIVATE src/native)
 target_link_libraries(_core PRIVATE pinocchio::pinocchio_default)

@@ -1,0 +1,69 @@
+// The closed-form cascade's bindings (wbik.cascade.compiled drives them).
+#include <nanobind/stl/tuple.h>
+#include <nanobind/stl/vector.h>
+
+#include "bindings.hpp"
+
+namespace wbik::bindings {
+
+using namespace nb::literals;
+
+void bind_cascade(nb::module_& m) {
+  m.attr("DONE") = kDone;
+  m.attr("INFEASIBLE") = kInfeasible;
+  nb::class_<ClosedForm>(m, "ClosedForm")
+      .def(
+          "__init__",
+          [](ClosedForm* self, const std::vector<int64_t>& meta, int nv, const Mat& box_lim,
+             const IdxMat& box_idx, double rank_rtol, double feas_tol, double outside_tol) {
+            require(box_lim.shape(0) == 2 && box_idx.shape(0) == 2 &&
+                        box_lim.shape(1) == box_idx.shape(1),
+                    "ClosedForm: box_lim and box_idx must be 2 x k");
+            require(meta.size() >= 2 && meta[0] >= 0 &&
+                        meta.size() == static_cast<size_t>(4 + 2 * meta[0]),
+                    "ClosedForm: meta must be [L, last, eq_off[0..L], in_off[0..L]]");
+            DefaultBox box;
+            const auto k = static_cast<Eigen::Index>(box_lim.shape(1));
+            box.limits = map(box_lim);
+            box.index = Eigen::Map<const Eigen::Matrix<int64_t, 2, Eigen::Dynamic, Eigen::RowMajor>>(
+                box_idx.data(), 2, k);
+            new (self) ClosedForm(meta, nv, std::move(box), {rank_rtol, feas_tol, outside_tol});
+          },
+          "meta"_a, "nv"_a, "box_lim"_a, "box_idx"_a, "rank_rtol"_a, "feas_tol"_a,
+          "outside_tol"_a)
+      .def_prop_ro("rows_above_last", &ClosedForm::rows_above_last)
+      .def(
+          "solve",
+          [](ClosedForm& self, const Mat& J, const Vec& lo, const Vec& hi, const Vec& w,
+             const Vec& eps, VecOut& lb, VecOut& ub, const Vec& q, const Vec& vlim,
+             const Vec& params, VecOut& x, IdxOut& ranks) {
+            const size_t n = static_cast<size_t>(self.nv());
+            require(J.shape(1) == n && lb.shape(0) == n && ub.shape(0) == n && x.shape(0) == n &&
+                        vlim.shape(0) == n,
+                    "ClosedForm.solve: J, lb, ub, x, vlim must have nv columns/entries");
+            require(lo.shape(0) == J.shape(0) && hi.shape(0) == J.shape(0) &&
+                        w.shape(0) == J.shape(0),
+                    "ClosedForm.solve: lo, hi, w need one entry per row of J");
+            require(eps.shape(0) == static_cast<size_t>(self.levels()) &&
+                        ranks.shape(0) == static_cast<size_t>(self.levels()) &&
+                        params.shape(0) == 3,
+                    "ClosedForm.solve: eps, ranks need one entry per level, params 3");
+            auto lbm = map(lb), ubm = map(ub), xm = map(x);
+            Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>> rm(ranks.data(), self.levels());
+            bool outside = false;
+            int code;
+            {
+              nb::gil_scoped_release release;  // pure C++ on buffers the caller owns
+              code = self.solve(map(J), map(lo), map(hi), map(w), map(eps), lbm, ubm, map(q),
+                                map(vlim), map(params), xm, rm, outside);
+            }
+            return std::make_tuple(code, outside);
+          },
+          "J"_a, "lo"_a, "hi"_a, "w"_a, "eps"_a, "lb"_a, "ub"_a, "q"_a, "vlim"_a, "params"_a,
+          "x"_a, "ranks"_a,
+          "The closed-form cascade; writes x, ranks (and lb, ub when params[0] != 0). Returns "
+          "(code, outside).");
+
+}
+
+}  // namespace wbik::bindings
