@@ -9,10 +9,20 @@
 #include <pinocchio/serialization/model.hpp>
 
 #include "bindings.hpp"
+#include "model_archive.hpp"
 
 namespace wbik::bindings {
 
 using namespace nb::literals;
+
+pinocchio::Model load_model(const nb::bytes& serialized) {
+  pinocchio::Model model;
+  boost::iostreams::stream_buffer<boost::iostreams::basic_array_source<char>> stream(
+      serialized.c_str(), serialized.size());
+  boost::archive::binary_iarchive archive(stream);
+  archive >> model;
+  return model;
+}
 
 namespace {
 
@@ -20,13 +30,8 @@ namespace {
 // Python's Pinocchio serialised (its binary archive: the text one cannot read back the infinite
 // velocity limits of a free flyer): the same model whatever file or edits it came from.
 struct Kinematics {
-  explicit Kinematics(nb::bytes serialized) {
-    boost::iostreams::stream_buffer<boost::iostreams::basic_array_source<char>> stream(
-        serialized.c_str(), serialized.size());
-    boost::archive::binary_iarchive archive(stream);
-    archive >> model;
-    data = pinocchio::Data(model);
-  }
+  explicit Kinematics(const nb::bytes& serialized)
+      : model(load_model(serialized)), data(model) {}
   void update(const Vec& q) {
     require(q.shape(0) == static_cast<size_t>(model.nq), "Kinematics.update: q has the wrong size");
     pinocchio::forwardKinematics(model, data, map(q));
