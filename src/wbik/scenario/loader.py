@@ -136,7 +136,9 @@ class _Loader:
         steps = self.duration / dt
         if steps > MAX_STEPS:
             # Blame dt when the duration alone would be fine at the default 0.01 s.
-            key = ("dt",) if "dt" in doc and self.duration / 0.01 <= MAX_STEPS else ("duration",)
+            key: KeyPath = (
+                ("dt",) if "dt" in doc and self.duration / 0.01 <= MAX_STEPS else ("duration",)
+            )
             raise r.error(
                 key,
                 f"duration / dt = {self.duration:g} s / {dt:g} s = {steps:.3g} steps; a run has "
@@ -163,9 +165,9 @@ class _Loader:
             )
         levels = [r.names(lv, ("levels", i), "task names") for i, lv in enumerate(levels_raw)]
         placed: dict[str, KeyPath] = {}
-        for key, names in [(("hard",), hard)] + [
-            (("levels", i), lv) for i, lv in enumerate(levels)
-        ]:
+        sections: list[tuple[KeyPath, list[str]]] = [(("hard",), hard)]
+        sections += [(("levels", i), lv) for i, lv in enumerate(levels)]
+        for key, names in sections:
             for j, tname in enumerate(names):
                 if tname not in task_specs:
                     raise r.error(

@@ -3,13 +3,15 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike
 
 from wbik.exceptions import InvalidInputError
-from wbik.tasks import Task
+from wbik.tasks import TargetedTask
 
 
 def _ease(s: float, interpolation: str) -> float:
@@ -22,7 +24,7 @@ def _ease(s: float, interpolation: str) -> float:
 class Fixed:
     """A point that does not move: ``Fixed(p)(t) == p`` [m]."""
 
-    def __init__(self, point: Sequence[float]):
+    def __init__(self, point: ArrayLike) -> None:
         self.point = np.array(point, dtype=float)
 
     def __call__(self, t: float) -> np.ndarray:
@@ -39,12 +41,12 @@ class Line:
 
     def __init__(
         self,
-        start: Sequence[float],
-        end: Sequence[float],
+        start: ArrayLike,
+        end: ArrayLike,
         start_time: float = 0.0,
         end_time: float = 1.0,
         interpolation: str = "smooth",
-    ):
+    ) -> None:
         if not end_time > start_time:
             raise InvalidInputError("Line: end_time must be > start_time")
         if interpolation not in ("linear", "smooth"):
@@ -75,12 +77,12 @@ class Circle:
 
     def __init__(
         self,
-        start: Sequence[float],
+        start: ArrayLike,
         radius: float,
         period: float,
         plane: str = "yz",
         start_time: float = 0.0,
-    ):
+    ) -> None:
         if not (radius > 0 and period > 0):
             raise InvalidInputError("Circle: radius and period must be > 0")
         if len(plane) != 2 or plane[0] == plane[1] or not set(plane) <= set("xyz"):
@@ -108,10 +110,10 @@ class Waypoints:
 
     def __init__(
         self,
-        times: Sequence[float],
-        points: Sequence[Sequence[float]],
+        times: ArrayLike,
+        points: ArrayLike,
         interpolation: str = "smooth",
-    ):
+    ) -> None:
         self.times = np.array(times, dtype=float)
         self.points = np.array(points, dtype=float)
         if self.points.ndim != 2 or self.points.shape != (self.times.size, 3):
@@ -154,12 +156,12 @@ class Target:
 
     def __init__(
         self,
-        task: Task,
+        task: TargetedTask,
         kind: str,
         motion: Motion,
-        rotation: np.ndarray | None = None,
+        rotation: ArrayLike | None = None,
         world: bool = True,
-    ):
+    ) -> None:
         self.task = task
         self.kind = kind
         self.motion = motion
@@ -173,7 +175,8 @@ class Target:
     def point(self, t: float) -> np.ndarray:
         return self.motion(t)
 
-    def value(self, t: float):
+    def value(self, t: float) -> Any:
+        """The target at time ``t`` [s]: a ``pinocchio.SE3`` (``"pose"``) or a point (3,)."""
         p = self.motion(t)
         return pin.SE3(self.rotation, p) if self.kind == "pose" else p
 

@@ -12,7 +12,7 @@ import math
 import re
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 import numpy as np
 
@@ -45,7 +45,9 @@ class ScenarioError(InvalidInputError):
         super().__init__(f"{where}: {message}")
 
 
-KeyPath = tuple  # of str (table keys) and int (array indices)
+#: A key path in a scenario file: table keys (str) and array indices (int),
+#: ``("tasks", "hand", "frame")`` or ``("levels", 1, 0)``.
+KeyPath: TypeAlias = tuple[str | int, ...]
 
 
 def format_key(key: KeyPath) -> str:

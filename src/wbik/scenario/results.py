@@ -315,18 +315,19 @@ def evaluate(result: ScenarioResult) -> list[Check]:
         value = float(np.linalg.norm(pos[-1] - pos[0]))
         checks.append(Check(f"travel of {frame} (m)", value, dist, value >= dist, ">="))
     if crit.min_clearance is not None:
-        clearance = min_clearance(result)
+        closest = min_clearance(result)
         checks.append(
-            Check("clearance to obstacles (m)", clearance, crit.min_clearance,
-                  clearance >= crit.min_clearance, ">=")
+            Check("clearance to obstacles (m)", closest, crit.min_clearance,
+                  closest >= crit.min_clearance, ">=")
         )  # fmt: skip
     if crit.within_limits:
-        pos = float(result.position_limit_excess.max())
-        vel = float(result.velocity_limit_excess.max()) if result.steps else 0.0
+        pos_excess = float(result.position_limit_excess.max())
+        vel_excess = float(result.velocity_limit_excess.max()) if result.steps else 0.0
         checks.append(
-            Check("joint position limit excess", pos, POSITION_LIMIT_TOL, pos <= POSITION_LIMIT_TOL)
-        )
-        checks.append(Check("velocity limit excess", vel, 0.0, vel <= 0.0))
+            Check("joint position limit excess", pos_excess, POSITION_LIMIT_TOL,
+                  pos_excess <= POSITION_LIMIT_TOL)
+        )  # fmt: skip
+        checks.append(Check("velocity limit excess", vel_excess, 0.0, vel_excess <= 0.0))
     checks.append(
         Check(
             "infeasible steps",

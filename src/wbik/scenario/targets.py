@@ -17,7 +17,7 @@ from wbik.configuration import Configuration
 from wbik.robot import Robot
 from wbik.scenario.motions import Circle, Fixed, Line, Motion, Target, Waypoints
 from wbik.scenario.reader import KeyPath, Reader
-from wbik.tasks import Task
+from wbik.tasks import TargetedTask, Task
 from wbik.tasks.keys import Key
 
 _MOTIONS = ("fixed", "line", "circle", "waypoints")
@@ -36,7 +36,7 @@ class TargetReader:
     ``duration`` the default ``end_time`` of a line.
     """
 
-    def __init__(self, reader: Reader, robot: Robot, q0: np.ndarray, duration: float):
+    def __init__(self, reader: Reader, robot: Robot, q0: np.ndarray, duration: float) -> None:
         self.r = reader
         self.robot = robot
         self.q0 = q0
@@ -52,10 +52,17 @@ class TargetReader:
         if target_key is None or target_key.target is None:
             return None
         tkind = target_key.target
+        if not isinstance(task, TargetedTask):
+            raise TypeError(
+                f"{type(task).__qualname__}: its toml_keys declare a {tkind!r} target, but it "
+                "lacks target, set_target or set_target_from_configuration "
+                "(wbik.tasks.TargetedTask)"
+            )
         tkey = key + ("target",)
         raw = spec.get("target")
         if tkind == "posture":
-            return self._posture_target(task, raw, tkey)
+            self._posture_target(task, raw, tkey)
+            return None
         if tkind == "point" and task.is_inequality and raw is None:
             task.set_target(np.zeros(3))  # bounds are then world coordinates
             return None
@@ -146,7 +153,7 @@ class TargetReader:
         )
         return Waypoints(times, pts, interp)
 
-    def _posture_target(self, task: Task, raw: Any, key: KeyPath) -> None:
+    def _posture_target(self, task: TargetedTask, raw: Any, key: KeyPath) -> None:
         r, robot = self.r, self.robot
         if raw is None or raw == "reference":
             task.set_target(robot.q_ref)

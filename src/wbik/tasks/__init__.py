@@ -3,7 +3,7 @@
 # isort: off
 # The order of these imports is the order in which scenario-file errors list the task kinds
 # (each class registers its toml_kind when defined): the common ones first.
-from wbik.tasks.base import Task
+from wbik.tasks.base import TargetedTask, Task
 from wbik.tasks.frame_task import FrameTask, OrientationTask, PositionTask
 from wbik.tasks.relative_frame_task import RelativeFrameTask
 from wbik.tasks.com_task import CoMTask
@@ -29,5 +29,6 @@ __all__ = [
     "PositionTask",
     "PostureTask",
     "RelativeFrameTask",
+    "TargetedTask",
     "Task",
 ]

@@ -17,7 +17,7 @@ near singularities when the error is large.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -54,6 +54,31 @@ _KINDS: dict[str, type[Task]] = {}
 def task_kinds() -> dict[str, type[Task]]:
     """Every task class a scenario file can name, by its ``toml_kind``."""
     return dict(_KINDS)
+
+
+@runtime_checkable
+class TargetedTask(Protocol):
+    """A task whose goal is a target that can be set: a pose, a point, a rotation or a
+    configuration (:class:`~wbik.FrameTask`, :class:`~wbik.PositionTask`,
+    :class:`~wbik.CoMTask`, :class:`~wbik.PostureTask`, ...).
+
+    What a scenario's ``target`` table needs of a task (a class whose ``toml_keys`` has a
+    ``target`` key, :meth:`wbik.tasks.keys.Key.target_of`); tasks without a target (collision,
+    support polygon, manipulability) have none of these members.
+    """
+
+    @property
+    def target(self) -> Any:
+        """The current target (``None`` until one is set)."""
+        ...
+
+    def set_target(self, target: Any) -> None:
+        """Set the target (what it is depends on the task)."""
+        ...
+
+    def set_target_from_configuration(self, configuration: Configuration) -> None:
+        """Target the value the task measures at ``configuration``."""
+        ...
 
 
 class Task:
