@@ -1,4 +1,4 @@
-"""``solve_ik``'s pose loop (wbik._pose_ik): which stacks take it, limits, masks, budgets."""
+"""``solve_ik``'s pose loop (wbik.pose_ik): which stacks take it, limits, masks, budgets."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pinocchio as pin
 import pytest
 
 import wbik
-from wbik import _pose_ik
+from wbik import pose_ik
 
 TOL = 1e-5
 
@@ -30,7 +30,7 @@ def test_split_position_and_orientation_targets(panda):
     posture = wbik.PostureTask(cost=1e-2)  # a regulariser below does not block the loop
     stack = wbik.Stack(levels=[[pos, rot], [posture]])
     posture.set_target(panda.q_ref)
-    assert _pose_ik.plan(panda, stack, [pos, rot]) is not None
+    assert pose_ik.plan(panda, stack, [pos, rot]) is not None
     rng = np.random.default_rng(3)
     solved = 0
     for _ in range(20):
@@ -83,8 +83,8 @@ def test_other_stacks_take_the_qp_path(panda):
     hand = wbik.FrameTask("panda_hand_tcp")
     hand.set_target_from_configuration(conf)
     box = wbik.PositionTask.inside_box("panda_link4", [-1, -1, 0.3], [1, 1, 2])
-    assert _pose_ik.plan(panda, wbik.Stack(levels=[[hand], [box]]), [hand]) is None
-    assert _pose_ik.plan(panda, wbik.Stack(hard=[box], levels=[[hand]]), [hand]) is None
+    assert pose_ik.plan(panda, wbik.Stack(levels=[[hand], [box]]), [hand]) is None
+    assert pose_ik.plan(panda, wbik.Stack(hard=[box], levels=[[hand]]), [hand]) is None
     com = wbik.CoMTask()
     com.set_target_from_configuration(conf)
-    assert _pose_ik.plan(panda, wbik.Stack(levels=[[hand, com]]), [hand, com]) is None
+    assert pose_ik.plan(panda, wbik.Stack(levels=[[hand, com]]), [hand, com]) is None

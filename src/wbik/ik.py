@@ -1,7 +1,7 @@
 """Global IK: :func:`solve_ik` iterates steps towards static targets, with restarts.
 
 Pose targets on a plain stack take the dedicated Levenberg-Marquardt loop of
-:mod:`wbik._pose_ik`; every other stack iterates :meth:`wbik.Solver.step`.
+:mod:`wbik.pose_ik`; every other stack iterates :meth:`wbik.Solver.step`.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from wbik import _pose_ik
+from wbik import pose_ik
 from wbik._checks import check_dt
 from wbik.configuration import Configuration, check_vector
 from wbik.exceptions import InvalidInputError
@@ -76,7 +76,7 @@ def solve_ik(
 
     Pose targets (frame, position and orientation tasks) on a stack with no hard task and
     only posture or damping tasks besides them take a dedicated Levenberg-Marquardt loop
-    with projected joint-limit steps and random restarts (:mod:`wbik._pose_ik`; ``qp``
+    with projected joint-limit steps and random restarts (:mod:`wbik.pose_ik`; ``qp``
     and ``dt`` are then unused, ``damping`` is its smallest damping and regularisers do not
     steer it). Every other stack iterates :meth:`Solver.step`. ``history`` holds the largest
     axis error of the targets at each iteration.
@@ -97,7 +97,7 @@ def solve_ik(
             "solve_ik: no targets (the stack has no frame, position, orientation, CoM or joint "
             "equality task, or targets=[] was given): success would mean nothing"
         )
-    pose_plan = _pose_ik.plan(robot, stack, targets)
+    pose_plan = pose_ik.plan(robot, stack, targets)
     if pose_plan is not None:
         q_start = robot.q_ref if q0 is None else np.asarray(q0, dtype=float)
         if q_start.shape != (robot.nq,) or not np.isfinite(q_start @ q_start):

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from wbik import _pose_ik
+from wbik import pose_ik
 from wbik.ik import solve_ik
 from wbik.robot import Robot, load_robot
 from wbik.stack import Stack
@@ -97,7 +97,7 @@ def reach_robot(
         iterations = np.zeros(targets)
         restarts = np.zeros(targets)
         mismatches = 0
-        with _pose_ik.use_clock(tick):
+        with pose_ik.use_clock(tick):
             for i, goal in enumerate(goals):
                 task.set_target(goal)
                 q0 = robot.random_configuration(start_rng) if kind == "random" else mid
