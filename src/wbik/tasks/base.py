@@ -180,11 +180,17 @@ class Task:
         self._raw = (cost, mask, lower, upper)
         self.name = name or self.default_name()
         if self.dim:
-            self._finalize_dims()
+            self.finalize_dims()
         self.robot: Robot | None = None
 
-    def _finalize_dims(self) -> None:
-        """Broadcast cost, mask and bounds to ``self.dim`` (known at init or at bind)."""
+    def finalize_dims(self) -> None:
+        """Broadcast cost, mask and bounds to ``self.dim`` and derive the masked attributes.
+
+        The constructor calls it when ``dim`` is a class constant; a task whose size is known
+        only from the robot (posture, damping, collision, manipulability) sets ``self.dim`` in
+        :meth:`bind` and calls it there. It sets ``cost``, ``mask``, ``lower``, ``upper``,
+        :attr:`all_axes` and :attr:`masked_cost`.
+        """
         cost, mask, lower, upper = self._raw
         self.cost = as_cost(cost, self.dim, f"{type(self).__name__} cost")
         if mask is None:
@@ -213,10 +219,12 @@ class Task:
             None if b is None else np.flatnonzero(np.isinf(b[self.mask]))
             for b in (self.lower, self.upper)
         )
-        self._all_axes = bool(self.mask.all())
-        self._cost_m = self.cost[self.mask]
+        #: Whether the mask keeps every axis (the rows are then the unmasked ones).
+        self.all_axes = bool(self.mask.all())
+        #: The cost of the kept axes, ``cost[mask]``: what :meth:`compute_rows` returns.
+        self.masked_cost = self.cost[self.mask]
         # Every axis, equality: the tasks' in-place fill_rows applies as it stands.
-        self._plain = self._all_axes and self.lower is None and self.upper is None
+        self._plain = self.all_axes and self.lower is None and self.upper is None
 
     def _label(self) -> str:
         """The task's name for messages (its class before the name is set)."""
@@ -249,7 +257,9 @@ class Task:
         """Resolve names (frames, joints) against ``robot``; raises naming unknown ones."""
         self.robot = robot
 
-    def _check_bound(self, configuration: Configuration) -> None:
+    def ensure_bound(self, configuration: Configuration) -> None:
+        """:meth:`bind` to ``configuration.robot`` unless the task is bound to it already (what a
+        method that reads frame or joint ids calls first)."""
         if self.robot is not configuration.robot:
             self.bind(configuration.robot)
 
@@ -267,12 +277,12 @@ class Task:
 
     def compute_error(self, configuration: Configuration) -> np.ndarray:
         """Task error e(q), unmasked (dim,)."""
-        self._check_bound(configuration)
+        self.ensure_bound(configuration)
         return self.compute_error_and_jacobian(configuration)[0]
 
     def compute_jacobian(self, configuration: Configuration) -> np.ndarray:
         """Task Jacobian de/dq, unmasked (dim, nv)."""
-        self._check_bound(configuration)
+        self.ensure_bound(configuration)
         return self.compute_error_and_jacobian(configuration)[1]
 
     def compute_rows(
@@ -286,14 +296,14 @@ class Task:
             self.bind(configuration.robot)
         e, J = self.compute_error_and_jacobian(configuration)
         m = self.mask
-        if not self._all_axes:
+        if not self.all_axes:
             e, J = e[m], J[m]
         if not self.is_inequality:
             r = -self.gain * e
-            return J, r, r, self._cost_m
+            return J, r, r, self.masked_cost
         lo = _scaled(self.gain, self.lower, m, self._open_lo, e, -np.inf)
         hi = _scaled(self.gain, self.upper, m, self._open_hi, e, np.inf)
-        return J, lo, hi, self._cost_m
+        return J, lo, hi, self.masked_cost
 
     def fill_rows(
         self,

@@ -275,7 +275,7 @@ class CollisionAvoidanceTask(Task):
         tilt = min(self._pairs_cap, _DEFAULT_MAX_TILT) if self.max_tilt is None else self.max_tilt
         self._tilt_cap = min(tilt, self._pairs_cap)
         self.dim = self._pairs_cap + 3 * self._tilt_cap
-        self._finalize_dims()
+        self.finalize_dims()
         self._last = (np.zeros(0, dtype=int), np.zeros(0))
         self._hi = np.full(self.dim, np.inf)
         self._hi.setflags(write=False)  # shared by every step's rows: never written
@@ -321,7 +321,7 @@ class CollisionAvoidanceTask(Task):
         J = np.zeros((self.dim, configuration.model.nv))
         lo = np.full(self.dim, _PAD)
         self._fill(scene, configuration, dt, J, lo)
-        return J, lo, self._hi, self._cost_m
+        return J, lo, self._hi, self.masked_cost
 
     def fill_rows(self, configuration, dt, J, lo, hi) -> None:
         """:meth:`compute_rows` written straight into a solver's block (no padded copies)."""

@@ -137,7 +137,7 @@ class CoMPolygonTask(Task):
 
     def polygon(self, configuration) -> np.ndarray:
         """Support polygon vertices (k, 2), counter-clockwise, in world x-y [m]."""
-        self._check_bound(configuration)
+        self.ensure_bound(configuration)
         hl, hw = self.foot_size / 2
         corners = np.array([[hl, hw, 0], [hl, -hw, 0], [-hl, -hw, 0], [-hl, hw, 0]])
         pts = []
@@ -148,7 +148,7 @@ class CoMPolygonTask(Task):
 
     def halfplanes(self, configuration) -> tuple[np.ndarray, np.ndarray]:
         """Outward normals (k, 2) and offsets (k,) with ``normals @ p <= offsets`` inside."""
-        self._check_bound(configuration)
+        self.ensure_bound(configuration)
         oMf = configuration.data.oMf
         key = np.concatenate(
             [np.concatenate([oMf[f].translation, oMf[f].rotation[:2, 0]]) for f in self._fids]

@@ -25,7 +25,7 @@ class DampingTask(Task):
     def bind(self, robot) -> None:
         super().bind(robot)
         self.dim = robot.nv
-        self._finalize_dims()
+        self.finalize_dims()
         self._eye = np.eye(robot.nv)
 
     def set_target(self, target=None) -> None:  # nothing to target

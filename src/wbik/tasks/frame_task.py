@@ -79,14 +79,15 @@ class FrameTask(Task):
         kwargs.setdefault("cost", cost)
         super().__init__(**kwargs)
         self.target: pin.SE3 | None = None
-        self._fid = -1
+        #: Pinocchio id of ``frame`` on the bound robot (-1 until :meth:`bind`).
+        self.frame_id = -1
 
     def default_name(self) -> str:
         return f"{type(self).__name__}({self.frame})"
 
     def bind(self, robot) -> None:
         super().bind(robot)
-        self._fid = robot.frame_id(self.frame)
+        self.frame_id = robot.frame_id(self.frame)
 
     def set_target(self, target) -> None:
         """Set the target pose (``pinocchio.SE3`` or 4x4 matrix) in the world.
@@ -98,8 +99,8 @@ class FrameTask(Task):
 
     def set_target_from_configuration(self, configuration) -> None:
         """Target the frame's current pose."""
-        self._check_bound(configuration)
-        self.target = pin.SE3(configuration.data.oMf[self._fid])
+        self.ensure_bound(configuration)
+        self.target = pin.SE3(configuration.data.oMf[self.frame_id])
 
     def require_target(self) -> pin.SE3:
         """The target, or :class:`~wbik.InvalidInputError` when none is set yet."""
@@ -108,9 +109,9 @@ class FrameTask(Task):
         return self.target
 
     def compute_error_and_jacobian(self, configuration):
-        T_tf = self.require_target().actInv(configuration.data.oMf[self._fid])
+        T_tf = self.require_target().actInv(configuration.data.oMf[self.frame_id])
         J_local = pin.getFrameJacobian(
-            configuration.model, configuration.data, self._fid, pin.LOCAL
+            configuration.model, configuration.data, self.frame_id, pin.LOCAL
         )
         return pin.log6(T_tf).vector, pin.Jlog6(T_tf) @ J_local
 
@@ -120,13 +121,13 @@ class FrameTask(Task):
         if self.robot is not configuration.robot:
             self.bind(configuration.robot)
         data = configuration.data
-        T_tf = self.require_target().actInv(data.oMf[self._fid])
-        J_local = pin.getFrameJacobian(configuration.model, data, self._fid, pin.LOCAL)
+        T_tf = self.require_target().actInv(data.oMf[self.frame_id])
+        J_local = pin.getFrameJacobian(configuration.model, data, self.frame_id, pin.LOCAL)
         np.matmul(pin.Jlog6(T_tf), J_local, out=J)
         np.multiply(pin.log6(T_tf).vector, -self.gain, out=lo)
 
     def placement_error(self, configuration):
-        T_tf = self.require_target().actInv(configuration.data.oMf[self._fid])
+        T_tf = self.require_target().actInv(configuration.data.oMf[self.frame_id])
         return pin.log6(T_tf).vector
 
 
@@ -145,7 +146,7 @@ class PositionTask(FrameTask):
         self.frame = frame
         Task.__init__(self, cost=cost, **kwargs)
         self.target = None
-        self._fid = -1
+        self.frame_id = -1
 
     @classmethod
     def inside_box(cls, frame: str, lower, upper, **kwargs) -> PositionTask:
@@ -169,13 +170,13 @@ class PositionTask(FrameTask):
         self.target = p.copy()
 
     def set_target_from_configuration(self, configuration) -> None:
-        self._check_bound(configuration)
-        self.target = configuration.data.oMf[self._fid].translation.copy()
+        self.ensure_bound(configuration)
+        self.target = configuration.data.oMf[self.frame_id].translation.copy()
 
     def compute_error_and_jacobian(self, configuration):
-        p = configuration.data.oMf[self._fid].translation
+        p = configuration.data.oMf[self.frame_id].translation
         J = pin.getFrameJacobian(
-            configuration.model, configuration.data, self._fid, pin.LOCAL_WORLD_ALIGNED
+            configuration.model, configuration.data, self.frame_id, pin.LOCAL_WORLD_ALIGNED
         )
         return p - self.require_target(), J[:3]
 
@@ -186,13 +187,13 @@ class PositionTask(FrameTask):
             self.bind(configuration.robot)
         data = configuration.data
         J[...] = pin.getFrameJacobian(
-            configuration.model, data, self._fid, pin.LOCAL_WORLD_ALIGNED
+            configuration.model, data, self.frame_id, pin.LOCAL_WORLD_ALIGNED
         )[:3]
-        np.subtract(self.require_target(), data.oMf[self._fid].translation, out=lo)
+        np.subtract(self.require_target(), data.oMf[self.frame_id].translation, out=lo)
         lo *= self.gain  # -gain (p - p*)
 
     def placement_error(self, configuration):
-        return configuration.data.oMf[self._fid].translation - self.require_target()
+        return configuration.data.oMf[self.frame_id].translation - self.require_target()
 
 
 class OrientationTask(FrameTask):
@@ -214,7 +215,7 @@ class OrientationTask(FrameTask):
         self.frame = frame
         Task.__init__(self, cost=cost, **kwargs)
         self.target = None
-        self._fid = -1
+        self.frame_id = -1
 
     def set_target(self, target) -> None:
         """Set the target rotation (3x3 matrix, or the rotation of an SE3).
@@ -233,12 +234,12 @@ class OrientationTask(FrameTask):
         self.target = R.copy()
 
     def set_target_from_configuration(self, configuration) -> None:
-        self._check_bound(configuration)
-        self.target = configuration.data.oMf[self._fid].rotation.copy()
+        self.ensure_bound(configuration)
+        self.target = configuration.data.oMf[self.frame_id].rotation.copy()
 
     def compute_error_and_jacobian(self, configuration):
-        R_tf = self.require_target().T @ configuration.data.oMf[self._fid].rotation
-        J = pin.getFrameJacobian(configuration.model, configuration.data, self._fid, pin.LOCAL)
+        R_tf = self.require_target().T @ configuration.data.oMf[self.frame_id].rotation
+        J = pin.getFrameJacobian(configuration.model, configuration.data, self.frame_id, pin.LOCAL)
         return pin.log3(R_tf), pin.Jlog3(R_tf) @ J[3:]
 
     def fill_rows(self, configuration, dt, J, lo, hi) -> None:
@@ -247,11 +248,11 @@ class OrientationTask(FrameTask):
         if self.robot is not configuration.robot:
             self.bind(configuration.robot)
         data = configuration.data
-        R_tf = self.require_target().T @ data.oMf[self._fid].rotation
-        J_local = pin.getFrameJacobian(configuration.model, data, self._fid, pin.LOCAL)
+        R_tf = self.require_target().T @ data.oMf[self.frame_id].rotation
+        J_local = pin.getFrameJacobian(configuration.model, data, self.frame_id, pin.LOCAL)
         np.matmul(pin.Jlog3(R_tf), J_local[3:], out=J)
         np.multiply(pin.log3(R_tf), -self.gain, out=lo)
 
     def placement_error(self, configuration):
-        R_tf = self.require_target().T @ configuration.data.oMf[self._fid].rotation
+        R_tf = self.require_target().T @ configuration.data.oMf[self.frame_id].rotation
         return pin.log3(R_tf)

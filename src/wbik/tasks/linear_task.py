@@ -78,7 +78,7 @@ class LinearTask(Task):
         return np.zeros(self.dim), self.A
 
     def compute_rows(self, configuration, dt):
-        self._check_bound(configuration)
+        self.ensure_bound(configuration)
         m = self.mask
         J = self.A[m]
         if not self.is_inequality:

@@ -293,7 +293,7 @@ class ManipulabilityTask(_RebindsOnArrival, Task):
             robot.model, robot.frame_id(self.frame), self.rows, cols, pin.LOCAL_WORLD_ALIGNED
         )
         self.dim = len(cols)
-        self._finalize_dims()
+        self.finalize_dims()
         self._J = np.zeros((self.dim, robot.nv))
         self._J[np.arange(self.dim), cols] = 1.0
         # Where the kernel's support columns sit among the task's rows (-1: not a task row).
@@ -306,7 +306,7 @@ class ManipulabilityTask(_RebindsOnArrival, Task):
 
     def manipulability(self, configuration) -> float:
         """The index w at ``configuration`` (units of the kept rows, see the module notes)."""
-        self._check_bound(configuration)
+        self.ensure_bound(configuration)
         assert self._kernel is not None  # made by bind
         return self._kernel.value(configuration.data)
 
@@ -328,10 +328,10 @@ class ManipulabilityTask(_RebindsOnArrival, Task):
         if self.robot is not configuration.robot:
             self.bind(configuration.robot)
         e, J = self.compute_error_and_jacobian(configuration)
-        if not self._all_axes:
+        if not self.all_axes:
             e, J = e[self.mask], J[self.mask]
         e *= -self.gain
-        return J, e, e, self._cost_m
+        return J, e, e, self.masked_cost
 
 
 class ManipulabilityConstraint(_RebindsOnArrival, Task):

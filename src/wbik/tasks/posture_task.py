@@ -57,7 +57,7 @@ class PostureTask(Task):
         contiguous = len(idx) and idx == list(range(idx[0], idx[0] + len(idx)))
         self._sel = slice(idx[0], idx[0] + len(idx)) if contiguous else self._idx
         self.dim = len(idx)
-        self._finalize_dims()
+        self.finalize_dims()
         self._J = np.zeros((self.dim, robot.nv))
         self._J[np.arange(self.dim), self._idx] = 1.0
         self._written = None  # the solver block view that holds these rows already
@@ -85,7 +85,7 @@ class PostureTask(Task):
         self.target = q.copy()
 
     def set_target_from_configuration(self, configuration) -> None:
-        self._check_bound(configuration)
+        self.ensure_bound(configuration)
         self.target = configuration.q.copy()
 
     def compute_error_and_jacobian(self, configuration):

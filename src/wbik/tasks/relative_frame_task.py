@@ -44,15 +44,15 @@ class RelativeFrameTask(FrameTask):
         self.target = as_se3(target, self.name)
 
     def set_target_from_configuration(self, configuration) -> None:
-        self._check_bound(configuration)
+        self.ensure_bound(configuration)
         oMf = configuration.data.oMf
-        self.target = oMf[self._rid].actInv(oMf[self._fid])
+        self.target = oMf[self._rid].actInv(oMf[self.frame_id])
 
     def compute_error_and_jacobian(self, configuration):
         model, data = configuration.model, configuration.data
-        T_rf = data.oMf[self._rid].actInv(data.oMf[self._fid])
+        T_rf = data.oMf[self._rid].actInv(data.oMf[self.frame_id])
         T_tf = self.require_target().actInv(T_rf)
-        J_f = pin.getFrameJacobian(model, data, self._fid, pin.LOCAL)
+        J_f = pin.getFrameJacobian(model, data, self.frame_id, pin.LOCAL)
         J_r = pin.getFrameJacobian(model, data, self._rid, pin.LOCAL)
         J_rel = J_f - T_rf.inverse().action @ J_r
         return pin.log6(T_tf).vector, pin.Jlog6(T_tf) @ J_rel
