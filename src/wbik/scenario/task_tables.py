@@ -10,6 +10,7 @@ raise :class:`~wbik.scenario.ScenarioError` naming the file, line and key.
 from __future__ import annotations
 
 import math
+from collections.abc import Collection, Mapping
 from typing import Any
 
 import numpy as np
@@ -55,7 +56,9 @@ class TaskContext:
         self.key: KeyPath = ("tasks", name)
 
     # ------------------------------------------------------------------ the table
-    def keywords(self, cls: type[Task], table: dict, *, exclude=()) -> dict[str, Any]:
+    def keywords(
+        self, cls: type[Task], table: Mapping[str, Any], *, exclude: Collection[str] = ()
+    ) -> dict[str, Any]:
         """Constructor keywords: ``name`` and every key of ``cls.toml_keys`` (but the target
         and ``exclude``) that is in ``table`` or has a default, read by its :class:`Key`."""
         kw: dict[str, Any] = {"name": self.name}
@@ -66,7 +69,7 @@ class TaskContext:
                     kw[spec.arg or name] = value
         return kw
 
-    def value(self, table: dict, name: str, spec: Key) -> Any:
+    def value(self, table: Mapping[str, Any], name: str, spec: Key) -> Any:
         """Key ``name`` of ``table`` read by ``spec``; its default, or ``ABSENT``, when absent
         (a required key: a ``missing key`` error)."""
         if name in table:

@@ -28,6 +28,7 @@ from wbik.tasks.keys import COMMON_KEYS, Key
 if TYPE_CHECKING:
     from wbik.configuration import Configuration
     from wbik.robot import Robot
+    from wbik.scenario.task_tables import TaskContext
 
 
 def as_cost(value: float | np.ndarray, dim: int, what: str) -> np.ndarray:
@@ -128,7 +129,7 @@ class Task:
     #: The keys of its scenario-file table besides ``type``, in the order messages list them.
     toml_keys: ClassVar[Mapping[str, Key]] = COMMON_KEYS
 
-    def __init_subclass__(cls, **kwargs):
+    def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
         # The fast paths (fill_rows in place, placement_error) are the maths of the class that
         # wrote them: a subclass with its own error or rows gets the generic ones back, unless
@@ -152,7 +153,7 @@ class Task:
         _KINDS[kind] = cls
 
     @classmethod
-    def from_toml(cls, table: Mapping[str, Any], context) -> Task:
+    def from_toml(cls, table: Mapping[str, Any], context: TaskContext) -> Task:
         """The task of a scenario-file table ``[tasks.NAME]`` (``type = cls.toml_kind``).
 
         ``context`` (a :class:`wbik.scenario.task_tables.TaskContext`) reads values and
@@ -173,7 +174,7 @@ class Task:
         upper: float | np.ndarray | None = None,
         lm_damping: float = 0.0,
         name: str | None = None,
-    ):
+    ) -> None:
         cls = type(self).__name__
         self.gain = check_number(gain, f"{cls}: gain", minimum=0.0, maximum=1.0)
         self.lm_damping = check_number(lm_damping, f"{cls}: lm_damping", minimum=0.0)
@@ -230,7 +231,7 @@ class Task:
         """The task's name for messages (its class before the name is set)."""
         return getattr(self, "name", None) or type(self).__name__
 
-    def _bound(self, value, what: str) -> np.ndarray:
+    def _bound(self, value: float | np.ndarray, what: str) -> np.ndarray:
         try:
             arr = np.broadcast_to(np.asarray(value, dtype=float), (self.dim,)).copy()
         except (TypeError, ValueError):
@@ -355,14 +356,21 @@ class Task:
         return f"{type(self).__name__}(name={self.name!r}, gain={self.gain})"
 
 
-def _scaled(gain: float, bound, mask, open_idx, e: np.ndarray, missing: float) -> np.ndarray:
+def _scaled(
+    gain: float,
+    bound: np.ndarray | None,
+    mask: np.ndarray,
+    open_idx: np.ndarray | None,
+    e: np.ndarray,
+    missing: float,
+) -> np.ndarray:
     """Row bounds ``gain * (bound - e)`` of an inequality task, with the open (infinite) sides
     left infinite whatever the gain (``0 * inf`` would be NaN for ``gain = 0``); ``missing``
     fills a side without bound."""
     if bound is None:
         return np.full(e.shape, missing)
     b = bound[mask]
-    if not open_idx.size:
+    if open_idx is None or not open_idx.size:  # None only without a bound (returned above)
         return gain * (b - e)
     d = b - e
     d[open_idx] = 0.0

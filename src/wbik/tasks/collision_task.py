@@ -28,7 +28,7 @@ Examples
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -38,6 +38,12 @@ from wbik.collision.scene import CollisionScene
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task
 from wbik.tasks.keys import Key
+
+if TYPE_CHECKING:
+    from wbik.configuration import Configuration
+    from wbik.robot import Robot
+    from wbik.scenario.reader import KeyPath
+    from wbik.scenario.task_tables import TaskContext
 
 #: Bound of the padding rows: ``0 >= -1`` [m] always holds.
 _PAD = -1.0
@@ -49,15 +55,15 @@ MAX_ROWS = 10_000
 _DEFAULT_MAX_TILT = 4
 
 
-def _slack_cost(context, value, key) -> float:
+def _slack_cost(context: TaskContext, value: Any, key: KeyPath) -> float:
     """``cost`` of a collision task in a scenario file: one number (1/m)."""
     cost = context.scalar_or_vector(value, key)
-    if np.ndim(cost):
+    if isinstance(cost, np.ndarray):
         raise context.error(key, "expected a number (slack cost, 1/m)")
     return cost
 
 
-def _links(context, value, key):
+def _links(context: TaskContext, value: Any, key: KeyPath) -> str | list[str]:
     """``links`` of a collision task in a scenario file: ``"all"`` or link names."""
     return value if value == "all" else context.names(value, key, "link names")
 
@@ -143,7 +149,7 @@ class CollisionAvoidanceTask(Task):
         convex: bool = True,
         cost: float = 1.0,
         name: str | None = None,
-    ):
+    ) -> None:
         self._defaults = dict(
             security_distance=float(security_distance),
             influence_distance=float(influence_distance),
@@ -181,7 +187,7 @@ class CollisionAvoidanceTask(Task):
         return "CollisionAvoidanceTask"
 
     # ------------------------------------------------------------------ pairs
-    def _make_group(self, name: str, **overrides) -> PairGroup:
+    def _make_group(self, name: str, **overrides: float | None) -> PairGroup:
         values = dict(self._defaults)
         values.update({k: float(v) for k, v in overrides.items() if v is not None})
         return PairGroup(name, **values)
@@ -254,7 +260,7 @@ class CollisionAvoidanceTask(Task):
         return [r[2] for r in self._requests if r[0] == "obstacle"]
 
     # ------------------------------------------------------------------ binding
-    def bind(self, robot) -> None:
+    def bind(self, robot: Robot) -> None:
         if self.robot is robot and not self._dirty and self.scene is not None:
             return
         super().bind(robot)
@@ -280,7 +286,7 @@ class CollisionAvoidanceTask(Task):
         self._hi = np.full(self.dim, np.inf)
         self._hi.setflags(write=False)  # shared by every step's rows: never written
 
-    def _scene(self, configuration) -> CollisionScene:
+    def _scene(self, configuration: Configuration) -> CollisionScene:
         if self.robot is not configuration.robot or self._dirty or self.scene is None:
             self.bind(configuration.robot)
         assert self.scene is not None  # made by bind
@@ -311,7 +317,9 @@ class CollisionAvoidanceTask(Task):
     def is_inequality(self) -> bool:
         return True
 
-    def compute_rows(self, configuration, dt):
+    def compute_rows(
+        self, configuration: Configuration, dt: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Rows ``(J, lo, hi, cost)``: ``J dq >= lo`` [m], ``hi = inf``, padded to ``dim``.
 
         ``J`` and ``lo`` are new arrays each step (a few hundred bytes; step reports read them
@@ -323,7 +331,14 @@ class CollisionAvoidanceTask(Task):
         self._fill(scene, configuration, dt, J, lo)
         return J, lo, self._hi, self.masked_cost
 
-    def fill_rows(self, configuration, dt, J, lo, hi) -> None:
+    def fill_rows(
+        self,
+        configuration: Configuration,
+        dt: float,
+        J: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+    ) -> None:
         """:meth:`compute_rows` written straight into a solver's block (no padded copies)."""
         scene = self._scene(configuration)
         if not J.flags.c_contiguous:  # the compiled rows write C-ordered blocks
@@ -334,7 +349,14 @@ class CollisionAvoidanceTask(Task):
             self._fill(scene, configuration, dt, J, lo)
         hi[...] = np.inf
 
-    def _fill(self, scene, configuration, dt, J, lo) -> None:
+    def _fill(
+        self,
+        scene: CollisionScene,
+        configuration: Configuration,
+        dt: float,
+        J: np.ndarray,
+        lo: np.ndarray,
+    ) -> None:
         t = scene.rows_into(configuration, dt, J, lo, self._pairs_cap, self._tilt_cap)
         J[t:] = 0.0
         lo[t:] = _PAD
@@ -346,7 +368,9 @@ class CollisionAvoidanceTask(Task):
         """Pairs in reach left without a row in the last step because of ``max_rows``."""
         return 0 if self.scene is None else self.scene.cut
 
-    def correction_rows(self, configuration, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    def correction_rows(
+        self, configuration: Configuration, dt: float
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Gauss-Newton correction ``(J, r)``, ``J delta = r`` [m], after a step: the pairs
         that ended nearer than ``d_s`` (by more than the hold band) back to ``d_s``.
 
@@ -361,7 +385,9 @@ class CollisionAvoidanceTask(Task):
             return np.zeros((0, configuration.model.nv)), np.zeros(0)
         return scene.correction_rows(configuration, idx)
 
-    def compute_error_and_jacobian(self, configuration):
+    def compute_error_and_jacobian(
+        self, configuration: Configuration
+    ) -> tuple[np.ndarray, np.ndarray]:
         """``e = d - d_s`` [m] and the distance Jacobians of the nearest ``dim`` pairs (exact).
 
         Padding rows (fewer pairs than rows) read ``e = 1`` with a zero Jacobian.
@@ -376,11 +402,11 @@ class CollisionAvoidanceTask(Task):
         J[:m] = Jr[order]
         return e, J
 
-    def distances(self, configuration) -> np.ndarray:
+    def distances(self, configuration: Configuration) -> np.ndarray:
         """Exact distance [m] of every watched pair, in :attr:`pairs` order."""
         return self._scene(configuration).distances(configuration)
 
-    def violation(self, configuration) -> float:
+    def violation(self, configuration: Configuration) -> float:
         """Norm of the security-distance shortfalls ``max(d_s - d, 0)`` over all pairs [m]."""
         scene = self._scene(configuration)
         short = np.maximum(scene.d_s - scene.distances(configuration), 0.0)

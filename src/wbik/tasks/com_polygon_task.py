@@ -2,25 +2,34 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from wbik._checks import check_number, check_vector
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task
 from wbik.tasks.keys import COMMON_KEYS, Key
 
+if TYPE_CHECKING:
+    from wbik.configuration import Configuration
+    from wbik.robot import Robot
+    from wbik.scenario.reader import KeyPath
+    from wbik.scenario.task_tables import TaskContext
 
-def convex_hull_2d(points: np.ndarray) -> np.ndarray:
+
+def convex_hull_2d(points: ArrayLike) -> np.ndarray:
     """Vertices (k, 2) of the convex hull of ``points`` (n, 2), counter-clockwise."""
     pts = sorted(map(tuple, np.asarray(points, dtype=float)))
     if len(pts) <= 2:
         return np.array(pts)
 
-    def cross(o, a, b):
+    def cross(o: tuple[float, ...], a: tuple[float, ...], b: tuple[float, ...]) -> float:
         return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
 
-    lower: list = []
-    upper: list = []
+    lower: list[tuple[float, ...]] = []
+    upper: list[tuple[float, ...]] = []
     for p in pts:
         while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
             lower.pop()
@@ -32,7 +41,7 @@ def convex_hull_2d(points: np.ndarray) -> np.ndarray:
     return np.array(lower[:-1] + upper[:-1])
 
 
-def _foot_size(context, value, key) -> tuple[float, float]:
+def _foot_size(context: TaskContext, value: Any, key: KeyPath) -> tuple[float, float]:
     """``foot_size`` of a scenario file: ``[length, width] > 0`` (m)."""
     size = context.vector(value, key, 2, unit="m")
     if np.any(size <= 0):
@@ -91,8 +100,8 @@ class CoMPolygonTask(Task):
         foot_size: tuple[float, float] = (0.20, 0.10),
         margin: float = 0.01,
         recompute_tolerance: float = 1e-6,
-        **kwargs,
-    ):
+        **kwargs: Any,
+    ) -> None:
         if not contacts or isinstance(contacts, str):
             raise InvalidInputError(
                 f"CoMPolygonTask needs a list of contact frames (at least one), got {contacts!r}"
@@ -122,7 +131,7 @@ class CoMPolygonTask(Task):
     def default_name(self) -> str:
         return f"CoMPolygonTask({', '.join(self.contacts)})"
 
-    def bind(self, robot) -> None:
+    def bind(self, robot: Robot) -> None:
         super().bind(robot)
         self._fids = [robot.frame_id(f) for f in self.contacts]
         self._cache_key = None
@@ -135,7 +144,7 @@ class CoMPolygonTask(Task):
         if self.robot is not None:
             self.bind(self.robot)
 
-    def polygon(self, configuration) -> np.ndarray:
+    def polygon(self, configuration: Configuration) -> np.ndarray:
         """Support polygon vertices (k, 2), counter-clockwise, in world x-y [m]."""
         self.ensure_bound(configuration)
         hl, hw = self.foot_size / 2
@@ -146,7 +155,7 @@ class CoMPolygonTask(Task):
             pts.append((corners @ T.rotation.T + T.translation)[:, :2])
         return convex_hull_2d(np.vstack(pts))
 
-    def halfplanes(self, configuration) -> tuple[np.ndarray, np.ndarray]:
+    def halfplanes(self, configuration: Configuration) -> tuple[np.ndarray, np.ndarray]:
         """Outward normals (k, 2) and offsets (k,) with ``normals @ p <= offsets`` inside."""
         self.ensure_bound(configuration)
         oMf = configuration.data.oMf
@@ -166,7 +175,9 @@ class CoMPolygonTask(Task):
         self._cache_key, self._cache = key, (normals, np.einsum("ij,ij->i", normals, V))
         return self._cache
 
-    def compute_error_and_jacobian(self, configuration):
+    def compute_error_and_jacobian(
+        self, configuration: Configuration
+    ) -> tuple[np.ndarray, np.ndarray]:
         G, h = self.halfplanes(configuration)
         configuration.ensure_com()
         c = configuration.data.com[0][:2]

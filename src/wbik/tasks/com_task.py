@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from wbik._checks import all_finite
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task
 from wbik.tasks.keys import COMMON_KEYS, Key
+
+if TYPE_CHECKING:
+    from wbik.configuration import Configuration
 
 
 class CoMTask(Task):
@@ -21,33 +27,43 @@ class CoMTask(Task):
     toml_keys = {**COMMON_KEYS, "target": Key.target_of("point")}
     dim = 3
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.target: np.ndarray | None = None
 
     def default_name(self) -> str:
         return "CoMTask"
 
-    def set_target(self, target) -> None:
+    def set_target(self, target: ArrayLike) -> None:
         """Set the target CoM (3,) in the world [m]."""
         c = np.asarray(target, dtype=float)
         if c.shape != (3,) or not all_finite(c):
             raise InvalidInputError(f"{self.name}: target must be a finite (3,) point")
         self.target = c.copy()
 
-    def set_target_from_configuration(self, configuration) -> None:
+    def set_target_from_configuration(self, configuration: Configuration) -> None:
         self.target = configuration.com
 
-    def compute_error_and_jacobian(self, configuration):
+    def compute_error_and_jacobian(
+        self, configuration: Configuration
+    ) -> tuple[np.ndarray, np.ndarray]:
         if self.target is None:
             raise InvalidInputError(f"{self.name}: no target set (call set_target first)")
         configuration.ensure_com()
         data = configuration.data
         return data.com[0] - self.target, data.Jcom
 
-    def fill_rows(self, configuration, dt, J, lo, hi) -> None:
+    def fill_rows(
+        self,
+        configuration: Configuration,
+        dt: float,
+        J: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+    ) -> None:
         if not self.fills_in_place or self.target is None:
-            return super().fill_rows(configuration, dt, J, lo, hi)
+            super().fill_rows(configuration, dt, J, lo, hi)
+            return
         configuration.ensure_com()
         data = configuration.data
         J[...] = data.Jcom

@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 
 from wbik.tasks.base import Task
 from wbik.tasks.keys import COMMON_KEYS
+
+if TYPE_CHECKING:
+    from wbik.configuration import Configuration
+    from wbik.robot import Robot
 
 
 class DampingTask(Task):
@@ -19,20 +25,22 @@ class DampingTask(Task):
     toml_keys = {"cost": COMMON_KEYS["cost"]}
     dim = 0
 
-    def __init__(self, *, cost: float = 1.0, name: str | None = None):
+    def __init__(self, *, cost: float = 1.0, name: str | None = None) -> None:
         super().__init__(cost=cost, gain=0.0, name=name)
 
-    def bind(self, robot) -> None:
+    def bind(self, robot: Robot) -> None:
         super().bind(robot)
         self.dim = robot.nv
         self.finalize_dims()
         self._eye = np.eye(robot.nv)
 
-    def set_target(self, target=None) -> None:  # nothing to target
+    def set_target(self, target: Any = None) -> None:  # nothing to target
         pass
 
-    def set_target_from_configuration(self, configuration) -> None:
+    def set_target_from_configuration(self, configuration: Configuration) -> None:
         pass
 
-    def compute_error_and_jacobian(self, configuration):
+    def compute_error_and_jacobian(
+        self, configuration: Configuration
+    ) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros(self.dim), self._eye

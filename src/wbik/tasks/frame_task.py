@@ -3,17 +3,23 @@
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike
 
 from wbik._checks import all_finite, check_rotation
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task, as_cost
 from wbik.tasks.keys import COMMON_KEYS, Key
 
+if TYPE_CHECKING:
+    from wbik.configuration import Configuration
+    from wbik.robot import Robot
 
-def as_se3(target, what: str) -> pin.SE3:
+
+def as_se3(target: pin.SE3 | ArrayLike, what: str) -> pin.SE3:
     """Accept a ``pinocchio.SE3`` or a 4x4 homogeneous matrix whose rotation block is a proper
     rotation (:func:`wbik._checks.check_rotation`: no reflection, no scaling); reject
     non-finite values."""
@@ -67,8 +73,8 @@ class FrameTask(Task):
         *,
         position_cost: float | np.ndarray = 1.0,
         orientation_cost: float | np.ndarray = 1.0,
-        **kwargs,
-    ):
+        **kwargs: Any,
+    ) -> None:
         self.frame = frame
         cost = np.concatenate(
             [
@@ -85,11 +91,11 @@ class FrameTask(Task):
     def default_name(self) -> str:
         return f"{type(self).__name__}({self.frame})"
 
-    def bind(self, robot) -> None:
+    def bind(self, robot: Robot) -> None:
         super().bind(robot)
         self.frame_id = robot.frame_id(self.frame)
 
-    def set_target(self, target) -> None:
+    def set_target(self, target: pin.SE3 | ArrayLike) -> None:
         """Set the target pose (``pinocchio.SE3`` or 4x4 matrix) in the world.
 
         Raises :class:`~wbik.InvalidInputError` when it is not finite or its rotation is not a
@@ -97,7 +103,7 @@ class FrameTask(Task):
         """
         self.target = as_se3(target, self.name)
 
-    def set_target_from_configuration(self, configuration) -> None:
+    def set_target_from_configuration(self, configuration: Configuration) -> None:
         """Target the frame's current pose."""
         self.ensure_bound(configuration)
         self.target = pin.SE3(configuration.data.oMf[self.frame_id])
@@ -108,16 +114,26 @@ class FrameTask(Task):
             raise InvalidInputError(f"{self.name}: no target set (call set_target first)")
         return self.target
 
-    def compute_error_and_jacobian(self, configuration):
+    def compute_error_and_jacobian(
+        self, configuration: Configuration
+    ) -> tuple[np.ndarray, np.ndarray]:
         T_tf = self.require_target().actInv(configuration.data.oMf[self.frame_id])
         J_local = pin.getFrameJacobian(
             configuration.model, configuration.data, self.frame_id, pin.LOCAL
         )
         return pin.log6(T_tf).vector, pin.Jlog6(T_tf) @ J_local
 
-    def fill_rows(self, configuration, dt, J, lo, hi) -> None:
+    def fill_rows(
+        self,
+        configuration: Configuration,
+        dt: float,
+        J: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+    ) -> None:
         if not self.fills_in_place:
-            return super().fill_rows(configuration, dt, J, lo, hi)
+            super().fill_rows(configuration, dt, J, lo, hi)
+            return
         if self.robot is not configuration.robot:
             self.bind(configuration.robot)
         data = configuration.data
@@ -126,7 +142,7 @@ class FrameTask(Task):
         np.matmul(pin.Jlog6(T_tf), J_local, out=J)
         np.multiply(pin.log6(T_tf).vector, -self.gain, out=lo)
 
-    def placement_error(self, configuration):
+    def placement_error(self, configuration: Configuration) -> np.ndarray:
         T_tf = self.require_target().actInv(configuration.data.oMf[self.frame_id])
         return pin.log6(T_tf).vector
 
@@ -142,14 +158,16 @@ class PositionTask(FrameTask):
     toml_keys = {**COMMON_KEYS, "frame": Key.frame(required=True), "target": Key.target_of("point")}
     dim = 3
 
-    def __init__(self, frame: str, *, cost: float | np.ndarray = 1.0, **kwargs):
+    def __init__(self, frame: str, *, cost: float | np.ndarray = 1.0, **kwargs: Any) -> None:
         self.frame = frame
         Task.__init__(self, cost=cost, **kwargs)
         self.target = None
         self.frame_id = -1
 
     @classmethod
-    def inside_box(cls, frame: str, lower, upper, **kwargs) -> PositionTask:
+    def inside_box(
+        cls, frame: str, lower: ArrayLike, upper: ArrayLike, **kwargs: Any
+    ) -> PositionTask:
         """An inequality task keeping ``frame``'s origin inside the world box [lower, upper] (m).
 
         Its default name, ``PositionTask.inside_box(frame)``, differs from a position target's
@@ -160,7 +178,7 @@ class PositionTask(FrameTask):
         task.target = np.zeros(3)
         return task
 
-    def set_target(self, target) -> None:
+    def set_target(self, target: pin.SE3 | ArrayLike) -> None:
         """Set the target point (3,) in the world, or take the translation of an SE3."""
         if isinstance(target, pin.SE3):
             target = target.translation
@@ -169,20 +187,30 @@ class PositionTask(FrameTask):
             raise InvalidInputError(f"{self.name}: target must be a finite (3,) point")
         self.target = p.copy()
 
-    def set_target_from_configuration(self, configuration) -> None:
+    def set_target_from_configuration(self, configuration: Configuration) -> None:
         self.ensure_bound(configuration)
         self.target = configuration.data.oMf[self.frame_id].translation.copy()
 
-    def compute_error_and_jacobian(self, configuration):
+    def compute_error_and_jacobian(
+        self, configuration: Configuration
+    ) -> tuple[np.ndarray, np.ndarray]:
         p = configuration.data.oMf[self.frame_id].translation
         J = pin.getFrameJacobian(
             configuration.model, configuration.data, self.frame_id, pin.LOCAL_WORLD_ALIGNED
         )
         return p - self.require_target(), J[:3]
 
-    def fill_rows(self, configuration, dt, J, lo, hi) -> None:
+    def fill_rows(
+        self,
+        configuration: Configuration,
+        dt: float,
+        J: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+    ) -> None:
         if not self.fills_in_place:
-            return Task.fill_rows(self, configuration, dt, J, lo, hi)
+            Task.fill_rows(self, configuration, dt, J, lo, hi)
+            return
         if self.robot is not configuration.robot:
             self.bind(configuration.robot)
         data = configuration.data
@@ -192,7 +220,7 @@ class PositionTask(FrameTask):
         np.subtract(self.require_target(), data.oMf[self.frame_id].translation, out=lo)
         lo *= self.gain  # -gain (p - p*)
 
-    def placement_error(self, configuration):
+    def placement_error(self, configuration: Configuration) -> np.ndarray:
         return configuration.data.oMf[self.frame_id].translation - self.require_target()
 
 
@@ -211,13 +239,13 @@ class OrientationTask(FrameTask):
     }
     dim = 3
 
-    def __init__(self, frame: str, *, cost: float | np.ndarray = 1.0, **kwargs):
+    def __init__(self, frame: str, *, cost: float | np.ndarray = 1.0, **kwargs: Any) -> None:
         self.frame = frame
         Task.__init__(self, cost=cost, **kwargs)
         self.target = None
         self.frame_id = -1
 
-    def set_target(self, target) -> None:
+    def set_target(self, target: pin.SE3 | ArrayLike) -> None:
         """Set the target rotation (3x3 matrix, or the rotation of an SE3).
 
         Raises :class:`~wbik.InvalidInputError` unless it is a finite proper rotation
@@ -233,18 +261,28 @@ class OrientationTask(FrameTask):
         check_rotation(R, f"{self.name}: target")
         self.target = R.copy()
 
-    def set_target_from_configuration(self, configuration) -> None:
+    def set_target_from_configuration(self, configuration: Configuration) -> None:
         self.ensure_bound(configuration)
         self.target = configuration.data.oMf[self.frame_id].rotation.copy()
 
-    def compute_error_and_jacobian(self, configuration):
+    def compute_error_and_jacobian(
+        self, configuration: Configuration
+    ) -> tuple[np.ndarray, np.ndarray]:
         R_tf = self.require_target().T @ configuration.data.oMf[self.frame_id].rotation
         J = pin.getFrameJacobian(configuration.model, configuration.data, self.frame_id, pin.LOCAL)
         return pin.log3(R_tf), pin.Jlog3(R_tf) @ J[3:]
 
-    def fill_rows(self, configuration, dt, J, lo, hi) -> None:
+    def fill_rows(
+        self,
+        configuration: Configuration,
+        dt: float,
+        J: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+    ) -> None:
         if not self.fills_in_place:
-            return Task.fill_rows(self, configuration, dt, J, lo, hi)
+            Task.fill_rows(self, configuration, dt, J, lo, hi)
+            return
         if self.robot is not configuration.robot:
             self.bind(configuration.robot)
         data = configuration.data
@@ -253,6 +291,6 @@ class OrientationTask(FrameTask):
         np.matmul(pin.Jlog3(R_tf), J_local[3:], out=J)
         np.multiply(pin.log3(R_tf), -self.gain, out=lo)
 
-    def placement_error(self, configuration):
+    def placement_error(self, configuration: Configuration) -> np.ndarray:
         R_tf = self.require_target().T @ configuration.data.oMf[self.frame_id].rotation
         return pin.log3(R_tf)

@@ -11,7 +11,11 @@ readers (errors say ``file, line N: tasks.NAME.KEY: expected ...``) and calls
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from wbik.scenario.reader import KeyPath
+    from wbik.scenario.task_tables import TaskContext
 
 #: A :class:`Key` without a default: an absent key fills no keyword.
 ABSENT: Any = object()
@@ -53,7 +57,7 @@ class Key:
 
     def __init__(
         self,
-        reader: str | Callable | None,
+        reader: str | Callable[..., Any] | None,
         options: dict | None = None,
         *,
         required: bool = False,
@@ -61,7 +65,7 @@ class Key:
         arg: str | None = None,
         target: str | None = None,
         world: bool = True,
-    ):
+    ) -> None:
         if target is not None and target not in TARGET_KINDS:
             raise ValueError(f"Key: target must be one of {TARGET_KINDS}, got {target!r}")
         self.reader = reader
@@ -72,7 +76,7 @@ class Key:
         self.target = target
         self.world = world
 
-    def read(self, context, value: Any, key: tuple) -> Any:
+    def read(self, context: TaskContext, value: Any, key: KeyPath) -> Any:
         """The value of this key, read by ``context`` (errors name ``key``)."""
         if callable(self.reader):
             return self.reader(context, value, key)
@@ -94,70 +98,70 @@ class Key:
         minimum: float | None = None,
         positive: bool = False,
         maximum: float | None = None,
-        **kw,
+        **kw: Any,
     ) -> Key:
         """A finite number in a range (``unit`` is shown in messages)."""
         options = dict(unit=unit, minimum=minimum, positive=positive, maximum=maximum)
         return cls("number", options, **kw)
 
     @classmethod
-    def integer(cls, *, minimum: int = 0, maximum: int | None = None, **kw) -> Key:
+    def integer(cls, *, minimum: int = 0, maximum: int | None = None, **kw: Any) -> Key:
         """An integer in ``[minimum, maximum]``."""
         return cls("integer", dict(minimum=minimum, maximum=maximum), **kw)
 
     @classmethod
-    def boolean(cls, **kw) -> Key:
+    def boolean(cls, **kw: Any) -> Key:
         """``true`` or ``false``."""
         return cls("boolean", **kw)
 
     @classmethod
-    def choice(cls, choices: Sequence[str], **kw) -> Key:
+    def choice(cls, choices: Sequence[str], **kw: Any) -> Key:
         """One of the strings ``choices``."""
         return cls("string", dict(choices=list(choices)), **kw)
 
     @classmethod
-    def vector(cls, size: int | None = None, *, unit: str = "", **kw) -> Key:
+    def vector(cls, size: int | None = None, *, unit: str = "", **kw: Any) -> Key:
         """An array of ``size`` finite numbers."""
         return cls("vector", dict(size=size, unit=unit), **kw)
 
     @classmethod
-    def cost(cls, **kw) -> Key:
+    def cost(cls, **kw: Any) -> Key:
         """A cost: a number or a per-axis array."""
         return cls("scalar_or_vector", **kw)
 
     @classmethod
-    def bound(cls, side: str, **kw) -> Key:
+    def bound(cls, side: str, **kw: Any) -> Key:
         """``lower`` or ``upper``: a number or an array, an infinite side open."""
         return cls("bound", dict(side=side), **kw)
 
     @classmethod
-    def mask(cls, **kw) -> Key:
+    def mask(cls, **kw: Any) -> Key:
         """An array of booleans (the axes kept)."""
         return cls("mask", **kw)
 
     @classmethod
-    def frame(cls, **kw) -> Key:
+    def frame(cls, **kw: Any) -> Key:
         """The name of a frame of the robot."""
         return cls("frame", **kw)
 
     @classmethod
-    def frames(cls, **kw) -> Key:
+    def frames(cls, **kw: Any) -> Key:
         """An array of frame names of the robot."""
         return cls("frames", **kw)
 
     @classmethod
-    def joints(cls, **kw) -> Key:
+    def joints(cls, **kw: Any) -> Key:
         """An array of joint names of the robot."""
         return cls("joints", **kw)
 
     @classmethod
-    def obstacles(cls, **kw) -> Key:
+    def obstacles(cls, **kw: Any) -> Key:
         """Names of the scenario's ``[[obstacles]]``, as collision obstacles (default all)."""
         kw.setdefault("default", None)
         return cls("obstacles", **kw)
 
     @classmethod
-    def custom(cls, reader: Callable, **kw) -> Key:
+    def custom(cls, reader: Callable[..., Any], **kw: Any) -> Key:
         """A value read by ``reader(context, value, key)``."""
         return cls(reader, **kw)
 

@@ -2,15 +2,25 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from wbik._checks import check_vector
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task
 from wbik.tasks.keys import COMMON_KEYS, Key
 
+if TYPE_CHECKING:
+    from wbik.configuration import Configuration
+    from wbik.robot import Robot
+    from wbik.scenario.reader import KeyPath
+    from wbik.scenario.task_tables import TaskContext
 
-def _rows(context, value, key) -> np.ndarray:
+
+def _rows(context: TaskContext, value: Any, key: KeyPath) -> np.ndarray:
     """``A`` of a scenario file: rows of nv numbers."""
     if not isinstance(value, list) or not value:
         raise context.error(
@@ -34,14 +44,22 @@ class LinearTask(Task):
     }
 
     @classmethod
-    def from_toml(cls, table, context) -> LinearTask:
+    def from_toml(cls, table: Mapping[str, Any], context: TaskContext) -> LinearTask:
         """As :meth:`Task.from_toml`, with ``b`` checked to have one entry per row of ``A``."""
         kw = context.keywords(cls, table, exclude=("b",))
         if "b" in table:
             kw["b"] = context.vector(table["b"], context.key + ("b",), len(kw["A"]))
         return cls(**kw)
 
-    def __init__(self, A, b=None, *, lower=None, upper=None, **kwargs):
+    def __init__(
+        self,
+        A: ArrayLike,
+        b: ArrayLike | None = None,
+        *,
+        lower: float | np.ndarray | None = None,
+        upper: float | np.ndarray | None = None,
+        **kwargs: Any,
+    ) -> None:
         try:
             A = np.atleast_2d(np.asarray(A, dtype=float))
         except (TypeError, ValueError):
@@ -60,33 +78,38 @@ class LinearTask(Task):
         self.b = None if b is None else check_vector(b, self.dim, "LinearTask: b")
         super().__init__(lower=lower, upper=upper, **kwargs)
 
-    def bind(self, robot) -> None:
+    def bind(self, robot: Robot) -> None:
         if self.A.shape[1] != robot.nv:
             raise InvalidInputError(
                 f"{self.name}: A must have {robot.nv} columns (nv of {robot.name!r}), got {self.A.shape[1]}"
             )
         super().bind(robot)
 
-    def set_target(self, b) -> None:
+    def set_target(self, b: ArrayLike) -> None:
         """Set the right-hand side ``b`` (dim,), finite."""
         self.b = check_vector(b, self.dim, f"{self.name}: b").copy()
 
-    def set_target_from_configuration(self, configuration) -> None:
+    def set_target_from_configuration(self, configuration: Configuration) -> None:
         pass
 
-    def compute_error_and_jacobian(self, configuration):
+    def compute_error_and_jacobian(
+        self, configuration: Configuration
+    ) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros(self.dim), self.A
 
-    def compute_rows(self, configuration, dt):
+    def compute_rows(
+        self, configuration: Configuration, dt: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         self.ensure_bound(configuration)
         m = self.mask
         J = self.A[m]
         if not self.is_inequality:
+            assert self.b is not None  # an equality has b (the constructor checks)
             r = self.b[m] * dt
             return J, r, r, self.cost[m]
         lo = np.full(J.shape[0], -np.inf) if self.lower is None else self.lower[m] * dt
         hi = np.full(J.shape[0], np.inf) if self.upper is None else self.upper[m] * dt
         return J, lo, hi, self.cost[m]
 
-    def violation(self, configuration) -> float:
+    def violation(self, configuration: Configuration) -> float:
         return 0.0

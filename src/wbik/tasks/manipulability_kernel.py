@@ -13,7 +13,7 @@ from wbik.linalg_kernels import FASTMATH, cho_solve, cholesky
 
 
 @njit(cache=True, fastmath=FASTMATH)
-def _weight_matrix(Jr, chol_rtol, M):
+def _weight_matrix(Jr: np.ndarray, chol_rtol: float, M: np.ndarray) -> float:
     r"""``w`` and ``M`` (written into ``M``, shape of ``Jr``) with ``dw = <M, dJr>_F`` for the
     (m, k) rows ``Jr`` of a Jacobian: :math:`w = \sqrt{\det(J J^T)}`, ``M = w (J^+)^T`` by a
     Cholesky solve of the Gram matrix at full rank, else :math:`\sum_i (\prod_{l \ne i}
@@ -37,11 +37,11 @@ def _weight_matrix(Jr, chol_rtol, M):
             hi = max(hi, G[i, i])
             w *= G[i, i]  # det(B B^T) = prod(diag(L))^2
         if lo > chol_rtol * hi:
-            b = np.empty(g)
+            rhs = np.empty(g)
             for j in range(c):
                 for i in range(g):
-                    b[i] = B[i, j]
-                x = cho_solve(G, b)
+                    rhs[i] = B[i, j]
+                x = cho_solve(G, rhs)
                 for i in range(g):
                     if wide:
                         M[i, j] = w * x[i]
@@ -65,7 +65,17 @@ def _weight_matrix(Jr, chol_rtol, M):
 
 
 @njit(cache=True, fastmath=FASTMATH)
-def manipulability_gradient(J, active, r0, m, keep, AT, last, chol_rtol, grad):
+def manipulability_gradient(
+    J: np.ndarray,
+    active: np.ndarray,
+    r0: int,
+    m: int,
+    keep: np.ndarray,
+    AT: np.ndarray,
+    last: np.ndarray,
+    chol_rtol: float,
+    grad: np.ndarray,
+) -> float:
     r"""Yoshikawa's index of rows ``r0 : r0 + m`` of the (6, k) support Jacobian ``J6 =
     J[:, active]`` (on its columns ``keep``) and its gradient, written into ``grad`` (k,);
     returns ``w``. ``J``: the frame's (6, nv) Jacobian as Pinocchio returns it.

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
@@ -43,14 +43,20 @@ from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task
 from wbik.tasks.keys import COMMON_KEYS, Key
 
+if TYPE_CHECKING:
+    from wbik.configuration import Configuration
+    from wbik.robot import Robot
+
 _ROWS = {"all": slice(0, 6), "translation": slice(0, 3), "rotation": slice(3, 6)}
 #: Below this ratio of the Cholesky diagonal's extremes the SVD path takes over (near-singular).
 _CHOL_RTOL = 1e-5
 
 
-def tangent_columns(robot_or_model, joints: Sequence[str] | None, *, skip_base: bool = True):
+def tangent_columns(
+    robot_or_model: Robot | pin.Model, joints: Sequence[str] | None, *, skip_base: bool = True
+) -> np.ndarray:
     """Tangent indices of ``joints`` (names), default every joint but a floating/planar base."""
-    model = robot_or_model.model if hasattr(robot_or_model, "model") else robot_or_model
+    model: pin.Model = robot_or_model.model if hasattr(robot_or_model, "model") else robot_or_model
     base_nv = getattr(robot_or_model, "base_nv", 0) if skip_base else 0
     if joints is None:
         return np.arange(base_nv, model.nv)
@@ -87,7 +93,14 @@ class ManipulabilityKernel:
     reference : pin.LOCAL_WORLD_ALIGNED or pin.WORLD
     """
 
-    def __init__(self, model, frame_id: int, rows: str, cols: np.ndarray, reference):
+    def __init__(
+        self,
+        model: pin.Model,
+        frame_id: int,
+        rows: str,
+        cols: np.ndarray,
+        reference: pin.ReferenceFrame,
+    ) -> None:
         if rows not in _ROWS:
             raise InvalidInputError(f"rows must be one of {sorted(_ROWS)}, got {rows!r}")
         if reference not in (pin.LOCAL_WORLD_ALIGNED, pin.WORLD):
@@ -119,12 +132,12 @@ class ManipulabilityKernel:
 
         self._compiled = manipulability_kernel
 
-    def jacobian(self, data) -> np.ndarray:
+    def jacobian(self, data: pin.Data) -> np.ndarray:
         """The (6, k) frame Jacobian on the frame's support columns."""
         J = pin.getFrameJacobian(self.model, data, self.frame_id, self.reference)
         return J if self.all_cols else J[:, self.active]
 
-    def gradient(self, data) -> tuple[float, np.ndarray]:
+    def gradient(self, data: pin.Data) -> tuple[float, np.ndarray]:
         r"""``(w, grad)``, ``grad`` (k,) over the support columns :attr:`active` (compiled:
         :func:`wbik.tasks.manipulability_kernel.manipulability_gradient`; ``grad`` is its buffer, overwritten by
         the next call).
@@ -141,14 +154,14 @@ class ManipulabilityKernel:
         )  # fmt: skip
         return w, self._grad
 
-    def value(self, data) -> float:
+    def value(self, data: pin.Data) -> float:
         """The index w alone."""
         J = self.jacobian(data)[self._sel]
         return float(
             np.prod(np.linalg.svd(J if self._keep_all else J[:, self._keep], compute_uv=False))
         )
 
-    def evaluate(self, data) -> tuple[float, np.ndarray]:
+    def evaluate(self, data: pin.Data) -> tuple[float, np.ndarray]:
         """``(w, grad)`` with ``grad`` over all nv tangent coordinates (zeros off the columns)."""
         w, g = self.gradient(data)
         full = np.zeros(self.nv)
@@ -157,11 +170,11 @@ class ManipulabilityKernel:
 
 
 def manipulability_and_gradient(
-    configuration,
+    configuration: Configuration,
     frame: str | int,
     rows: str = "all",
     *,
-    reference=pin.LOCAL_WORLD_ALIGNED,
+    reference: pin.ReferenceFrame = pin.LOCAL_WORLD_ALIGNED,
     joints: Sequence[str] | None = None,
 ) -> tuple[float, np.ndarray]:
     """Manipulability ``w`` of ``frame`` and its gradient (nv,) [units of w per rad or m].
@@ -178,7 +191,9 @@ def manipulability_and_gradient(
 
 
 def frame_jacobian_derivative(
-    configuration, frame: str | int, reference=pin.LOCAL_WORLD_ALIGNED
+    configuration: Configuration,
+    frame: str | int,
+    reference: pin.ReferenceFrame = pin.LOCAL_WORLD_ALIGNED,
 ) -> np.ndarray:
     """Derivative of the frame Jacobian along each tangent coordinate: H (nv, 6, nv), H[j] = dJ/dq_j.
 
@@ -270,8 +285,8 @@ class ManipulabilityTask(_RebindsOnArrival, Task):
         alpha: float = 0.01,
         max_step: float = 0.05,
         joints: Sequence[str] | None = None,
-        **kwargs,
-    ):
+        **kwargs: Any,
+    ) -> None:
         if rows not in _ROWS:
             raise InvalidInputError(f"ManipulabilityTask: rows must be one of {sorted(_ROWS)}")
         if not np.isfinite(alpha) or alpha < 0 or not np.isfinite(max_step) or max_step <= 0:
@@ -285,7 +300,7 @@ class ManipulabilityTask(_RebindsOnArrival, Task):
     def default_name(self) -> str:
         return f"{type(self).__name__}({self.frame}, {self.rows})"
 
-    def bind(self, robot) -> None:
+    def bind(self, robot: Robot) -> None:
         super().bind(robot)
         cols = tangent_columns(robot, self.joints)
         self._cols = cols
@@ -304,13 +319,16 @@ class ManipulabilityTask(_RebindsOnArrival, Task):
         # Fixed-base arm: the support is the task's coordinates, in order (no scatter).
         self._direct = len(act) == self.dim and bool((act == cols).all())
 
-    def manipulability(self, configuration) -> float:
+    def manipulability(self, configuration: Configuration) -> float:
         """The index w at ``configuration`` (units of the kept rows, see the module notes)."""
         self.ensure_bound(configuration)
         assert self._kernel is not None  # made by bind
         return self._kernel.value(configuration.data)
 
-    def compute_error_and_jacobian(self, configuration):
+    def compute_error_and_jacobian(
+        self, configuration: Configuration
+    ) -> tuple[np.ndarray, np.ndarray]:
+        assert self._kernel is not None  # made by bind
         w, g = self._kernel.gradient(configuration.data)
         if w <= 0.0:  # exactly singular: no direction of log w
             return np.zeros(self.dim), self._J
@@ -324,7 +342,9 @@ class ManipulabilityTask(_RebindsOnArrival, Task):
         e[self._rows_of] = g[self._grad_of] * scale
         return e, self._J
 
-    def compute_rows(self, configuration, dt):
+    def compute_rows(
+        self, configuration: Configuration, dt: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         if self.robot is not configuration.robot:
             self.bind(configuration.robot)
         e, J = self.compute_error_and_jacobian(configuration)
@@ -370,8 +390,8 @@ class ManipulabilityConstraint(_RebindsOnArrival, Task):
         rows: str = "all",
         *,
         joints: Sequence[str] | None = None,
-        **kwargs,
-    ):
+        **kwargs: Any,
+    ) -> None:
         if rows not in _ROWS:
             raise InvalidInputError(
                 f"ManipulabilityConstraint: rows must be one of {sorted(_ROWS)}"
@@ -387,7 +407,7 @@ class ManipulabilityConstraint(_RebindsOnArrival, Task):
     def default_name(self) -> str:
         return f"{type(self).__name__}({self.frame}, {self.rows})"
 
-    def bind(self, robot) -> None:
+    def bind(self, robot: Robot) -> None:
         super().bind(robot)
         self._kernel = ManipulabilityKernel(
             robot.model,
@@ -397,6 +417,9 @@ class ManipulabilityConstraint(_RebindsOnArrival, Task):
             pin.LOCAL_WORLD_ALIGNED,
         )
 
-    def compute_error_and_jacobian(self, configuration):
+    def compute_error_and_jacobian(
+        self, configuration: Configuration
+    ) -> tuple[np.ndarray, np.ndarray]:
+        assert self._kernel is not None  # made by bind
         w, g = self._kernel.evaluate(configuration.data)
         return np.array([w]), g[None, :]

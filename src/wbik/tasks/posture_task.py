@@ -3,15 +3,22 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike
 
 from wbik._checks import all_finite, check_number
-from wbik.configuration import check_q, unit_index
+from wbik.configuration import Configuration, check_q, unit_index
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task
 from wbik.tasks.keys import COMMON_KEYS, Key
+
+if TYPE_CHECKING:
+    from wbik.robot import Robot
+    from wbik.scenario.reader import KeyPath
+    from wbik.scenario.task_tables import TaskContext
 
 
 class PostureTask(Task):
@@ -26,7 +33,7 @@ class PostureTask(Task):
     toml_keys = {**COMMON_KEYS, "joints": Key.joints(), "target": Key.target_of("posture")}
     dim = 0  # known at bind
 
-    def __init__(self, *, joints: Sequence[str] | None = None, **kwargs):
+    def __init__(self, *, joints: Sequence[str] | None = None, **kwargs: Any) -> None:
         self.joints = None if joints is None else list(joints)
         super().__init__(**kwargs)
         self.target: np.ndarray | None = None
@@ -35,7 +42,7 @@ class PostureTask(Task):
     def default_name(self) -> str:
         return type(self).__name__
 
-    def bind(self, robot) -> None:
+    def bind(self, robot: Robot) -> None:
         super().bind(robot)
         names = self.joints
         if names is None:
@@ -55,17 +62,19 @@ class PostureTask(Task):
             )
         self._idx = np.array(idx, dtype=int)
         contiguous = len(idx) and idx == list(range(idx[0], idx[0] + len(idx)))
-        self._sel = slice(idx[0], idx[0] + len(idx)) if contiguous else self._idx
+        self._sel: slice | np.ndarray = (
+            slice(idx[0], idx[0] + len(idx)) if contiguous else self._idx
+        )
         self.dim = len(idx)
         self.finalize_dims()
         self._J = np.zeros((self.dim, robot.nv))
         self._J[np.arange(self.dim), self._idx] = 1.0
-        self._written = None  # the solver block view that holds these rows already
+        self._written: np.ndarray | None = None  # the solver block view holding these rows
         self._unit_idx = unit_index(robot.model)
         if self.target is not None:
             check_q(self.target, self._unit_idx, robot.nq, f"{self.name}: target")
 
-    def set_target(self, q_target) -> None:
+    def set_target(self, q_target: ArrayLike) -> None:
         """Set the target configuration (nq,): finite, with unit quaternions and (cos, sin)
         pairs as in :meth:`wbik.Configuration.check_configuration` (checked here once the task
         is bound to a robot, else when it is bound)."""
@@ -84,24 +93,34 @@ class PostureTask(Task):
                 )
         self.target = q.copy()
 
-    def set_target_from_configuration(self, configuration) -> None:
+    def set_target_from_configuration(self, configuration: Configuration) -> None:
         self.ensure_bound(configuration)
         self.target = configuration.q.copy()
 
-    def compute_error_and_jacobian(self, configuration):
+    def compute_error_and_jacobian(
+        self, configuration: Configuration
+    ) -> tuple[np.ndarray, np.ndarray]:
         if self.target is None:
             raise InvalidInputError(f"{self.name}: no target set (call set_target first)")
         e = pin.difference(configuration.model, self.target, configuration.q)[self._sel]
         return e, self._J
 
-    def placement_error(self, configuration):
+    def placement_error(self, configuration: Configuration) -> np.ndarray | None:
         if self.target is None:
             return None
         return pin.difference(configuration.model, self.target, configuration.q)[self._sel]
 
-    def fill_rows(self, configuration, dt, J, lo, hi) -> None:
+    def fill_rows(
+        self,
+        configuration: Configuration,
+        dt: float,
+        J: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+    ) -> None:
         if not self.fills_in_place or self.target is None or self.robot is not configuration.robot:
-            return super().fill_rows(configuration, dt, J, lo, hi)
+            super().fill_rows(configuration, dt, J, lo, hi)
+            return
         if J is not self._written:  # the rows of the identity: written once per block
             J[...] = self._J
             self._written = J
@@ -109,9 +128,9 @@ class PostureTask(Task):
         np.multiply(e[self._sel], -self.gain, out=lo)
 
 
-def _joint_values(context, value, key) -> dict[str, float]:
+def _joint_values(context: TaskContext, value: Any, key: KeyPath) -> dict[str, float]:
     """``joints = { NAME = value }`` of a scenario file: at least one joint of the robot."""
-    values = {}
+    values: dict[str, float] = {}
     for name, x in context.table(value, key).items():
         context.joint(name, key + (name,))
         values[name] = context.number(x, key + (name,), unit="rad or m")
@@ -129,7 +148,7 @@ class JointTask(PostureTask):
     toml_kind = "joint"
     toml_keys = {**COMMON_KEYS, "joints": Key.custom(_joint_values, required=True, arg="targets")}
 
-    def __init__(self, targets: Mapping[str, float], **kwargs):
+    def __init__(self, targets: Mapping[str, float], **kwargs: Any) -> None:
         if not targets:
             raise InvalidInputError("JointTask needs at least one joint")
         self.values = self._values(targets, "JointTask")
@@ -150,7 +169,7 @@ class JointTask(PostureTask):
     def default_name(self) -> str:
         return f"JointTask({', '.join(self.values)})"
 
-    def bind(self, robot) -> None:
+    def bind(self, robot: Robot) -> None:
         super().bind(robot)
         q = robot.q_ref.copy()
         for name, value in self.values.items():
@@ -163,7 +182,8 @@ class JointTask(PostureTask):
                 raise InvalidInputError(f"{self.name}: joint {name!r} is not a 1-DoF joint")
         self.target = q
 
-    def set_target(self, targets: Mapping[str, float]) -> None:
+    # Joint values by name, not a configuration: PostureTask's set_target does not apply.
+    def set_target(self, targets: Mapping[str, float]) -> None:  # type: ignore[override]
         """Set new values for (some of) the task's joints."""
         values = self._values(targets, self.name)
         unknown = set(values) - set(self.values)

@@ -2,10 +2,18 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike
 
 from wbik.tasks.frame_task import FrameTask, as_se3
 from wbik.tasks.keys import COMMON_KEYS, Key
+
+if TYPE_CHECKING:
+    from wbik.configuration import Configuration
+    from wbik.robot import Robot
 
 
 class RelativeFrameTask(FrameTask):
@@ -27,7 +35,7 @@ class RelativeFrameTask(FrameTask):
         "target": Key.target_of("pose", world=False),  # in root's axes
     }
 
-    def __init__(self, frame: str, root: str, **kwargs):
+    def __init__(self, frame: str, root: str, **kwargs: Any) -> None:
         self.root = root
         self._rid = -1
         super().__init__(frame, **kwargs)
@@ -35,20 +43,22 @@ class RelativeFrameTask(FrameTask):
     def default_name(self) -> str:
         return f"RelativeFrameTask({self.frame} in {self.root})"
 
-    def bind(self, robot) -> None:
+    def bind(self, robot: Robot) -> None:
         super().bind(robot)
         self._rid = robot.frame_id(self.root)
 
-    def set_target(self, target) -> None:
+    def set_target(self, target: pin.SE3 | ArrayLike) -> None:
         """Target pose of ``frame`` in ``root``'s axes (``pinocchio.SE3`` or 4x4)."""
         self.target = as_se3(target, self.name)
 
-    def set_target_from_configuration(self, configuration) -> None:
+    def set_target_from_configuration(self, configuration: Configuration) -> None:
         self.ensure_bound(configuration)
         oMf = configuration.data.oMf
         self.target = oMf[self._rid].actInv(oMf[self.frame_id])
 
-    def compute_error_and_jacobian(self, configuration):
+    def compute_error_and_jacobian(
+        self, configuration: Configuration
+    ) -> tuple[np.ndarray, np.ndarray]:
         model, data = configuration.model, configuration.data
         T_rf = data.oMf[self._rid].actInv(data.oMf[self.frame_id])
         T_tf = self.require_target().actInv(T_rf)
