@@ -111,7 +111,7 @@ def load_stack(source: str | Path) -> Scenario:
 
 
 class _Loader:
-    def __init__(self, path: Path, text: str, doc: dict):
+    def __init__(self, path: Path, text: str, doc: dict[str, Any]) -> None:
         self.path = path
         self.r = Reader(path, text)
         self.doc = doc
@@ -273,7 +273,9 @@ class _Loader:
                     )
         return q
 
-    def _unit_pieces(self, jname: str, joint, vals: np.ndarray, key: KeyPath) -> np.ndarray:
+    def _unit_pieces(
+        self, jname: str, joint: pin.JointModel, vals: np.ndarray, key: KeyPath
+    ) -> np.ndarray:
         """``vals`` (the joint's nq values) with its quaternion or (cos, sin) pair renormalised
         when its norm is within ``INITIAL_UNIT_TOL`` of 1; a located error otherwise."""
         vals = vals.copy()

@@ -36,7 +36,7 @@ class ScenarioError(InvalidInputError):
         1-based line of that key when it could be located.
     """
 
-    def __init__(self, path: str | Path, key: str, message: str, line: int | None = None):
+    def __init__(self, path: str | Path, key: str, message: str, line: int | None = None) -> None:
         self.path = str(path)
         self.key = key
         self.line = line
@@ -83,7 +83,7 @@ def _balance(text: str) -> int:
 class Locator:
     """Line numbers of the keys and tables of a TOML text (best effort, for error messages)."""
 
-    def __init__(self, text: str):
+    def __init__(self, text: str) -> None:
         self.lines: dict[tuple, int] = {}
         arrays: dict[tuple, int] = {}
         current: tuple = ()
@@ -155,7 +155,7 @@ _REQUIRED = object()
 class Reader:
     """Typed access to the parsed TOML with errors that name the file, line and key."""
 
-    def __init__(self, path: Path, text: str):
+    def __init__(self, path: Path, text: str) -> None:
         self.path = path
         self.locator = Locator(text)
 
@@ -243,7 +243,13 @@ class Reader:
         return int(value)
 
     def vector(
-        self, value: Any, key: KeyPath, size: int | None = None, *, unit: str = "", finite=True
+        self,
+        value: Any,
+        key: KeyPath,
+        size: int | None = None,
+        *,
+        unit: str = "",
+        finite: bool = True,
     ) -> np.ndarray:
         what = f"an array of {size} numbers" if size else "an array of numbers"
         what += f" ({unit})" if unit else ""
@@ -258,7 +264,9 @@ class Reader:
             raise self.error(key, f"expected {what} with finite entries")
         return arr
 
-    def scalar_or_vector(self, value: Any, key: KeyPath, *, unit: str = "", finite=True):
+    def scalar_or_vector(
+        self, value: Any, key: KeyPath, *, unit: str = "", finite: bool = True
+    ) -> float | np.ndarray:
         """A number or an array of numbers (per-axis costs, bounds)."""
         if isinstance(value, list):
             return self.vector(value, key, unit=unit, finite=finite)

@@ -17,6 +17,7 @@ import pinocchio as pin
 from wbik.violations import ViolationKind
 
 if TYPE_CHECKING:
+    from wbik.report import StepResult
     from wbik.scenario.runner import Scenario
 
 #: Tolerance of the ``within_limits`` criterion on joint positions [rad or m].
@@ -274,7 +275,7 @@ class ScenarioResult:
         return out
 
 
-def step_status(res) -> str:
+def step_status(res: StepResult) -> str:
     """A step's status, not counting the records about the state it started from: ``"ok"``
     when only those are reported, ``"degraded"`` when besides them only a level's QP failed
     (decided on the records' kinds, :class:`wbik.ViolationKind`)."""

@@ -14,6 +14,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
@@ -28,6 +29,9 @@ from wbik.scenario.results import Criteria, ScenarioResult, clearance, evaluate,
 from wbik.solver import Solver
 from wbik.stack import Stack
 from wbik.tasks import Task
+
+if TYPE_CHECKING:
+    from wbik.collision.obstacles import Obstacle
 
 #: Relative tolerance of the ``within_limits`` criterion on velocities.
 VELOCITY_LIMIT_RTOL = 1e-6
@@ -52,7 +56,7 @@ class BoxObstacle:
     def homogeneous(self) -> np.ndarray:
         return self.placement.homogeneous
 
-    def to_collision(self):
+    def to_collision(self) -> Obstacle:
         """The same box as a :class:`wbik.collision.Obstacle` (``Obstacle.box``)."""
         from wbik.collision import Obstacle
 
@@ -105,7 +109,7 @@ class Scenario:
         criteria: Criteria | None = None,
         description: str = "",
         path: Path | None = None,
-    ):
+    ) -> None:
         self.name = name
         self.description = description
         self.path = path

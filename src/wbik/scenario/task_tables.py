@@ -10,8 +10,8 @@ raise :class:`~wbik.scenario.ScenarioError` naming the file, line and key.
 from __future__ import annotations
 
 import math
-from collections.abc import Collection, Mapping
-from typing import Any
+from collections.abc import Collection, Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -26,6 +26,9 @@ from wbik.scenario.targets import TargetReader
 from wbik.tasks import Task
 from wbik.tasks.base import task_kinds
 from wbik.tasks.keys import ABSENT, Key
+
+if TYPE_CHECKING:
+    from wbik.collision.obstacles import Obstacle
 
 
 class TaskContext:
@@ -48,7 +51,9 @@ class TaskContext:
     :meth:`joints`, :meth:`mask`, :meth:`bound`, :meth:`obstacles`.
     """
 
-    def __init__(self, reader: Reader, robot: Robot, obstacles: list[BoxObstacle], name: str):
+    def __init__(
+        self, reader: Reader, robot: Robot, obstacles: list[BoxObstacle], name: str
+    ) -> None:
         self.r = reader
         self.robot = robot
         self.scene = obstacles
@@ -87,22 +92,32 @@ class TaskContext:
     describe = staticmethod(describe)
 
     # ------------------------------------------------------------------ plain values
-    def number(self, value: Any, key: KeyPath, **options) -> float:
+    def number(self, value: Any, key: KeyPath, **options: Any) -> float:
         return self.r.number(value, key, **options)
 
-    def integer(self, value: Any, key: KeyPath, **options) -> int:
+    def integer(self, value: Any, key: KeyPath, **options: Any) -> int:
         return self.r.integer(value, key, **options)
 
     def boolean(self, value: Any, key: KeyPath) -> bool:
         return self.r.boolean(value, key)
 
-    def string(self, value: Any, key: KeyPath, choices=None) -> str:
+    def string(self, value: Any, key: KeyPath, choices: Sequence[str] | None = None) -> str:
         return self.r.string(value, key, choices)
 
-    def vector(self, value: Any, key: KeyPath, size=None, *, unit="", finite=True) -> np.ndarray:
+    def vector(
+        self,
+        value: Any,
+        key: KeyPath,
+        size: int | None = None,
+        *,
+        unit: str = "",
+        finite: bool = True,
+    ) -> np.ndarray:
         return self.r.vector(value, key, size, unit=unit, finite=finite)
 
-    def scalar_or_vector(self, value: Any, key: KeyPath, *, unit="", finite=True):
+    def scalar_or_vector(
+        self, value: Any, key: KeyPath, *, unit: str = "", finite: bool = True
+    ) -> float | np.ndarray:
         return self.r.scalar_or_vector(value, key, unit=unit, finite=finite)
 
     def table(self, value: Any, key: KeyPath) -> dict:
@@ -118,7 +133,7 @@ class TaskContext:
             raise self.error(key, f"expected an array of booleans, got {describe(value)}")
         return np.array(value, dtype=bool)
 
-    def bound(self, value: Any, key: KeyPath, side: str):
+    def bound(self, value: Any, key: KeyPath, side: str) -> float | np.ndarray:
         """A ``lower`` or ``upper`` bound: a number or an array; an infinite side is open."""
         empty = math.inf if side == "lower" else -math.inf
         out = self.r.scalar_or_vector(value, key, finite=False)
@@ -152,7 +167,7 @@ class TaskContext:
             self.joint(j, key + (i,))
         return names
 
-    def obstacles(self, value: Any, key: KeyPath) -> list:
+    def obstacles(self, value: Any, key: KeyPath) -> list[Obstacle]:
         """Names of the scenario's obstacles (None: all), as :class:`wbik.Obstacle` s."""
         names = [ob.name for ob in self.scene]
         wanted = self.r.names(names if value is None else value, key, "obstacle names")
