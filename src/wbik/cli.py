@@ -22,9 +22,13 @@ import json
 import math
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from wbik._progress import ProgressBar
 from wbik.exceptions import WbikError
+
+if TYPE_CHECKING:
+    from wbik.scenario import ScenarioResult
 
 #: The scenario ``wbik demo`` runs without an argument.
 DEMO_SCENARIO = "talos_reach"
@@ -64,7 +68,7 @@ def _robots(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_scenario(source: str, qp: str | None, duration: float | None):
+def _run_scenario(source: str, qp: str | None, duration: float | None) -> ScenarioResult:
     from wbik.scenario import load_stack
 
     scenario = load_stack(source)
@@ -81,7 +85,12 @@ def _run_scenario(source: str, qp: str | None, duration: float | None):
     return result
 
 
-def _report(result, args: argparse.Namespace, default_html=None, default_plot=None) -> int:
+def _report(
+    result: ScenarioResult,
+    args: argparse.Namespace,
+    default_html: Path | None = None,
+    default_plot: Path | None = None,
+) -> int:
     print(result.summary())
     html_path = args.html or default_html
     plot_path = args.plot or default_plot

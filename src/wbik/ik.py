@@ -7,7 +7,9 @@ Pose targets on a plain stack take the dedicated Levenberg-Marquardt loop of
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -17,6 +19,10 @@ from wbik.configuration import Configuration, check_vector
 from wbik.exceptions import InvalidInputError
 from wbik.solver import Solver
 from wbik.stack import Stack
+
+if TYPE_CHECKING:
+    from wbik.robot import Robot
+    from wbik.tasks.base import Task
 
 #: How far (rad or m) a solve_ik answer may be outside a joint limit: rounding only.
 LIMIT_TOL = 1e-9
@@ -35,7 +41,7 @@ class IKResult:
     history: list[float] = field(default_factory=list)
 
 
-def _limit_excess(robot, q: np.ndarray) -> float:
+def _limit_excess(robot: Robot, q: np.ndarray) -> float:
     """How far (rad or m) the limited coordinates of ``q`` are outside their limits, at most."""
     if not robot.limited_q.size:
         return 0.0
@@ -43,13 +49,13 @@ def _limit_excess(robot, q: np.ndarray) -> float:
     return float(max(np.max(robot.lower - qs), np.max(qs - robot.upper), 0.0))
 
 
-def _target_error(task, configuration) -> float:
+def _target_error(task: Task, configuration: Configuration) -> float:
     e = task.compute_error(configuration)[task.mask]
     return float(np.max(np.abs(e))) if e.size else 0.0
 
 
 def solve_ik(
-    robot,
+    robot: Robot,
     stack: Stack,
     q0: np.ndarray | None = None,
     *,
@@ -60,7 +66,7 @@ def solve_ik(
     restarts: int = 0,
     rng: np.random.Generator | None = None,
     dt: float = 1.0,
-    targets: list | None = None,
+    targets: Sequence[Task] | None = None,
     damping: float = 1e-12,
 ) -> IKResult:
     """Iterate steps towards static targets (global IK).

@@ -24,13 +24,20 @@ Success is the TRAC-IK criterion on every masked axis of every target: ``|e_i| <
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from typing import TYPE_CHECKING, Any, TypeGuard
 
 import numpy as np
 import pinocchio as pin
 from scipy.linalg import blas as _blas
 from scipy.linalg import lapack as _lapack
+
+if TYPE_CHECKING:
+    from wbik.robot import Robot
+    from wbik.stack import Stack
+    from wbik.tasks import FrameTask
+    from wbik.tasks.base import Task
 
 #: Levenberg-Marquardt damping per unit squared error (m^2 and rad^2 alike).
 LM_SCALE = 1e-2
@@ -65,7 +72,7 @@ class _Target:
 
     __slots__ = ("task", "kind", "fid", "rows", "full", "ref", "name")
 
-    def __init__(self, task, robot):
+    def __init__(self, task: FrameTask, robot: Robot) -> None:
         from wbik.tasks import FrameTask, OrientationTask, PositionTask
 
         task.bind(robot)
@@ -79,10 +86,11 @@ class _Target:
         self.rows = np.flatnonzero(mask)
         self.ref = pin.LOCAL_WORLD_ALIGNED if self.kind == _POSITION else pin.LOCAL
 
-    def error(self, data) -> tuple[np.ndarray, np.ndarray | None]:
+    def error(self, data: pin.Data) -> tuple[np.ndarray, np.ndarray | None]:
         """The task's error (masked) and, for a frame, R_t^T (p - p_t) (masked)."""
         T = data.oMf[self.fid]
-        target = self.task.target
+        # An SE3, a point or a rotation by kind; set (PosePlan.solve requires it first).
+        target: Any = self.task.target
         if self.kind == _FRAME:
             M = target.actInv(T)
             e, extra = pin.log6(M).vector, M.translation
@@ -94,7 +102,7 @@ class _Target:
             e, extra = pin.log3(target.T @ T.rotation), None
         return (e if self.full else e[self.rows]), extra
 
-    def jacobian(self, model, data, q) -> np.ndarray:
+    def jacobian(self, model: pin.Model, data: pin.Data, q: np.ndarray) -> np.ndarray:
         J = pin.computeFrameJacobian(model, data, q, self.fid, self.ref)
         if self.kind == _POSITION:
             J = J[:3]
@@ -103,7 +111,10 @@ class _Target:
         return J if self.full else J[self.rows]
 
 
-def _eligible(stack, targets) -> bool:
+def _eligible(targets: Sequence[Task], stack: Stack) -> TypeGuard[Sequence[FrameTask]]:
+    """Whether the loop can take ``targets`` on ``stack``: pose equality targets (frame,
+    position, orientation tasks), nothing hard, only regularisers besides, joint and velocity
+    limits only."""
     from wbik.limits import JointLimits, VelocityLimits
     from wbik.tasks import DampingTask, FrameTask, OrientationTask, PositionTask, PostureTask
 
@@ -122,7 +133,7 @@ def _eligible(stack, targets) -> bool:
 class PosePlan:
     """What one (robot, stack, targets) needs, computed once: bounds, frames, scratch data."""
 
-    def __init__(self, robot, stack, targets: list):
+    def __init__(self, robot: Robot, stack: Stack, targets: Sequence[FrameTask]) -> None:
         from wbik.limits import JointLimits
 
         self.robot, self.stack, self.targets = robot, stack, list(targets)
@@ -178,7 +189,7 @@ class PosePlan:
         frame = self.frame
         if frame:
             assert single is not None  # a frame plan has its one target
-            act, log6, fid = single.task.target.actInv, pin.log6, single.fid
+            act, log6, fid = single.task.require_target().actInv, pin.log6, single.fid
             cfj, local = pin.computeFrameJacobian, pin.LOCAL
 
         q = np.minimum(np.maximum(q0, lo), hi)
@@ -293,7 +304,7 @@ _PLANS: dict[tuple, tuple[object, object, PosePlan | None]] = {}
 _PLAN_CACHE_SIZE = 32
 
 
-def plan(robot, stack, targets: list) -> PosePlan | None:
+def plan(robot: Robot, stack: Stack, targets: Sequence[Task]) -> PosePlan | None:
     """The :class:`PosePlan` of this problem, or ``None`` when the loop cannot take it.
 
     Cached on the identities of the robot, the stack (and its version), the targets and the
@@ -306,7 +317,7 @@ def plan(robot, stack, targets: list) -> PosePlan | None:
     entry = _PLANS.get(key)
     if entry is not None and entry[0] is robot and entry[1] is stack:
         return entry[2]
-    result = PosePlan(robot, stack, targets) if _eligible(stack, targets) else None
+    result = PosePlan(robot, stack, targets) if _eligible(targets, stack) else None
     if len(_PLANS) >= _PLAN_CACHE_SIZE:
         _PLANS.clear()
     _PLANS[key] = (robot, stack, result)

@@ -3,11 +3,29 @@ its per-task :class:`TaskReport`, computed from the velocity actually returned."
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from wbik.violations import Violation
+
+if TYPE_CHECKING:
+    from wbik.cascade.layout import RowBlock
+    from wbik.cascade.records import LevelInfo
+    from wbik.robot import Robot
+    from wbik.tasks.base import Task
+
+    #: What a step keeps for its task reports: the numbered row blocks, ``J dq`` of the
+    #: cascade, the row bounds ``lo`` and ``hi``, and the refined hard errors (or None).
+    Snapshot = tuple[
+        Sequence[tuple[int, RowBlock]],
+        np.ndarray,
+        np.ndarray,
+        np.ndarray,
+        Mapping[str, float] | None,
+    ]
 
 
 @dataclass
@@ -56,8 +74,18 @@ class StepResult:
     """
 
     def __init__(
-        self, velocity, dq, status, violations, levels, solve_time, snapshot, bounds, robot, tol
-    ):
+        self,
+        velocity: np.ndarray,
+        dq: np.ndarray,
+        status: str,
+        violations: list[Violation],
+        levels: list[LevelInfo],
+        solve_time: float,
+        snapshot: Snapshot,
+        bounds: tuple[np.ndarray, np.ndarray],
+        robot: Robot,
+        tol: float,
+    ) -> None:
         self.velocity = velocity
         self.dq = dq
         self.status = status
@@ -66,7 +94,7 @@ class StepResult:
         self.solve_time = solve_time
         # (numbered row blocks, J dq of the cascade, lo, hi): copies taken at the step.
         self._snapshot, self._bounds, self._robot, self._tol = snapshot, bounds, robot, tol
-        self._tasks = None
+        self._tasks: dict[str, TaskReport] | None = None
 
     @property
     def violated(self) -> list[str]:
@@ -105,7 +133,9 @@ class StepResult:
         return f"StepResult(status={self.status!r}, violated={self.violated}, |v|={np.linalg.norm(self.velocity):.3g})"
 
 
-def task_report(task, level, Jx, lo, hi, tol) -> TaskReport:
+def task_report(
+    task: Task, level: int, Jx: np.ndarray, lo: np.ndarray, hi: np.ndarray, tol: float
+) -> TaskReport:
     residual = float(np.linalg.norm(np.maximum(lo - Jx, 0) + np.maximum(Jx - hi, 0)))
     g = task.gain if task.gain > 0 else 1.0
     if task.is_inequality:
@@ -115,12 +145,14 @@ def task_report(task, level, Jx, lo, hi, tol) -> TaskReport:
     return TaskReport(task.name, level, error, residual, residual <= tol)
 
 
-def active_bounds(robot, dq, lb, ub, tol: float = 1e-9) -> list[str]:
-    names = []
+def active_bounds(
+    robot: Robot, dq: np.ndarray, lb: np.ndarray, ub: np.ndarray, tol: float = 1e-9
+) -> list[str]:
+    names: list[str] = []
     at_lo = np.flatnonzero(np.isfinite(lb) & (dq <= lb + tol) & (lb < 0))
     at_hi = np.flatnonzero(np.isfinite(ub) & (dq >= ub - tol) & (ub > 0))
     if at_lo.size or at_hi.size:
-        owner = {}
+        owner: dict[int, str] = {}
         for jid in range(1, robot.model.njoints):
             j = robot.model.joints[jid]
             for i in range(j.idx_v, j.idx_v + j.nv):

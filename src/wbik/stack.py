@@ -8,6 +8,7 @@ degraded by the levels below it. Tasks inside one level are weighted by their co
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
+from typing import Any
 
 from wbik.exceptions import InvalidInputError
 from wbik.limits import default_limits
@@ -55,7 +56,7 @@ class Stack:
         levels: Sequence[Iterable[Task]] = (),
         *,
         hard: Iterable[Task] = (),
-        limits: Sequence | None = None,
+        limits: Sequence[Any] | None = None,
     ) -> None:
         levels = _task_lists(levels)
         hard = _tasks_of(hard, "hard", "hard=[task]")
@@ -137,12 +138,12 @@ class Stack:
         return "\n".join(lines)
 
 
-def _kind(value) -> str:
+def _kind(value: object) -> str:
     name = type(value).__name__
     return f"{'an' if name[0].lower() in 'aeiou' else 'a'} {name}"
 
 
-def _tasks_of(value, what: str, hint: str) -> list:
+def _tasks_of(value: object, what: str, hint: str) -> list[Task]:
     """``value`` as a list of tasks, or raise naming ``what`` and the first non-task."""
     if isinstance(value, Task):
         raise InvalidInputError(
@@ -159,7 +160,7 @@ def _tasks_of(value, what: str, hint: str) -> list:
     return tasks
 
 
-def _task_lists(levels) -> list[list[Task]]:
+def _task_lists(levels: object) -> list[list[Task]]:
     """``levels`` as a list of lists of tasks, or raise saying where it is not one."""
     expected = "levels must be a list of lists of tasks"
     if isinstance(levels, Task):
@@ -176,7 +177,7 @@ def _task_lists(levels) -> list[list[Task]]:
     return out
 
 
-def _check_limits(limits) -> list:
+def _check_limits(limits: object) -> list[Any]:
     """``limits`` as a list of limit objects (anything with a callable ``apply``)."""
     if isinstance(limits, (str, bytes)) or not isinstance(limits, Iterable):
         hint = "; did you mean limits=[limit]?" if callable(getattr(limits, "apply", None)) else ""

@@ -19,6 +19,7 @@ import html
 import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -49,7 +50,7 @@ class VizUnavailableError(WbikError, ImportError):
     """A picture needs an optional package that is not installed (the ``viz`` extra)."""
 
 
-def require_module(module: str):
+def require_module(module: str) -> ModuleType:
     """``module``, imported, or :class:`VizUnavailableError` naming the viz extra."""
     import importlib
 
@@ -308,6 +309,7 @@ def _safe(name: str) -> str:
 
 def _meshcat_bundle() -> str:
     meshcat = require_module("meshcat")
+    assert meshcat.__file__ is not None  # a package imported from its files
     path = Path(meshcat.__file__).resolve().parent / "viewer" / "dist" / "main.min.js"
     if not path.is_file():  # pragma: no cover - a broken meshcat install
         raise VizUnavailableError(f"meshcat's viewer bundle is missing: {path}")

@@ -26,7 +26,7 @@ import functools
 import importlib.util
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import pinocchio as pin
@@ -43,10 +43,29 @@ from wbik.tasks import (
     PositionTask,
     PostureTask,
     RelativeFrameTask,
+    Task,
 )
 
 #: Peer name -> (Python module that must import, what to install).
 PEERS = {"pink": ("pink", "pin-pink"), "placo": ("placo", "placo>=0.10")}
+
+
+class Side(Protocol):
+    """One solver stepping a scenario (:class:`WbikSide`, :class:`PinkSide`,
+    :class:`PlacoSide`): what :func:`drive` needs of it."""
+
+    def sync(self) -> None:
+        """Copy the scenario's current targets into the solver's own tasks."""
+        ...
+
+    def step(self, dt: float) -> None:
+        """One control step: solve and integrate ``dt`` seconds."""
+        ...
+
+    @property
+    def q(self) -> np.ndarray:
+        """The configuration reached."""
+        ...
 
 
 class NotExpressible(Exception):
@@ -100,7 +119,7 @@ def two_levels(scenario: Scenario, peer: str) -> tuple[list[str], list[str], str
     return [], soft[0] if soft else [], "one weighted level"
 
 
-def _axes_cost(task) -> np.ndarray:
+def _axes_cost(task: Task) -> np.ndarray:
     return np.where(task.mask, task.cost, 0.0)
 
 
@@ -131,7 +150,7 @@ class PinkSide:
         )
         self.mirrors: list[tuple[Any, Any]] = []
 
-        def make(name: str, hard: bool = False):
+        def make(name: str, hard: bool = False) -> Any:  # a Pink task
             task: Any = scenario.tasks[name]  # dispatched on type(task) below
             task.bind(robot)
             kind = type(task)
@@ -263,7 +282,7 @@ class PlacoSide:
                 self.mirrors.append((scenario.tasks[n], self._make(n, priority)))
         self.sync()
 
-    def _make(self, name: str, priority: str):
+    def _make(self, name: str, priority: str) -> Any:  # a PlaCo task
         task: Any = self.scenario.tasks[name]  # dispatched on type(task) below
         task.bind(self.scenario.robot)
         kind = type(task)
@@ -364,7 +383,7 @@ class WbikSide:
         return self.configuration.q
 
 
-def drive(scenario: Scenario, side, steps: int | None = None) -> dict[str, Any]:
+def drive(scenario: Scenario, side: Side, steps: int | None = None) -> dict[str, Any]:
     """Step one side through the scenario; time ``solve + integrate``, measure wbik errors.
 
     ``position_limit_excess`` is the largest excursion outside the joint limits [rad or m].
@@ -413,12 +432,15 @@ def drive(scenario: Scenario, side, steps: int | None = None) -> dict[str, Any]:
     }
 
 
-def _best_of(scenario: Scenario, make: Callable[[], Any], steps: int | None, repeats: int):
-    best = None
+def _best_of(
+    scenario: Scenario, make: Callable[[], Side], steps: int | None, repeats: int
+) -> dict[str, Any]:
+    best: dict[str, Any] | None = None
     for _ in range(max(int(repeats), 1)):
         out = drive(scenario, make(), steps)
         if best is None or out["step_time_us"]["p50"] < best["step_time_us"]["p50"]:
             best = out
+    assert best is not None  # at least one repeat
     return best
 
 

@@ -47,7 +47,9 @@ def mid_range(robot: Robot) -> np.ndarray:
     return q
 
 
-def six_axis_error(robot: Robot, data, frame_id: int, q: np.ndarray, target: pin.SE3) -> float:
+def six_axis_error(
+    robot: Robot, data: pin.Data, frame_id: int, q: np.ndarray, target: pin.SE3
+) -> float:
     """Largest of TRAC-IK's six axis errors of ``frame_id`` at ``q`` (m and rad)."""
     pin.framesForwardKinematics(robot.model, data, q)
     T = data.oMf[frame_id]

@@ -35,7 +35,9 @@ from typing import Any, cast
 import numpy as np
 
 from wbik.bench.backends import resolve_backends
+from wbik.configuration import Configuration
 from wbik.qp.recording import QPRecorder, instrument
+from wbik.report import StepResult
 from wbik.scenario import Scenario, load_stack, scenario_names
 from wbik.solver import Solver
 
@@ -70,7 +72,7 @@ class _Probe:
         self.cpu_time: list[float] = []
         self.causes: list[list[str]] = []
 
-    def step(self, configuration, dt, **kwargs):
+    def step(self, configuration: Configuration, dt: float, **kwargs: Any) -> StepResult:
         if self.recorder is not None:
             self.recorder.step = self.k
         before = sum(w.elapsed for w in self.wrappers)
