@@ -1,22 +1,28 @@
 """Global IK: :func:`solve_ik` iterates steps towards static targets, with restarts.
 
 Pose targets on a plain stack take the dedicated Levenberg-Marquardt loop of
-:mod:`wbik._pose_ik`; every other stack iterates :meth:`wbik.Solver.step`.
+:mod:`wbik.pose_ik`; every other stack iterates :meth:`wbik.Solver.step`.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from wbik import _pose_ik
+from wbik import pose_ik
 from wbik._checks import check_dt
 from wbik.configuration import Configuration, check_vector
 from wbik.exceptions import InvalidInputError
 from wbik.solver import Solver
 from wbik.stack import Stack
+
+if TYPE_CHECKING:
+    from wbik.robot import Robot
+    from wbik.tasks.base import Task
 
 #: How far (rad or m) a solve_ik answer may be outside a joint limit: rounding only.
 LIMIT_TOL = 1e-9
@@ -35,7 +41,7 @@ class IKResult:
     history: list[float] = field(default_factory=list)
 
 
-def _limit_excess(robot, q: np.ndarray) -> float:
+def _limit_excess(robot: Robot, q: np.ndarray) -> float:
     """How far (rad or m) the limited coordinates of ``q`` are outside their limits, at most."""
     if not robot.limited_q.size:
         return 0.0
@@ -43,13 +49,13 @@ def _limit_excess(robot, q: np.ndarray) -> float:
     return float(max(np.max(robot.lower - qs), np.max(qs - robot.upper), 0.0))
 
 
-def _target_error(task, configuration) -> float:
+def _target_error(task: Task, configuration: Configuration) -> float:
     e = task.compute_error(configuration)[task.mask]
     return float(np.max(np.abs(e))) if e.size else 0.0
 
 
 def solve_ik(
-    robot,
+    robot: Robot,
     stack: Stack,
     q0: np.ndarray | None = None,
     *,
@@ -60,7 +66,7 @@ def solve_ik(
     restarts: int = 0,
     rng: np.random.Generator | None = None,
     dt: float = 1.0,
-    targets: list | None = None,
+    targets: Sequence[Task] | None = None,
     damping: float = 1e-12,
 ) -> IKResult:
     """Iterate steps towards static targets (global IK).
@@ -76,7 +82,7 @@ def solve_ik(
 
     Pose targets (frame, position and orientation tasks) on a stack with no hard task and
     only posture or damping tasks besides them take a dedicated Levenberg-Marquardt loop
-    with projected joint-limit steps and random restarts (:mod:`wbik._pose_ik`; ``qp``
+    with projected joint-limit steps and random restarts (:mod:`wbik.pose_ik`; ``qp``
     and ``dt`` are then unused, ``damping`` is its smallest damping and regularisers do not
     steer it). Every other stack iterates :meth:`Solver.step`. ``history`` holds the largest
     axis error of the targets at each iteration.
@@ -97,7 +103,7 @@ def solve_ik(
             "solve_ik: no targets (the stack has no frame, position, orientation, CoM or joint "
             "equality task, or targets=[] was given): success would mean nothing"
         )
-    pose_plan = _pose_ik.plan(robot, stack, targets)
+    pose_plan = pose_ik.plan(robot, stack, targets)
     if pose_plan is not None:
         q_start = robot.q_ref if q0 is None else np.asarray(q0, dtype=float)
         if q_start.shape != (robot.nq,) or not np.isfinite(q_start @ q_start):

@@ -17,6 +17,7 @@ import pinocchio as pin
 from wbik.violations import ViolationKind
 
 if TYPE_CHECKING:
+    from wbik.report import StepResult
     from wbik.scenario.runner import Scenario
 
 #: Tolerance of the ``within_limits`` criterion on joint positions [rad or m].
@@ -274,7 +275,7 @@ class ScenarioResult:
         return out
 
 
-def step_status(res) -> str:
+def step_status(res: StepResult) -> str:
     """A step's status, not counting the records about the state it started from: ``"ok"``
     when only those are reported, ``"degraded"`` when besides them only a level's QP failed
     (decided on the records' kinds, :class:`wbik.ViolationKind`)."""
@@ -315,18 +316,19 @@ def evaluate(result: ScenarioResult) -> list[Check]:
         value = float(np.linalg.norm(pos[-1] - pos[0]))
         checks.append(Check(f"travel of {frame} (m)", value, dist, value >= dist, ">="))
     if crit.min_clearance is not None:
-        clearance = min_clearance(result)
+        closest = min_clearance(result)
         checks.append(
-            Check("clearance to obstacles (m)", clearance, crit.min_clearance,
-                  clearance >= crit.min_clearance, ">=")
+            Check("clearance to obstacles (m)", closest, crit.min_clearance,
+                  closest >= crit.min_clearance, ">=")
         )  # fmt: skip
     if crit.within_limits:
-        pos = float(result.position_limit_excess.max())
-        vel = float(result.velocity_limit_excess.max()) if result.steps else 0.0
+        pos_excess = float(result.position_limit_excess.max())
+        vel_excess = float(result.velocity_limit_excess.max()) if result.steps else 0.0
         checks.append(
-            Check("joint position limit excess", pos, POSITION_LIMIT_TOL, pos <= POSITION_LIMIT_TOL)
-        )
-        checks.append(Check("velocity limit excess", vel, 0.0, vel <= 0.0))
+            Check("joint position limit excess", pos_excess, POSITION_LIMIT_TOL,
+                  pos_excess <= POSITION_LIMIT_TOL)
+        )  # fmt: skip
+        checks.append(Check("velocity limit excess", vel_excess, 0.0, vel_excess <= 0.0))
     checks.append(
         Check(
             "infeasible steps",

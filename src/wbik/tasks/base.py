@@ -17,7 +17,7 @@ near singularities when the error is large.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -28,6 +28,7 @@ from wbik.tasks.keys import COMMON_KEYS, Key
 if TYPE_CHECKING:
     from wbik.configuration import Configuration
     from wbik.robot import Robot
+    from wbik.scenario.task_tables import TaskContext
 
 
 def as_cost(value: float | np.ndarray, dim: int, what: str) -> np.ndarray:
@@ -54,6 +55,31 @@ _KINDS: dict[str, type[Task]] = {}
 def task_kinds() -> dict[str, type[Task]]:
     """Every task class a scenario file can name, by its ``toml_kind``."""
     return dict(_KINDS)
+
+
+@runtime_checkable
+class TargetedTask(Protocol):
+    """A task whose goal is a target that can be set: a pose, a point, a rotation or a
+    configuration (:class:`~wbik.FrameTask`, :class:`~wbik.PositionTask`,
+    :class:`~wbik.CoMTask`, :class:`~wbik.PostureTask`, ...).
+
+    What a scenario's ``target`` table needs of a task (a class whose ``toml_keys`` has a
+    ``target`` key, :meth:`wbik.tasks.keys.Key.target_of`); tasks without a target (collision,
+    support polygon, manipulability) have none of these members.
+    """
+
+    @property
+    def target(self) -> Any:
+        """The current target (``None`` until one is set)."""
+        ...
+
+    def set_target(self, target: Any) -> None:
+        """Set the target (what it is depends on the task)."""
+        ...
+
+    def set_target_from_configuration(self, configuration: Configuration) -> None:
+        """Target the value the task measures at ``configuration``."""
+        ...
 
 
 class Task:
@@ -103,7 +129,7 @@ class Task:
     #: The keys of its scenario-file table besides ``type``, in the order messages list them.
     toml_keys: ClassVar[Mapping[str, Key]] = COMMON_KEYS
 
-    def __init_subclass__(cls, **kwargs):
+    def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
         # The fast paths (fill_rows in place, placement_error) are the maths of the class that
         # wrote them: a subclass with its own error or rows gets the generic ones back, unless
@@ -127,7 +153,7 @@ class Task:
         _KINDS[kind] = cls
 
     @classmethod
-    def from_toml(cls, table: Mapping[str, Any], context) -> Task:
+    def from_toml(cls, table: Mapping[str, Any], context: TaskContext) -> Task:
         """The task of a scenario-file table ``[tasks.NAME]`` (``type = cls.toml_kind``).
 
         ``context`` (a :class:`wbik.scenario.task_tables.TaskContext`) reads values and
@@ -148,18 +174,24 @@ class Task:
         upper: float | np.ndarray | None = None,
         lm_damping: float = 0.0,
         name: str | None = None,
-    ):
+    ) -> None:
         cls = type(self).__name__
         self.gain = check_number(gain, f"{cls}: gain", minimum=0.0, maximum=1.0)
         self.lm_damping = check_number(lm_damping, f"{cls}: lm_damping", minimum=0.0)
         self._raw = (cost, mask, lower, upper)
         self.name = name or self.default_name()
         if self.dim:
-            self._finalize_dims()
+            self.finalize_dims()
         self.robot: Robot | None = None
 
-    def _finalize_dims(self) -> None:
-        """Broadcast cost, mask and bounds to ``self.dim`` (known at init or at bind)."""
+    def finalize_dims(self) -> None:
+        """Broadcast cost, mask and bounds to ``self.dim`` and derive the masked attributes.
+
+        The constructor calls it when ``dim`` is a class constant; a task whose size is known
+        only from the robot (posture, damping, collision, manipulability) sets ``self.dim`` in
+        :meth:`bind` and calls it there. It sets ``cost``, ``mask``, ``lower``, ``upper``,
+        :attr:`all_axes` and :attr:`masked_cost`.
+        """
         cost, mask, lower, upper = self._raw
         self.cost = as_cost(cost, self.dim, f"{type(self).__name__} cost")
         if mask is None:
@@ -188,16 +220,18 @@ class Task:
             None if b is None else np.flatnonzero(np.isinf(b[self.mask]))
             for b in (self.lower, self.upper)
         )
-        self._all_axes = bool(self.mask.all())
-        self._cost_m = self.cost[self.mask]
+        #: Whether the mask keeps every axis (the rows are then the unmasked ones).
+        self.all_axes = bool(self.mask.all())
+        #: The cost of the kept axes, ``cost[mask]``: what :meth:`compute_rows` returns.
+        self.masked_cost = self.cost[self.mask]
         # Every axis, equality: the tasks' in-place fill_rows applies as it stands.
-        self._plain = self._all_axes and self.lower is None and self.upper is None
+        self._plain = self.all_axes and self.lower is None and self.upper is None
 
     def _label(self) -> str:
         """The task's name for messages (its class before the name is set)."""
         return getattr(self, "name", None) or type(self).__name__
 
-    def _bound(self, value, what: str) -> np.ndarray:
+    def _bound(self, value: float | np.ndarray, what: str) -> np.ndarray:
         try:
             arr = np.broadcast_to(np.asarray(value, dtype=float), (self.dim,)).copy()
         except (TypeError, ValueError):
@@ -224,7 +258,9 @@ class Task:
         """Resolve names (frames, joints) against ``robot``; raises naming unknown ones."""
         self.robot = robot
 
-    def _check_bound(self, configuration: Configuration) -> None:
+    def ensure_bound(self, configuration: Configuration) -> None:
+        """:meth:`bind` to ``configuration.robot`` unless the task is bound to it already (what a
+        method that reads frame or joint ids calls first)."""
         if self.robot is not configuration.robot:
             self.bind(configuration.robot)
 
@@ -242,12 +278,12 @@ class Task:
 
     def compute_error(self, configuration: Configuration) -> np.ndarray:
         """Task error e(q), unmasked (dim,)."""
-        self._check_bound(configuration)
+        self.ensure_bound(configuration)
         return self.compute_error_and_jacobian(configuration)[0]
 
     def compute_jacobian(self, configuration: Configuration) -> np.ndarray:
         """Task Jacobian de/dq, unmasked (dim, nv)."""
-        self._check_bound(configuration)
+        self.ensure_bound(configuration)
         return self.compute_error_and_jacobian(configuration)[1]
 
     def compute_rows(
@@ -261,14 +297,14 @@ class Task:
             self.bind(configuration.robot)
         e, J = self.compute_error_and_jacobian(configuration)
         m = self.mask
-        if not self._all_axes:
+        if not self.all_axes:
             e, J = e[m], J[m]
         if not self.is_inequality:
             r = -self.gain * e
-            return J, r, r, self._cost_m
+            return J, r, r, self.masked_cost
         lo = _scaled(self.gain, self.lower, m, self._open_lo, e, -np.inf)
         hi = _scaled(self.gain, self.upper, m, self._open_hi, e, np.inf)
-        return J, lo, hi, self._cost_m
+        return J, lo, hi, self.masked_cost
 
     def fill_rows(
         self,
@@ -320,14 +356,21 @@ class Task:
         return f"{type(self).__name__}(name={self.name!r}, gain={self.gain})"
 
 
-def _scaled(gain: float, bound, mask, open_idx, e: np.ndarray, missing: float) -> np.ndarray:
+def _scaled(
+    gain: float,
+    bound: np.ndarray | None,
+    mask: np.ndarray,
+    open_idx: np.ndarray | None,
+    e: np.ndarray,
+    missing: float,
+) -> np.ndarray:
     """Row bounds ``gain * (bound - e)`` of an inequality task, with the open (infinite) sides
     left infinite whatever the gain (``0 * inf`` would be NaN for ``gain = 0``); ``missing``
     fills a side without bound."""
     if bound is None:
         return np.full(e.shape, missing)
     b = bound[mask]
-    if not open_idx.size:
+    if open_idx is None or not open_idx.size:  # None only without a bound (returned above)
         return gain * (b - e)
     d = b - e
     d[open_idx] = 0.0
