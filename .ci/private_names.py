@@ -1,6 +1,9 @@
 """Private names (a leading underscore) used outside the module that defines them: `python .ci/private_names.py [src/wbik]`."""
 import ast, pathlib, collections, sys
 root = pathlib.Path(sys.argv[1] if len(sys.argv)>1 else "src/wbik")
+# The compiled extension is private by convention (its stubs are _core.pyi): wbik/native.py,
+# its one entry, is where it may be imported.
+EXEMPT = {("_core", "native.py")}
 defs = {}
 uses = collections.Counter(); where = collections.defaultdict(set)
 for f in root.rglob("*.py"):
@@ -20,7 +23,7 @@ for f in root.rglob("*.py"):
             name = node.attr
         elif isinstance(node, ast.ImportFrom):
             for a in node.names:
-                if a.name.startswith("_") and not a.name.startswith("__"):
+                if a.name.startswith("_") and not a.name.startswith("__") and (a.name, f.name) not in EXEMPT:
                     uses[a.name]+=1; where[a.name].add(f"{f}: from {node.module} import")
             continue
         if name and name.startswith("_") and not name.startswith("__") and name not in defs[f]:

@@ -1,6 +1,7 @@
 #include "pose_ik.hpp"
 
 #include <pinocchio/algorithm/frames.hpp>
+#include <pinocchio/algorithm/jacobian.hpp>
 #include <pinocchio/algorithm/joint-configuration.hpp>
 #include <pinocchio/algorithm/kinematics.hpp>
 #include <pinocchio/spatial/explog.hpp>
@@ -52,7 +53,8 @@ PoseIK::PoseIK(pinocchio::Model model, std::vector<PoseTarget> targets, Eigen::V
 }
 
 double PoseIK::errors(const Eigen::VectorXd& q, Eigen::VectorXd& e, double& worst_extra) {
-  pinocchio::forwardKinematics(model_, data_, q);
+  // One pass for the placements and the joint Jacobians that jacobian() reads at this q.
+  pinocchio::computeJointJacobians(model_, data_, q);
   e.resize(m_);
   worst_extra = 0.0;
   int row = 0;
@@ -79,13 +81,13 @@ double PoseIK::errors(const Eigen::VectorXd& q, Eigen::VectorXd& e, double& wors
   return e.squaredNorm();
 }
 
-void PoseIK::jacobian(const Eigen::VectorXd& q, Eigen::MatrixXd& J) {
+void PoseIK::jacobian(Eigen::MatrixXd& J) {
   J.resize(m_, model_.nv);
   int row = 0;
   for (const auto& t : targets_) {
     Jframe_.setZero();
     const auto ref = t.kind == PoseKind::kPosition ? pinocchio::LOCAL_WORLD_ALIGNED : pinocchio::LOCAL;
-    pinocchio::computeFrameJacobian(model_, data_, q, t.frame, ref, Jframe_);
+    pinocchio::getFrameJacobian(model_, data_, t.frame, ref, Jframe_);
     const int offset = t.kind == PoseKind::kOrientation ? 3 : 0;
     for (int i : t.rows) J.row(row++) = Jframe_.row(i + offset);
   }
@@ -147,7 +149,7 @@ PoseResult PoseIK::solve(const Eigen::VectorXd& q0, const PoseSettings& s, uint6
         break;
       }
       if ((out.iterations & 3) == 0 && now(s.cpu_clock) > deadline) break;
-      jacobian(q, J);
+      jacobian(J);
       const double lam = s.lm_scale * e2 + floor;
       const Eigen::VectorXd dq = lm_step(J, e, lam, s.max_step);
       ++out.iterations;

@@ -67,7 +67,8 @@ class PoseIK {
 
  private:
   double errors(const Eigen::VectorXd& q, Eigen::VectorXd& e, double& worst_extra);
-  void jacobian(const Eigen::VectorXd& q, Eigen::MatrixXd& J);
+  // At the q of the last errors() call.
+  void jacobian(Eigen::MatrixXd& J);
   Eigen::VectorXd random_configuration(std::mt19937_64& rng);
 
   pinocchio::Model model_;

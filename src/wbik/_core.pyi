@@ -44,3 +44,49 @@ class Kinematics:
     def nv(self) -> int: ...
     def update(self, q: NDArray[np.float64]) -> None: ...
     def frame_placement(self, index: int) -> NDArray[np.float64]: ...
+
+class PoseSettings:
+    def __init__(
+        self,
+        tolerance: float,
+        max_iterations: int,
+        time_budget: float,
+        restarts: int,
+        damping: float,
+        cpu_clock: bool,
+        lm_scale: float,
+        lm_floor: float,
+        max_step: float,
+        stall: int,
+    ) -> None: ...
+
+class PoseIK:
+    def __init__(
+        self,
+        model: bytes,
+        kinds: list[int],
+        frames: list[int],
+        rows: list[list[int]],
+        lo: NDArray[np.float64],
+        hi: NDArray[np.float64],
+        q_ref: NDArray[np.float64],
+        lower: NDArray[np.float64],
+        upper: NDArray[np.float64],
+        limited_q: list[int],
+        limited_v: list[int],
+        free_v: list[int],
+        base_nv: int,
+        r_lo: NDArray[np.float64],
+        r_span: NDArray[np.float64],
+    ) -> None: ...
+    def set_goal(self, k: int, goal: NDArray[np.float64]) -> None: ...
+    def solve(
+        self, q0: NDArray[np.float64], settings: PoseSettings, seed: int
+    ) -> tuple[NDArray[np.float64], bool, int, int, float, list[float], list[float]]: ...
+    def solve_batch(
+        self,
+        q0s: NDArray[np.float64],
+        goals: NDArray[np.float64],
+        settings: PoseSettings,
+        seeds: NDArray[np.uint64],
+    ) -> tuple[NDArray[np.float64], NDArray[np.uint8], NDArray[np.int64], NDArray[np.float64]]: ...

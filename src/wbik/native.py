@@ -30,6 +30,10 @@ if _core.PINOCCHIO_VERSION != pinocchio.__version__:
 ClosedForm = _core.ClosedForm
 #: A Pinocchio model and its data on the C++ side (see :func:`serialize_model`).
 Kinematics = _core.Kinematics
+#: Global IK's Levenberg-Marquardt loop on pose targets (see :mod:`wbik.pose_ik`).
+PoseIK = _core.PoseIK
+#: The settings of one :class:`PoseIK` solve.
+PoseSettings = _core.PoseSettings
 #: The Pinocchio release the core was compiled against.
 PINOCCHIO_VERSION: str = _core.PINOCCHIO_VERSION
 #: ``ClosedForm.solve``'s codes besides a level index (see :class:`~wbik.cascade.compiled.KernelCode`).
@@ -45,5 +49,6 @@ def serialize_model(model: pinocchio.Model) -> bytes:
 
 
 __all__ = [
-    "DONE", "INFEASIBLE", "PINOCCHIO_VERSION", "ClosedForm", "Kinematics", "serialize_model",
+    "DONE", "INFEASIBLE", "PINOCCHIO_VERSION", "ClosedForm", "Kinematics", "PoseIK",
+    "PoseSettings", "serialize_model",
 ]  # fmt: skip

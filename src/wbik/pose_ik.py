@@ -33,6 +33,8 @@ import pinocchio as pin
 from scipy.linalg import blas as _blas
 from scipy.linalg import lapack as _lapack
 
+from wbik import native
+
 if TYPE_CHECKING:
     from wbik.robot import Robot
     from wbik.stack import Stack
@@ -157,6 +159,48 @@ class PosePlan:
         single = self.tg[0] if len(self.tg) == 1 else None
         self.single = single
         self.frame = single is not None and single.kind == _FRAME and single.full
+        self._native: native.PoseIK | None = None
+
+    # ------------------------------------------------------------------ the native loop
+    def _native_plan(self) -> native.PoseIK:
+        """The C++ loop of this plan (src/native/pose_ik.cpp), built on first use."""
+        if self._native is None:
+            robot = self.robot
+            free_v = np.setdiff1d(np.arange(robot.base_nv, robot.nv), robot.limited_v)
+            self._native = native.PoseIK(
+                native.serialize_model(robot.model), [t.kind for t in self.tg],
+                [int(t.fid) for t in self.tg], [t.rows.tolist() for t in self.tg],
+                self.lo, self.hi, robot.q_ref, robot.lower, robot.upper,
+                robot.limited_q.tolist(), robot.limited_v.tolist(), free_v.tolist(),
+                robot.base_nv, self.r_lo, self.r_span,
+            )  # fmt: skip
+        return self._native
+
+    def _goal(self, k: int) -> np.ndarray:
+        """Target ``k`` as the 4 x 4 placement the native loop reads (position targets: its
+        translation; orientation targets: its rotation)."""
+        t = self.tg[k]
+        target = t.task.target
+        assert target is not None  # solve() called require_target()
+        goal = np.eye(4)
+        if t.kind == _FRAME:
+            goal = target.homogeneous
+        elif t.kind == _POSITION:
+            goal[:3, 3] = target
+        else:
+            goal[:3, :3] = target
+        return np.ascontiguousarray(goal)
+
+    def _settings(
+        self, tolerance: float, max_iterations: int, time_budget: float | None,
+        restarts: int, damping: float, cpu_clock: bool,
+    ) -> native.PoseSettings:  # fmt: skip
+        return native.PoseSettings(
+            tolerance=float(tolerance), max_iterations=int(max_iterations),
+            time_budget=-1.0 if time_budget is None else float(time_budget),
+            restarts=int(min(restarts, 2**62)), damping=float(damping), cpu_clock=cpu_clock,
+            lm_scale=LM_SCALE, lm_floor=LM_FLOOR, max_step=MAX_STEP, stall=STALL,
+        )  # fmt: skip
 
     def solve(
         self,
@@ -172,8 +216,77 @@ class PosePlan:
         """Run the loop; returns ``(q, success, errors, iterations, restarts, time, history)``.
 
         ``errors`` holds each target's largest masked axis error at ``q``; ``history`` the
-        largest axis error of all targets at every iteration (as the QP path's).
+        largest axis error of all targets at every iteration (as the QP path's). The loop runs
+        in C++ (its restarts draw from a seed taken from ``rng``), except under a clock other
+        than ``time.perf_counter`` or ``time.process_time`` (:func:`use_clock`), which only
+        the Python loop (:meth:`solve_reference`) can read.
         """
+        cpu = {time.perf_counter: False, time.process_time: True}.get(clock)
+        if cpu is None:
+            return self.solve_reference(
+                q0, tolerance=tolerance, max_iterations=max_iterations,
+                time_budget=time_budget, restarts=restarts, rng=rng, damping=damping,
+            )  # fmt: skip
+        for t in self.tg:
+            t.task.require_target()
+        loop = self._native_plan()
+        for k in range(len(self.tg)):
+            loop.set_goal(k, self._goal(k))
+        settings = self._settings(tolerance, max_iterations, time_budget, restarts, damping, cpu)
+        q, success, iterations, attempts, elapsed, errors, history = loop.solve(
+            np.ascontiguousarray(q0, dtype=float), settings, int(rng.integers(2**63))
+        )
+        names = {t.task.name: float(e) for t, e in zip(self.tg, errors)}
+        return q, bool(success), names, int(iterations), int(attempts), elapsed, history
+
+    def solve_batch(
+        self,
+        q0s: np.ndarray,
+        goals: np.ndarray,
+        *,
+        tolerance: float = 1e-5,
+        max_iterations: int = 200,
+        time_budget: float | None = None,
+        restarts: int = 0,
+        rng: np.random.Generator | None = None,
+        damping: float = 1e-12,
+        cpu_clock: bool = False,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Many problems in one native call (the GIL released): ``q0s`` (N, nq) starts,
+        ``goals`` (N, targets, 4, 4) placements (as :meth:`_goal` builds them; the time budget
+        applies to each problem). Returns ``(Q, success, iterations, time)``, one row each."""
+        rng = np.random.default_rng() if rng is None else rng
+        q0s = np.ascontiguousarray(q0s, dtype=float)
+        n_targets = len(self.tg)
+        goals = np.ascontiguousarray(goals, dtype=float)
+        if goals.shape != (q0s.shape[0], n_targets, 4, 4):
+            raise ValueError(
+                f"solve_batch: goals must be (N, {n_targets}, 4, 4) for N = {q0s.shape[0]} "
+                f"starts, got {goals.shape}"
+            )
+        seeds = np.asarray(rng.integers(2**63, size=q0s.shape[0]), dtype=np.uint64)
+        settings = self._settings(
+            tolerance, max_iterations, time_budget, restarts, damping, cpu_clock
+        )
+        Q, success, iterations, times = self._native_plan().solve_batch(
+            q0s, goals.reshape(q0s.shape[0], 4 * n_targets, 4), settings, seeds
+        )
+        return Q, success.astype(bool), iterations, times
+
+    # ------------------------------------------------------------------ the Python reference
+    def solve_reference(
+        self,
+        q0: np.ndarray,
+        *,
+        tolerance: float,
+        max_iterations: int,
+        time_budget: float | None,
+        restarts: int,
+        rng: np.random.Generator,
+        damping: float,
+    ) -> tuple[np.ndarray, bool, dict[str, float], int, int, float, list[float]]:
+        """The same loop in Python (NumPy and Pinocchio's Python API): the reference the native
+        loop is tested against. Returns what :meth:`solve` returns."""
         t0 = clock()
         deadline = np.inf if time_budget is None else t0 + time_budget
         for t in self.tg:

@@ -1,0 +1,106 @@
+"""Global IK's native loop (src/native/pose_ik.cpp) against its Python reference
+(PosePlan.solve_reference), and its batch entry against single solves."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from _wbik_helpers import cached_robot
+
+import wbik
+from wbik import pose_ik
+
+SETTINGS = dict(tolerance=1e-6, max_iterations=100, time_budget=None, restarts=0, damping=1e-12)
+
+
+def _goals(robot, frame, n, seed):
+    data = robot.model.createData()
+    fid = robot.frame_id(frame)
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        pin.framesForwardKinematics(robot.model, data, robot.random_configuration(rng))
+        out.append(pin.SE3(data.oMf[fid]))
+    return out
+
+
+@pytest.mark.parametrize("name", ["ur5", "panda", "z1"])
+def test_native_loop_follows_the_reference_iterates(name):
+    """From the same start and no restarts, both loops take the same steps: the same
+    iteration count, success flag and answer (to rounding), on 30 reachable frame targets."""
+    robot = cached_robot(name)
+    frame = robot.frames["end_effectors"][0]
+    task = wbik.FrameTask(frame)
+    stack = wbik.Stack(levels=[[task]])
+    plan = pose_ik.plan(robot, stack, [task])
+    assert plan is not None
+    same_path = 0
+    for goal in _goals(robot, frame, 30, seed=1):
+        task.set_target(goal)
+        a = plan.solve(robot.q_ref, rng=np.random.default_rng(0), **SETTINGS)
+        b = plan.solve_reference(robot.q_ref, rng=np.random.default_rng(0), **SETTINGS)
+        assert a[1] == b[1]  # success
+        if a[3] == b[3]:  # iterations: rounding may end a near-tie stall test a step apart
+            same_path += 1
+            np.testing.assert_allclose(a[0], b[0], atol=1e-7)
+            np.testing.assert_allclose(a[6], b[6], rtol=1e-6, atol=1e-12)  # history
+        if a[1]:
+            assert a[2][task.name] <= 1e-6
+    assert same_path >= 27, same_path
+
+
+def test_native_loop_masks_and_mixed_targets_match_the_reference():
+    """A position and an orientation target on two frames, and a masked frame target."""
+    robot = cached_robot("panda")
+    hand = robot.frames["end_effectors"][0]
+    data = robot.model.createData()
+    q_goal = robot.random_configuration(np.random.default_rng(3))
+    pin.framesForwardKinematics(robot.model, data, q_goal)
+    pos = wbik.PositionTask(hand)
+    pos.set_target(data.oMf[robot.frame_id(hand)].translation.copy())
+    rot = wbik.OrientationTask("panda_link5")
+    rot.set_target(data.oMf[robot.frame_id("panda_link5")].rotation.copy())
+    masked = wbik.FrameTask(hand, mask=[1, 1, 1, 0, 0, 1])
+    masked.set_target(pin.SE3(data.oMf[robot.frame_id(hand)]))
+    for targets in ([pos, rot], [masked]):
+        stack = wbik.Stack(levels=[targets])
+        plan = pose_ik.plan(robot, stack, targets)
+        assert plan is not None
+        a = plan.solve(robot.q_ref, rng=np.random.default_rng(0), **SETTINGS)
+        b = plan.solve_reference(robot.q_ref, rng=np.random.default_rng(0), **SETTINGS)
+        assert (a[1], a[3]) == (b[1], b[3])
+        np.testing.assert_allclose(a[0], b[0], atol=1e-7)
+        assert a[2].keys() == b[2].keys()
+        for k in a[2]:
+            assert abs(a[2][k] - b[2][k]) <= 1e-9
+
+
+def test_batch_equals_single_solves_and_reaches_the_goals():
+    """The batch entry gives, problem by problem, what one solve gives (no restarts), and
+    its answers put the frame on its goal (Pinocchio's forward kinematics) within the limits."""
+    robot = cached_robot("panda")
+    frame = robot.frames["end_effectors"][0]
+    fid = robot.frame_id(frame)
+    task = wbik.FrameTask(frame)
+    stack = wbik.Stack(levels=[[task]])
+    plan = pose_ik.plan(robot, stack, [task])
+    assert plan is not None
+    goals = _goals(robot, frame, 40, seed=7)
+    q0s = np.tile(robot.q_ref, (len(goals), 1))
+    G = np.stack([g.homogeneous for g in goals])[:, None]
+    Q, success, iterations, times = plan.solve_batch(q0s, G, tolerance=1e-6, max_iterations=100)
+    data = robot.model.createData()
+    for i, goal in enumerate(goals):
+        task.set_target(goal)
+        q, ok, _, its, _, _, _ = plan.solve(robot.q_ref, rng=np.random.default_rng(0), **SETTINGS)
+        assert (bool(success[i]), int(iterations[i])) == (ok, its)
+        np.testing.assert_allclose(Q[i], q, atol=1e-12)
+        if ok:
+            pin.framesForwardKinematics(robot.model, data, Q[i])
+            err = pin.log6(goal.actInv(data.oMf[fid])).vector
+            assert np.abs(err).max() <= 1e-6
+            assert (Q[i] >= robot.lower - 1e-12).all() and (Q[i] <= robot.upper + 1e-12).all()
+    assert success.mean() >= 0.8
+    with pytest.raises(ValueError, match="goals must be"):
+        plan.solve_batch(q0s, G[:, :, :3])
