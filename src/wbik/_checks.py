@@ -15,6 +15,7 @@ import numbers
 from collections.abc import Iterable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from wbik.exceptions import InvalidInputError
 
@@ -99,7 +100,7 @@ def all_finite(arr: np.ndarray) -> bool:
     return math.isfinite(arr.sum()) or bool(np.isfinite(arr).all())
 
 
-def check_vector(x: np.ndarray, size: int, what: str) -> np.ndarray:
+def check_vector(x: ArrayLike, size: int, what: str) -> np.ndarray:
     """Return ``x`` as a float vector of ``size``, or raise naming ``what``."""
     try:
         arr = np.asarray(x, dtype=float)

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Sequence
+from typing import Any
 
 import coal
 import numpy as np
@@ -34,7 +36,7 @@ _KINDS = [
 ]  # fmt: skip
 
 
-def joint_kind(joint) -> str:
+def joint_kind(joint: Any) -> str:
     """ "revolute", "prismatic", "translation", "free_flyer", "planar", "spherical" or "other"."""
     name = joint.shortname()
     for pattern, kind in _KINDS:
@@ -57,7 +59,11 @@ def _joint_travel(model: pin.Model, jid: int) -> float:
     return math.inf  # free-flyer, planar, anything else: unbounded
 
 
-def joint_reach_table(model: pin.Model, objects, spheres) -> dict[tuple[int, int], float]:
+def joint_reach_table(
+    model: pin.Model,
+    objects: Sequence[pin.GeometryObject],
+    spheres: Sequence[tuple[np.ndarray, float]],
+) -> dict[tuple[int, int], float]:
     """rho[(j, g)]: bound on the distance from joint j's origin to any point of geometry g
     (``objects[g]``, its bounding sphere ``spheres[g]`` = (center, radius) in its frame)."""
     # Length of the path from each joint's origin to each descendant's origin (any q).
@@ -88,7 +94,7 @@ def moving_columns(model: pin.Model, jid: int) -> set[int]:
     return cols
 
 
-def lever(model: pin.Model, joint_reach, col: int, g: int) -> float:
+def lever(model: pin.Model, joint_reach: dict[tuple[int, int], float], col: int, g: int) -> float:
     """Bound on |d(distance)/d q_col| for a point of geometry g (m per rad, or 1 per m);
     ``joint_reach`` as :func:`joint_reach_table` returns it."""
     jid = next(
@@ -111,7 +117,12 @@ def lever(model: pin.Model, joint_reach, col: int, g: int) -> float:
     return 1.0 + rho  # another joint type: any point moves at most this per unit
 
 
-def motion_bounds(model: pin.Model, objects, joint_reach, pairs):
+def motion_bounds(
+    model: pin.Model,
+    objects: Sequence[pin.GeometryObject],
+    joint_reach: dict[tuple[int, int], float],
+    pairs: Sequence[tuple[int, int, str]],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(M1, M2, R)``, each (pairs, nv): the columns moving only the first body of each pair
     ``(a, b, ...)`` of ``pairs`` (1), those moving only the second (``b < 0``: an obstacle,
     none), and the motion bound ``R`` on them (:func:`lever`)."""
@@ -171,7 +182,12 @@ class SphereBroadPhase:
         Bounding sphere (center in the geometry's frame, radius) of each geometry of ``gm``.
     """
 
-    def __init__(self, gm, gids, spheres):
+    def __init__(
+        self,
+        gm: pin.GeometryModel,
+        gids: Sequence[tuple[int, int]],
+        spheres: Sequence[tuple[np.ndarray, float]],
+    ) -> None:
         self._sphere_c = np.array([c for c, _ in spheres]) if spheres else np.zeros((0, 3))
         self._centers = np.zeros_like(self._sphere_c)
         self._sphere_r = np.array([r for _, r in spheres])
@@ -186,7 +202,7 @@ class SphereBroadPhase:
             dtype=bool,
         )
 
-    def candidates(self, gm, oMg, thr: np.ndarray) -> np.ndarray:
+    def candidates(self, gm: pin.GeometryModel, oMg: Any, thr: np.ndarray) -> np.ndarray:
         """Pairs whose bounding spheres (a half-space itself) are at most ``thr`` apart at the
         placements ``oMg``."""
         centers = self._centers

@@ -10,6 +10,8 @@ accessors (:func:`placement_rows`, one ``computeDistance`` per pair).
 from __future__ import annotations
 
 import ctypes
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -18,14 +20,14 @@ import pinocchio as pin
 HUGE = 1e6
 
 
-def placement_rows(oMg) -> np.ndarray:
+def placement_rows(oMg: Sequence[pin.SE3]) -> np.ndarray:
     """(n, 12) copy of the placements ``oMg``: each rotation column-major, then translation."""
     return np.array(
         [np.concatenate((M.rotation.ravel(order="F"), M.translation)) for M in oMg]
     ).reshape(len(oMg), 12)
 
 
-def place_somewhere(model, gm, gd) -> None:
+def place_somewhere(model: pin.Model, gm: pin.GeometryModel, gd: pin.GeometryData) -> None:
     """Geometry placements at a fixed configuration with no identity rotation (view checks)."""
     data = model.createData()
     q = pin.integrate(model, pin.neutral(model), np.random.default_rng(7).uniform(-1, 1, model.nv))
@@ -37,7 +39,7 @@ def _address(a: np.ndarray) -> int:
     return a.__array_interface__["data"][0]
 
 
-def _in_place(items, i: int, field: str) -> bool:
+def _in_place(items: Sequence[Any], i: int, field: str) -> bool:
     """Whether ``items[i].field`` is a view of Pinocchio's or coal's own memory (the same
     address on each read, owning no data) rather than a copy."""
     a, b = getattr(items[i], field), getattr(items[i], field)
@@ -56,7 +58,7 @@ def _strided(address: int, shape: tuple[int, ...], strides: tuple[int, ...]) -> 
     return view
 
 
-def placement_view(gd) -> np.ndarray | None:
+def placement_view(gd: pin.GeometryData) -> np.ndarray | None:
     """A read-only (n, 12) view of ``gd.oMg``'s own storage, laid out as
     :func:`placement_rows` (so the compiled tilt rows read the tracked bodies' poses without
     one Python call each), or None when Pinocchio's storage does not have that layout.
@@ -83,7 +85,9 @@ def placement_view(gd) -> np.ndarray | None:
     return table if np.array_equal(table, placement_rows(oMg)) else None
 
 
-def distance_views(gm, gd, checks: int):
+def distance_views(
+    gm: pin.GeometryModel, gd: pin.GeometryData, checks: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """``(D, N, P)``: read-only views (n,), (n, 3), (n, 3) of the distance, normal and first
     witness point in ``gd.distanceResults`` (coal's DistanceResult, one per pair), or None.
 
@@ -107,7 +111,7 @@ def distance_views(gm, gd, checks: int):
     if any(not -HUGE < r.min_distance < HUGE for _, r in queried):
         return None
 
-    def offset(read) -> int | None:
+    def offset(read: Callable[[Any], Any]) -> int | None:
         """Offset (in doubles, from the normal) of the field that ``read`` returns."""
         width = np.atleast_1d(read(queried[0][1])).size
         for j in range(-(stride // 8) + 1, stride // 8 - width + 1):

@@ -11,10 +11,14 @@ from __future__ import annotations
 
 import math
 import weakref
+from typing import TYPE_CHECKING
 
 import coal
 import numpy as np
 import pinocchio as pin
+
+if TYPE_CHECKING:
+    from wbik.robot import Robot
 
 
 def points_vector(points: np.ndarray) -> coal.StdVec_Vec3s:
@@ -48,7 +52,7 @@ def bounding_sphere(geometry: coal.CollisionGeometry) -> tuple[np.ndarray, float
 _CONVEX_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def convex_collision_model(robot) -> list[pin.GeometryObject]:
+def convex_collision_model(robot: Robot) -> list[pin.GeometryObject]:
     """The robot's collision geometry objects with each mesh replaced by its convex hull.
 
     Built once per robot (qhull, "Qt"), then shared: the robot's own ``collision_model`` is not

@@ -21,7 +21,10 @@ from wbik.linalg_kernels import FASTMATH
 
 
 @njit(cache=True, fastmath=FASTMATH)
-def distance_rows(idx, P, N, d, Jw, relmask, damper, snap, J, lo):
+def distance_rows(
+    idx: np.ndarray, P: np.ndarray, N: np.ndarray, d: np.ndarray, Jw: np.ndarray,
+    relmask: np.ndarray, damper: np.ndarray, snap: float, J: np.ndarray, lo: np.ndarray,
+) -> None:  # fmt: skip
     """Velocity-damper rows of the pairs ``idx``, written into ``J[:m]`` and ``lo[:m]``.
 
     Row of pair k: ``n . v_2(p) - n . v_1(p)`` with ``n . v(p) = n . J_lin + (p x n) . J_ang``
@@ -59,7 +62,9 @@ def distance_rows(idx, P, N, d, Jw, relmask, damper, snap, J, lo):
 
 
 @njit(cache=True, fastmath=FASTMATH)
-def advance_bounds(low, R, step, thr, out):
+def advance_bounds(
+    low: np.ndarray, R: np.ndarray, step: np.ndarray, thr: np.ndarray, out: np.ndarray
+) -> int:
     """Lower the pairs' distance bounds by the motion bound ``R |step|``; write the pairs whose
     bound is at most their threshold (they need a query) into ``out``; return their count."""
     n, nv = R.shape
@@ -76,7 +81,10 @@ def advance_bounds(low, R, step, thr, out):
 
 
 @njit(cache=True, fastmath=FASTMATH)
-def may_be_under(idx, dist, R, step, limit, out):
+def may_be_under(
+    idx: np.ndarray, dist: np.ndarray, R: np.ndarray, step: np.ndarray, limit: np.ndarray,
+    out: np.ndarray,
+) -> int:  # fmt: skip
     """Write into ``out`` the pairs of ``idx`` whose distance may have dropped to ``limit``
     after ``step`` (``dist - R |step| <= limit``); return their count."""
     nv = R.shape[1]
@@ -93,7 +101,9 @@ def may_be_under(idx, dist, R, step, limit, out):
 
 
 @njit(cache=True)
-def activation_changes(cand, active, on, off):
+def activation_changes(
+    cand: np.ndarray, active: np.ndarray, on: np.ndarray, off: np.ndarray
+) -> tuple[int, int]:
     """Make ``active`` (bool, per pair) the set ``cand``; write the pairs switched on and off
     into ``on`` and ``off``; return their counts."""
     a = 0
@@ -113,7 +123,10 @@ def activation_changes(cand, active, on, off):
 
 
 @njit(cache=True)
-def read_results(cand, Dv, Nv, Pv, thr, huge, D, PN):
+def read_results(
+    cand: np.ndarray, Dv: np.ndarray, Nv: np.ndarray, Pv: np.ndarray, thr: np.ndarray,
+    huge: float, D: np.ndarray, PN: np.ndarray,
+) -> int:  # fmt: skip
     """Distances of the pairs ``cand`` into ``D`` and, for those nearer than ``thr``, the
     first witness point and the normal into ``PN`` (2 rows a pair), read from views of coal's
     distance results. Returns the number of those pairs, or -1 when a distance is not valid
@@ -134,7 +147,7 @@ def read_results(cand, Dv, Nv, Pv, thr, huge, D, PN):
 
 
 @njit(cache=True)
-def stable_order(keys, n):
+def stable_order(keys: np.ndarray, n: int) -> np.ndarray:
     """Indices of ``keys[:n]`` in increasing order, ties in index order (an insertion sort:
     the few dozen rows of a step, and much quicker to compile than ``np.argsort``)."""
     order = np.arange(n)
@@ -150,9 +163,12 @@ def stable_order(keys, n):
 
 @njit(cache=True)
 def collision_block(
-    cand, D, PN, thr, low, dist, d_s, Jw, relmask, damper, snap, max_rows, tilt_under,
-    J, lo, idx, d, Po, No, need,
-):  # fmt: skip
+    cand: np.ndarray, D: np.ndarray, PN: np.ndarray, thr: np.ndarray, low: np.ndarray,
+    dist: np.ndarray, d_s: np.ndarray, Jw: np.ndarray, relmask: np.ndarray,
+    damper: np.ndarray, snap: float, max_rows: int, tilt_under: np.ndarray, J: np.ndarray,
+    lo: np.ndarray, idx: np.ndarray, d: np.ndarray, Po: np.ndarray, No: np.ndarray,
+    need: np.ndarray,
+) -> tuple[int, int, int]:  # fmt: skip
     """The rows of one step from the queried pairs ``cand`` (distances ``D``; ``PN[2i]``,
     ``PN[2i + 1]``: the first witness point and the normal of the i-th pair nearer than its
     threshold ``thr``, in ``cand`` order). See
@@ -205,7 +221,10 @@ def collision_block(
 
 
 @njit(cache=True, fastmath=FASTMATH)
-def _tilt_reach(B, V, V2, a0, cnt, infl, slope, eps_p):
+def _tilt_reach(
+    B: np.ndarray, V: np.ndarray, V2: np.ndarray, a0: int, cnt: int, infl: float, slope: float,
+    eps_p: float,
+) -> float:  # fmt: skip
     r"""Largest distance [m] to the witness of the tracked vertices that one step's rotation
     could bring level, valid while the witness moves less than
     :data:`~wbik.collision.tilt.TILT_EPS_P` and the normal less than
@@ -236,9 +255,13 @@ def _tilt_reach(B, V, V2, a0, cnt, infl, slope, eps_p):
 
 @njit(cache=True, fastmath=FASTMATH)
 def tilt_rows(
-    need, m, placements, geom, idx, d, lo, J, P, N, which, theta, beta, d_s, relmask, Jw,
-    V, V2, start, count, infl, cache_B, cache_reach, cache_ok, max_tilt, eps_p, eps_n, signs,
-):  # fmt: skip
+    need: np.ndarray, m: int, placements: np.ndarray, geom: np.ndarray, idx: np.ndarray,
+    d: np.ndarray, lo: np.ndarray, J: np.ndarray, P: np.ndarray, N: np.ndarray,
+    which: np.ndarray, theta: np.ndarray, beta: np.ndarray, d_s: np.ndarray,
+    relmask: np.ndarray, Jw: np.ndarray, V: np.ndarray, V2: np.ndarray, start: np.ndarray,
+    count: np.ndarray, infl: np.ndarray, cache_B: np.ndarray, cache_reach: np.ndarray,
+    cache_ok: np.ndarray, max_tilt: int, eps_p: float, eps_n: float, signs: np.ndarray,
+) -> int:  # fmt: skip
     """The tilt rows (``docs/collision.md``, "Tilt rows") of
     :meth:`~wbik.collision.scene.CollisionScene.rows_into` for the candidate rows ``need``
     (nearest first), appended after the ``m`` witness rows. The pose of pair k's tracked

@@ -8,17 +8,22 @@ them each step (:attr:`Obstacle.version` says when one moved).
 from __future__ import annotations
 
 import math
+from typing import Any, TypeAlias
 
 import coal
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike
 
 from wbik._checks import check_number, check_rotation, check_vector
 from wbik.collision.geometry import bounding_sphere, points_vector
 from wbik.exceptions import InvalidInputError
 
+#: A pose: ``pinocchio.SE3``, 4x4 homogeneous matrix or (3,) position; None: the identity.
+PoseLike: TypeAlias = "pin.SE3 | ArrayLike | None"
 
-def _as_pose(pose, what: str) -> pin.SE3:
+
+def _as_pose(pose: PoseLike, what: str) -> pin.SE3:
     if pose is None:
         return pin.SE3.Identity()
     if isinstance(pose, pin.SE3):
@@ -55,7 +60,14 @@ class Obstacle:
     :meth:`halfspace`, :meth:`floor`, :meth:`wall` and :meth:`convex`.
     """
 
-    def __init__(self, geometry, pose=None, *, name: str = "obstacle", velocity=None):
+    def __init__(
+        self,
+        geometry: coal.CollisionGeometry,
+        pose: PoseLike = None,
+        *,
+        name: str = "obstacle",
+        velocity: ArrayLike | None = None,
+    ) -> None:
         if not isinstance(geometry, coal.CollisionGeometry):
             raise InvalidInputError("Obstacle: geometry must be a coal.CollisionGeometry")
         self.geometry = geometry
@@ -76,14 +88,14 @@ class Obstacle:
 
     # constructors ------------------------------------------------------------
     @classmethod
-    def sphere(cls, radius: float, position=(0.0, 0.0, 0.0), **kwargs) -> Obstacle:
+    def sphere(cls, radius: float, position: PoseLike = (0.0, 0.0, 0.0), **kwargs: Any) -> Obstacle:
         """Sphere of ``radius`` [m] centred at ``position`` (or an SE3 pose)."""
         _positive(radius, "sphere radius")
         kwargs.setdefault("name", "sphere")
         return cls(coal.Sphere(float(radius)), position, **kwargs)
 
     @classmethod
-    def box(cls, size, pose=None, **kwargs) -> Obstacle:
+    def box(cls, size: ArrayLike, pose: PoseLike = None, **kwargs: Any) -> Obstacle:
         """Box of edge lengths ``size`` = (x, y, z) [m], centred on its pose."""
         size = np.asarray(size, dtype=float)
         if size.shape != (3,) or np.any(size <= 0) or not np.isfinite(size).all():
@@ -92,7 +104,9 @@ class Obstacle:
         return cls(coal.Box(*size), pose, **kwargs)
 
     @classmethod
-    def capsule(cls, radius: float, length: float, pose=None, **kwargs) -> Obstacle:
+    def capsule(
+        cls, radius: float, length: float, pose: PoseLike = None, **kwargs: Any
+    ) -> Obstacle:
         """Capsule along its local z: cylinder part ``length`` [m] plus two hemispheres."""
         _positive(radius, "capsule radius")
         _positive(length, "capsule length")
@@ -100,7 +114,9 @@ class Obstacle:
         return cls(coal.Capsule(float(radius), float(length)), pose, **kwargs)
 
     @classmethod
-    def cylinder(cls, radius: float, length: float, pose=None, **kwargs) -> Obstacle:
+    def cylinder(
+        cls, radius: float, length: float, pose: PoseLike = None, **kwargs: Any
+    ) -> Obstacle:
         """Cylinder along its local z, ``length`` [m] long, centred on its pose."""
         _positive(radius, "cylinder radius")
         _positive(length, "cylinder length")
@@ -108,7 +124,7 @@ class Obstacle:
         return cls(coal.Cylinder(float(radius), float(length)), pose, **kwargs)
 
     @classmethod
-    def halfspace(cls, normal, offset: float, **kwargs) -> Obstacle:
+    def halfspace(cls, normal: ArrayLike, offset: float, **kwargs: Any) -> Obstacle:
         """The solid half-space ``{x : n . x <= offset}`` (n normalised; offset in m).
 
         ``normal`` must be a finite non-zero (3,) vector and ``offset`` a finite number
@@ -124,13 +140,13 @@ class Obstacle:
         return cls(coal.Halfspace(n / norm, float(offset) / norm), None, **kwargs)
 
     @classmethod
-    def floor(cls, height: float = 0.0, **kwargs) -> Obstacle:
+    def floor(cls, height: float = 0.0, **kwargs: Any) -> Obstacle:
         """Everything below ``z = height`` [m]."""
         kwargs.setdefault("name", "floor")
         return cls.halfspace((0.0, 0.0, 1.0), height, **kwargs)
 
     @classmethod
-    def wall(cls, point, normal, **kwargs) -> Obstacle:
+    def wall(cls, point: ArrayLike, normal: ArrayLike, **kwargs: Any) -> Obstacle:
         """A wall through ``point`` whose ``normal`` points to the free side (both finite)."""
         n = check_vector(normal, 3, "wall normal")
         if np.linalg.norm(n) == 0:
@@ -140,7 +156,7 @@ class Obstacle:
         return cls.halfspace(-n, float(-n @ check_vector(point, 3, "wall point")), **kwargs)
 
     @classmethod
-    def convex(cls, points, pose=None, **kwargs) -> Obstacle:
+    def convex(cls, points: ArrayLike, pose: PoseLike = None, **kwargs: Any) -> Obstacle:
         """Convex hull of ``points`` (n, 3) [m], expressed in the pose's frame."""
         pts = np.asarray(points, dtype=float)
         if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] < 4 or not np.isfinite(pts).all():
@@ -164,7 +180,7 @@ class Obstacle:
         """Twist [m/s; rad/s] at the frame origin, world axes (a copy)."""
         return self._velocity.copy()
 
-    def _set_velocity(self, velocity) -> None:
+    def _set_velocity(self, velocity: ArrayLike) -> None:
         v = np.asarray(velocity, dtype=float)
         if v.shape == (3,):
             v = np.concatenate([v, np.zeros(3)])
@@ -174,7 +190,7 @@ class Obstacle:
             self._velocity = v
             self.velocity_version += 1
 
-    def set_pose(self, pose, velocity=None) -> None:
+    def set_pose(self, pose: PoseLike, velocity: ArrayLike | None = None) -> None:
         """Move the obstacle (SE3, 4x4 or (3,) position); ``velocity`` as in the constructor.
 
         Without ``velocity`` the last one given is kept (zero if none).

@@ -13,10 +13,13 @@
 from __future__ import annotations
 
 import fnmatch
+import os
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike
 
 from wbik.exceptions import InvalidInputError
 
@@ -52,7 +55,7 @@ class PairGroup:
     influence_distance: float = 0.10
     xi: float = 0.5
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         ds, di, xi = self.security_distance, self.influence_distance, self.xi
         if not (np.isfinite(ds) and np.isfinite(di) and 0 <= ds < di):
             raise InvalidInputError(
@@ -74,7 +77,9 @@ class PairInfo:
     group: str
 
 
-def velocity_damper_bound(d, d_s, d_i, xi, dt: float) -> np.ndarray:
+def velocity_damper_bound(
+    d: ArrayLike, d_s: ArrayLike, d_i: ArrayLike, xi: ArrayLike, dt: float
+) -> np.ndarray:
     r"""Lower bound [m] on a pair's distance change over one step of ``dt`` seconds.
 
     .. math:: \Delta d \ \ge\ -\beta\,(d - d_s) - (1 - \beta)\max(d - d_i,\ 0),\qquad
@@ -93,7 +98,12 @@ def velocity_damper_bound(d, d_s, d_i, xi, dt: float) -> np.ndarray:
     return np.where((gap < 0.0) & (gap > -SNAP), 0.0, lo)
 
 
-def select_geometries(patterns, link_names, geometry_names, robot_name: str) -> set[int]:
+def select_geometries(
+    patterns: Iterable[str] | str | None,
+    link_names: Sequence[str],
+    geometry_names: Sequence[str],
+    robot_name: str,
+) -> set[int]:
     """Robot geometries whose link or geometry name matches one of ``patterns`` (globs; a
     string, ``None`` or "all" for every geometry); InvalidInputError when a pattern matches none.
     """
@@ -119,8 +129,8 @@ def select_geometries(patterns, link_names, geometry_names, robot_name: str) -> 
 
 
 def self_pair_candidates(
-    objects, parents, first: set[int], second: set[int], watched: set[tuple[int, int]],
-    excluded: dict[str, int],
+    objects: Sequence[pin.GeometryObject], parents: Sequence[int], first: set[int],
+    second: set[int], watched: set[tuple[int, int]], excluded: dict[str, int],
 ) -> list[tuple[int, int]]:  # fmt: skip
     """Pairs ``(a, b)``, ``a < b``, of one geometry of ``first`` and one of ``second``, not in
     ``watched``, in index order; pairs on the same joint or on adjacent joints (parent/child,
@@ -144,7 +154,13 @@ def self_pair_candidates(
     return cand
 
 
-def srdf_filter(model, objects, cand, srdf_path, excluded: dict[str, int]) -> list:
+def srdf_filter(
+    model: pin.Model,
+    objects: Sequence[pin.GeometryObject],
+    cand: Sequence[tuple[int, int]],
+    srdf_path: str | os.PathLike[str],
+    excluded: dict[str, int],
+) -> list[tuple[int, int]]:
     """The pairs of ``cand`` that the SRDF at ``srdf_path`` does not disable (in order); the
     others are counted in ``excluded["srdf"]``."""
     gm = pin.GeometryModel()
@@ -159,7 +175,12 @@ def srdf_filter(model, objects, cand, srdf_path, excluded: dict[str, int]) -> li
     return [p for p in cand if p in kept]
 
 
-def pair_distances(model, objects, pairs, q) -> np.ndarray:
+def pair_distances(
+    model: pin.Model,
+    objects: Sequence[pin.GeometryObject],
+    pairs: Sequence[tuple[int, int]],
+    q: np.ndarray,
+) -> np.ndarray:
     """Distances of robot pairs at configuration q, through a throw-away geometry model."""
     gm = pin.GeometryModel()
     for g in objects:

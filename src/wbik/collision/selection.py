@@ -90,7 +90,7 @@ class PairSelection:
         )
         srdf_path = self.robot.srdf if srdf is None else (None if srdf is False else srdf)
         if srdf_path and cand:
-            cand = srdf_filter(self.model, objs, cand, srdf_path, self.excluded)
+            cand = srdf_filter(self.model, objs, cand, str(srdf_path), self.excluded)
         if check_reference and cand:
             d = pair_distances(self.model, objs, cand, self.robot.q_ref)
             close = d < group.security_distance

@@ -13,12 +13,16 @@ The derivation of the tilt rows is in ``docs/collision.md`` ("Tilt rows").
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, NamedTuple
 
 import coal
 import numpy as np
 
 from wbik.collision.geometry import bounding_sphere, points_vector
+
+if TYPE_CHECKING:
+    import pinocchio as pin
 
 #: How far the witness [m] and the normal [chord] may move on a tracked body before its tilt
 #: reach is computed again (see :func:`wbik.collision.kernels.tilt_rows`).
@@ -115,7 +119,7 @@ class TiltTables(NamedTuple):
     V2: np.ndarray
 
 
-def tilt_tables(gm, gids) -> TiltTables:
+def tilt_tables(gm: pin.GeometryModel, gids: Sequence[tuple[int, int]]) -> TiltTables:
     """The tilt rows' tables of the pairs ``gids`` (geometry index pairs) of the geometry
     model ``gm``: the tracked side of a pair is the smaller body (by bounding radius), or the
     polytope of a polytope-half-space pair; none when a side is smooth or unbounded."""
@@ -145,16 +149,18 @@ def tilt_tables(gm, gids) -> TiltTables:
         if not side:
             continue
         g = g1 if side == 1 else g2
+        tracked = verts[g]
+        assert tracked is not None  # a tracked side has vertices
         if g not in segments:
-            V = np.ascontiguousarray(verts[g][0], dtype=float)
-            inflation = float(verts[g][1])
+            V = np.ascontiguousarray(tracked[0], dtype=float)
+            inflation = float(tracked[1])
             reach = 2.0 * float(np.sqrt(((V - V.mean(axis=0)) ** 2).sum(axis=1).max())) + inflation
             segments[g] = (start, len(V), reach)
             tables.append(V)
             start += len(V)
         which[k] = side
         geom[k] = g
-        infl[k] = float(verts[g][1])
+        infl[k] = float(tracked[1])
         start_of[k], count[k], span[k] = segments[g]
     V = np.concatenate(tables) if tables else np.zeros((0, 3))
     return TiltTables(which, geom, infl, start_of, count, span, V, np.einsum("ij,ij->i", V, V))
