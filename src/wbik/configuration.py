@@ -20,6 +20,7 @@ import math
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike
 
 from wbik._checks import check_dt, check_vector
 from wbik.exceptions import InvalidInputError
@@ -50,7 +51,11 @@ def unit_norm_groups(model: pin.Model) -> list[tuple[str, str, int, int]]:
     return groups
 
 
-def unit_index(model: pin.Model):
+#: What :func:`unit_index` returns: the groups, the gather indices and the group starts.
+UnitIndex = tuple[list[tuple[str, str, int, int]], np.ndarray, np.ndarray]
+
+
+def unit_index(model: pin.Model) -> UnitIndex:
     """``(groups, gather, starts)``: the groups of :func:`unit_norm_groups`, the indices of their
     entries in q, and where each group starts in that gather (for ``np.add.reduceat``)."""
     groups = unit_norm_groups(model)
@@ -59,7 +64,7 @@ def unit_index(model: pin.Model):
     return groups, gather.astype(int), np.asarray(starts, dtype=int)
 
 
-def check_q(q, index, nq: int, what: str = "q") -> np.ndarray:
+def check_q(q: ArrayLike, index: UnitIndex, nq: int, what: str = "q") -> np.ndarray:
     """``q`` as a float vector of ``nq``, finite, with the unit-norm pieces of ``index``
     (:func:`unit_index` of the model) of unit norm to ``UNIT_NORM_TOL``; else raise naming
     ``what``, the index range, the joint and the norm found."""
@@ -177,7 +182,9 @@ class Configuration:
         """
         return pin.SE3(self.data.oMf[self._frame_index(frame)])
 
-    def frame_jacobian(self, frame: str | int, reference=pin.LOCAL) -> np.ndarray:
+    def frame_jacobian(
+        self, frame: str | int, reference: pin.ReferenceFrame | str = pin.LOCAL
+    ) -> np.ndarray:
         """Jacobian (6, nv) of ``frame``'s spatial velocity ``[linear; angular]``.
 
         ``reference`` is ``pin.LOCAL``, ``pin.WORLD`` or ``pin.LOCAL_WORLD_ALIGNED`` (or their
@@ -218,7 +225,7 @@ class Configuration:
         self,
         frame: str | int,
         rows: str = "all",
-        reference=pin.LOCAL_WORLD_ALIGNED,
+        reference: pin.ReferenceFrame | str = pin.LOCAL_WORLD_ALIGNED,
         *,
         include_base: bool = False,
     ) -> np.ndarray:
@@ -285,7 +292,7 @@ class Configuration:
     def copy(self) -> Configuration:
         return Configuration(self.robot, self.q)
 
-    def __reduce__(self):
+    def __reduce__(self) -> tuple[type[Configuration], tuple[Robot, np.ndarray]]:
         """Pickle (and deep-copy) as ``(robot, q)``: the kinematics are recomputed at ``q``.
 
         The robot pickles as its recipe (see :meth:`wbik.Robot.__reduce__`) and is shared, not

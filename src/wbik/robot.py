@@ -237,7 +237,7 @@ class Robot:
         )
 
     # ------------------------------------------------------------------ pickling and copies
-    def __reduce__(self):
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
         """Pickle as the recipe the robot was built from, or as its model.
 
         A registry robot travels as its name and a URDF or MJCF robot as its file (absolute
@@ -268,7 +268,7 @@ class Robot:
     def __copy__(self) -> Robot:
         return self
 
-    def __deepcopy__(self, memo) -> Robot:
+    def __deepcopy__(self, memo: dict[int, Any]) -> Robot:
         """The robot itself: a robot is constant (the model side of Pinocchio's model/data
         split), so copies of configurations and solvers share it, as threads may."""
         return self
@@ -374,7 +374,9 @@ class Robot:
         q_ref = _restrict(full, model, q_full)
         _apply_velocity_limits(model, velocity_limit, velocity_limits, base_velocity_limit, base)
 
-        def load_geometry(kind, _full=full, _ids=lock_ids, _q=q_full):
+        def load_geometry(
+            kind: Any, _full: pin.Model = full, _ids: list[int] = lock_ids, _q: np.ndarray = q_full
+        ) -> pin.GeometryModel:
             geom = pin.buildGeomFromUrdf(_full, str(path), kind, package_dirs=package_dirs)
             if _ids:
                 _, (geom,) = pin.buildReducedModel(_full, [geom], _ids, _q)
@@ -425,7 +427,7 @@ class Robot:
             first, "fixed"
         )
 
-        def load_geometry(kind, _model=model):
+        def load_geometry(kind: Any, _model: pin.Model = model) -> pin.GeometryModel:
             return pin.buildGeomFromMJCF(_model, str(path), kind)
 
         robot = cls(

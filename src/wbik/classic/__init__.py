@@ -23,7 +23,7 @@ Every ``method.solve(target, q0)`` returns a :class:`ClassicIKResult` (``q``, ``
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -38,6 +38,9 @@ from wbik.classic.planar_2link import Planar2LinkIK, planar_2link
 from wbik.classic.qp_stack import QPStackIK
 from wbik.classic.ur_analytic import UR_DH, URAnalyticIK, ur_inverse
 from wbik.exceptions import InvalidInputError
+
+if TYPE_CHECKING:
+    from wbik.robot import Robot
 
 #: Method name -> (class, default keyword arguments).
 METHODS: dict[str, tuple[type[IKMethod], dict[str, Any]]] = {
@@ -56,7 +59,7 @@ METHODS: dict[str, tuple[type[IKMethod], dict[str, Any]]] = {
 }
 
 
-def make_method(name: str, robot, frame: str | None = None, **options: Any) -> IKMethod:
+def make_method(name: str, robot: Robot, frame: str | None = None, **options: Any) -> IKMethod:
     """Build method ``name`` (a key of :data:`METHODS`) for ``robot`` and ``frame``."""
     if name not in METHODS:
         raise InvalidInputError(f"unknown IK method {name!r}; known: {sorted(METHODS)}")
@@ -69,7 +72,7 @@ def make_method(name: str, robot, frame: str | None = None, **options: Any) -> I
 
 
 def solve(
-    robot,
+    robot: Robot,
     frame: str | None,
     target: Any,
     q0: np.ndarray | None = None,

@@ -27,6 +27,8 @@ constraint). Other joint types raise :class:`~wbik.exceptions.InvalidInputError`
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import casadi as ca
 import numpy as np
 import pinocchio as pin
@@ -36,7 +38,7 @@ from wbik.exceptions import InvalidInputError
 _AXIS = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
 
 
-def _skew(a) -> ca.SX:
+def _skew(a: ca.SX | ca.DM) -> ca.SX:
     return ca.vertcat(
         ca.horzcat(0, -a[2], a[1]),
         ca.horzcat(a[2], 0, -a[0]),
@@ -44,13 +46,13 @@ def _skew(a) -> ca.SX:
     )
 
 
-def axis_rotation(axis: np.ndarray, c, s) -> ca.SX:
+def axis_rotation(axis: np.ndarray, c: ca.SX, s: ca.SX) -> ca.SX:
     """Rodrigues' rotation about unit ``axis`` with cosine ``c`` and sine ``s``."""
     a = ca.DM(axis)
     return c * ca.DM.eye(3) + s * _skew(a) + (1 - c) * (a @ a.T)
 
 
-def quaternion_matrix(x, y, z, w) -> ca.SX:
+def quaternion_matrix(x: ca.SX, y: ca.SX, z: ca.SX, w: ca.SX) -> ca.SX:
     """Rotation matrix of the quaternion (x, y, z, w), Eigen's ``toRotationMatrix`` formula."""
     return ca.vertcat(
         ca.horzcat(1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)),
@@ -59,7 +61,7 @@ def quaternion_matrix(x, y, z, w) -> ca.SX:
     )
 
 
-def _rot(axis: str, angle) -> ca.SX:
+def _rot(axis: str, angle: ca.SX) -> ca.SX:
     return axis_rotation(np.array(_AXIS[axis]), ca.cos(angle), ca.sin(angle))
 
 
@@ -75,7 +77,7 @@ def joint_axis(joint: pin.JointModel) -> np.ndarray:
     return np.asarray(axis, dtype=float)
 
 
-def joint_motion(joint: pin.JointModel, q) -> tuple[ca.SX, ca.SX]:
+def joint_motion(joint: pin.JointModel, q: ca.SX) -> tuple[ca.SX, ca.SX]:
     """``(R, p)`` of the joint motion :math:`X_J(q)` for this joint's coordinates ``q``."""
     short = joint.shortname()
     zero = ca.SX.zeros(3, 1)
@@ -124,7 +126,9 @@ class SymbolicKinematics:
         Joint indices whose placements are needed (their ancestors are added); default all.
     """
 
-    def __init__(self, model: pin.Model, q: ca.SX | None = None, joints=None):
+    def __init__(
+        self, model: pin.Model, q: ca.SX | None = None, joints: Iterable[int] | None = None
+    ) -> None:
         self.model = model
         self.q = ca.SX.sym("q", model.nq) if q is None else q
         needed = set(range(1, model.njoints)) if joints is None else set()
@@ -152,7 +156,7 @@ class SymbolicKinematics:
         p = self.R[j] @ ca.DM(f.placement.translation) + self.p[j]
         return R, p
 
-    def function(self, frames=None) -> ca.Function:
+    def function(self, frames: Iterable[int] | None = None) -> ca.Function:
         """``casadi.Function`` q -> (12, n) matrix: column k is ``[p; vec(R)]`` of frame k.
 
         ``frames`` lists frame indices (default: every frame of the model).

@@ -19,10 +19,15 @@ which optimises one joint at a time). Continuous joints (cos, sin) move by their
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 import pinocchio as pin
 
 from wbik.classic.base import IKMethod, Outcome, Stagnation, Target
+
+if TYPE_CHECKING:
+    from wbik.robot import Robot
 
 
 def cross(a: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -51,7 +56,9 @@ class CCDIK(IKMethod):
     name = "ccd"
     solves_pose = False
 
-    def __init__(self, robot, frame=None, *, patience: int = 50, **kwargs):
+    def __init__(
+        self, robot: Robot, frame: str | None = None, *, patience: int = 50, **kwargs: Any
+    ) -> None:
         kwargs.setdefault("max_iterations", 500)
         super().__init__(robot, frame, **kwargs)
         self.chain.require_one_dof("CCD", ("revolute", "continuous", "prismatic"))

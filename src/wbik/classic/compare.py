@@ -28,12 +28,19 @@ import argparse
 import json
 import sys
 import time
-from typing import Any, TextIO, cast
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any, TextIO, cast
 
 import numpy as np
 
 from wbik.classic.base import ClassicIKResult, IKMethod, parse_target
 from wbik.exceptions import InvalidInputError, WbikError
+
+if TYPE_CHECKING:
+    import pinocchio as pin
+
+    from wbik.classic.base import Chain
+    from wbik.robot import Robot
 
 DEFAULT_ROBOTS = ("ur5", "panda")
 #: (row name, METHODS key, options, target kind)
@@ -109,7 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def stretch_configuration(robot) -> np.ndarray:
+def stretch_configuration(robot: Robot) -> np.ndarray:
     """``q`` with every limited coordinate at 0 clipped into its limits (the arm stretched)."""
     q = robot.q_ref.copy()
     lq = robot.limited_q
@@ -117,7 +124,7 @@ def stretch_configuration(robot) -> np.ndarray:
     return q
 
 
-def beyond_reach(chain, q_stretch: np.ndarray, distance: float):
+def beyond_reach(chain: Chain, q_stretch: np.ndarray, distance: float) -> pin.SE3:
     """The stretched pose pushed ``distance`` [m] further along shoulder -> frame (unreachable)."""
     import pinocchio as pin
 
@@ -139,7 +146,7 @@ def _singular_report(r: ClassicIKResult) -> dict[str, Any]:
     }
 
 
-def start_configuration(robot, kind: str) -> np.ndarray:
+def start_configuration(robot: Robot, kind: str) -> np.ndarray:
     if kind == "ref":
         return robot.q_ref.copy()
     q = robot.q_ref.copy()
@@ -147,7 +154,7 @@ def start_configuration(robot, kind: str) -> np.ndarray:
     return q
 
 
-def _percentile(x, p) -> float:
+def _percentile(x: Sequence[float] | np.ndarray, p: float) -> float:
     return float(np.percentile(x, p)) if len(x) else float("nan")
 
 
@@ -175,7 +182,7 @@ def summarise(results: list[ClassicIKResult]) -> dict[str, Any]:
 
 
 def _make(
-    row: str, key: str, robot, options: dict[str, Any], ctx: dict[str, Any]
+    row: str, key: str, robot: Robot, options: dict[str, Any], ctx: dict[str, Any]
 ) -> IKMethod | None:
     """Build the method of one row, or None when it does not apply to this robot."""
     from wbik.classic import make_method
@@ -208,7 +215,7 @@ def _make(
         return None  # not applicable (e.g. no closed form for this arm)
 
 
-def _chain_dofs(robot) -> int:
+def _chain_dofs(robot: Robot) -> int:
     from wbik.classic.base import Chain
 
     return Chain(robot, robot.frame("end_effectors")).n

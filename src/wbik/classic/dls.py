@@ -24,12 +24,15 @@ rotation rows); :math:`\varepsilon` likewise; :math:`w_0` those of :math:`w`.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from wbik.classic.base import JacobianIteration, positive, svd
 from wbik.exceptions import InvalidInputError
+
+if TYPE_CHECKING:
+    from wbik.robot import Robot
 
 DAMPING_RULES = ("fixed", "singular_value", "manipulability")
 
@@ -70,16 +73,16 @@ class DampedLeastSquaresIK(JacobianIteration):
 
     def __init__(
         self,
-        robot,
-        frame=None,
+        robot: Robot,
+        frame: str | None = None,
         *,
         damping: float = 0.05,
         rule: str = "fixed",
         epsilon: float = 0.05,
         w0: float = 1e-3,
         gain: float = 1.0,
-        **kwargs,
-    ):
+        **kwargs: Any,
+    ) -> None:
         super().__init__(robot, frame, **kwargs)
         if rule not in DAMPING_RULES:
             raise InvalidInputError(f"rule must be one of {DAMPING_RULES}, got {rule!r}")

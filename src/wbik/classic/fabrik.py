@@ -30,11 +30,16 @@ on). Position targets only.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 import pinocchio as pin
 
 from wbik.classic.base import IKMethod, Outcome, Stagnation, Target
 from wbik.classic.ccd import cross, rotate
+
+if TYPE_CHECKING:
+    from wbik.robot import Robot
 
 #: Joint origins closer than this [m] belong to one group.
 _SAME_POINT = 1e-9
@@ -57,7 +62,15 @@ class FABRIKIK(IKMethod):
     name = "fabrik"
     solves_pose = False
 
-    def __init__(self, robot, frame=None, *, group_passes: int = 3, patience: int = 50, **kwargs):
+    def __init__(
+        self,
+        robot: Robot,
+        frame: str | None = None,
+        *,
+        group_passes: int = 3,
+        patience: int = 50,
+        **kwargs: Any,
+    ) -> None:
         kwargs.setdefault("max_iterations", 500)
         super().__init__(robot, frame, **kwargs)
         self.chain.require_one_dof("FABRIK", ("revolute", "continuous"))

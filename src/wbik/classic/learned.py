@@ -21,13 +21,16 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
 
 from wbik.classic.base import IKMethod, Outcome, Target
 from wbik.exceptions import InvalidInputError
+
+if TYPE_CHECKING:
+    from wbik.robot import Robot
 
 
 class MLP:
@@ -152,8 +155,8 @@ class LearnedIK(IKMethod):
 
     def __init__(
         self,
-        robot,
-        frame=None,
+        robot: Robot,
+        frame: str | None = None,
         *,
         mode: str = "pose",
         hidden: tuple[int, ...] = (64, 64),
@@ -163,8 +166,8 @@ class LearnedIK(IKMethod):
         seed: int = 0,
         train: bool = True,
         progress: Callable[[int, int, float], None] | None = None,
-        **kwargs,
-    ):
+        **kwargs: Any,
+    ) -> None:
         super().__init__(robot, frame, seed=seed, **kwargs)
         if mode not in ("pose", "position"):
             raise InvalidInputError(f"mode must be 'pose' or 'position', got {mode!r}")
@@ -330,8 +333,8 @@ class LearnedWarmStartIK(IKMethod):
         *,
         fallback: bool = True,
         qp_options: dict[str, Any] | None = None,
-        **kwargs,
-    ):
+        **kwargs: Any,
+    ) -> None:
         if not isinstance(learned, LearnedIK):
             raise InvalidInputError("learned must be a LearnedIK")
         super().__init__(learned.robot, learned.frame, **kwargs)

@@ -23,7 +23,8 @@ both subject to the joint limits as bounds :math:`x_{min} \le x \le x_{max}` and
 
 from __future__ import annotations
 
-from typing import Any, cast
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any, cast
 
 import casadi as ca
 import numpy as np
@@ -31,6 +32,9 @@ import numpy as np
 from wbik.classic.base import IKMethod, Outcome, Target, positive
 from wbik.classic.casadi_fk import UNIT_NORM, SymbolicKinematics, log3
 from wbik.exceptions import InvalidInputError
+
+if TYPE_CHECKING:
+    from wbik.robot import Robot
 
 FORMULATIONS = ("least_squares", "constrained")
 _STATUS = {
@@ -53,19 +57,19 @@ class _Recorder(ca.Callback):
         self.stop_f = -1.0  # objective value at which to stop (IPOPT: User_Requested_Stop)
         self.construct("recorder", {})
 
-    def get_n_in(self):
+    def get_n_in(self) -> int:
         return ca.nlpsol_n_out()
 
-    def get_n_out(self):
+    def get_n_out(self) -> int:
         return 1
 
-    def get_name_in(self, i):
+    def get_name_in(self, i: int) -> str:
         return ca.nlpsol_out(i)
 
-    def get_name_out(self, i):
+    def get_name_out(self, i: int) -> str:
         return "ret"
 
-    def get_sparsity_in(self, i):
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
         name = ca.nlpsol_out(i)
         if name == "f":
             return ca.Sparsity.scalar()
@@ -77,7 +81,7 @@ class _Recorder(ca.Callback):
             return ca.Sparsity.dense(self.npar)
         return ca.Sparsity(0, 0)
 
-    def eval(self, arg):
+    def eval(self, arg: Sequence[ca.DM]) -> list[int]:
         self.xs.append(np.array(arg[0], dtype=float).ravel())
         return [1 if float(arg[1]) <= self.stop_f else 0]
 
@@ -107,8 +111,8 @@ class NLPIK(IKMethod):
 
     def __init__(
         self,
-        robot,
-        frame=None,
+        robot: Robot,
+        frame: str | None = None,
         *,
         formulation: str = "least_squares",
         position_weight: float = 1.0,
@@ -117,8 +121,8 @@ class NLPIK(IKMethod):
         posture: np.ndarray | None = None,
         ipopt_options: dict[str, Any] | None = None,
         stop_tolerance: float | None = None,
-        **kwargs,
-    ):
+        **kwargs: Any,
+    ) -> None:
         super().__init__(robot, frame, **kwargs)
         self.stop_tolerance = positive(
             self.tolerance * 1e-3 if stop_tolerance is None else stop_tolerance, "stop_tolerance"
@@ -159,7 +163,7 @@ class NLPIK(IKMethod):
                 self._unit.append(slice(start, start + n))
         self._solvers: dict[bool, tuple] = {}
 
-    def _build(self, pose: bool):
+    def _build(self, pose: bool) -> tuple[ca.Function, _Recorder, int]:
         model = self.robot.model
         nx = self._xq.size
         x = ca.SX.sym("x", nx)

@@ -30,7 +30,7 @@ correction, and the best point within the tolerance is returned.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
@@ -38,6 +38,9 @@ import pinocchio as pin
 from wbik.classic.base import JacobianIteration, Outcome, Target, positive, svd
 from wbik.classic.dls import DAMPING_RULES, damping_factor
 from wbik.exceptions import InvalidInputError
+
+if TYPE_CHECKING:
+    from wbik.robot import Robot
 
 OBJECTIVES = ("joint_centering", "manipulability")
 
@@ -68,8 +71,8 @@ class NullSpaceIK(JacobianIteration):
 
     def __init__(
         self,
-        robot,
-        frame=None,
+        robot: Robot,
+        frame: str | None = None,
         *,
         objective: str | Callable[[np.ndarray], tuple[float, np.ndarray]] = "joint_centering",
         gain: float = 0.1,
@@ -80,8 +83,8 @@ class NullSpaceIK(JacobianIteration):
         rcond: float = 1e-9,
         fade: float = 1e-2,
         secondary_iterations: int = 0,
-        **kwargs,
-    ):
+        **kwargs: Any,
+    ) -> None:
         super().__init__(robot, frame, **kwargs)
         if not callable(objective) and objective not in OBJECTIVES:
             raise InvalidInputError(

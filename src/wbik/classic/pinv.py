@@ -15,11 +15,14 @@ step is in rad (revolute) and m (prismatic); the error mixes m and rad rows.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from wbik.classic.base import JacobianIteration, positive, svd
+
+if TYPE_CHECKING:
+    from wbik.robot import Robot
 
 
 class PseudoInverseIK(JacobianIteration):
@@ -40,7 +43,15 @@ class PseudoInverseIK(JacobianIteration):
 
     name = "pinv"
 
-    def __init__(self, robot, frame=None, *, gain: float = 1.0, rcond: float = 1e-12, **kwargs):
+    def __init__(
+        self,
+        robot: Robot,
+        frame: str | None = None,
+        *,
+        gain: float = 1.0,
+        rcond: float = 1e-12,
+        **kwargs: Any,
+    ) -> None:
         super().__init__(robot, frame, **kwargs)
         self.gain = positive(gain, "gain")
         self.rcond = positive(rcond, "rcond")

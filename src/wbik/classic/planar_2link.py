@@ -21,11 +21,15 @@ Pinocchio chain of two parallel revolute joints (such as ``Robot.from_dh`` of tw
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from wbik.classic.base import IKMethod, Outcome, Target
+from wbik.classic.base import Chain, IKMethod, Outcome, Target
 from wbik.exceptions import InvalidInputError
+
+if TYPE_CHECKING:
+    from wbik.robot import Robot
 
 #: Tolerance on the cosine law's |cos| - 1 [-]: within it the arm is stretched or folded
 #: (theta2 below ~1.4e-5 rad from 0 or pi). Rounding in a target computed by forward
@@ -92,7 +96,9 @@ class Planar2LinkIK(IKMethod):
     solves_pose = False
     iterative = False
 
-    def __init__(self, robot, frame=None, *, elbow: str = "nearest", **kwargs):
+    def __init__(
+        self, robot: Robot, frame: str | None = None, *, elbow: str = "nearest", **kwargs: Any
+    ) -> None:
         super().__init__(robot, frame, **kwargs)
         if elbow not in ("nearest", "up", "down"):
             raise InvalidInputError(f"elbow must be 'nearest', 'up' or 'down', got {elbow!r}")
@@ -128,7 +134,7 @@ class Planar2LinkIK(IKMethod):
         self._height = float((pf - o1) @ z1)  # the plane the frame moves in
         self._offset2 = float(np.arctan2(v @ ey, v @ ex))  # link 2 relative to link 1 at q2 = 0
 
-    def branches(self, target) -> list[tuple[np.ndarray, Planar2LinkSolution]]:
+    def branches(self, target: Any) -> list[tuple[np.ndarray, Planar2LinkSolution]]:
         """Both branches as full configurations (from ``robot.q_ref``), ``[]`` if unreachable."""
         from wbik.classic.base import parse_target
 
@@ -172,7 +178,7 @@ def _wrap_vec(dq: np.ndarray) -> np.ndarray:
     return (dq + np.pi) % (2.0 * np.pi) - np.pi
 
 
-def _with_chain(q0: np.ndarray, q: np.ndarray, chain) -> np.ndarray:
+def _with_chain(q0: np.ndarray, q: np.ndarray, chain: Chain) -> np.ndarray:
     out = q0.copy()
     for j in chain.joints:
         out[j.idx_q] = q[j.idx_q]

@@ -12,9 +12,14 @@ maximum, in both columns).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 
 from wbik.classic.base import IKMethod, Outcome, Target
+
+if TYPE_CHECKING:
+    from wbik.robot import Robot
 
 
 class QPStackIK(IKMethod):
@@ -30,7 +35,9 @@ class QPStackIK(IKMethod):
 
     name = "qp"
 
-    def __init__(self, robot, frame=None, *, qp: str = "proxqp", **kwargs):
+    def __init__(
+        self, robot: Robot, frame: str | None = None, *, qp: str = "proxqp", **kwargs: Any
+    ) -> None:
         super().__init__(robot, frame, **kwargs)
         self.qp = qp
 

@@ -36,15 +36,20 @@ multiples of :math:`2\pi`, nearest ``q0``.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
 
-from wbik.classic.base import IKMethod, Outcome, Target, parse_target
+from wbik.classic.base import Chain, IKMethod, Outcome, Target, parse_target
 from wbik.classic.planar_2link import planar_2link
 from wbik.dh import dh_transform
 from wbik.exceptions import InvalidInputError
+
+if TYPE_CHECKING:
+    from wbik.robot import Robot
 
 #: Standard DH parameters (d1, a2, a3, d4, d5, d6) [m] as Universal Robots publishes them.
 UR_DH = {
@@ -175,7 +180,15 @@ class URAnalyticIK(IKMethod):
     name = "closed-form"
     iterative = False
 
-    def __init__(self, robot, frame=None, *, params=None, branch: str | None = None, **kwargs):
+    def __init__(
+        self,
+        robot: Robot,
+        frame: str | None = None,
+        *,
+        params: str | Sequence[float] | np.ndarray | None = None,
+        branch: str | None = None,
+        **kwargs: Any,
+    ) -> None:
         super().__init__(robot, frame, **kwargs)
         chain = self.chain
         if len(chain.joints) != 6 or any(j.kind != "revolute" for j in chain.joints):
@@ -217,7 +230,7 @@ class URAnalyticIK(IKMethod):
         q[self._idx] = q_dh
         return q
 
-    def _fit(self, params) -> tuple[pin.SE3, pin.SE3] | None:
+    def _fit(self, params: tuple[float, ...]) -> tuple[pin.SE3, pin.SE3] | None:
         """``(B, C)`` with ``T_urdf(q) = B T06(q) C`` checked at random q, or None."""
         model = self.robot.model
         zero = np.zeros(6)
@@ -242,13 +255,13 @@ class URAnalyticIK(IKMethod):
                 return B, C
         return None
 
-    def flange_target(self, target) -> np.ndarray:
+    def flange_target(self, target: Any) -> np.ndarray:
         """The DH flange pose (4, 4) that puts the frame on ``target``."""
         t = parse_target(target, "pose")
         return (self._B.actInv(t.se3) * self._C.inverse()).homogeneous
 
     def solutions(
-        self, target, q_hint: np.ndarray | None = None
+        self, target: Any, q_hint: np.ndarray | None = None
     ) -> tuple[list[URBranch], list[str]]:
         """All branches as model joint values (nearest ``q_hint`` modulo 2 pi, in the limits)."""
         hint = np.zeros(6) if q_hint is None else np.asarray(q_hint, dtype=float)[self._idx]
@@ -275,7 +288,7 @@ class URAnalyticIK(IKMethod):
             return q0.copy(), "unreachable", [], info
         q0c = q0[self._idx]
 
-        def inside(b):
+        def inside(b: URBranch) -> bool:
             return bool(np.all(b.q >= self._lower - 1e-12) and np.all(b.q <= self._upper + 1e-12))
 
         if self.branch is not None:
@@ -292,6 +305,6 @@ class URAnalyticIK(IKMethod):
         return q, "singular" if best.singular else "converged", [], info
 
 
-def _frame(chain, name: str, q: np.ndarray) -> pin.SE3:
+def _frame(chain: Chain, name: str, q: np.ndarray) -> pin.SE3:
     pin.framesForwardKinematics(chain.model, chain.data, q)
     return pin.SE3(chain.data.oMf[chain.model.getFrameId(name)])
