@@ -8,8 +8,8 @@
   backend that hangs in C code fails its test instead of hanging the suite.
 * ``cached_robot``, ``fk``: one loaded robot per name, and a frame pose by Pinocchio's own
   forward kinematics on fresh data (the reference of the classical-IK tests).
-* ``build_case``: random stack ``seed`` of the backend-agreement tests (test_backends, and
-  test_kernel's compiled-against-NumPy comparison).
+* ``build_case``: random stack ``seed`` of the backend-agreement tests (qp/test_backends, and
+  cascade/test_compiled's compiled-against-NumPy comparison).
 """
 
 from __future__ import annotations
@@ -229,7 +229,7 @@ def reference_cascade(stack, conf, dt, lb, ub, damping: float = 1e-12) -> np.nda
 
 
 #: CasADi plugins whose answers on wbik's QPs are known to be off (seen in these tests and in
-#: ``wbik bench qps``): the accuracy tests leave them out; ``test_backends`` checks that they
+#: ``wbik bench qps``): the accuracy tests leave them out; ``qp/test_backends`` checks that they
 #: still report failures and keep the bounds.
 UNRELIABLE_BACKENDS = {
     "casadi:daqp": "CasADi's daqp plugin returns suboptimal points on degenerate level QPs",

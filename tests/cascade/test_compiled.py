@@ -4,7 +4,7 @@
 holds; ``jit=False`` always runs :func:`wbik.cascade.solve_cascade`, which the strictness,
 agreement and Pink-parity tests check against independent references. The two must give the
 same step, the same per-level report and the same status, on the random stacks of
-test_backends and along the benchmark's humanoid trajectories.
+qp/test_backends and along the benchmark's humanoid trajectories.
 """
 
 from __future__ import annotations
