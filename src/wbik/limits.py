@@ -113,12 +113,14 @@ def write_default_pair(
     ub: np.ndarray,
     report: list[Violation],
 ) -> None:
-    """``lb``, ``ub`` of the default pair in one pass: velocity bounds written, then the
-    position bounds intersected (what the two ``apply`` give from an unbounded box)."""
+    """``lb``, ``ub`` of the default pair in one pass: the velocity bounds written
+    (:meth:`VelocityLimits.bound`), then the position bounds intersected
+    (:meth:`JointLimits.apply`): what the two ``apply`` give from an unbounded box, by the
+    same writers."""
     position, velocity = pair
-    np.multiply(configuration.robot.velocity_limit, velocity.scale * dt, out=ub)
+    velocity.bound(configuration, dt, out=ub)
     np.negative(ub, out=lb)
-    _intersect_position_bounds(configuration, position.margin, lb, ub, report)
+    position.apply(configuration, dt, lb, ub, None, report)
 
 
 class VelocityLimits:
@@ -131,6 +133,13 @@ class VelocityLimits:
             raise InvalidInputError("VelocityLimits: scale must be > 0")
         self.scale = float(scale)
 
+    def bound(
+        self, configuration: Configuration, dt: float, out: np.ndarray | None = None
+    ) -> np.ndarray:
+        """``scale * v_max * dt`` (nv,): the bound on ``|dq|`` [rad or m] (``inf`` where a
+        coordinate has no velocity limit), into ``out`` when given."""
+        return np.multiply(configuration.robot.velocity_limit, self.scale * dt, out=out)
+
     def apply(
         self,
         configuration: Configuration,
@@ -140,7 +149,7 @@ class VelocityLimits:
         v_prev: np.ndarray | None,
         report: list[Violation],
     ) -> None:
-        vmax = configuration.robot.velocity_limit * (self.scale * dt)
+        vmax = self.bound(configuration, dt)
         np.minimum(ub, vmax, out=ub)
         np.negative(vmax, out=vmax)
         np.maximum(lb, vmax, out=lb)
