@@ -7,7 +7,7 @@ above the last level (one Householder QR), computes each level's closed form in 
 and checks it against the box and the inequality rows, with the thresholds of
 :mod:`wbik.cascade.records`. When some level needs more (a QP, rank-revealing pivots), the
 NumPy cascade (:func:`wbik.cascade.solve_cascade`) takes over: the answer never depends on
-which path ran, only the time does (``tests/test_kernel.py`` compares the two).
+which path ran, only the time does (``tests/cascade/test_compiled.py`` compares the two).
 """
 
 from __future__ import annotations
