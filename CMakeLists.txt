@@ -44,6 +44,8 @@ nanobind_add_module(
   src/native/kinematics.cpp
   src/native/pose_ik.cpp
   src/native/bind_pose_ik.cpp
+  src/native/task_rows.cpp
+  src/native/bind_task_rows.cpp
 )
 target_include_directories(_core PRIVATE src/native)
 target_link_libraries(_core PRIVATE pinocchio::pinocchio_default)

@@ -8,4 +8,5 @@ NB_MODULE(_core, m) {
   wbik::bindings::bind_cascade(m);
   wbik::bindings::bind_kinematics(m);
   wbik::bindings::bind_pose_ik(m);
+  wbik::bindings::bind_task_rows(m);
 }

@@ -32,6 +32,8 @@ ClosedForm = _core.ClosedForm
 Kinematics = _core.Kinematics
 #: Global IK's Levenberg-Marquardt loop on pose targets (see :mod:`wbik.pose_ik`).
 PoseIK = _core.PoseIK
+#: The built-in tasks' rows (see :mod:`wbik.cascade.native_rows`).
+TaskRows = _core.TaskRows
 #: The settings of one :class:`PoseIK` solve.
 PoseSettings = _core.PoseSettings
 #: The Pinocchio release the core was compiled against.
@@ -50,5 +52,5 @@ def serialize_model(model: pinocchio.Model) -> bytes:
 
 __all__ = [
     "DONE", "INFEASIBLE", "PINOCCHIO_VERSION", "ClosedForm", "Kinematics", "PoseIK",
-    "PoseSettings", "serialize_model",
+    "PoseSettings", "TaskRows", "serialize_model",
 ]  # fmt: skip

@@ -165,6 +165,7 @@ class Solver:
         self._version = self.stack.version
         n = robot.nv
         self._layout = RowLayout(self.stack.levels, n)
+        self._layout.use_native_rows(robot)
         self._compiled = CompiledCascade(self._layout, robot)
         self._refinement = ContactRefinement(*self._layout.hard)
         self._lb = np.empty(n)
@@ -212,7 +213,7 @@ class Solver:
         compiled = self.jit and self._compiled.applies
         if not (compiled and pair):  # else the compiled path writes the box
             self._write_box(configuration, dt, pair, lb, ub, notes)
-        self._layout.fill(configuration, dt)
+        self._layout.fill(configuration, dt, native=self.jit)
         result, qp_from = None, None
         if compiled:
             box = (pair[1].scale * dt, pair[0].margin) if pair else None

@@ -48,14 +48,55 @@ def kernel_calls(monkeypatch):
     return codes
 
 
+#: Where a level needs a QP, the native rows' rounding (1e-16, see
+#: test_native_rows_equal_the_python_rows) reaches the velocity through the QP's conditioning:
+#: a lower level's optimum is unique only up to the damping (1e-12 here), so two exact solvers
+#: on rows that differ by rounding agree to about 1e-7, not 1e-10 (in velocity, and in how a
+#: level's residual splits between its tasks).
+QP_TOL = 1e-6
+
+
 def _compare(a, b, tag):
     scale = max(1.0, float(np.abs(b.velocity).max()))
     err = float(np.abs(a.velocity - b.velocity).max())
-    assert err <= TOL * scale, f"{tag}: |v_jit - v_numpy| = {err:.3g}"
+    closed = all(i.method in ("closed_form", "empty") for i in b.levels)
+    tol = TOL if closed else QP_TOL
+    assert err <= tol * scale, f"{tag}: |v_jit - v_numpy| = {err:.3g}"
     assert a.status == b.status, tag
     assert [(i.method, i.rank) for i in a.levels] == [(i.method, i.rank) for i in b.levels], tag
     for name, rep in b.tasks.items():
-        assert abs(a.tasks[name].residual - rep.residual) <= 1e-9, (tag, name)
+        res_tol = 1e-9 if closed else QP_TOL * max(1.0, rep.residual)
+        assert abs(a.tasks[name].residual - rep.residual) <= res_tol, (tag, name)
+
+
+def _blocks(layout):
+    return [block for pair in layout.blocks for block in pair]
+
+
+def test_native_rows_equal_the_python_rows():
+    """The built-in tasks' rows from the native core (src/native/task_rows.cpp) equal their
+    Python fill_rows (Pinocchio's Python API and NumPy) to rounding, on every random stack;
+    tasks the native core does not know (masked, bounded, other classes) keep their Python
+    rows, so at least some stacks mix both."""
+    from wbik.cascade.layout import RowLayout
+    from wbik.cascade.native_rows import takes_native_rows
+
+    native_tasks = python_tasks = 0
+    for seed in range(N_STACKS):
+        robot, stack, conf, dt = build_case(seed)
+        for task in stack.tasks:
+            task.bind(robot)
+            native_tasks += takes_native_rows(task)
+            python_tasks += not takes_native_rows(task)
+        fast, ref = RowLayout(stack.levels, robot.nv), RowLayout(stack.levels, robot.nv)
+        fast.use_native_rows(robot)
+        fast.fill(conf, dt, native=True)
+        ref.fill(conf, dt)
+        for a, b in zip(_blocks(fast), _blocks(ref)):
+            np.testing.assert_allclose(a.J, b.J, rtol=0, atol=1e-13, err_msg=f"stack {seed}")
+            np.testing.assert_allclose(a.lo, b.lo, rtol=0, atol=1e-13, err_msg=f"stack {seed}")
+            np.testing.assert_allclose(a.hi, b.hi, rtol=0, atol=1e-13, err_msg=f"stack {seed}")
+    assert native_tasks >= 50 and python_tasks >= 10, (native_tasks, python_tasks)
 
 
 @pytest.mark.parametrize("gain", [None, 1e-3], ids=["as-built", "small-gains"])

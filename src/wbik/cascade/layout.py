@@ -9,9 +9,14 @@ allocates no row storage; the compiled path takes the arrays as they are.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from wbik.cascade.records import LevelRows
+
+if TYPE_CHECKING:
+    from wbik.cascade.native_rows import NativeRows
 
 _EMPTY = np.zeros(0)
 
@@ -54,9 +59,17 @@ class RowBlock:
             (t, lo[s], cost[s]) for t, s in zip(tasks, self.slices) if t.lm_damping
         ] if self.equality else []  # fmt: skip
 
-    def fill(self, configuration, dt: float) -> None:
-        for task, J, lo, hi in self._views:
+        self._python_views = self._views
+
+    def fill(self, configuration, dt: float, native: bool = False) -> None:
+        """Each task writes its rows; with ``native``, only those the native rows leave."""
+        for task, J, lo, hi in self._python_views if native else self._views:
             task.fill_rows(configuration, dt, J, lo, hi)
+
+    def leave_to_native(self, tasks: set[int]) -> None:
+        """The tasks (by ``id``) whose rows :class:`~wbik.cascade.native_rows.NativeRows`
+        writes: :meth:`fill` with ``native`` skips them."""
+        self._python_views = [v for v in self._views if id(v[0]) not in tasks]
 
 
 class RowLayout:
@@ -121,16 +134,37 @@ class RowLayout:
         while last >= 0 and self.levels[last].empty:
             last -= 1
         self.last = last
+        self._native: NativeRows | None = None
 
     @property
     def hard(self) -> tuple[RowBlock, RowBlock]:
         """Level 0's equality and inequality blocks (the hard tasks)."""
         return self.blocks[0]
 
-    def fill(self, configuration, dt: float) -> None:
-        """Every task writes its rows at ``configuration``; the damped levels' ``mu``."""
+    def use_native_rows(self, robot) -> None:
+        """Have the native core write the rows of the tasks it knows
+        (:func:`~wbik.cascade.native_rows.takes_native_rows`) when :meth:`fill` is asked to."""
+        from wbik.cascade.native_rows import NativeRows, takes_native_rows
+
+        placed = [
+            (task, rows.start)
+            for block in self._filled
+            for task, rows in zip(block.tasks, block.rows)
+            if takes_native_rows(task)
+        ]
+        self._native = NativeRows(placed, robot, self.arrays[:2]) if placed else None
+        native_ids = {id(task) for task, _ in placed}
         for block in self._filled:
-            block.fill(configuration, dt)
+            block.leave_to_native(native_ids)
+
+    def fill(self, configuration, dt: float, native: bool = False) -> None:
+        """Every task writes its rows at ``configuration`` (with ``native``, the native core
+        those it knows, after :meth:`use_native_rows`); the damped levels' ``mu``."""
+        native = native and self._native is not None
+        if native and self._native is not None:
+            self._native.fill(configuration)
+        for block in self._filled:
+            block.fill(configuration, dt, native)
         for k, damped in self._damped:
             mu = 0.0
             for task, r, cost in damped:

@@ -74,6 +74,12 @@ class PostureTask(Task):
         if self.target is not None:
             check_q(self.target, self._unit_idx, robot.nq, f"{self.name}: target")
 
+    @property
+    def indices(self) -> np.ndarray:
+        """The velocity coordinates the task drives (its rows are these rows of the identity),
+        in row order; empty before :meth:`bind`."""
+        return self._idx
+
     def set_target(self, q_target: ArrayLike) -> None:
         """Set the target configuration (nq,): finite, with unit quaternions and (cos, sin)
         pairs as in :meth:`wbik.Configuration.check_configuration` (checked here once the task

@@ -1,0 +1,101 @@
+"""The built-in tasks whose rows the native core writes (``TaskRows`` of :mod:`wbik.native`,
+``src/native/task_rows.cpp``): one kinematics pass and every such task's rows in one call.
+
+A task takes this path when its class is one of :data:`KINDS` exactly (a subclass may change
+the error or the rows), it keeps every axis, it is an equality (no bounds) and its gain is a
+number; every other task fills its rows in Python, into the same arrays. ``Solver(jit=False)``
+fills every task in Python: the reference the native rows are tested against.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from wbik import native
+from wbik.exceptions import InvalidInputError
+from wbik.tasks import (
+    CoMTask,
+    DampingTask,
+    FrameTask,
+    JointTask,
+    OrientationTask,
+    PositionTask,
+    PostureTask,
+)
+from wbik.tasks.base import Task
+
+#: Task class -> the native kind (src/native/task_rows.hpp, ``RowKind``).
+KINDS: dict[type, int] = {
+    FrameTask: 0,
+    PositionTask: 1,
+    OrientationTask: 2,
+    PostureTask: 3,
+    JointTask: 3,
+    CoMTask: 4,
+    DampingTask: 5,
+}
+
+_NO_GOAL = np.zeros(0)
+
+
+def takes_native_rows(task: Task) -> bool:
+    """Whether the native core writes ``task``'s rows (see the module docstring)."""
+    return (
+        type(task) in KINDS
+        and task.fills_in_place
+        and isinstance(task.gain, (int, float))
+        and not isinstance(task.gain, bool)
+    )
+
+
+class NativeRows:
+    """The native rows of some tasks of one layout on one robot.
+
+    Parameters
+    ----------
+    placed : list of (Task, int)
+        Each task that :func:`takes_native_rows` with its first row in the layout's arrays.
+    robot : Robot
+    arrays : (J, lo)
+        The layout's row arrays that the native call writes.
+    """
+
+    def __init__(self, placed: list[tuple[Task, int]], robot: Any, arrays: tuple) -> None:
+        self._rows = native.TaskRows(native.serialize_model(robot.model))
+        self._J, self._lo = arrays
+        self._tasks: list[tuple[Task, int, int]] = []
+        for task, row in placed:
+            kind = KINDS[type(task)]
+            frame = int(getattr(task, "frame_id", 0)) if kind <= 2 else 0
+            if kind == 3:
+                selection = [int(i) for i in task.indices]  # type: ignore[attr-defined]
+            elif kind == 5:
+                selection = list(range(robot.nv))
+            else:
+                selection = []
+            k = self._rows.add(kind, frame, row, selection)
+            self._tasks.append((task, k, kind))
+
+    def fill(self, configuration: Any) -> None:
+        """Each task's gain and target, then the kinematics at ``configuration.q`` and the
+        rows, in one native call."""
+        rows = self._rows
+        for task, k, kind in self._tasks:
+            rows.set(k, float(task.gain), _goal(task, kind))
+        rows.fill(configuration.q, self._J, self._lo)
+
+
+def _goal(task: Any, kind: int) -> np.ndarray:
+    """The task's target in the layout ``TaskRows.set`` reads."""
+    if kind == 5:
+        return _NO_GOAL
+    target = task.target
+    if target is None:
+        raise InvalidInputError(f"{task.name}: no target set (call set_target first)")
+    if kind == 0:
+        return target.homogeneous.ravel()
+    if kind == 2:
+        return np.ravel(target)
+    return target
