@@ -1,4 +1,5 @@
 // The built-in tasks' native rows (wbik.cascade.native_rows drives them).
+#include <nanobind/stl/tuple.h>
 #include <nanobind/stl/vector.h>
 
 #include "bindings.hpp"
@@ -77,7 +78,50 @@ void bind_task_rows(nb::module_& m) {
             nb::gil_scoped_release release;
             self.fill(map(q), Jm, lom);
           },
-          "q"_a, "J"_a, "lo"_a, "Kinematics at q and every task's rows into J and lo.");
+          "q"_a, "J"_a, "lo"_a, "Kinematics at q and every task's rows into J and lo.")
+      .def(
+          "refine",
+          [](TaskRows& self, const Vec& q, const Vec& dq, const Vec& lb, const Vec& ub,
+             double tolerance, const std::vector<int>& hard, const Mat& J, const Vec& lo,
+             int max_iterations) {
+            const auto nv = static_cast<size_t>(self.model().nv);
+            require(q.shape(0) == static_cast<size_t>(self.model().nq) && dq.shape(0) == nv &&
+                        lb.shape(0) == nv && ub.shape(0) == nv,
+                    "TaskRows.refine: q has nq entries, dq, lb, ub nv");
+            require(J.shape(1) == nv && lo.shape(0) == J.shape(0),
+                    "TaskRows.refine: J is rows x nv and lo has one entry per row");
+            for (int k : hard) {
+              require(k >= 0 && static_cast<size_t>(k) < self.size(), "TaskRows.refine: no such task");
+              const RowTask& t = self.task(static_cast<size_t>(k));
+              require(t.kind == RowKind::kFrame || t.kind == RowKind::kPosition ||
+                          t.kind == RowKind::kOrientation || t.kind == RowKind::kPosture,
+                      "TaskRows.refine: a hard task must be a frame, position, orientation or "
+                      "posture task");
+              require(t.gain > 0, "TaskRows.refine: a refined task needs gain > 0");
+              require(static_cast<size_t>(t.row + t.dim()) <= J.shape(0),
+                      "TaskRows.refine: a task's rows end past J");
+            }
+            Eigen::Map<const RowMatrix> Jc(J.data(), static_cast<Eigen::Index>(J.shape(0)),
+                                           static_cast<Eigen::Index>(J.shape(1)));
+            // refine reads J and lo only; the maps are const in spirit.
+            Eigen::Map<RowMatrix> Jm(const_cast<double*>(Jc.data()), Jc.rows(), Jc.cols());
+            Eigen::Map<Eigen::VectorXd> lom(const_cast<double*>(lo.data()),
+                                            static_cast<Eigen::Index>(lo.shape(0)));
+            Refinement r;
+            {
+              nb::gil_scoped_release release;
+              r = self.refine(map(q), Eigen::VectorXd(map(dq)), map(lb), map(ub), tolerance, hard,
+                              Jm, lom, max_iterations);
+            }
+            auto* out = new std::vector<double>(r.dq.data(), r.dq.data() + r.dq.size());
+            nb::capsule owner(out, [](void* p) noexcept { delete static_cast<std::vector<double>*>(p); });
+            nb::ndarray<nb::numpy, double, nb::ndim<1>> dq_out(out->data(), {out->size()}, owner);
+            return std::make_tuple(r.handed_over, r.corrected, dq_out, r.residuals);
+          },
+          "q"_a, "dq"_a, "lb"_a, "ub"_a, "tolerance"_a, "hard"_a, "J"_a, "lo"_a,
+          "max_iterations"_a,
+          "The contact refinement of hard equality tasks: (handed_over, corrected, dq, "
+          "residuals).");
 }
 
 }  // namespace wbik::bindings

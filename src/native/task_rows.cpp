@@ -6,6 +6,7 @@
 #include <pinocchio/algorithm/joint-configuration.hpp>
 #include <pinocchio/spatial/explog.hpp>
 
+#include <Eigen/Cholesky>
 #include <stdexcept>
 
 namespace wbik {
@@ -24,7 +25,12 @@ int RowTask::dim() const {
 }
 
 TaskRows::TaskRows(pinocchio::Model model)
-    : model_(std::move(model)), data_(model_), Jframe_(6, model_.nv), dq_goal_(model_.nv) {}
+    : model_(std::move(model)),
+      data_(model_),
+      scratch_(model_),
+      q_plus_(model_.nq),
+      Jframe_(6, model_.nv),
+      dq_goal_(model_.nv) {}
 
 int TaskRows::add(RowKind kind, pinocchio::FrameIndex frame, int row, std::vector<int> selection) {
   if (frame >= model_.frames.size()) throw std::invalid_argument("TaskRows.add: no such frame");
@@ -41,64 +47,181 @@ int TaskRows::add(RowKind kind, pinocchio::FrameIndex frame, int row, std::vecto
   return static_cast<int>(tasks_.size()) - 1;
 }
 
+void TaskRows::write_rows(const RowTask& t, pinocchio::Data& data,
+                          const Eigen::Ref<const Eigen::VectorXd>& q, Eigen::Ref<RowMatrix> rows,
+                          Eigen::Ref<Eigen::VectorXd> target) {
+  switch (t.kind) {
+    case RowKind::kFrame: {
+      const pinocchio::SE3 M = t.goal.actInv(data.oMf[t.frame]);
+      Jframe_.setZero();
+      pinocchio::getFrameJacobian(model_, data, t.frame, pinocchio::LOCAL, Jframe_);
+      pinocchio::Jlog6(M, Jlog6_);
+      rows.noalias() = Jlog6_ * Jframe_;
+      target = -t.gain * pinocchio::log6(M).toVector();
+      break;
+    }
+    case RowKind::kPosition: {
+      Jframe_.setZero();
+      pinocchio::getFrameJacobian(model_, data, t.frame, pinocchio::LOCAL_WORLD_ALIGNED, Jframe_);
+      rows = Jframe_.topRows<3>();
+      target = t.gain * (t.goal.translation() - data.oMf[t.frame].translation());
+      break;
+    }
+    case RowKind::kOrientation: {
+      const Eigen::Matrix3d R = t.goal.rotation().transpose() * data.oMf[t.frame].rotation();
+      Jframe_.setZero();
+      pinocchio::getFrameJacobian(model_, data, t.frame, pinocchio::LOCAL, Jframe_);
+      Eigen::Matrix3d Jlog3;
+      pinocchio::Jlog3(R, Jlog3);
+      rows.noalias() = Jlog3 * Jframe_.bottomRows<3>();
+      target = -t.gain * pinocchio::log3(R);
+      break;
+    }
+    case RowKind::kPosture: {
+      pinocchio::difference(model_, t.q_goal, q, dq_goal_);
+      rows.setZero();
+      for (int i = 0; i < t.dim(); ++i) {
+        rows(i, t.selection[i]) = 1.0;
+        target[i] = -t.gain * dq_goal_[t.selection[i]];
+      }
+      break;
+    }
+    case RowKind::kCoM: {
+      rows = data.Jcom;
+      target = -t.gain * (data.com[0] - t.point);
+      break;
+    }
+    case RowKind::kDamping: {
+      rows.setZero();
+      for (int i = 0; i < t.dim(); ++i) rows(i, t.selection[i]) = 1.0;
+      target.setZero();
+      break;
+    }
+  }
+}
+
 void TaskRows::fill(const Eigen::Ref<const Eigen::VectorXd>& q, Eigen::Map<RowMatrix>& J,
                     Eigen::Map<Eigen::VectorXd>& lo) {
   pinocchio::computeJointJacobians(model_, data_, q);
   pinocchio::updateFramePlacements(model_, data_);
   // From the joint Jacobians just computed: no second kinematics pass.
   if (needs_com_) pinocchio::jacobianCenterOfMass(model_, data_, false);
-  for (const auto& t : tasks_) {
-    auto rows = J.middleRows(t.row, t.dim());
-    auto target = lo.segment(t.row, t.dim());
-    switch (t.kind) {
-      case RowKind::kFrame: {
-        const pinocchio::SE3 M = t.goal.actInv(data_.oMf[t.frame]);
-        Jframe_.setZero();
-        pinocchio::getFrameJacobian(model_, data_, t.frame, pinocchio::LOCAL, Jframe_);
-        pinocchio::Jlog6(M, Jlog6_);
-        rows.noalias() = Jlog6_ * Jframe_;
-        target = -t.gain * pinocchio::log6(M).toVector();
-        break;
+  for (const auto& t : tasks_)
+    write_rows(t, data_, q, J.middleRows(t.row, t.dim()), lo.segment(t.row, t.dim()));
+}
+
+Eigen::VectorXd TaskRows::placement_error(const RowTask& t, const pinocchio::Data& data,
+                                          const Eigen::Ref<const Eigen::VectorXd>& q) {
+  switch (t.kind) {
+    case RowKind::kFrame:
+      return pinocchio::log6(t.goal.actInv(data.oMf[t.frame])).toVector();
+    case RowKind::kPosition:
+      return data.oMf[t.frame].translation() - t.goal.translation();
+    case RowKind::kOrientation:
+      return pinocchio::log3(t.goal.rotation().transpose() * data.oMf[t.frame].rotation());
+    case RowKind::kPosture: {
+      pinocchio::difference(model_, t.q_goal, q, dq_goal_);
+      Eigen::VectorXd e(t.dim());
+      for (int i = 0; i < t.dim(); ++i) e[i] = dq_goal_[t.selection[i]];
+      return e;
+    }
+    default:
+      throw std::logic_error("TaskRows: no placement error for this kind");
+  }
+}
+
+double TaskRows::measure(const Eigen::Ref<const Eigen::VectorXd>& q, const Eigen::VectorXd& dq,
+                         const std::vector<int>& hard, const std::vector<Eigen::VectorXd>& targets,
+                         std::vector<double>& residuals, Eigen::VectorXd& miss) {
+  pinocchio::integrate(model_, q, dq, q_plus_);
+  pinocchio::framesForwardKinematics(model_, scratch_, q_plus_);
+  residuals.clear();
+  int rows = 0;
+  for (int k : hard) rows += tasks_[k].dim();
+  miss.resize(rows);
+  double worst = 0.0;
+  int row = 0;
+  for (size_t i = 0; i < hard.size(); ++i) {
+    const RowTask& t = tasks_[hard[i]];
+    const Eigen::VectorXd d = targets[i] - placement_error(t, scratch_, q_plus_);
+    miss.segment(row, t.dim()) = d;
+    row += t.dim();
+    residuals.push_back(d.norm());
+    worst = std::max(worst, residuals.back());
+  }
+  return worst;
+}
+
+Refinement TaskRows::refine(const Eigen::Ref<const Eigen::VectorXd>& q, const Eigen::VectorXd& dq,
+                            const Eigen::Ref<const Eigen::VectorXd>& lb,
+                            const Eigen::Ref<const Eigen::VectorXd>& ub, double tolerance,
+                            const std::vector<int>& hard, const Eigen::Map<RowMatrix>& J,
+                            const Eigen::Map<Eigen::VectorXd>& lo, int max_iterations) {
+  Refinement best;
+  // The one-step targets (1 - gain) e(q), from the rows J dq = -gain e at q.
+  std::vector<Eigen::VectorXd> targets;
+  int m = 0;
+  for (int k : hard) {
+    const RowTask& t = tasks_[k];
+    targets.push_back((t.gain - 1.0) / t.gain * lo.segment(t.row, t.dim()));
+    m += t.dim();
+  }
+  Eigen::VectorXd miss, miss_new;
+  std::vector<double> residuals;
+  double worst = measure(q, dq, hard, targets, best.residuals, miss);
+  best.dq = dq;
+  Eigen::VectorXd q_best_plus = q_plus_;
+  RowMatrix Jc(m, model_.nv);
+  Eigen::VectorXd scratch_target(m);
+  for (int i = 0; i < max_iterations; ++i) {
+    if (worst <= (i ? tolerance : 0.0)) break;
+    // The first correction uses the step's own rows at q; later ones the rows at q (+) dq.
+    int row = 0;
+    if (i == 0) {
+      for (int k : hard) {
+        const RowTask& t = tasks_[k];
+        Jc.middleRows(row, t.dim()) = J.middleRows(t.row, t.dim());
+        row += t.dim();
       }
-      case RowKind::kPosition: {
-        Jframe_.setZero();
-        pinocchio::getFrameJacobian(model_, data_, t.frame, pinocchio::LOCAL_WORLD_ALIGNED, Jframe_);
-        rows = Jframe_.topRows<3>();
-        target = t.gain * (t.goal.translation() - data_.oMf[t.frame].translation());
-        break;
-      }
-      case RowKind::kOrientation: {
-        const Eigen::Matrix3d R = t.goal.rotation().transpose() * data_.oMf[t.frame].rotation();
-        Jframe_.setZero();
-        pinocchio::getFrameJacobian(model_, data_, t.frame, pinocchio::LOCAL, Jframe_);
-        Eigen::Matrix3d Jlog3;
-        pinocchio::Jlog3(R, Jlog3);
-        rows.noalias() = Jlog3 * Jframe_.bottomRows<3>();
-        target = -t.gain * pinocchio::log3(R);
-        break;
-      }
-      case RowKind::kPosture: {
-        pinocchio::difference(model_, t.q_goal, q, dq_goal_);
-        rows.setZero();
-        for (int i = 0; i < t.dim(); ++i) {
-          rows(i, t.selection[i]) = 1.0;
-          target[i] = -t.gain * dq_goal_[t.selection[i]];
-        }
-        break;
-      }
-      case RowKind::kCoM: {
-        rows = data_.Jcom;
-        target = -t.gain * (data_.com[0] - t.point);
-        break;
-      }
-      case RowKind::kDamping: {
-        rows.setZero();
-        for (int i = 0; i < t.dim(); ++i) rows(i, t.selection[i]) = 1.0;
-        target.setZero();
-        break;
+    } else {
+      pinocchio::computeJointJacobians(model_, scratch_, q_best_plus);
+      pinocchio::updateFramePlacements(model_, scratch_);
+      for (int k : hard) {
+        const RowTask& t = tasks_[k];
+        write_rows(t, scratch_, q_best_plus, Jc.middleRows(row, t.dim()),
+                   scratch_target.segment(row, t.dim()));
+        row += t.dim();
       }
     }
+    // The least-norm correction: delta = J^T (J J^T + mu I)^-1 r.
+    Eigen::MatrixXd G = Jc * Jc.transpose();
+    G.diagonal().array() += 1e-12 * std::max(G.diagonal().maxCoeff(), 1.0);
+    Eigen::LLT<Eigen::MatrixXd> llt(G);
+    if (llt.info() != Eigen::Success) {
+      best.handed_over = true;
+      return best;
+    }
+    const Eigen::VectorXd delta = Jc.transpose() * llt.solve(miss);
+    if (((delta - (lb - best.dq)).array() < 0).any() || ((delta - (ub - best.dq)).array() > 0).any() ||
+        !delta.allFinite()) {
+      best.handed_over = true;  // a bounded least squares: the Python refinement's
+      return best;
+    }
+    // Compose on the manifold from q (+) dq, then express the step from q again.
+    Eigen::VectorXd q_new(model_.nq), dq_new(model_.nv);
+    pinocchio::integrate(model_, q_best_plus, delta, q_new);
+    pinocchio::difference(model_, q, q_new, dq_new);
+    dq_new = dq_new.cwiseMax(lb).cwiseMin(ub);
+    const double w = measure(q, dq_new, hard, targets, residuals, miss_new);
+    if (!(w < worst)) break;  // strictly better, NaN-safe
+    worst = w;
+    best.dq = dq_new;
+    best.residuals = residuals;
+    best.corrected = true;
+    miss = miss_new;
+    q_best_plus = q_plus_;
   }
+  return best;
 }
 
 }  // namespace wbik

@@ -37,6 +37,16 @@ struct RowTask {
   int dim() const;
 };
 
+// What TaskRows::refine returns: the step to return, each task's residual at q + dq, whether
+// the correction was kept; or `handed_over` when a case needs the Python refinement (a
+// correction outside the joint box, a singular correction system).
+struct Refinement {
+  bool handed_over = false;
+  bool corrected = false;
+  Eigen::VectorXd dq;
+  std::vector<double> residuals;
+};
+
 class TaskRows {
  public:
   explicit TaskRows(pinocchio::Model model);
@@ -47,10 +57,32 @@ class TaskRows {
   // Kinematics at q, then every task's rows into J (row-major, nv columns) and lo.
   void fill(const Eigen::Ref<const Eigen::VectorXd>& q, Eigen::Map<RowMatrix>& J,
             Eigen::Map<Eigen::VectorXd>& lo);
+  // The contact refinement of src/wbik/refinement.py for hard equality tasks `hard` (indices
+  // of frame, position, orientation or posture tasks with gain > 0, their rows at q in J, lo
+  // from fill): measure them at q + dq against their one-step targets, correct with the
+  // least-norm Gauss-Newton step while that helps (at most `max_iterations`).
+  Refinement refine(const Eigen::Ref<const Eigen::VectorXd>& q, const Eigen::VectorXd& dq,
+                    const Eigen::Ref<const Eigen::VectorXd>& lb,
+                    const Eigen::Ref<const Eigen::VectorXd>& ub, double tolerance,
+                    const std::vector<int>& hard, const Eigen::Map<RowMatrix>& J,
+                    const Eigen::Map<Eigen::VectorXd>& lo, int max_iterations);
 
  private:
+  // A task's rows (J, -gain e) at the kinematics held in `data` (joint Jacobians computed).
+  void write_rows(const RowTask& t, pinocchio::Data& data, const Eigen::Ref<const Eigen::VectorXd>& q,
+                  Eigen::Ref<RowMatrix> rows, Eigen::Ref<Eigen::VectorXd> target);
+  // A task's error from the placements in `data` and q alone.
+  Eigen::VectorXd placement_error(const RowTask& t, const pinocchio::Data& data,
+                                  const Eigen::Ref<const Eigen::VectorXd>& q);
+  // Residuals |target_i - e_i(q (+) dq)| and the misses d_i (stacked), scratch at q (+) dq.
+  double measure(const Eigen::Ref<const Eigen::VectorXd>& q, const Eigen::VectorXd& dq,
+                 const std::vector<int>& hard, const std::vector<Eigen::VectorXd>& targets,
+                 std::vector<double>& residuals, Eigen::VectorXd& miss);
+
   pinocchio::Model model_;
   pinocchio::Data data_;
+  pinocchio::Data scratch_;  // the refinement's kinematics at q (+) dq
+  Eigen::VectorXd q_plus_;
   std::vector<RowTask> tasks_;
   bool needs_com_ = false;
   pinocchio::Data::Matrix6x Jframe_;

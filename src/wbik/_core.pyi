@@ -98,3 +98,15 @@ class TaskRows:
     def fill(
         self, q: NDArray[np.float64], J: NDArray[np.float64], lo: NDArray[np.float64]
     ) -> None: ...
+    def refine(
+        self,
+        q: NDArray[np.float64],
+        dq: NDArray[np.float64],
+        lb: NDArray[np.float64],
+        ub: NDArray[np.float64],
+        tolerance: float,
+        hard: list[int],
+        J: NDArray[np.float64],
+        lo: NDArray[np.float64],
+        max_iterations: int,
+    ) -> tuple[bool, bool, NDArray[np.float64], list[float]]: ...

@@ -84,8 +84,16 @@ class ContactRefinement:
         The solver's level-0 row blocks (their tasks, rows at ``q`` and row slices).
     """
 
-    def __init__(self, eq_block, ineq_block):
+    def __init__(self, eq_block, ineq_block, native_rows=None):
         self.eq, self.ineq = eq_block, ineq_block
+        # The native refinement applies when every hard task is an equality whose native rows
+        # have a placement error (frame, position, orientation, posture): same maths, in C++.
+        self._native = None
+        if native_rows is not None and not ineq_block.tasks and eq_block.tasks:
+            found = [native_rows.index(t) for t in eq_block.tasks]
+            if all(f is not None and f[1] <= 3 for f in found):
+                self._native = native_rows
+                self._native_index = [f[0] for f in found if f is not None]
         self._scratch: Configuration | None = None
         self._qp = None
         # Frame placements suffice (no Jacobians at q ⊕ dq) when every equality task's error
@@ -93,11 +101,24 @@ class ContactRefinement:
         # its own correction rows; the first step that finds otherwise turns it off.
         self._placements = all(hasattr(t, "correction_rows") for t in ineq_block.tasks)
 
-    def apply(self, configuration: Configuration, dq, dt, lb, ub, tolerance: float) -> Refined:
+    def apply(
+        self, configuration: Configuration, dq, dt, lb, ub, tolerance: float, native: bool = False
+    ) -> Refined:
         """The checked correction of ``dq`` (the cascade's step at ``configuration``): one
         correction when a hard task is off at all, up to :data:`MAX_ITERATIONS` while one is
         off by more than ``tolerance``, each kept only when it leaves the hard tasks better
-        off."""
+        off. With ``native`` (and native rows for every hard task), the native core runs it;
+        a correction that needs the bounded least squares is handed back to this code."""
+        if native and self._native is not None:
+            tasks = [t for t in self.eq.tasks if t.gain > 0]
+            if tasks:
+                hard = [k for t, k in zip(self.eq.tasks, self._native_index) if t.gain > 0]
+                handed_over, corrected, dq_new, residuals = self._native.refine(
+                    configuration, dq, lb, ub, tolerance, hard, MAX_ITERATIONS
+                )
+                if not handed_over:
+                    names = {t.name: r for t, r in zip(tasks, residuals)}
+                    return Refined(dq_new, names, {}, corrected)
         if self._scratch is None or self._scratch.robot is not configuration.robot:
             self._scratch = Configuration(configuration.robot, configuration.q)
         eq = self.eq

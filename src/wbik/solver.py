@@ -167,7 +167,7 @@ class Solver:
         self._layout = RowLayout(self.stack.levels, n)
         self._layout.use_native_rows(robot)
         self._compiled = CompiledCascade(self._layout, robot)
-        self._refinement = ContactRefinement(*self._layout.hard)
+        self._refinement = ContactRefinement(*self._layout.hard, self._layout.native_rows)
         self._lb = np.empty(n)
         self._ub = np.empty(n)
         # The default limit pair is written in one pass; the list is compared each step, so a
@@ -245,7 +245,9 @@ class Solver:
         # Refine only a step that holds its hard tasks: an infeasible one is already the
         # least-violating motion within the bounds, which a correction would undo.
         if self.contact_refinement and status in ("ok", "recovering") and (eq0.m or hard.m):
-            refined = self._refinement.apply(configuration, dq, dt, lb, ub, self.tolerance)
+            refined = self._refinement.apply(
+                configuration, dq, dt, lb, ub, self.tolerance, native=self.jit
+            )
             dq, measured = refined.dq, refined.residuals
             # What the returned step leaves: a hard task off its target at q + dq by more than
             # the tolerance (a large step's second-order error, a pair pushed inside d_s) is

@@ -157,6 +157,11 @@ class RowLayout:
         for block in self._filled:
             block.leave_to_native(native_ids)
 
+    @property
+    def native_rows(self) -> NativeRows | None:
+        """The native rows of :meth:`use_native_rows` (``None`` when no task takes them)."""
+        return self._native
+
     def fill(self, configuration, dt: float, native: bool = False) -> None:
         """Every task writes its rows at ``configuration`` (with ``native``, the native core
         those it knows, after :meth:`use_native_rows`); the damped levels' ``mu``."""

@@ -78,6 +78,23 @@ class NativeRows:
             k = self._rows.add(kind, frame, row, selection)
             self._tasks.append((task, k, kind))
 
+    def index(self, task: Task) -> tuple[int, int] | None:
+        """``(native index, kind)`` of a task whose rows this object writes, else ``None``."""
+        for t, k, kind in self._tasks:
+            if t is task:
+                return k, kind
+        return None
+
+    def refine(
+        self, configuration: Any, dq: np.ndarray, lb: np.ndarray, ub: np.ndarray,
+        tolerance: float, hard: list[int], max_iterations: int,
+    ) -> tuple[bool, bool, np.ndarray, list[float]]:  # fmt: skip
+        """The native contact refinement of the hard tasks ``hard`` (native indices), from the
+        rows the last :meth:`fill` wrote (see :class:`wbik.refinement.ContactRefinement`)."""
+        return self._rows.refine(
+            configuration.q, dq, lb, ub, tolerance, hard, self._J, self._lo, max_iterations
+        )
+
     def fill(self, configuration: Any) -> None:
         """Each task's gain and target, then the kinematics at ``configuration.q`` and the
         rows, in one native call."""
