@@ -18,17 +18,17 @@ endif()
 
 find_package(Python 3.10 REQUIRED COMPONENTS Interpreter Development.Module)
 
-# Where the cmeel wheels (pin, its dependencies, cmeel-eigen) put their CMake packages: the
-# site-packages that holds `pinocchio`, found without importing it.
+# Where the cmeel wheels (pin, its dependencies, cmeel-eigen) put their CMake packages
+# (cmake/cmeel_prefixes.py says why there can be several and which comes first).
 execute_process(
-  COMMAND "${Python_EXECUTABLE}" -c
-          "import importlib.util, pathlib; s = importlib.util.find_spec('pinocchio'); print(pathlib.Path(s.origin).resolve().parents[4]) if s else print('')"
-  OUTPUT_VARIABLE WBIK_CMEEL_PREFIX OUTPUT_STRIP_TRAILING_WHITESPACE)
-if(NOT WBIK_CMEEL_PREFIX)
+  COMMAND "${Python_EXECUTABLE}" "${CMAKE_CURRENT_SOURCE_DIR}/cmake/cmeel_prefixes.py"
+  OUTPUT_VARIABLE WBIK_CMEEL_PREFIXES OUTPUT_STRIP_TRAILING_WHITESPACE)
+if(NOT WBIK_CMEEL_PREFIXES)
   message(FATAL_ERROR "wbik's native core builds against the `pin` wheel, which is not installed "
                       "in ${Python_EXECUTABLE}'s environment")
 endif()
-list(APPEND CMAKE_PREFIX_PATH "${WBIK_CMEEL_PREFIX}")
+message(STATUS "wbik: cmeel prefixes ${WBIK_CMEEL_PREFIXES}")
+list(PREPEND CMAKE_PREFIX_PATH ${WBIK_CMEEL_PREFIXES})
 
 execute_process(
   COMMAND "${Python_EXECUTABLE}" -m nanobind --cmake_dir
