@@ -5,17 +5,18 @@ loading and may be shared by many :class:`wbik.Configuration` objects (the per-s
 
 Robots come from the registry (``robots/*.toml``, see :func:`load_robot`), from a URDF
 (:meth:`Robot.from_urdf`), an MJCF file (:meth:`Robot.from_mjcf`) or a Denavit-Hartenberg table
-(:meth:`Robot.from_dh`, in :mod:`wbik.dh`).
+(:meth:`Robot.from_dh`); the files are read in :mod:`wbik.model_files` and :mod:`wbik.dh`.
+
+Why the registry stays here (a little over 500 lines): its folder is this module's
+``robots_dir``, which callers (the tests) patch to point it elsewhere, and a pickled registry
+robot comes back through this module's ``_rebuild``, under the registry's lock.
 """
 
 from __future__ import annotations
 
-import fnmatch
 import functools
-import os
 import pickle
 import sys
-import tempfile
 import threading
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -27,16 +28,21 @@ import pinocchio as pin
 from wbik._checks import did_you_mean
 from wbik._resources import example_robot_data_dir, robots_dir
 from wbik.exceptions import InvalidInputError
+from wbik.model_files import (
+    BASE_TYPES,
+    INFINITE_LIMIT,
+    mjcf_model,
+    model_bytes,
+    model_from_bytes,
+    urdf_model,
+)
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
 
-BASE_TYPES = ("fixed", "planar", "free_flyer")
 FAMILIES = ("arm", "mobile_manipulator", "humanoid", "legged", "other")
-#: Limits at or beyond this magnitude mean "no limit" (Pinocchio stores +-DBL_MAX there).
-_INFINITE = 1e10
 
 
 class Robot:
@@ -118,7 +124,7 @@ class Robot:
                 continue  # continuous (cos/sin), spherical, free-flyer: no position limit
             lo = model.lowerPositionLimit[joint.idx_q]
             hi = model.upperPositionLimit[joint.idx_q]
-            if abs(lo) < _INFINITE and abs(hi) < _INFINITE and lo < hi:
+            if abs(lo) < INFINITE_LIMIT and abs(hi) < INFINITE_LIMIT and lo < hi:
                 q_idx.append(joint.idx_q)
                 v_idx.append(joint.idx_v)
         #: Indices in q and in v of the coordinates that have finite position limits.
@@ -131,7 +137,7 @@ class Robot:
         self.limited_q_index = _as_slice(self.limited_q)
         self.limited_v_index = _as_slice(self.limited_v)
         vmax = model.velocityLimit.copy()
-        vmax[~np.isfinite(vmax) | (vmax <= 0) | (vmax >= _INFINITE)] = np.inf
+        vmax[~np.isfinite(vmax) | (vmax <= 0) | (vmax >= INFINITE_LIMIT)] = np.inf
         #: Velocity limit per tangent coordinate (nv,); ``inf`` where there is none.
         self.velocity_limit = vmax
         self.velocity_limit.setflags(write=False)
@@ -263,7 +269,7 @@ class Robot:
             family=self.family, description=self.description, geometry_loader=loader,
             srdf=self.srdf,
         )  # fmt: skip
-        return (_from_model, (type(self), _model_bytes(self.model), kwargs, geometry))
+        return (_from_model, (type(self), model_bytes(self.model), kwargs, geometry))
 
     def __copy__(self) -> Robot:
         return self
@@ -323,65 +329,20 @@ class Robot:
             Frames by role.
         """
         path = Path(path)
-        if not path.is_file():
-            raise InvalidInputError(f"URDF file not found: {path}")
-        if base not in BASE_TYPES:
-            raise InvalidInputError(f"base must be one of {BASE_TYPES}, got {base!r}")
-        if package_dirs is None:
-            package_dirs = [example_robot_data_dir().parent.parent, path.parent]
-        package_dirs = [str(p) for p in package_dirs]
-        root = {
-            "fixed": None,
-            "planar": pin.JointModelPlanar(),
-            "free_flyer": pin.JointModelFreeFlyer(),
-        }[base]
-        full = (
-            pin.buildModelFromUrdf(str(path))
-            if root is None
-            else pin.buildModelFromUrdf(str(path), root, "root_joint")
+        srdf = None if srdf is None else Path(srdf)
+        model, q_ref, load_geometry, package_dirs = urdf_model(
+            path,
+            base=base,
+            srdf=srdf,
+            package_dirs=package_dirs,
+            lock_joints=lock_joints,
+            reference=reference,
+            joint_values=joint_values,
+            velocity_limit=velocity_limit,
+            velocity_limits=velocity_limits,
+            base_velocity_limit=base_velocity_limit,
+            name=name or path.stem,
         )
-        q_full = pin.neutral(full)
-        if srdf is not None:
-            srdf = Path(srdf)
-            if not srdf.is_file():
-                raise InvalidInputError(f"SRDF file not found: {srdf}")
-            if reference is not None:
-                pin.loadReferenceConfigurations(full, str(srdf), False)
-                states = [entry.key() for entry in full.referenceConfigurations]
-                if reference not in states:
-                    raise InvalidInputError(
-                        f"SRDF {srdf.name} has no group state {reference!r}; it has {sorted(states)}"
-                    )
-                q_full = full.referenceConfigurations[reference].copy()
-        elif reference is not None:
-            raise InvalidInputError(f"reference posture {reference!r} needs an SRDF file")
-        for joint, value in (joint_values or {}).items():
-            _set_joint_value(full, q_full, joint, value, name or path.stem)
-
-        names = list(full.names)[1:]
-        lock_ids = []
-        for pattern in lock_joints:
-            hits = [n for n in names if fnmatch.fnmatchcase(n, pattern)]
-            if not hits:
-                raise InvalidInputError(
-                    f"lock_joints: no joint matches {pattern!r} in {path.name}"
-                    + did_you_mean(pattern, names)
-                )
-            lock_ids += [full.getJointId(n) for n in hits]
-        lock_ids = sorted(set(lock_ids))
-        _rename_clashing_joints(full, lock_ids)
-        model = pin.buildReducedModel(full, lock_ids, q_full) if lock_ids else full.copy()
-        q_ref = _restrict(full, model, q_full)
-        _apply_velocity_limits(model, velocity_limit, velocity_limits, base_velocity_limit, base)
-
-        def load_geometry(
-            kind: Any, _full: pin.Model = full, _ids: list[int] = lock_ids, _q: np.ndarray = q_full
-        ) -> pin.GeometryModel:
-            geom = pin.buildGeomFromUrdf(_full, str(path), kind, package_dirs=package_dirs)
-            if _ids:
-                _, (geom,) = pin.buildReducedModel(_full, [geom], _ids, _q)
-            return geom
-
         robot = cls(
             model,
             name=name or path.stem,
@@ -419,17 +380,7 @@ class Robot:
         A ``freejoint`` at the root becomes a free-flyer base; otherwise the base is fixed.
         """
         path = Path(path)
-        if not path.is_file():
-            raise InvalidInputError(f"MJCF file not found: {path}")
-        model = pin.buildModelFromMJCF(str(path))
-        first = model.joints[1].shortname() if model.njoints > 1 else ""
-        base = {"JointModelFreeFlyer": "free_flyer", "JointModelPlanar": "planar"}.get(
-            first, "fixed"
-        )
-
-        def load_geometry(kind: Any, _model: pin.Model = model) -> pin.GeometryModel:
-            return pin.buildGeomFromMJCF(_model, str(path), kind)
-
+        model, base, load_geometry = mjcf_model(path)
         robot = cls(
             model,
             name=name or path.stem,
@@ -458,93 +409,6 @@ class Robot:
         kwargs.setdefault("family", "arm")
         kwargs.setdefault("frames", {"end_effectors": ["tool"]})
         return cls(model, **kwargs)
-
-
-# ---------------------------------------------------------------------- helpers
-def _set_joint_value(model: pin.Model, q: np.ndarray, joint: str, value: Any, robot: str) -> None:
-    if not model.existJointName(joint):
-        raise InvalidInputError(
-            f"robot {robot!r}: unknown joint {joint!r} in joint values"
-            + did_you_mean(joint, list(model.names))
-        )
-    j = model.joints[model.getJointId(joint)]
-    value = np.atleast_1d(np.asarray(value, dtype=float))
-    if j.nq == 2 and j.nv == 1 and value.size == 1:  # continuous joint: angle -> (cos, sin)
-        value = np.array([np.cos(value[0]), np.sin(value[0])])
-    if value.size != j.nq:
-        raise InvalidInputError(
-            f"robot {robot!r}: joint {joint!r} takes {j.nq} value(s), got {value.size}"
-        )
-    q[j.idx_q : j.idx_q + j.nq] = value
-
-
-def _rename_clashing_joints(model: pin.Model, joint_ids: Sequence[int]) -> None:
-    """Rename the joints about to be locked whose name is also a link's name.
-
-    ``buildReducedModel`` turns a locked joint into a fixed frame named after it and fails with
-    "Several frames match the filter" when a link has that name too (SO-100: joint ``gripper``
-    moves link ``jaw``, below link ``gripper``). Such a joint and its JOINT frame become
-    ``NAME_joint``; the locked joint then survives as the fixed frame ``NAME_joint``.
-    """
-    frame_names = [f.name for f in model.frames]
-    for jid in joint_ids:
-        name = model.names[jid]
-        if frame_names.count(name) < 2:
-            continue
-        new = f"{name}_joint"
-        while new in frame_names or model.existJointName(new):
-            new += "_"
-        for i, frame in enumerate(model.frames):
-            if frame.name == name and frame.type == pin.JOINT and frame.parentJoint == jid:
-                frame.name = new
-                model.frames[i] = frame
-        model.names[jid] = new
-        frame_names = [f.name for f in model.frames]
-
-
-def _restrict(full: pin.Model, reduced: pin.Model, q_full: np.ndarray) -> np.ndarray:
-    """Copy the coordinates of the joints kept in ``reduced`` out of a full-model q."""
-    q = pin.neutral(reduced)
-    for jid in range(1, reduced.njoints):
-        name = reduced.names[jid]
-        src = full.joints[full.getJointId(name)]
-        dst = reduced.joints[jid]
-        q[dst.idx_q : dst.idx_q + dst.nq] = q_full[src.idx_q : src.idx_q + src.nq]
-    return q
-
-
-def _apply_velocity_limits(
-    model: pin.Model,
-    default: float | None,
-    per_joint: Mapping[str, float] | None,
-    base_limit: Sequence[float] | None,
-    base: str,
-) -> None:
-    vmax = model.velocityLimit.copy()
-    first = 2 if base != "fixed" else 1
-    if default is not None:
-        for jid in range(first, model.njoints):
-            j = model.joints[jid]
-            seg = vmax[j.idx_v : j.idx_v + j.nv]
-            bad = ~np.isfinite(seg) | (seg <= 0) | (seg >= _INFINITE)
-            seg[bad] = default
-    for joint, value in (per_joint or {}).items():
-        if not model.existJointName(joint):
-            raise InvalidInputError(f"velocity_limits: unknown joint {joint!r}")
-        j = model.joints[model.getJointId(joint)]
-        vmax[j.idx_v : j.idx_v + j.nv] = value
-    if base != "fixed":
-        j = model.joints[1]
-        if base_limit is not None:
-            limit = np.asarray(base_limit, dtype=float)
-            if limit.shape != (j.nv,):
-                raise InvalidInputError(
-                    f"base_velocity_limit needs {j.nv} values for a {base} base, got {limit.size}"
-                )
-            vmax[j.idx_v : j.idx_v + j.nv] = limit
-        else:
-            vmax[j.idx_v : j.idx_v + j.nv] = np.inf
-    model.velocityLimit = vmax
 
 
 # ---------------------------------------------------------------------- registry
@@ -645,22 +509,8 @@ def _rebuild(recipe: tuple) -> Robot:
         return robot
 
 
-def _model_bytes(model: pin.Model) -> bytes:
-    """Pinocchio's binary serialisation of ``model`` (its text one, which ``pickle`` uses,
-    cannot read back the infinite velocity limits of a floating base)."""
-    buffer = pin.serialization.StreamBuffer()
-    model.saveToBinary(buffer)
-    return bytes(buffer.tobytes())
-
-
 def _from_model(cls, data: bytes, kwargs: dict, geometry: dict) -> Robot:
-    model = pin.Model()
-    with tempfile.TemporaryDirectory() as folder:  # Python cannot fill a StreamBuffer
-        path = os.path.join(folder, "model.bin")
-        with open(path, "wb") as f:
-            f.write(data)
-        model.loadFromBinary(path)
-    robot = cls(model, **kwargs)
+    robot = cls(model_from_bytes(data), **kwargs)
     robot._geometry.update(geometry)
     return robot
 
