@@ -27,8 +27,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from wbik.classic.base import STATUSES, Chain, ClassicIKResult, IKMethod, Target, parse_target
+from wbik.classic.base import IKMethod
 from wbik.classic.ccd import CCDIK
+from wbik.classic.chain import Chain
 from wbik.classic.dls import DampedLeastSquaresIK
 from wbik.classic.fabrik import FABRIKIK
 from wbik.classic.learned import MLP, LearnedIK, LearnedWarmStartIK
@@ -36,6 +37,8 @@ from wbik.classic.nullspace import NullSpaceIK
 from wbik.classic.pinv import PseudoInverseIK
 from wbik.classic.planar_2link import Planar2LinkIK, planar_2link
 from wbik.classic.qp_stack import QPStackIK
+from wbik.classic.result import STATUSES, ClassicIKResult
+from wbik.classic.target import Target, parse_target
 from wbik.classic.ur_analytic import UR_DH, URAnalyticIK, ur_inverse
 from wbik.exceptions import InvalidInputError
 

@@ -33,13 +33,15 @@ from typing import TYPE_CHECKING, Any, TextIO, cast
 
 import numpy as np
 
-from wbik.classic.base import ClassicIKResult, IKMethod, parse_target
+from wbik.classic.base import IKMethod
+from wbik.classic.result import ClassicIKResult
+from wbik.classic.target import parse_target
 from wbik.exceptions import InvalidInputError, WbikError
 
 if TYPE_CHECKING:
     import pinocchio as pin
 
-    from wbik.classic.base import Chain
+    from wbik.classic.chain import Chain
     from wbik.robot import Robot
 
 DEFAULT_ROBOTS = ("ur5", "panda")
@@ -216,7 +218,7 @@ def _make(
 
 
 def _chain_dofs(robot: Robot) -> int:
-    from wbik.classic.base import Chain
+    from wbik.classic.chain import Chain
 
     return Chain(robot, robot.frame("end_effectors")).n
 
@@ -224,7 +226,7 @@ def _chain_dofs(robot: Robot) -> int:
 def run_robot(name: str, args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
     """All rows on one robot; returns its section of the JSON."""
     import wbik
-    from wbik.classic.base import Chain
+    from wbik.classic.chain import Chain
 
     robot = wbik.load_robot(name)
     frame = robot.frame("end_effectors")

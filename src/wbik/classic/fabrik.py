@@ -35,8 +35,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pinocchio as pin
 
-from wbik.classic.base import IKMethod, Outcome, Stagnation, Target
+from wbik.classic.base import IKMethod, Outcome, Stagnation
 from wbik.classic.ccd import cross, rotate
+from wbik.classic.target import Target
 
 if TYPE_CHECKING:
     from wbik.robot import Robot

@@ -26,7 +26,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pinocchio as pin
 
-from wbik.classic.base import IKMethod, Outcome, Target
+from wbik.classic.base import IKMethod, Outcome
+from wbik.classic.target import Target
 from wbik.exceptions import InvalidInputError
 
 if TYPE_CHECKING:

@@ -29,8 +29,9 @@ from typing import TYPE_CHECKING, Any, cast
 import casadi as ca
 import numpy as np
 
-from wbik.classic.base import IKMethod, Outcome, Target, positive
+from wbik.classic.base import IKMethod, Outcome, positive
 from wbik.classic.casadi_fk import UNIT_NORM, SymbolicKinematics, log3
+from wbik.classic.target import Target
 from wbik.exceptions import InvalidInputError
 
 if TYPE_CHECKING:

@@ -35,8 +35,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pinocchio as pin
 
-from wbik.classic.base import JacobianIteration, Outcome, Target, positive, svd
+from wbik.classic.base import JacobianIteration, Outcome, positive, svd
 from wbik.classic.dls import DAMPING_RULES, damping_factor
+from wbik.classic.target import Target
 from wbik.exceptions import InvalidInputError
 
 if TYPE_CHECKING:

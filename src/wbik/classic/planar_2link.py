@@ -25,7 +25,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from wbik.classic.base import Chain, IKMethod, Outcome, Target
+from wbik.classic.base import IKMethod, Outcome
+from wbik.classic.chain import Chain
+from wbik.classic.target import Target
 from wbik.exceptions import InvalidInputError
 
 if TYPE_CHECKING:
@@ -136,7 +138,7 @@ class Planar2LinkIK(IKMethod):
 
     def branches(self, target: Any) -> list[tuple[np.ndarray, Planar2LinkSolution]]:
         """Both branches as full configurations (from ``robot.q_ref``), ``[]`` if unreachable."""
-        from wbik.classic.base import parse_target
+        from wbik.classic.target import parse_target
 
         t = parse_target(target, "position").position
         r = t - self._origin

@@ -16,7 +16,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from wbik.classic.base import IKMethod, Outcome, Target
+from wbik.classic.base import IKMethod, Outcome
+from wbik.classic.target import Target
 
 if TYPE_CHECKING:
     from wbik.robot import Robot

@@ -43,8 +43,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pinocchio as pin
 
-from wbik.classic.base import Chain, IKMethod, Outcome, Target, parse_target
+from wbik.classic.base import IKMethod, Outcome
+from wbik.classic.chain import Chain
 from wbik.classic.planar_2link import planar_2link
+from wbik.classic.target import Target, parse_target
 from wbik.dh import dh_transform
 from wbik.exceptions import InvalidInputError
 
