@@ -42,6 +42,8 @@ nanobind_add_module(
   src/native/bind_cascade.cpp
   src/native/closed_form.cpp
   src/native/kinematics.cpp
+  src/native/manipulability.cpp
+  src/native/bind_manipulability.cpp
   src/native/pose_ik.cpp
   src/native/bind_pose_ik.cpp
 )

@@ -31,6 +31,7 @@ inline void require(bool ok, const char* what) {
 
 void bind_cascade(nb::module_& m);
 void bind_kinematics(nb::module_& m);
+void bind_manipulability(nb::module_& m);
 void bind_pose_ik(nb::module_& m);
 
 }  // namespace wbik::bindings

@@ -7,5 +7,6 @@ NB_MODULE(_core, m) {
   m.attr("PINOCCHIO_VERSION") = WBIK_PINOCCHIO_VERSION;
   wbik::bindings::bind_cascade(m);
   wbik::bindings::bind_kinematics(m);
+  wbik::bindings::bind_manipulability(m);
   wbik::bindings::bind_pose_ik(m);
 }

@@ -45,6 +45,22 @@ class Kinematics:
     def update(self, q: NDArray[np.float64]) -> None: ...
     def frame_placement(self, index: int) -> NDArray[np.float64]: ...
 
+class Manipulability:
+    def __init__(
+        self,
+        nv: int,
+        active: list[int],
+        keep: list[int],
+        above: NDArray[np.int64],
+        world: bool,
+        r0: int,
+        m: int,
+        chol_rtol: float,
+    ) -> None: ...
+    @property
+    def k(self) -> int: ...
+    def gradient(self, J: NDArray[np.float64], grad: NDArray[np.float64]) -> float: ...
+
 class PoseSettings:
     def __init__(
         self,

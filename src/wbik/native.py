@@ -30,6 +30,9 @@ if _core.PINOCCHIO_VERSION != pinocchio.__version__:
 ClosedForm = _core.ClosedForm
 #: A Pinocchio model and its data on the C++ side (see :func:`serialize_model`).
 Kinematics = _core.Kinematics
+#: Yoshikawa's manipulability index of a frame and its gradient (see
+#: :class:`wbik.tasks.manipulability_task.ManipulabilityKernel`).
+Manipulability = _core.Manipulability
 #: Global IK's Levenberg-Marquardt loop on pose targets (see :mod:`wbik.pose_ik`).
 PoseIK = _core.PoseIK
 #: The settings of one :class:`PoseIK` solve.
@@ -49,6 +52,6 @@ def serialize_model(model: pinocchio.Model) -> bytes:
 
 
 __all__ = [
-    "DONE", "INFEASIBLE", "PINOCCHIO_VERSION", "ClosedForm", "Kinematics", "PoseIK",
-    "PoseSettings", "serialize_model",
+    "DONE", "INFEASIBLE", "PINOCCHIO_VERSION", "ClosedForm", "Kinematics", "Manipulability",
+    "PoseIK", "PoseSettings", "serialize_model",
 ]  # fmt: skip

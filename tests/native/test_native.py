@@ -47,6 +47,18 @@ def test_native_inputs_are_checked():
         native.ClosedForm(
             [2, 0, 0], 6, np.zeros((2, 0)), np.zeros((2, 0), np.int64), 1e-9, 1e-9, 1e-9
         )
+    above = np.ones((2, 2), np.int64)
+    with pytest.raises(ValueError, match="active column is out of range"):
+        native.Manipulability(6, [0, 6], [0, 1], above, False, 0, 6, 1e-5)
+    with pytest.raises(ValueError, match="keep must be increasing"):
+        native.Manipulability(6, [0, 1], [1, 0], above, False, 0, 6, 1e-5)
+    with pytest.raises(ValueError, match="rows r0"):
+        native.Manipulability(6, [0, 1], [0, 1], above, False, 3, 6, 1e-5)
+    manip = native.Manipulability(6, [0, 1], [0, 1], above, False, 0, 6, 1e-5)
+    with pytest.raises(ValueError, match="J must be 6 x nv"):
+        manip.gradient(np.zeros((6, 5)), np.zeros(2))
+    with pytest.raises(ValueError, match="grad needs one entry"):
+        manip.gradient(np.zeros((6, 6)), np.zeros(3))
 
 
 def test_the_solver_uses_the_native_closed_form():
