@@ -32,6 +32,14 @@ def ref_w(robot, q, frame, rows) -> float:
     return float(np.prod(np.linalg.svd(J, compute_uv=False)))
 
 
+def tangent_indices(model, joints) -> list[int]:
+    out = []
+    for name in joints:
+        j = model.joints[model.getJointId(name)]
+        out += range(j.idx_v, j.idx_v + j.nv)
+    return out
+
+
 def fd_gradient(f, robot, q, h=1e-6) -> np.ndarray:
     g = np.zeros(robot.nv)
     for j in range(robot.nv):
@@ -92,6 +100,64 @@ def test_gradient_near_a_singularity_takes_the_svd_path():
     assert w == pytest.approx(ref_w(robot, q, "tool0", "all"), rel=1e-6)
     assert np.abs(grad - fd).max() < 1e-6 * max(1.0, np.abs(fd).max())
     assert np.abs(grad).max() > 1e-3  # w grows away from the singularity
+
+
+JOINT_SUBSETS = {
+    # a joint left out inside the chain can still bend the kept columns: its coordinate has
+    # a gradient although its column is not in the index
+    "ur5": ["shoulder_pan_joint", "shoulder_lift_joint", "wrist_1_joint", "wrist_3_joint"],
+    "panda": ["panda_joint1", "panda_joint2", "panda_joint4", "panda_joint5", "panda_joint6"],
+    "talos": [f"arm_left_{i}_joint" for i in range(1, 8)],  # torso and base left out
+}
+
+
+@pytest.mark.parametrize("reference", [pin.LOCAL_WORLD_ALIGNED, pin.WORLD])
+@pytest.mark.parametrize("name", sorted(JOINT_SUBSETS))
+def test_native_gradient_on_joint_subsets_matches_finite_differences(name, reference):
+    """The native kernel (src/native/manipulability.cpp) on its other inputs: a subset of the
+    chain's joints (the index on their columns, the gradient over every coordinate) and the
+    WORLD Jacobian, against central differences of prod(sigma_i) of Pinocchio's Jacobian."""
+    robot = wbik.load_robot(name)
+    model = robot.model
+    ee = robot.frames["end_effectors"][0]
+    joints = JOINT_SUBSETS[name]
+    cols = tangent_indices(model, joints)
+    chain = [model.names[j] for j in model.supports[model.frames[robot.frame_id(ee)].parentJoint]]
+    left_out = np.setdiff1d(tangent_indices(model, chain[1:]), cols)  # inside the chain
+
+    def w_ref(q, rows):
+        J = ref_jacobian(robot, q, ee, reference)[ROWS[rows]][:, cols]
+        return float(np.prod(np.linalg.svd(J, compute_uv=False)))
+
+    rng = np.random.default_rng(11)
+    for rows in ROWS:
+        for _ in range(2):
+            q = robot.random_configuration(rng)
+            conf = wbik.Configuration(robot, q)
+            w, grad = manipulability_and_gradient(
+                conf, ee, rows, reference=reference, joints=joints
+            )
+            assert w == pytest.approx(w_ref(q, rows), rel=1e-10)
+            fd = fd_gradient(lambda x, rows=rows: w_ref(x, rows), robot, q)
+            assert np.abs(grad - fd).max() < 1e-6 * max(1.0, np.abs(fd).max()), (rows, q)
+            if name != "talos":  # a joint left out between kept ones bends them
+                assert np.abs(fd[left_out]).max() > 1e-4, rows
+            elif reference == pin.LOCAL_WORLD_ALIGNED or rows != "translation":
+                # torso and base, above the whole arm, move it rigidly: w stays (WORLD's six
+                # rows are LOCAL_WORLD_ALIGNED's times a shift of determinant 1)
+                assert np.abs(grad[left_out]).max() < 1e-9
+            off_chain = np.setdiff1d(np.arange(robot.nv), tangent_indices(model, chain[1:]))
+            assert not grad[off_chain].any()
+
+
+def test_native_gradient_of_a_non_finite_jacobian_is_nan():
+    robot = wbik.load_robot("ur5")
+    conf = wbik.Configuration(robot)
+    task = wbik.ManipulabilityTask("tool0")
+    task.bind(robot)
+    conf.data.J[:, 2] = np.nan  # what getFrameJacobian reads
+    w, grad = task._kernel.gradient(conf.data)
+    assert np.isnan(w) and np.isnan(grad).all()
 
 
 @pytest.mark.parametrize("reference", [pin.LOCAL_WORLD_ALIGNED, pin.WORLD])

@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pinocchio as pin
 
+from wbik import native
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task
 from wbik.tasks.keys import COMMON_KEYS, Key
@@ -122,15 +123,15 @@ class ManipulabilityKernel:
         self._keep = np.array([i for i, c in enumerate(support) if c in kept], dtype=int)
         self._keep_all = len(self._keep) == self.k
         self.all_cols = self.k == self.nv
-        A = ancestor_mask(model, self.active)
-        self._AT = np.ascontiguousarray(A.T)  # AT[i, j] = 1: joint(j) is joint(i) or above it
-        self._last = self._AT if reference == pin.WORLD else self._AT - 1.0
+        # above[i, j] = 1: joint(active[j]) is joint(active[i]) or above it.
+        above = np.ascontiguousarray(ancestor_mask(model, self.active).T, dtype=np.int64)
         self._sel = _ROWS[rows]
         self._m = self._sel.stop - self._sel.start
         self._grad = np.zeros(self.k)
-        from wbik.tasks import manipulability_kernel  # numba: imported when the first task binds
-
-        self._compiled = manipulability_kernel
+        self._native = native.Manipulability(
+            self.nv, self.active.tolist(), self._keep.tolist(), above,
+            reference == pin.WORLD, self._sel.start, self._m, _CHOL_RTOL,
+        )  # fmt: skip
 
     def jacobian(self, data: pin.Data) -> np.ndarray:
         """The (6, k) frame Jacobian on the frame's support columns."""
@@ -138,21 +139,18 @@ class ManipulabilityKernel:
         return J if self.all_cols else J[:, self.active]
 
     def gradient(self, data: pin.Data) -> tuple[float, np.ndarray]:
-        r"""``(w, grad)``, ``grad`` (k,) over the support columns :attr:`active` (compiled:
-        :func:`wbik.tasks.manipulability_kernel.manipulability_gradient`; ``grad`` is its buffer, overwritten by
-        the next call).
+        r"""``(w, grad)``, ``grad`` (k,) over the support columns :attr:`active` (native:
+        ``src/native/manipulability.cpp``; ``grad`` is its buffer, overwritten by the next
+        call).
 
         The weight matrix ``M`` (``dw = <M, dJr>_F``) comes from a Cholesky solve of the
         Gram matrix at full rank, from the SVD near a singularity; then ``grad_j = W_j .
         sum_{i: j above i} (L x Ml + W x Ma)_i + L_j . sum_i T_ji (W x Ml)_i``, with ``T =
         A^T`` (WORLD) or ``A^T - 1`` (LOCAL_WORLD_ALIGNED: minus the sum over the i below j).
+        A non-finite Jacobian gives ``w`` and ``grad`` NaN.
         """
         J = pin.getFrameJacobian(self.model, data, self.frame_id, self.reference)
-        w = self._compiled.manipulability_gradient(
-            J, self.active, self._sel.start, self._m, self._keep, self._AT, self._last,
-            _CHOL_RTOL, self._grad,
-        )  # fmt: skip
-        return w, self._grad
+        return self._native.gradient(J, self._grad), self._grad
 
     def value(self, data: pin.Data) -> float:
         """The index w alone."""
@@ -221,7 +219,7 @@ def frame_jacobian_derivative(
 
 class _RebindsOnArrival:
     """Pickling and ``copy.deepcopy`` leave the kernel behind (it holds the Pinocchio model
-    and the compiled module): the copy binds again to its robot on arrival."""
+    and the native core's object): the copy binds again to its robot on arrival."""
 
     robot: Any
     bind: Any
