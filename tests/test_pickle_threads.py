@@ -328,7 +328,7 @@ def test_solver_and_configuration_copies_continue_identically(robot_name, backen
 
 
 def test_every_task_kind_continues_identically():
-    """Each task kind (compiled manipulability kernels, CoM polygon cache, relative frames, a
+    """Each task kind (native manipulability kernels, CoM polygon cache, relative frames, a
     joint task, damping) and the acceleration limits (which read ``v_prev``) survive a round
     trip: the copies continue exactly as the original."""
     robot = wbik.load_robot("talos")

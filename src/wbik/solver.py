@@ -350,20 +350,20 @@ class Solver:
 def warm_up() -> float:
     """Compile the compiled kernels (or load them from numba's disk cache); returns seconds.
 
-    Otherwise the first step of a :class:`Solver` (``jit=True``), the first manipulability
-    rows and the first collision rows pay it: a few seconds right after an install, a
-    fraction of a second in later processes. Call it before a real-time loop. It steps a TALOS
-    posture, computes a manipulability task's rows and the collision rows of every link
-    against a wall 1.5 cm from the head camera, inside its 2 cm security distance (queries in
-    one call, tilt rows, the broad phase's second step, a correction), so every kernel runs
-    once.
+    Otherwise the first step of a :class:`Solver` (``jit=True``) and the first collision rows
+    pay it: a few seconds right after an install, a fraction of a second in later processes.
+    Call it before a real-time loop. It steps a TALOS posture and computes the collision rows
+    of every link against a wall 1.5 cm from the head camera, inside its 2 cm security
+    distance (queries in one call, tilt rows, the broad phase's second step, a correction), so
+    every kernel runs once. (The manipulability rows run in the native core: nothing to
+    compile.)
     """
     import warnings
 
     from wbik.collision.geometry import convex_collision_model
     from wbik.collision.obstacles import Obstacle
     from wbik.robot import load_robot
-    from wbik.tasks import CollisionAvoidanceTask, ManipulabilityTask, PostureTask
+    from wbik.tasks import CollisionAvoidanceTask, PostureTask
 
     t0 = time.perf_counter()
     robot = load_robot("talos")
@@ -371,7 +371,6 @@ def warm_up() -> float:
     posture = PostureTask()
     posture.set_target(robot.q_ref)
     Solver(Stack([[posture]])).step(conf, 0.01)
-    ManipulabilityTask(robot.frames["end_effectors"][0]).compute_rows(conf, 0.01)
     camera = next(g for g in convex_collision_model(robot) if g.name == "rgbd_link_0")
     M = conf.data.oMi[camera.parentJoint] * camera.placement
     half = float(np.asarray(camera.geometry.halfSide)[0])

@@ -18,7 +18,6 @@ import wbik
 from wbik import native
 from wbik.cascade import compiled
 from wbik.collision import kernels as collision_kernels
-from wbik.tasks import manipulability_kernel
 
 TOL = 1e-10
 
@@ -129,8 +128,8 @@ def test_warm_up_compiles_every_kernel_and_one_specialisation_serves_all_stacks(
     kernels = (
         collision_kernels.collision_block, collision_kernels.distance_rows,
         collision_kernels.tilt_rows, collision_kernels.advance_bounds,
-        collision_kernels.may_be_under, manipulability_kernel.manipulability_gradient,
-        collision_kernels.activation_changes, collision_kernels.read_results,
+        collision_kernels.may_be_under, collision_kernels.activation_changes,
+        collision_kernels.read_results,
     )  # fmt: skip
     before = [len(k.signatures) for k in kernels]
     assert all(n >= 1 for n in before), before
