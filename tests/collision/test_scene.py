@@ -194,7 +194,7 @@ def test_far_pairs_add_no_rows_and_near_ones_do():
     J, lo, _, _ = task.compute_rows(conf, 0.01)
     near = {pair.first: d for pair, d in task.active_pairs}
     dist = Reference(robot, task.pairs, [ball])(robot.q_ref)
-    in_reach = np.flatnonzero(dist < task.scene._threshold(0.01))
+    in_reach = np.flatnonzero(dist < task.scene.row_builder.threshold(0.01))
     assert len(in_reach) > 4 and task.cut == len(in_reach) - 4
     nearest = in_reach[np.argsort(dist[in_reach])[:4]]  # max_rows keeps the nearest
     assert set(near) == {task.pairs[k].first for k in nearest}
@@ -455,7 +455,7 @@ def test_tilt_rows_read_the_placements_in_place_as_pinocchio_writes_them():
         warnings.simplefilter("ignore", CollisionPairWarning)
         task.bind(robot)
     scene = task.scene
-    assert scene._placements is not None  # the view is available with this Pinocchio
+    assert scene.row_builder.placements is not None  # the view is available with this Pinocchio
     rng = np.random.default_rng(2)
     for _ in range(3):
         q = pin.integrate(robot.model, robot.q_ref, rng.uniform(-0.5, 0.5, robot.nv))
@@ -467,7 +467,7 @@ def test_tilt_rows_read_the_placements_in_place_as_pinocchio_writes_them():
                 for g in scene.geom_data.oMg
             ]
         )
-        assert np.array_equal(scene._placements, copies)
+        assert np.array_equal(scene.row_builder.placements, copies)
         assert np.array_equal(placement_rows(scene.geom_data.oMg), copies)
     # A twin scene reading a copy (the fallback) asks coal the same queries in the same order,
     # so the same witnesses come back: the rows must be the same, tilt rows included.
@@ -475,7 +475,7 @@ def test_tilt_rows_read_the_placements_in_place_as_pinocchio_writes_them():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", CollisionPairWarning)
         twin.bind(robot)
-    twin.scene._placements = None
+    twin.scene.row_builder.placements = None
     task.scene._reset_broad_phase()
     tilted = 0
     for i in range(5):
@@ -505,8 +505,8 @@ def test_queries_in_one_call_give_the_rows_of_one_query_per_pair():
         return task
 
     batch, each = scene_task(), scene_task()
-    assert batch.scene._results is not None  # the in-place views are available here
-    each.scene._results = None
+    assert batch.scene.narrow.views is not None  # the in-place views are available here
+    each.scene.narrow.views = None
     rng = np.random.default_rng(4)
     arm = [
         robot.model.joints[robot.model.getJointId(f"arm_left_{i}_joint")].idx_v for i in (1, 2, 4)
@@ -517,13 +517,13 @@ def test_queries_in_one_call_give_the_rows_of_one_query_per_pair():
     for i in range(80):
         dq = v * 0.012 * (i if i < 40 else 80 - i) + rng.normal(0.0, 1e-3, robot.nv) * (i % 3 == 0)
         conf.update(pin.integrate(robot.model, robot.q_ref, dq))
-        before = batch.scene._active.copy()
+        before = batch.scene.narrow.active.copy()
         J_b, lo_b, _, _ = batch.compute_rows(conf, 0.01)
         J_e, lo_e, _, _ = each.compute_rows(conf, 0.01)
         assert np.array_equal(J_b, J_e) and np.array_equal(lo_b, lo_e), i
         assert batch.scene.queries == each.scene.queries
-        switched_on += int((batch.scene._active & ~before).sum())
-        switched_off += int((before & ~batch.scene._active).sum())
+        switched_on += int((batch.scene.narrow.active & ~before).sum())
+        switched_off += int((before & ~batch.scene.narrow.active).sum())
     assert switched_on > 3 and switched_off > 3
     # A result coal could not compute sends the step back to one query per pair.
     Dv = np.array([0.1, -np.finfo(float).max, 0.2])

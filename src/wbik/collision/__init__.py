@@ -6,11 +6,11 @@
   between steps with :meth:`Obstacle.set_pose`.
 * :class:`PairGroup`, :class:`PairInfo`, :func:`velocity_damper_bound`
   (:mod:`~wbik.collision.pairs`): damper parameters of a group of pairs, and their bound.
-* :class:`CollisionScene` (:mod:`~wbik.collision.scene`): the pairs
-  (:mod:`~wbik.collision.selection`), one persistent ``pinocchio.GeometryData`` and its
-  queries (:mod:`~wbik.collision.queries`), a broad phase (:mod:`~wbik.collision.broadphase`)
-  and the distance rows (:mod:`~wbik.collision.rows`; compiled: :mod:`~wbik.collision.kernels`,
-  imported when a scene is built).
+* :class:`CollisionScene` (:mod:`~wbik.collision.scene`), made of parts: the pairs
+  (:mod:`~wbik.collision.selection`) and, on the one persistent ``pinocchio.GeometryData``
+  they make, a broad phase (:mod:`~wbik.collision.broadphase`), the distance queries
+  (:mod:`~wbik.collision.queries`) and the distance rows (:mod:`~wbik.collision.rows`;
+  compiled: :mod:`~wbik.collision.kernels`, imported when a scene is built).
 
 The maths (velocity damper, tilt rows, distance queries, broad phase) is in
 ``docs/collision.md``. :class:`wbik.CollisionAvoidanceTask` wraps a scene.

@@ -6,6 +6,8 @@
   the compiled :func:`~wbik.collision.kernels.advance_bounds` lowers each pair's distance
   bound by ``R |step|`` and :func:`obstacle_shift` by an obstacle's displacement.
 * :class:`SphereBroadPhase` (``broad_phase="spheres"``): bounding spheres placed every step.
+* :class:`BroadPhase`: a scene's broad phase, whichever kind, with the per-pair bounds and last
+  distances it carries from step to step.
 
 See ``docs/collision.md`` ("Broad phase").
 """
@@ -15,11 +17,14 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import coal
 import numpy as np
 import pinocchio as pin
+
+if TYPE_CHECKING:
+    from wbik.collision.selection import SceneGeometry
 
 #: Stand-in for an infinite per-step joint displacement (keeps 0 * bound finite).
 BIG = 1e9
@@ -221,3 +226,87 @@ class SphereBroadPhase:
                 off = hs.d + n @ M.translation
                 gap[k] = n @ c1[k] - off - self._sphere_r[self._pair_g1[k]]
         return np.flatnonzero(gap <= thr)
+
+
+class BroadPhase:
+    """A scene's broad phase: which pairs need a query this step, and the per-pair distance
+    bounds it carries from step to step.
+
+    Parameters
+    ----------
+    kind : {"motion", "spheres", "none"}
+        The scene's ``broad_phase``.
+    R : array (pairs, nv)
+        The motion bound of :func:`motion_bounds`.
+    spheres : SphereBroadPhase
+        The bounding spheres (``kind="spheres"``).
+
+    Attributes
+    ----------
+    kind, R, spheres
+        As given.
+    low : array (pairs,)
+        A lower bound on each pair's distance [m] (its last queried distance, lowered by the
+        motion since); ``-inf``: the pair must be queried.
+    dist : array (pairs,)
+        Each pair's last queried distance [m] (nan before its first query).
+    q_last : array (nq,) or None
+        The configuration of the last motion step; None: the bounds start over.
+    """
+
+    def __init__(self, kind: str, R: np.ndarray, spheres: SphereBroadPhase) -> None:
+        from wbik.collision import kernels  # numba: imported when the first scene is built
+
+        self._kernel = kernels
+        self.kind = kind
+        self.R = R
+        self.spheres = spheres
+        n = R.shape[0]
+        self._all = np.arange(n)
+        self._buf = np.zeros(n, dtype=np.int64)
+        self.reset()
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k != "_kernel"}
+
+    def __setstate__(self, state: dict) -> None:
+        from wbik.collision import kernels
+
+        self.__dict__.update(state)
+        self._kernel = kernels
+
+    def reset(self) -> None:
+        """Start over: every pair is queried at the next step."""
+        n = self.R.shape[0]
+        self.low = np.full(n, -np.inf)
+        self.dist = np.full(n, np.nan)
+        self.q_last: np.ndarray | None = None
+
+    def candidates(
+        self, model: pin.Model, q: np.ndarray, geometry: SceneGeometry, thr: np.ndarray
+    ) -> np.ndarray:
+        """Pairs whose distance must be queried at ``q`` (thresholds ``thr``): those the broad
+        phase cannot prove far. ``kind="spheres"`` needs the placements up to date; the
+        motion bounds need none. The result may be scratch, valid until the next call."""
+        if self.kind == "none":
+            return self._all
+        if self.kind == "spheres":
+            return self.spheres.candidates(geometry.model, geometry.data.oMg, thr)
+        if self.q_last is None:
+            self.q_last = q.copy()
+            return (self.low <= thr).nonzero()[0]
+        step = pin.difference(model, self.q_last, q)
+        self.q_last[:] = q
+        c = self._kernel.advance_bounds(self.low, self.R, step, thr, self._buf)
+        return self._buf[:c]
+
+    def screen(
+        self, model: pin.Model, q: np.ndarray, idx: np.ndarray, limit: np.ndarray
+    ) -> np.ndarray:
+        """The pairs of ``idx`` whose distance may have come down to ``limit`` at ``q`` since
+        the last step (:attr:`q_last`, not None), by the motion bound ``d(q + dq) >= d(q) -
+        R |dq|``. Scratch, valid until the next call."""
+        assert self.q_last is not None  # a step was taken
+        step = pin.difference(model, self.q_last, q)
+        c = self._kernel.may_be_under(idx, self.dist, self.R, step, limit, self._buf)
+        return self._buf[:c]

@@ -1,23 +1,21 @@
-"""The scene's distance queries: obstacles synced, geometries placed, then coal asked.
+"""The scene's distance queries: obstacles synced, then coal asked.
 
-:class:`DistanceQueries`, the second part of :class:`~wbik.collision.scene.CollisionScene`
-(after :class:`~wbik.collision.selection.PairSelection`):
+:class:`DistanceQueries`, the narrow phase of a :class:`~wbik.collision.scene.CollisionScene`,
+on the persistent ``GeometryData`` of its :class:`~wbik.collision.selection.SceneGeometry`:
 
 * per step, every candidate pair in one ``pinocchio.computeDistances`` with the results read
-  in place (:meth:`~DistanceQueries._query_all`, views from :mod:`wbik.collision.coal_views`),
-  or one query per pair (:meth:`~DistanceQueries._query_each`: cached GJK guesses, or when
-  the views are not available);
+  in place (views from :mod:`wbik.collision.coal_views`), or one query per pair (cached GJK
+  guesses, or when the views are not available): :meth:`~DistanceQueries.query`;
 * a failed query asked again, then through a fresh ``coal.distance``
-  (:meth:`~DistanceQueries._retry`);
-* the exact queries of every pair (:meth:`~DistanceQueries.distances`,
-  :meth:`~DistanceQueries.witness`).
+  (:meth:`~DistanceQueries.retry`);
+* single queries of a pair (:meth:`~DistanceQueries.attempt`, :meth:`~DistanceQueries.result`);
+* the obstacles' moves (:meth:`~DistanceQueries.sync_obstacles`).
 
 See ``docs/collision.md``, "Distance queries".
 """
 
 from __future__ import annotations
 
-from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
 import coal
@@ -26,107 +24,169 @@ import pinocchio as pin
 
 from wbik.collision.broadphase import obstacle_shift
 from wbik.collision.coal_views import HUGE, distance_views
-from wbik.collision.selection import PairSelection
 
 if TYPE_CHECKING:
-    from wbik.configuration import Configuration
+    from wbik.collision.obstacles import Obstacle
+    from wbik.collision.selection import SceneGeometry
 
 
-class DistanceQueries(PairSelection):
-    """The distance queries of a :class:`~wbik.collision.scene.CollisionScene`."""
+class DistanceQueries:
+    """The distance queries of a scene's pairs.
 
-    # What CollisionScene sets (__init__, build, _reset_broad_phase; see there).
-    tolerance: float
-    warm_start: str
-    failures: int
-    _kernel: ModuleType  # wbik.collision.kernels
-    _low: np.ndarray
-    _reach_dt: float | None
+    Parameters
+    ----------
+    geometry : SceneGeometry
+        The built scene's geometry (placed: the views' checks query).
+    obstacles : list of Obstacle
+        The scene's obstacles (the list is shared, not copied).
+    tolerance : float
+        GJK/EPA tolerance [m].
+    warm_start : {"support", "cached"}
+        See :class:`~wbik.collision.scene.CollisionScene`.
 
-    # ------------------------------------------------------------------ build
-    def _build_queries(self) -> None:
-        """The pairs' distance requests (tolerance, warm start) and the in-place views of the
-        results with their scratch. Geometries placed first (the views' checks query)."""
-        n = len(self._pairs)
-        self._reqs: list[Any] = [self.geom_data.distanceRequests[k] for k in range(n)]
-        for req in self._reqs:
+    Attributes
+    ----------
+    geometry : SceneGeometry
+    requests : list of coal.DistanceRequest
+        Each pair's request in ``geometry.data`` (its tolerances, and the warm start each
+        query leaves in it).
+    views : (D, N, P) or None
+        Read-only views of the distance, normal and first witness point of every pair's
+        result (:func:`~wbik.collision.coal_views.distance_views`); None: one query per pair,
+        read through coal's accessors.
+    active : array (pairs,) of bool
+        The pairs active in ``geometry.data``: the last batch's candidates.
+    failures : int
+        Queries that failed even when retried (their pair was left without a row), since the
+        scene's broad phase last started over.
+
+    Pickling carries the per-step state (the obstacles' last seen versions and poses, the
+    failure count), not the geometry, the requests or the views: :meth:`attach` makes those
+    again on the copy's geometry.
+    """
+
+    #: What cannot travel (see :meth:`attach`).
+    _NATIVE = frozenset(("geometry", "requests", "views", "_kernel"))
+
+    def __init__(
+        self, geometry: SceneGeometry, obstacles: list[Obstacle], tolerance: float, warm_start: str
+    ) -> None:
+        self.obstacles = obstacles
+        self.tolerance = tolerance
+        self.warm_start = warm_start
+        self.failures = 0
+        n = len(geometry.gids)
+        self._on = np.zeros(n, dtype=np.int64)
+        self._off = np.zeros(n, dtype=np.int64)
+        self._found = np.zeros(n)
+        self._PN = np.zeros((2 * n, 3))
+        self.attach(geometry)
+        self._obstacle_version = [-1] * len(obstacles)
+        self._obstacle_velocity_version = [o.velocity_version for o in obstacles]
+        self._obstacle_pose = [o.pose for o in obstacles]
+
+    def attach(self, geometry: SceneGeometry) -> None:
+        """Query on ``geometry`` (a new build, or a copy's): the pairs' requests (tolerance,
+        warm start) and the in-place views of their results, found and checked (geometries
+        placed first: the checks query); every pair deactivated."""
+        from wbik.collision import kernels  # numba: imported when the first scene is built
+
+        self._kernel = kernels
+        self.geometry = geometry
+        n = len(geometry.gids)
+        self.requests: list[Any] = [geometry.data.distanceRequests[k] for k in range(n)]
+        for req in self.requests:
             req.gjk_tolerance = self.tolerance
             req.epa_tolerance = self.tolerance
             if self.warm_start == "cached":
                 req.gjk_initial_guess = coal.GJKInitialGuess.CachedGuess
         # Queries in one call (pinocchio.computeDistances over the active pairs), results read
         # in place; None: one Python call per query (see coal_views.distance_views).
-        self._results = distance_views(self.geom_model, self.geom_data, min(n, 8))
-        self._active = np.zeros(n, dtype=np.bool_)
-        self._on = np.zeros(n, dtype=np.int64)
-        self._off = np.zeros(n, dtype=np.int64)
-        self._found = np.zeros(n)
-        self._PN = np.zeros((2 * n, 3))
-        self.geom_data.deactivateAllCollisionPairs()
-        self._obstacle_version = [-1] * len(self.obstacles)
-        self._obstacle_velocity_version = [o.velocity_version for o in self.obstacles]
-        self._obstacle_pose = [o.pose for o in self.obstacles]
+        self.views = distance_views(geometry.model, geometry.data, min(n, 8))
+        self.active = np.zeros(n, dtype=np.bool_)
+        geometry.data.deactivateAllCollisionPairs()
 
-    def _gjk_warm_starts(self) -> list[tuple[np.ndarray, np.ndarray]]:
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k not in self._NATIVE}
+
+    def warm_starts(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """coal's GJK warm start of each pair: the initial guess and support-function hint
         each query leaves in its ``DistanceRequest``."""
         return [
             (np.array(r.cached_gjk_guess), np.array(r.cached_support_func_guess))
-            for r in self._reqs
+            for r in self.requests
         ]
 
-    def _set_gjk_warm_starts(self, warm: list[tuple[np.ndarray, np.ndarray]]) -> None:
-        for req, (guess, hint) in zip(self._reqs, warm):
+    def set_warm_starts(self, warm: list[tuple[np.ndarray, np.ndarray]]) -> None:
+        """Give each pair's request the warm start :meth:`warm_starts` returned."""
+        for req, (guess, hint) in zip(self.requests, warm):
             req.cached_gjk_guess = guess
             req.cached_support_func_guess = hint
 
     # ------------------------------------------------------------------ per step
-    def _sync_obstacles(self) -> None:
-        """Move the obstacles' placements and shrink their pairs' slack by the displacement.
-
-        A changed obstacle velocity also invalidates the per-dt reach cache.
-        """
+    def sync_obstacles(self, low: np.ndarray) -> bool:
+        """Move the obstacles' placements and lower their pairs' distance bounds ``low`` by
+        the displacement. Returns whether an obstacle's velocity changed (what the per-dt
+        reach depends on)."""
+        changed = False
+        gm = self.geometry.model
         for i, o in enumerate(self.obstacles):
             if o.version == self._obstacle_version[i]:
                 continue
             self._obstacle_version[i] = o.version
             if o.velocity_version != self._obstacle_velocity_version[i]:
                 self._obstacle_velocity_version[i] = o.velocity_version
-                self._reach_dt = None  # the reach per step depends on the velocity
+                changed = True
             new = o.pose  # a copy
-            self.geom_model.geometryObjects[self._obstacle_gid[i]].placement = new
+            gm.geometryObjects[self.geometry.obstacle_gid[i]].placement = new
             old = self._obstacle_pose[i]
             self._obstacle_pose[i] = new
-            ks = self._pairs_of_obstacle[i]
+            ks = self.geometry.pairs_of_obstacle[i]
             if ks.size:
-                self._low[ks] -= obstacle_shift(old, new, o.reach)
+                low[ks] -= obstacle_shift(old, new, o.reach)
+        return changed
+
+    def query(
+        self, cand: np.ndarray, thr: np.ndarray, thr_list: list[float]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(cand, D, PN)``: the pairs ``cand`` queried (placements up to date), their
+        distances ``D``, and the first witness point and normal (two rows of ``PN``) of each
+        pair nearer than its threshold ``thr`` (``thr_list``: the same, as a list), in
+        ``cand`` order.
+
+        All in one call when the views are available (``warm_start="support"``), else one
+        query per pair; a pair whose query keeps failing is left out of the returned
+        ``cand`` (and counted in :attr:`failures`): its bound stays low, so it is asked again
+        next step. ``D`` and ``PN`` may be scratch, valid until the next call.
+        """
+        if self.views is not None and self.warm_start == "support":
+            h = self._query_all(cand, thr, self.views)
+            if h >= 0:
+                return cand, self._found[: cand.size], self._PN[: 2 * h]
+        return self._query_each(cand, thr_list)
 
     def _query_all(self, cand: np.ndarray, thr: np.ndarray, results: tuple[np.ndarray, ...]) -> int:
         """Query the pairs ``cand`` in one call; their distances go to ``_found`` and the
         witness point and normal of those nearer than ``thr`` to ``_PN``, read from
-        ``results`` (:attr:`_results`, the views). Returns how many those are, or -1 when a
-        query must be repeated (see :meth:`_query_each`)."""
-        gd, kernel = self.geom_data, self._kernel
-        a, b = kernel.activation_changes(cand, self._active, self._on, self._off)
+        ``results`` (the views). Returns how many those are, or -1 when a query must be
+        repeated (see :meth:`_query_each`)."""
+        gd, kernel = self.geometry.data, self._kernel
+        a, b = kernel.activation_changes(cand, self.active, self._on, self._off)
         for k in self._on[:a].tolist():
             gd.activateCollisionPair(k)
         for k in self._off[:b].tolist():
             gd.deactivateCollisionPair(k)
-        pin.computeDistances(self.geom_model, gd)
+        pin.computeDistances(self.geometry.model, gd)
         Dv, Nv, Pv = results
         return kernel.read_results(cand, Dv, Nv, Pv, thr, HUGE, self._found, self._PN)
 
     def _query_each(
         self, cand: np.ndarray, thr_list: list[float]
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(cand, D, PN)`` from one query per pair: distances, and the first witness point and
-        normal (two rows of ``PN``) of each pair nearer than its threshold (``thr_list``, per
-        pair). A failed query is repeated (:meth:`_retry`); a pair that keeps failing is left
-        out (and counted in :attr:`failures`): its bound stays low, so it is asked again next
-        step."""
-        gm, gd = self.geom_model, self.geom_data
+        """:meth:`query`, one query per pair (a failed one repeated: :meth:`retry`)."""
+        gm, gd = self.geometry.model, self.geometry.data
         compute, huge = pin.computeDistance, HUGE
-        reqs = self._reqs if self.warm_start == "cached" else None
+        reqs = self.requests if self.warm_start == "cached" else None
         found: list[float] = []
         pn: list[np.ndarray] = []
         failed: list[int] = []
@@ -137,7 +197,7 @@ class DistanceQueries(PairSelection):
                 reqs[k].updateGuess(res)
             d = res.min_distance
             if not -huge < d < huge:  # EPA gave up (seen deep in penetration): ask again
-                res = self._retry(k)
+                res = self.retry(k)
                 if res is None:
                     failed.append(k)
                     continue
@@ -151,7 +211,7 @@ class DistanceQueries(PairSelection):
             cand = np.array([k for k in cand_list if k not in failed], dtype=np.int64)
         return cand, np.array(found), np.array(pn) if pn else np.zeros((0, 3))
 
-    def _retry(self, k: int) -> Any:
+    def retry(self, k: int) -> Any:
         """A valid distance result (``coal.DistanceResult``) for pair k after a failed query,
         or None.
 
@@ -159,11 +219,11 @@ class DistanceQueries(PairSelection):
         penetrating pair with the support hints carried over from the last step; the same
         query again, or a fresh ``coal.distance``, usually succeeds.
         """
-        gm, gd = self.geom_model, self.geom_data
+        gm, gd = self.geometry.model, self.geometry.data
         res = pin.computeDistance(gm, gd, k)
         if -HUGE < res.min_distance < HUGE:
             return res
-        g1, g2 = self._gids[k]
+        g1, g2 = self.geometry.gids[k]
         M1, M2 = gd.oMg[g1], gd.oMg[g2]
         req = coal.DistanceRequest()
         req.gjk_tolerance = req.epa_tolerance = self.tolerance
@@ -178,50 +238,18 @@ class DistanceQueries(PairSelection):
         )
         return out if -HUGE < out.min_distance < HUGE else None
 
-    # ------------------------------------------------------------------ exact queries
-    if TYPE_CHECKING:
-
-        def build(self) -> None: ...  # CollisionScene.build
-
-    def _place(self, configuration: Configuration) -> None:
-        """Built, obstacles synced and every geometry placed at ``configuration`` (what each
-        exact query needs first)."""
-        if not self._built:
-            self.build()
-        if self.obstacles:
-            self._sync_obstacles()
-        pin.updateGeometryPlacements(
-            self.model, configuration.data, self.geom_model, self.geom_data
-        )
-
-    def _query(self, configuration: Configuration, k: int) -> Any:
-        self._place(configuration)
-        return self._valid(int(k))
-
-    def _valid(self, k: int) -> Any:
-        """Distance result of pair k, retried when coal fails (RuntimeError if it keeps failing)."""
-        res = pin.computeDistance(self.geom_model, self.geom_data, k)
+    # ------------------------------------------------------------------ single queries
+    def attempt(self, k: int) -> Any:
+        """Distance result of pair k (placements up to date), retried when coal fails; None
+        if it keeps failing."""
+        res = pin.computeDistance(self.geometry.model, self.geometry.data, k)
         if -HUGE < res.min_distance < HUGE:
             return res
-        res = self._retry(k)
+        return self.retry(k)
+
+    def result(self, k: int, what: object) -> Any:
+        """:meth:`attempt`, a RuntimeError naming ``what`` (the pair) if coal keeps failing."""
+        res = self.attempt(k)
         if res is None:
-            raise RuntimeError(f"coal could not compute the distance of pair {self.pairs[k]}")
+            raise RuntimeError(f"coal could not compute the distance of pair {what}")
         return res
-
-    def distances(self, configuration: Configuration) -> np.ndarray:
-        """Exact distance [m] of every watched pair (no broad phase), in :attr:`pairs` order."""
-        self._place(configuration)
-        return np.array([self._valid(k).min_distance for k in range(len(self._pairs))])
-
-    def witness(
-        self, configuration: Configuration, k: int
-    ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
-        """``(d, p1, p2, n)`` of pair ``k``: distance [m], witness points on the first and
-        second body and the unit normal from the first to the second (world frame)."""
-        res = self._query(configuration, k)
-        return (
-            res.min_distance,
-            np.array(res.getNearestPoint1()),
-            np.array(res.getNearestPoint2()),
-            np.array(res.normal),
-        )

@@ -1,17 +1,14 @@
-"""The scene's rows: which pairs need one this step, and the rows themselves.
+"""The scene's rows: the distance under which a pair needs one, and the rows themselves.
 
-:class:`DistanceRows`, the third part of :class:`~wbik.collision.scene.CollisionScene` (after
-:class:`~wbik.collision.queries.DistanceQueries`):
+:class:`RowBuilder`, the part of a :class:`~wbik.collision.scene.CollisionScene` that writes
+its rows from the queried distances:
 
 * the distance under which a pair needs a row for a step of dt, with everything else that
-  depends on dt only (:meth:`~DistanceRows._threshold`), and the broad phase's candidates
-  (:meth:`~DistanceRows._candidates`, :mod:`wbik.collision.broadphase`);
-* the witness rows of the pairs nearer than their threshold and the tilt rows that replace
-  some (:meth:`~DistanceRows.rows`, :meth:`~DistanceRows.rows_into`,
-  :meth:`~DistanceRows._tilt_rows`), the known obstacle velocities
-  (:meth:`~DistanceRows._obstacle_approach`);
-* the correction rows after a step (:meth:`~DistanceRows.correction_rows`) and the rows of
-  every pair (:meth:`~DistanceRows.exact_rows`).
+  depends on dt only (:meth:`~RowBuilder.threshold`);
+* the witness rows of the pairs nearer than their threshold, cut to the nearest
+  (:meth:`~RowBuilder.write`), the known obstacle velocities (:meth:`~RowBuilder.approach`)
+  and the tilt rows that replace some (:meth:`~RowBuilder.tilt_rows`);
+* the rows of given witnesses (:meth:`~RowBuilder.witness_rows`: the correction rows).
 
 The rows are computed by the compiled kernels (:mod:`wbik.collision.kernels`); the maths is in
 ``docs/collision.md`` ("Rows", "Tilt rows").
@@ -22,342 +19,204 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pinocchio as pin
 
-from wbik.collision.broadphase import BIG, SphereBroadPhase, motion_bounds, rotation_columns
-from wbik.collision.coal_views import HUGE, placement_rows, placement_view
-from wbik.collision.obstacles import Obstacle
+from wbik.collision.broadphase import BIG, rotation_columns
+from wbik.collision.coal_views import placement_rows, placement_view
 from wbik.collision.pairs import SNAP
-from wbik.collision.queries import DistanceQueries
 from wbik.collision.tilt import TILT_EPS_N, TILT_EPS_P, TILT_SIGNS, tilt_tables
-from wbik.exceptions import InvalidInputError
 
 if TYPE_CHECKING:
-    from wbik.configuration import Configuration
+    from wbik.collision.broadphase import BroadPhase
+    from wbik.collision.obstacles import Obstacle
+    from wbik.collision.selection import SceneGeometry
+    from wbik.robot import Robot
 
-#: No pairs (the pair indices of a step without rows).
-NO_PAIRS = np.zeros(0, dtype=np.int64)
 
+class RowBuilder:
+    """The rows' tables, per-step caches and scratch of a scene's pairs.
 
-class DistanceRows(DistanceQueries):
-    """The distance rows of a :class:`~wbik.collision.scene.CollisionScene`."""
+    Parameters
+    ----------
+    robot : wbik.Robot
+    geometry : SceneGeometry
+        The built scene's geometry (placed: the placement view's check).
+    obstacles : list of Obstacle
+        The scene's obstacles (the list is shared, not copied).
+    M1, M2, R : array (pairs, nv)
+        The columns moving only the first body of each pair, only the second, and the motion
+        bound (:func:`~wbik.collision.broadphase.motion_bounds`).
 
-    # What CollisionScene sets (__init__, build, _reset_broad_phase; see there).
-    broad_phase: str
-    queries: int
-    cut: int
-    last_hits: np.ndarray
-    _dist: np.ndarray
-    _q_last: np.ndarray | None
-    _spheres: list[tuple[np.ndarray, float]]
-    _joint_reach: dict[tuple[int, int], float]
+    Attributes
+    ----------
+    geometry : SceneGeometry
+    R : array (pairs, nv)
+    relmask : array (pairs, nv)
+        ``M1 - M2``: the sign of each column in a pair's row (``omega_1 - omega_2 = Jw relmask``).
+    tilt : TiltTables
+        The tracked side of each pair for the tilt rows (:func:`~wbik.collision.tilt.tilt_tables`).
+    hold : array (pairs,)
+        ``d_s - SNAP``: pairs deeper than this after a step get a correction row.
+    placements : array (geometries, 12) or None
+        A read-only view of ``geometry.data.oMg`` (:func:`~wbik.collision.coal_views.placement_view`)
+        that the tilt rows read; None: a copy each time.
+    index, distance : array
+        Scratch of the last :meth:`write` and :meth:`tilt_rows`: each row's pair and distance.
+    thr_list, beta, damper, theta, tilt_under, moving
+        The caches of the last :meth:`threshold`'s dt (see there).
 
-    # ------------------------------------------------------------------ build
-    def _build_rows(self) -> None:
-        """The pairs' motion bounds, tilt tables and the rows' scratch; geometries placed
-        first (the placement view's check)."""
-        model, gm, gids = self.model, self.geom_model, self._gids
-        n = len(self._pairs)
-        self._all_pairs = np.arange(n)
-        self._no_rows = (np.zeros(0, dtype=int), np.zeros(0), np.zeros((0, model.nv)), np.zeros(0))
-        # Tangent columns moving only one body of each pair, and the motion-bound matrix R.
-        self._M1, self._M2, self._R = motion_bounds(
-            model, self._robot_objects, self._joint_reach, self._pairs
-        )
+    Pickling carries the tables, the caches and the scratch, not the geometry or the view:
+    :meth:`attach` makes those again on the copy's geometry.
+    """
+
+    #: What cannot travel (see :meth:`attach`).
+    _NATIVE = frozenset(("geometry", "placements", "_kernel"))
+
+    def __init__(
+        self,
+        robot: Robot,
+        geometry: SceneGeometry,
+        obstacles: list[Obstacle],
+        M1: np.ndarray,
+        M2: np.ndarray,
+        R: np.ndarray,
+    ) -> None:
+        self.robot = robot
+        self.obstacles = obstacles
+        self.R = R
+        n = len(geometry.gids)
         # Tilt rows: per pair, the tracked side, its geometry, inflation and vertices.
-        (
-            self._tilt_which, self._tilt_geom, self._tilt_infl, self._tilt_start,
-            self._tilt_count, self._tilt_span, self._tilt_V, self._tilt_V2,
-        ) = tilt_tables(gm, gids)  # fmt: skip
-        self._tiltable = self._tilt_span > 0.0
-        rot = rotation_columns(model)
-        self._rot_cols = (self._M1 + self._M2) * rot  # rotational coordinates moving a pair
-        self._relmask = self._M1 - self._M2  # omega_1 - omega_2 = Jw * relmask
-        # Per-step scratch of rows_into (pairs that got rows: witness, normal; candidates).
-        self._cand_buf = np.zeros(n, dtype=np.int64)
+        self.tilt = tilt_tables(geometry.model, geometry.gids)
+        self._tiltable = self.tilt.span > 0.0
+        rot = rotation_columns(robot.model)
+        self._rot_cols = (M1 + M2) * rot  # rotational coordinates moving a pair
+        self.relmask = M1 - M2  # omega_1 - omega_2 = Jw * relmask
+        # Per-step scratch of write (pairs that got rows: witness, normal; tilt candidates).
         self._Po = np.zeros((n, 3))
         self._No = np.zeros((n, 3))
         self._need = np.zeros(n, dtype=np.int64)
-        self._idx_out = np.zeros(0, dtype=np.int64)
-        self._d_out = np.zeros(0)
+        self.index = np.zeros(0, dtype=np.int64)
+        self.distance = np.zeros(0)
         self._inf_thr = np.full(n, np.inf)
-        self._hold = self.d_s - SNAP  # correction_rows: pairs deeper than this get a row
-        self._placements = placement_view(self.geom_data)
-        # Bounding spheres in the placement frames, for broad_phase="spheres".
-        spheres = self._spheres + [(o.center, o.radius) for o in self.obstacles]
-        self._sphere_phase = SphereBroadPhase(gm, gids, spheres)
+        self.hold = geometry.d_s - SNAP  # correction rows: pairs deeper than this get a row
+        self.attach(geometry)
+        self.reset()
+
+    def attach(self, geometry: SceneGeometry) -> None:
+        """Write on ``geometry`` (a new build, or a copy's): the view of its placements."""
+        from wbik.collision import kernels  # numba: imported when the first scene is built
+
+        self._kernel = kernels
+        self.geometry = geometry
+        self.placements = placement_view(geometry.data)
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k not in self._NATIVE}
+
+    def reset(self) -> None:
+        """Forget the dt caches (and the tilt reach cache): the next :meth:`threshold` makes
+        them again."""
+        self._reach_dt: float | None = None
+
+    def reserve(self, rows: int) -> None:
+        """Scratch for ``rows`` rows (:attr:`index`, :attr:`distance`)."""
+        if self.index.size < rows:
+            self.index = np.zeros(rows, dtype=np.int64)
+            self.distance = np.zeros(rows)
 
     # ------------------------------------------------------------------ per step
-    def _threshold(self, dt: float) -> np.ndarray:
+    def threshold(self, dt: float) -> np.ndarray:
         """Distance [m] under which a pair needs a row for a step of dt.
 
         ``max(d_i, d_s + reach)``, reach being the most the pair's distance can shrink in one
         step at the robot's velocity limits (and the obstacle's known velocity): a pair beyond
         it can neither enter the damper band nor get through ``d_s`` before the next step.
-        Everything that depends on dt only (the damper rates ``beta``, the most relative
-        rotation ``theta`` of each pair in one step, the tilt gate) is cached with it.
+        Everything that depends on dt only is cached with it: the same thresholds as a list
+        (:attr:`thr_list`), the damper rates :attr:`beta` and :attr:`damper` (d_s, d_i, beta
+        per pair), the most relative rotation :attr:`theta` of each pair in one step, the
+        tilt gate :attr:`tilt_under`, and the obstacles that move (:attr:`moving`).
         """
         if self._reach_dt != dt:
+            g = self.geometry
             vmax = np.minimum(self.robot.velocity_limit * dt, BIG)
-            reach = self._R @ vmax
+            reach = self.R @ vmax
             theta = self._rot_cols @ vmax
-            self._moving: list[Obstacle] = []
+            self.moving: list[Obstacle] = []
             for i, o in enumerate(self.obstacles):
                 v = o.velocity
                 if v.any():
-                    ks = self._pairs_of_obstacle[i]
+                    ks = g.pairs_of_obstacle[i]
                     spin = float(np.linalg.norm(v[3:]))
                     reach[ks] += dt * (float(np.linalg.norm(v[:3])) + spin * min(o.reach, BIG))
                     theta[ks] += dt * spin
-                    self._moving.append(o)
-            self._reach_cache = np.maximum(self.d_i, self.d_s + reach)
-            self._thr_list: list[float] = self._reach_cache.tolist()
-            self._beta = np.minimum(1.0, self.xi * dt / (self.d_i - self.d_s))
-            self._damper = np.column_stack((self.d_s, self.d_i, self._beta))
+                    self.moving.append(o)
+            self._reach_cache = np.maximum(g.d_i, g.d_s + reach)
+            self.thr_list: list[float] = self._reach_cache.tolist()
+            self.beta = np.minimum(1.0, g.xi * dt / (g.d_i - g.d_s))
+            self.damper = np.column_stack((g.d_s, g.d_i, self.beta))
             # Most relative rotation of each pair's bodies in one step [rad].
-            self._theta = np.minimum(theta, np.pi)
+            self.theta = np.minimum(theta, np.pi)
             # Worst first-order error of a single witness row under that rotation [m], and the
             # distance under which a pair's margin after the step, (1 - beta)(d - d_s), may
             # be smaller than it: only those pairs are examined for tilt rows.
-            gate = self._tilt_span * self._theta
+            gate = self.tilt.span * self.theta
             with np.errstate(divide="ignore", invalid="ignore"):  # beta = 1: no margin left
-                under = self.d_s + gate / (1.0 - self._beta)
-            self._tilt_under = np.where(self._tiltable, np.minimum(self.d_i, under), -np.inf)
-            # Per-pair tilt reach cache (see _tilt_rows): it depends on theta.
-            npairs = len(self.d_s)
+                under = g.d_s + gate / (1.0 - self.beta)
+            self.tilt_under = np.where(self._tiltable, np.minimum(g.d_i, under), -np.inf)
+            # Per-pair tilt reach cache (see tilt_rows): it depends on theta.
+            npairs = len(g.d_s)
             self._tilt_B = np.zeros((npairs, 3, 2))
             self._tilt_reach_of = np.zeros(npairs)
             self._tilt_ok = np.zeros(npairs, dtype=np.bool_)
             self._reach_dt = dt
         return self._reach_cache
 
-    def _candidates(self, configuration: Configuration, thr: np.ndarray) -> np.ndarray:
-        """Pairs whose distance must be queried: those the broad phase cannot prove far."""
-        if self.broad_phase == "none":
-            return self._all_pairs
-        if self.broad_phase == "spheres":
-            return self._sphere_phase.candidates(self.geom_model, self.geom_data.oMg, thr)
-        q = configuration.q
-        if self._q_last is None:
-            self._q_last = q.copy()
-            return (self._low <= thr).nonzero()[0]
-        step = pin.difference(self.model, self._q_last, q)
-        self._q_last[:] = q
-        c = self._kernel.advance_bounds(self._low, self._R, step, thr, self._cand_buf)
-        return self._cand_buf[:c]
-
-    def rows(
-        self,
-        configuration: Configuration,
-        dt: float,
-        max_rows: int | None = None,
-        max_tilt: int = 0,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Distance rows at ``configuration`` for a step of ``dt`` seconds.
-
-        Returns ``(index, d, J, lo)``: for each row, its pair index and distance [m], the rows
-        (r, nv) of ``d(distance)/d(dq)`` [m per unit of dq] and their lower bounds [m]
-        (``J dq >= lo``). Only pairs nearer than their threshold (see :meth:`_threshold`) get a
-        row; at most ``max_rows`` of them, the nearest by ``d - d_s`` (:attr:`cut` says how
-        many were left out). Of those, the ``max_tilt`` nearest whose single row could be off
-        by more than their margin under a tilt get four tilt rows instead of one (see
-        :meth:`_tilt_rows`), so at most ``max_rows + 3 max_tilt`` rows come back. Kinematics
-        (joint placements and WORLD joint Jacobians) must be up to date in
-        ``configuration.data``, as ``Configuration.update`` leaves them.
-        """
-        if not self._built:
-            self.build()
-        cap = len(self._pairs) if max_rows is None else min(max_rows, len(self._pairs))
-        J = np.empty((cap + 3 * max_tilt, self.model.nv))
-        lo = np.empty(cap + 3 * max_tilt)
-        t = self.rows_into(configuration, dt, J, lo, max_rows, max_tilt)
-        if not t:
-            return self._no_rows
-        return self._idx_out[:t].copy(), self._d_out[:t].copy(), J[:t], lo[:t]
-
-    def rows_into(
-        self, configuration: Configuration, dt: float, J: np.ndarray, lo: np.ndarray,
-        max_rows: int | None = None, max_tilt: int = 0,
-    ) -> int:  # fmt: skip
-        """:meth:`rows` written into ``J[:t]`` and ``lo[:t]`` (C-ordered, at least ``max_rows +
-        3 max_tilt`` rows); returns ``t``. The rows' pairs and distances are then
-        ``last_index[:t]`` and ``last_distance[:t]`` (valid until the next call).
-
-        The hot path of :class:`wbik.CollisionAvoidanceTask`: one call for the queries (see
-        ``docs/collision.md``, "Distance queries"), the rest (bounds, the cut to ``max_rows``, rows, tilt rows) compiled.
-        """
-        if not self._built:
-            self.build()
-        n = len(self._pairs)
-        rows_needed = (n if max_rows is None else min(max_rows, n)) + 3 * max_tilt
-        if (
-            J.ndim != 2
-            or J.shape[0] < rows_needed
-            or J.shape[1] != self.model.nv
-            or lo.shape != J.shape[:1]
-        ):
-            # The compiled rows write without bounds checks: refuse a short block up front.
-            raise InvalidInputError(
-                f"rows_into: J must be ({rows_needed} or more, {self.model.nv}) and lo its rows, got "
-                f"J {J.shape} and lo {lo.shape}"
-            )
-        model, data = self.model, configuration.data
-        gm, gd = self.geom_model, self.geom_data
-        if self.obstacles:
-            self._sync_obstacles()
-        thr = self._threshold(dt)
-        if self.broad_phase == "spheres":
-            pin.updateGeometryPlacements(model, data, gm, gd)
-            cand = self._candidates(configuration, thr)
-        else:
-            cand = self._candidates(configuration, thr)
-            if cand.size:  # the motion bound needs no placements: only queries do
-                pin.updateGeometryPlacements(model, data, gm, gd)
-        if self._idx_out.size < J.shape[0]:
-            self._idx_out = np.zeros(J.shape[0], dtype=np.int64)
-            self._d_out = np.zeros(J.shape[0])
-        self.queries = cand.size
-        self.cut = 0
-        if not cand.size:
-            self.last_hits = NO_PAIRS
-            return 0
-        h = -1
-        if self._results is not None and self.warm_start == "support":
-            h = self._query_all(cand, thr, self._results)
-        if h >= 0:
-            D, PN = self._found[: cand.size], self._PN[: 2 * h]
-        else:  # one query at a time (cached GJK guesses, or a query to repeat)
-            cand, D, PN = self._query_each(cand, self._thr_list)
-        m, self.cut, c = self._kernel.collision_block(
-            cand, D, PN, thr, self._low, self._dist, self.d_s, data.J, self._relmask,
-            self._damper, SNAP, n if max_rows is None else max_rows, self._tilt_under, J, lo,
-            self._idx_out, self._d_out, self._Po, self._No, self._need,
-        )  # fmt: skip
-        self.last_hits = self._idx_out[:m]  # the pairs with rows, each once (scratch)
-        if not m:
-            return 0
-        if self._moving:
-            idx = self.last_hits
-            p2 = self._Po[:m] + self._d_out[:m, None] * self._No[:m]
-            lo[:m] -= dt * self._obstacle_approach(idx, p2, self._No[:m])
-        if max_tilt > 0 and c:
-            return m + self._tilt_rows(data, m, c, J, lo, max_tilt)
-        return m
-
-    @property
-    def last_index(self) -> np.ndarray:
-        """Pair index of each row of the last :meth:`rows_into` (scratch: copy to keep)."""
-        return self._idx_out
-
-    @property
-    def last_distance(self) -> np.ndarray:
-        """Distance [m] of each row of the last :meth:`rows_into` (scratch: copy to keep)."""
-        return self._d_out
-
-    def _tilt_rows(
-        self, data: Any, m: int, c: int, J: np.ndarray, lo: np.ndarray, max_tilt: int
-    ) -> int:
-        """Add the rows that also bound tilts, for near polytope pairs whose margin is thin
-        (derivation and gate: ``docs/collision.md``, "Tilt rows"): one witness row is exact to
-        first order only while the same feature stays nearest.
-
-        Here ``need[:c]`` holds the candidates (rows of the ``m`` witness rows), nearest
-        first; the tilt rows go after row ``m`` (``data``: the configuration's
-        ``pinocchio.Data``). Returns how many were added.
-        """
-        table = self._placements
-        if table is None:  # oMg's storage could not be read in place: copy it
-            table = placement_rows(self.geom_data.oMg)
-            table.flags.writeable = False  # the type the compiled rows know (the view's)
-        return self._kernel.tilt_rows(
-            self._need[:c], m, table, self._tilt_geom, self._idx_out, self._d_out, lo, J,
-            self._Po, self._No, self._tilt_which, self._theta, self._beta, self.d_s,
-            self._relmask, data.J, self._tilt_V, self._tilt_V2, self._tilt_start,
-            self._tilt_count, self._tilt_infl, self._tilt_B, self._tilt_reach_of,
-            self._tilt_ok, max_tilt, TILT_EPS_P, TILT_EPS_N, TILT_SIGNS,
+    def write(
+        self, cand: np.ndarray, D: np.ndarray, PN: np.ndarray, thr: np.ndarray,
+        broad: BroadPhase, Jw: np.ndarray, max_rows: int, J: np.ndarray, lo: np.ndarray,
+    ) -> tuple[int, int, int]:  # fmt: skip
+        """The witness rows of the queried pairs ``cand`` (:meth:`DistanceQueries.query
+        <wbik.collision.queries.DistanceQueries.query>`'s ``D`` and ``PN``) nearer than their
+        threshold ``thr``, at most ``max_rows``, the nearest by ``d - d_s``, into ``J`` and
+        ``lo`` (``Jw``: the WORLD joint Jacobians; :meth:`reserve` first); their pairs and
+        distances into :attr:`index` and :attr:`distance`, the distances into ``broad``'s
+        bounds. Returns ``(rows, pairs cut, tilt candidates)``."""
+        g = self.geometry
+        return self._kernel.collision_block(
+            cand, D, PN, thr, broad.low, broad.dist, g.d_s, Jw, self.relmask, self.damper,
+            SNAP, max_rows, self.tilt_under, J, lo, self.index, self.distance, self._Po,
+            self._No, self._need,
         )  # fmt: skip
 
-    def correction_rows(
-        self, configuration: Configuration, idx: np.ndarray
+    def write_all(
+        self, D: np.ndarray, PN: np.ndarray, broad: BroadPhase, Jw: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Rows ``J`` and targets ``d_s - d`` [m] of the pairs ``idx`` now deeper than the hold
-        band inside ``d_s`` (see :meth:`CollisionAvoidanceTask.correction_rows`)."""
-        gm, gd = self.geom_model, self.geom_data
-        if self._q_last is not None:
-            # The broad phase's motion bound, d(q + dq) >= d(q) - R |dq|: a pair that cannot
-            # have come within the hold band of d_s needs no query.
-            step = pin.difference(self.model, self._q_last, configuration.q)
-            c = self._kernel.may_be_under(
-                idx, self._dist, self._R, step, self._hold, self._cand_buf
-            )
-            if not c:
-                return self._no_rows[2], self._no_rows[1]
-            idx = self._cand_buf[:c]
-        if self.obstacles:
-            self._sync_obstacles()
-        pin.updateGeometryPlacements(self.model, configuration.data, gm, gd)
-        ks, pts, normals, dists = [], [], [], []
-        for k in idx.tolist():
-            res = pin.computeDistance(gm, gd, k)
-            if not -HUGE < res.min_distance < HUGE:
-                res = self._retry(k)
-                if res is None:
-                    continue
-            if self.d_s[k] - res.min_distance > SNAP:
-                ks.append(k)
-                pts.append(res.getNearestPoint1())
-                normals.append(res.normal)
-                dists.append(res.min_distance)
-        if not ks:
-            return np.zeros((0, self.model.nv)), np.zeros(0)
-        configuration.ensure_jacobians()  # after update_placements (a solver's scratch)
-        m = len(ks)
-        J, lo, d = np.empty((m, self.model.nv)), np.empty(m), np.array(dists)
-        self._kernel.distance_rows(  # the pairs' distance rows (their bounds unused)
-            np.array(ks), np.array(pts), np.array(normals), d, configuration.data.J,
-            self._relmask, self._damper, SNAP, J, lo,
-        )  # fmt: skip
-        return J, self.d_s[ks] - d
-
-    def exact_rows(
-        self, configuration: Configuration, dt: float = 1.0
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Rows of every pair (no broad phase, no reach gating, no cut; tests and reports).
-
-        Same return as :meth:`rows`; the broad phase starts over afterwards.
-        """
-        self._place(configuration)
-        self._threshold(dt)
-        n = len(self._pairs)
-        if not n:
-            return self._no_rows
-        PN = np.empty((2 * n, 3))
-        D = np.empty(n)
-        for k in range(n):
-            res = self._valid(k)
-            D[k] = res.min_distance
-            PN[2 * k] = res.getNearestPoint1()
-            PN[2 * k + 1] = res.normal
-        J, lo = np.empty((n, self.model.nv)), np.empty(n)
-        # Own outputs: the last step's rows (rows_into's scratch) stay readable.
+        """``(J, lo)``: the rows of every pair (``D``, ``PN``: each pair's distance, first
+        witness point and normal, in pair order), no threshold, no cut, into new arrays (the
+        last step's scratch stays readable); the distances go into ``broad``'s bounds."""
+        n = len(D)
+        nv = self.relmask.shape[1]
+        J, lo = np.empty((n, nv)), np.empty(n)
         self._kernel.collision_block(
-            self._all_pairs, D, PN, self._inf_thr, self._low, self._dist, self.d_s,
-            configuration.data.J, self._relmask, self._damper, SNAP, n, self._tilt_under,
-            J, lo, np.empty(n, dtype=np.int64), np.empty(n), np.empty((n, 3)), np.empty((n, 3)),
+            np.arange(n), D, PN, self._inf_thr, broad.low, broad.dist, self.geometry.d_s, Jw,
+            self.relmask, self.damper, SNAP, n, self.tilt_under, J, lo,
+            np.empty(n, dtype=np.int64), np.empty(n), np.empty((n, 3)), np.empty((n, 3)),
             np.empty(n, dtype=np.int64),
         )  # fmt: skip
-        if self._moving:
-            P, N = PN[0::2], PN[1::2]
-            lo -= dt * self._obstacle_approach(self._all_pairs, P + D[:, None] * N, N)
-        self._low[:] = -np.inf  # the broad phase starts over
-        self._q_last = None
-        return self._all_pairs.copy(), D, J, lo
+        return J, lo
 
-    def _obstacle_approach(self, idx: np.ndarray, p2: np.ndarray, n: np.ndarray) -> np.ndarray:
-        """n . (velocity of the obstacle's witness point) [m/s] for each row (0 for self pairs)."""
+    def approach(self, m: int) -> np.ndarray:
+        """n . (velocity of the obstacle's witness point) [m/s] of the first ``m`` rows of the
+        last :meth:`write` (0 for self pairs)."""
+        p2 = self._Po[:m] + self.distance[:m, None] * self._No[:m]
+        return self.obstacle_approach(self.index[:m], p2, self._No[:m])
+
+    def obstacle_approach(self, idx: np.ndarray, p2: np.ndarray, n: np.ndarray) -> np.ndarray:
+        """n . (velocity of the obstacle's witness point ``p2``) [m/s] for each row of pair
+        ``idx`` (0 for self pairs)."""
         out = np.zeros(len(idx))
+        obstacle_of = self.geometry.obstacle_of
         for r, k in enumerate(idx.tolist()):
-            oid = self._obstacle_of[k]
+            oid = obstacle_of[k]
             if oid < 0:
                 continue
             o = self.obstacles[oid]
@@ -367,3 +226,39 @@ class DistanceRows(DistanceQueries):
             u = v[:3] + np.cross(v[3:], p2[r] - o.pose.translation)
             out[r] = n[r] @ u
         return out
+
+    def tilt_rows(
+        self, Jw: np.ndarray, m: int, c: int, J: np.ndarray, lo: np.ndarray, max_tilt: int
+    ) -> int:
+        """Add the rows that also bound tilts, for near polytope pairs whose margin is thin
+        (derivation and gate: ``docs/collision.md``, "Tilt rows"): one witness row is exact to
+        first order only while the same feature stays nearest.
+
+        The ``c`` tilt candidates of the last :meth:`write` (rows of its ``m`` witness rows,
+        nearest first) get their tilt rows after row ``m`` (``Jw``: the WORLD joint
+        Jacobians). Returns how many were added.
+        """
+        table = self.placements
+        if table is None:  # oMg's storage could not be read in place: copy it
+            table = placement_rows(self.geometry.data.oMg)
+            table.flags.writeable = False  # the type the compiled rows know (the view's)
+        t = self.tilt
+        return self._kernel.tilt_rows(
+            self._need[:c], m, table, t.geom, self.index, self.distance, lo, J, self._Po,
+            self._No, t.which, self.theta, self.beta, self.geometry.d_s, self.relmask, Jw,
+            t.V, t.V2, t.start, t.counts, t.infl, self._tilt_B, self._tilt_reach_of,
+            self._tilt_ok, max_tilt, TILT_EPS_P, TILT_EPS_N, TILT_SIGNS,
+        )  # fmt: skip
+
+    def witness_rows(
+        self, ks: list[int], points: list[Any], normals: list[Any], d: np.ndarray, Jw: np.ndarray
+    ) -> np.ndarray:
+        """The distance rows (m, nv) of the pairs ``ks`` from their first witness points,
+        normals and distances ``d`` (their bounds unused)."""
+        m = len(ks)
+        J, lo = np.empty((m, self.relmask.shape[1])), np.empty(m)
+        self._kernel.distance_rows(
+            np.array(ks), np.array(points), np.array(normals), d, Jw, self.relmask,
+            self.damper, SNAP, J, lo,
+        )  # fmt: skip
+        return J
