@@ -41,6 +41,8 @@ nanobind_add_module(
   src/native/module.cpp
   src/native/bind_cascade.cpp
   src/native/closed_form.cpp
+  src/native/collision_rows.cpp
+  src/native/bind_collision.cpp
   src/native/kinematics.cpp
   src/native/pose_ik.cpp
   src/native/bind_pose_ik.cpp

@@ -6,6 +6,7 @@ NB_MODULE(_core, m) {
   m.doc() = "wbik's native core (C++ on Pinocchio). Driven by wbik itself, not a public API.";
   m.attr("PINOCCHIO_VERSION") = WBIK_PINOCCHIO_VERSION;
   wbik::bindings::bind_cascade(m);
+  wbik::bindings::bind_collision(m);
   wbik::bindings::bind_kinematics(m);
   wbik::bindings::bind_pose_ik(m);
 }

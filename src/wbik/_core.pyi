@@ -90,3 +90,123 @@ class PoseIK:
         settings: PoseSettings,
         seeds: NDArray[np.uint64],
     ) -> tuple[NDArray[np.float64], NDArray[np.uint8], NDArray[np.int64], NDArray[np.float64]]: ...
+
+def stable_order(keys: NDArray[np.float64], n: int) -> NDArray[np.int64]: ...
+
+class MotionBounds:
+    def __init__(
+        self,
+        R: NDArray[np.float64],
+        low: NDArray[np.float64],
+        dist: NDArray[np.float64],
+        out: NDArray[np.int64],
+    ) -> None: ...
+    def advance(self, step: NDArray[np.float64], thr: NDArray[np.float64]) -> int: ...
+    def may_be_under(
+        self, idx: NDArray[np.int64], step: NDArray[np.float64], limit: NDArray[np.float64]
+    ) -> int: ...
+
+class ResultReader:
+    def __init__(
+        self,
+        D: NDArray[np.float64],
+        N: NDArray[np.float64],
+        P: NDArray[np.float64],
+        active: NDArray[np.bool_],
+        on: NDArray[np.int64],
+        off: NDArray[np.int64],
+        found: NDArray[np.float64],
+        PN: NDArray[np.float64],
+    ) -> None: ...
+    def activate(self, cand: NDArray[np.int64]) -> tuple[int, int]: ...
+    def read(self, cand: NDArray[np.int64], thr: NDArray[np.float64], huge: float) -> int: ...
+
+class RowKernel:
+    def __init__(
+        self,
+        relmask: NDArray[np.float64],
+        d_s: NDArray[np.float64],
+        snap: float,
+        which: NDArray[np.int64],
+        geom: NDArray[np.int64],
+        start: NDArray[np.int64],
+        count: NDArray[np.int64],
+        infl: NDArray[np.float64],
+        V: NDArray[np.float64],
+        V2: NDArray[np.float64],
+        eps_p: float,
+        eps_n: float,
+        signs: NDArray[np.float64],
+    ) -> None: ...
+    @property
+    def pairs(self) -> int: ...
+    @property
+    def nv(self) -> int: ...
+    def set_step(
+        self,
+        damper: NDArray[np.float64],
+        theta: NDArray[np.float64],
+        tilt_under: NDArray[np.float64],
+        cache_B: NDArray[np.float64],
+        cache_reach: NDArray[np.float64],
+        cache_ok: NDArray[np.bool_],
+    ) -> None: ...
+    def set_scratch(
+        self,
+        index: NDArray[np.int64],
+        distance: NDArray[np.float64],
+        Po: NDArray[np.float64],
+        No: NDArray[np.float64],
+        need: NDArray[np.int64],
+    ) -> None: ...
+    def block(
+        self,
+        cand: NDArray[np.int64],
+        D: NDArray[np.float64],
+        PN: NDArray[np.float64],
+        thr: NDArray[np.float64],
+        low: NDArray[np.float64],
+        dist: NDArray[np.float64],
+        Jw: NDArray[np.float64],
+        max_rows: int,
+        J: NDArray[np.float64],
+        lo: NDArray[np.float64],
+    ) -> tuple[int, int, int]: ...
+    def block_into(
+        self,
+        cand: NDArray[np.int64],
+        D: NDArray[np.float64],
+        PN: NDArray[np.float64],
+        thr: NDArray[np.float64],
+        low: NDArray[np.float64],
+        dist: NDArray[np.float64],
+        Jw: NDArray[np.float64],
+        max_rows: int,
+        J: NDArray[np.float64],
+        lo: NDArray[np.float64],
+        index: NDArray[np.int64],
+        distance: NDArray[np.float64],
+        Po: NDArray[np.float64],
+        No: NDArray[np.float64],
+        need: NDArray[np.int64],
+    ) -> tuple[int, int, int]: ...
+    def tilt(
+        self,
+        m: int,
+        c: int,
+        placements: NDArray[np.float64],
+        Jw: NDArray[np.float64],
+        J: NDArray[np.float64],
+        lo: NDArray[np.float64],
+        max_tilt: int,
+    ) -> int: ...
+    def rows(
+        self,
+        idx: NDArray[np.int64],
+        P: NDArray[np.float64],
+        N: NDArray[np.float64],
+        d: NDArray[np.float64],
+        Jw: NDArray[np.float64],
+        J: NDArray[np.float64],
+        lo: NDArray[np.float64],
+    ) -> None: ...

@@ -34,6 +34,16 @@ Kinematics = _core.Kinematics
 PoseIK = _core.PoseIK
 #: The settings of one :class:`PoseIK` solve.
 PoseSettings = _core.PoseSettings
+#: The collision rows' motion broad phase on a scene's bounds (see :mod:`wbik.collision.broadphase`).
+MotionBounds = _core.MotionBounds
+#: The batched distance queries' active pairs and results, read in place (see
+#: :mod:`wbik.collision.queries`).
+ResultReader = _core.ResultReader
+#: The collision rows of a scene's pairs: witness rows, the cut, tilt rows (see
+#: :mod:`wbik.collision.rows`).
+RowKernel = _core.RowKernel
+#: ``np.argsort(keys[:n], kind="stable")``, the order of the collision rows' cut.
+stable_order = _core.stable_order
 #: The Pinocchio release the core was compiled against.
 PINOCCHIO_VERSION: str = _core.PINOCCHIO_VERSION
 #: ``ClosedForm.solve``'s codes besides a level index (see :class:`~wbik.cascade.compiled.KernelCode`).
@@ -49,6 +59,6 @@ def serialize_model(model: pinocchio.Model) -> bytes:
 
 
 __all__ = [
-    "DONE", "INFEASIBLE", "PINOCCHIO_VERSION", "ClosedForm", "Kinematics", "PoseIK",
-    "PoseSettings", "serialize_model",
+    "DONE", "INFEASIBLE", "PINOCCHIO_VERSION", "ClosedForm", "Kinematics", "MotionBounds",
+    "PoseIK", "PoseSettings", "ResultReader", "RowKernel", "serialize_model", "stable_order",
 ]  # fmt: skip
