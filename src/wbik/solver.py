@@ -12,7 +12,6 @@ import math
 import time
 
 import numpy as np
-import pinocchio as pin
 
 from wbik._checks import check_dt, check_number
 from wbik.cascade import solve_cascade
@@ -350,20 +349,14 @@ class Solver:
 def warm_up() -> float:
     """Compile the compiled kernels (or load them from numba's disk cache); returns seconds.
 
-    Otherwise the first step of a :class:`Solver` (``jit=True``), the first manipulability
-    rows and the first collision rows pay it: a few seconds right after an install, a
-    fraction of a second in later processes. Call it before a real-time loop. It steps a TALOS
-    posture, computes a manipulability task's rows and the collision rows of every link
-    against a wall 1.5 cm from the head camera, inside its 2 cm security distance (queries in
-    one call, tilt rows, the broad phase's second step, a correction), so every kernel runs
-    once.
+    Otherwise the first step of a :class:`Solver` (``jit=True``) and the first manipulability
+    rows pay it: a few seconds right after an install, a fraction of a second in later
+    processes. Call it before a real-time loop. It steps a TALOS posture and computes a
+    manipulability task's rows, so every kernel runs once. The collision rows are native
+    (``src/native/collision_rows.cpp``, compiled with the package): nothing to warm up.
     """
-    import warnings
-
-    from wbik.collision.geometry import convex_collision_model
-    from wbik.collision.obstacles import Obstacle
     from wbik.robot import load_robot
-    from wbik.tasks import CollisionAvoidanceTask, ManipulabilityTask, PostureTask
+    from wbik.tasks import ManipulabilityTask, PostureTask
 
     t0 = time.perf_counter()
     robot = load_robot("talos")
@@ -372,17 +365,4 @@ def warm_up() -> float:
     posture.set_target(robot.q_ref)
     Solver(Stack([[posture]])).step(conf, 0.01)
     ManipulabilityTask(robot.frames["end_effectors"][0]).compute_rows(conf, 0.01)
-    camera = next(g for g in convex_collision_model(robot) if g.name == "rgbd_link_0")
-    M = conf.data.oMi[camera.parentJoint] * camera.placement
-    half = float(np.asarray(camera.geometry.halfSide)[0])
-    wall_pose = pin.SE3(M.rotation, M.act(np.array([half + 0.065, 0.0, 0.0])))
-    wall = Obstacle.box((0.1, 0.6, 0.6), wall_pose, name="warm-up wall")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        task = CollisionAvoidanceTask(
-            self_collision=False, obstacles=[wall], links="all", security_distance=0.02
-        )
-        for _ in range(2):
-            task.compute_rows(conf, 0.01)
-        task.correction_rows(conf, 0.01)
     return time.perf_counter() - t0

@@ -17,7 +17,6 @@ from _wbik_helpers import N_STACKS, build_case
 import wbik
 from wbik import native
 from wbik.cascade import compiled
-from wbik.collision import kernels as collision_kernels
 from wbik.tasks import manipulability_kernel
 
 TOL = 1e-10
@@ -126,12 +125,7 @@ def test_warm_up_compiles_every_kernel_and_one_specialisation_serves_all_stacks(
     level, feet hard, four levels, a one-row level above) reuse that machine code instead of
     compiling another specialisation (seconds, in the middle of a control loop)."""
     wbik.warm_up()
-    kernels = (
-        collision_kernels.collision_block, collision_kernels.distance_rows,
-        collision_kernels.tilt_rows, collision_kernels.advance_bounds,
-        collision_kernels.may_be_under, manipulability_kernel.manipulability_gradient,
-        collision_kernels.activation_changes, collision_kernels.read_results,
-    )  # fmt: skip
+    kernels = (manipulability_kernel.manipulability_gradient,)
     before = [len(k.signatures) for k in kernels]
     assert all(n >= 1 for n in before), before
     robot = wbik.load_robot("talos")
@@ -153,14 +147,3 @@ def test_warm_up_compiles_every_kernel_and_one_specialisation_serves_all_stacks(
     ):
         wbik.Solver(stack).step(conf, 0.01)
     assert [len(k.signatures) for k in kernels] == before
-
-
-def test_stable_order_is_numpys_stable_argsort():
-    """The collision rows' cut and tilt order use a compiled insertion sort: it must order as
-    ``np.argsort(kind="stable")`` does, ties (equal gaps) included."""
-    rng = np.random.default_rng(0)
-    for n in range(40):
-        keys = rng.integers(0, 5, size=n + 3).astype(float)  # many ties; entries past n ignored
-        np.testing.assert_array_equal(
-            collision_kernels.stable_order(keys, n), np.argsort(keys[:n], kind="stable")
-        )

@@ -17,6 +17,7 @@ import pytest
 from _wbik_helpers import D_I, D_S, XI, Reference, panda_wall, wall_stack
 
 import wbik
+from wbik import native
 from wbik.collision import (
     CollisionPairWarning,
     CollisionScene,
@@ -493,8 +494,6 @@ def test_queries_in_one_call_give_the_rows_of_one_query_per_pair():
     pairs) and reads coal's results in place. A twin scene asking one pair at a time through
     coal's accessors must get the same rows, step after step, while the candidate set (the
     active pairs) changes both ways."""
-    from wbik.collision import kernels
-
     robot = wbik.load_robot("talos")
     conf = wbik.Configuration(robot)
 
@@ -528,12 +527,14 @@ def test_queries_in_one_call_give_the_rows_of_one_query_per_pair():
     # A result coal could not compute sends the step back to one query per pair.
     Dv = np.array([0.1, -np.finfo(float).max, 0.2])
     NP = np.zeros((3, 3))
+    on, off = np.zeros(3, dtype=np.int64), np.zeros(3, dtype=np.int64)
     out, PN = np.zeros(3), np.zeros((6, 3))
+    reader = native.ResultReader(Dv, NP, NP, np.zeros(3, dtype=bool), on, off, out, PN)
     cand = np.arange(3)
     thr = np.full(3, 0.15)
-    assert kernels.read_results(cand, Dv, NP, NP, thr, 1e6, out, PN) == -1
+    assert reader.read(cand, thr, 1e6) == -1
     Dv[1] = 0.3
-    assert kernels.read_results(cand, Dv, NP, NP, thr, 1e6, out, PN) == 1
+    assert reader.read(cand, thr, 1e6) == 1
 
 
 def test_correction_rows_bring_a_pair_back_to_the_security_distance():
@@ -604,6 +605,8 @@ def test_fill_rows_writes_the_rows_of_compute_rows():
     np.testing.assert_array_equal(J_f, J)
     with pytest.raises(wbik.InvalidInputError, match=r"J must be \(\d+ or more, 6\)"):
         tasks[1].scene.rows_into(conf, 0.01, J_out[:2], lo_out[:2], max_rows=4, max_tilt=1)
+    with pytest.raises(wbik.InvalidInputError, match="float64"):  # the native rows' type
+        tasks[1].scene.rows_into(conf, 0.01, J_out.astype(np.float32), lo_out, 4, 1)
 
 
 def _shelf_press(limits=None, steps: int = 150):

@@ -9,8 +9,8 @@
 * :class:`CollisionScene` (:mod:`~wbik.collision.scene`), made of parts: the pairs
   (:mod:`~wbik.collision.selection`) and, on the one persistent ``pinocchio.GeometryData``
   they make, a broad phase (:mod:`~wbik.collision.broadphase`), the distance queries
-  (:mod:`~wbik.collision.queries`) and the distance rows (:mod:`~wbik.collision.rows`;
-  compiled: :mod:`~wbik.collision.kernels`, imported when a scene is built).
+  (:mod:`~wbik.collision.queries`) and the distance rows (:mod:`~wbik.collision.rows`),
+  whose hot paths run in the native core (``src/native/collision_rows.cpp``).
 
 The maths (velocity damper, tilt rows, distance queries, broad phase) is in
 ``docs/collision.md``. :class:`wbik.CollisionAvoidanceTask` wraps a scene.

@@ -3,8 +3,8 @@
 * Motion bounds (``broad_phase="motion"``): :func:`motion_bounds` gives ``R[k, j]``, a bound on
   how fast pair k's distance changes per unit of tangent coordinate j, from the bounding
   spheres and the kinematic tree (:func:`joint_reach_table`, :func:`lever`, :func:`joint_kind`);
-  the compiled :func:`~wbik.collision.kernels.advance_bounds` lowers each pair's distance
-  bound by ``R |step|`` and :func:`obstacle_shift` by an obstacle's displacement.
+  :class:`BroadPhase` lowers each pair's distance bound by ``R |step|`` (natively:
+  :class:`wbik.native.MotionBounds`) and :func:`obstacle_shift` by an obstacle's displacement.
 * :class:`SphereBroadPhase` (``broad_phase="spheres"``): bounding spheres placed every step.
 * :class:`BroadPhase`: a scene's broad phase, whichever kind, with the per-pair bounds and last
   distances it carries from step to step.
@@ -22,6 +22,8 @@ from typing import TYPE_CHECKING, Any
 import coal
 import numpy as np
 import pinocchio as pin
+
+from wbik import native
 
 if TYPE_CHECKING:
     from wbik.collision.selection import SceneGeometry
@@ -247,40 +249,46 @@ class BroadPhase:
         As given.
     low : array (pairs,)
         A lower bound on each pair's distance [m] (its last queried distance, lowered by the
-        motion since); ``-inf``: the pair must be queried.
+        motion since); ``-inf``: the pair must be queried. Written in place only: the native
+        bounds (:class:`wbik.native.MotionBounds`) hold it.
     dist : array (pairs,)
-        Each pair's last queried distance [m] (nan before its first query).
+        Each pair's last queried distance [m] (nan before its first query); in place only.
     q_last : array (nq,) or None
         The configuration of the last motion step; None: the bounds start over.
     """
 
     def __init__(self, kind: str, R: np.ndarray, spheres: SphereBroadPhase) -> None:
-        from wbik.collision import kernels  # numba: imported when the first scene is built
-
-        self._kernel = kernels
         self.kind = kind
         self.R = R
         self.spheres = spheres
         n = R.shape[0]
         self._all = np.arange(n)
         self._buf = np.zeros(n, dtype=np.int64)
-        self.reset()
+        self._low = np.full(n, -np.inf)
+        self._dist = np.full(n, np.nan)
+        self.q_last: np.ndarray | None = None
+        self._bounds = native.MotionBounds(R, self._low, self._dist, self._buf)
+
+    @property
+    def low(self) -> np.ndarray:
+        return self._low
+
+    @property
+    def dist(self) -> np.ndarray:
+        return self._dist
 
     def __getstate__(self) -> dict:
-        return {k: v for k, v in self.__dict__.items() if k != "_kernel"}
+        return {k: v for k, v in self.__dict__.items() if k != "_bounds"}
 
     def __setstate__(self, state: dict) -> None:
-        from wbik.collision import kernels
-
         self.__dict__.update(state)
-        self._kernel = kernels
+        self._bounds = native.MotionBounds(self.R, self._low, self._dist, self._buf)
 
     def reset(self) -> None:
         """Start over: every pair is queried at the next step."""
-        n = self.R.shape[0]
-        self.low = np.full(n, -np.inf)
-        self.dist = np.full(n, np.nan)
-        self.q_last: np.ndarray | None = None
+        self._low.fill(-np.inf)
+        self._dist.fill(np.nan)
+        self.q_last = None
 
     def candidates(
         self, model: pin.Model, q: np.ndarray, geometry: SceneGeometry, thr: np.ndarray
@@ -294,11 +302,10 @@ class BroadPhase:
             return self.spheres.candidates(geometry.model, geometry.data.oMg, thr)
         if self.q_last is None:
             self.q_last = q.copy()
-            return (self.low <= thr).nonzero()[0]
+            return (self._low <= thr).nonzero()[0]
         step = pin.difference(model, self.q_last, q)
         self.q_last[:] = q
-        c = self._kernel.advance_bounds(self.low, self.R, step, thr, self._buf)
-        return self._buf[:c]
+        return self._buf[: self._bounds.advance(step, thr)]
 
     def screen(
         self, model: pin.Model, q: np.ndarray, idx: np.ndarray, limit: np.ndarray
@@ -308,5 +315,4 @@ class BroadPhase:
         R |dq|``. Scratch, valid until the next call."""
         assert self.q_last is not None  # a step was taken
         step = pin.difference(model, self.q_last, q)
-        c = self._kernel.may_be_under(idx, self.dist, self.R, step, limit, self._buf)
-        return self._buf[:c]
+        return self._buf[: self._bounds.may_be_under(idx, step, limit)]

@@ -1,6 +1,6 @@
 """Read-only views of Pinocchio's and coal's ``GeometryData`` memory, and their checks.
 
-The compiled rows read coal's distance results (:func:`distance_views`) and the geometry
+The native rows read coal's distance results (:func:`distance_views`) and the geometry
 placements (:func:`placement_view`) in place instead of one Python accessor call per pair.
 Each layout is found and checked against Pinocchio's and coal's own accessors when a scene is
 built; where a check fails (another layout) the view is None and the scene falls back on the
@@ -60,7 +60,7 @@ def _strided(address: int, shape: tuple[int, ...], strides: tuple[int, ...]) -> 
 
 def placement_view(gd: pin.GeometryData) -> np.ndarray | None:
     """A read-only (n, 12) view of ``gd.oMg``'s own storage, laid out as
-    :func:`placement_rows` (so the compiled tilt rows read the tracked bodies' poses without
+    :func:`placement_rows` (so the native tilt rows read the tracked bodies' poses without
     one Python call each), or None when Pinocchio's storage does not have that layout.
 
     ``SE3.rotation`` is a view into the vector's element (Eigen, column-major 3x3, then the
@@ -94,7 +94,7 @@ def distance_views(
     ``DistanceResult.normal`` is a view into the vector's element; the distance and the
     witness point are found next to it, and every offset is checked against coal's accessors
     on ``checks`` queried pairs. Queries then run in one ``pinocchio.computeDistances`` over
-    the active pairs, and the compiled rows read the results in place.
+    the active pairs, and the native rows read the results in place.
     """
     n = len(gm.collisionPairs)
     if n < 3 or checks < 1:  # the checks read interior elements only (in bounds either side)

@@ -22,6 +22,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from wbik import native
 from wbik.collision.broadphase import obstacle_shift
 from wbik.collision.coal_views import HUGE, distance_views
 
@@ -55,7 +56,8 @@ class DistanceQueries:
         result (:func:`~wbik.collision.coal_views.distance_views`); None: one query per pair,
         read through coal's accessors.
     active : array (pairs,) of bool
-        The pairs active in ``geometry.data``: the last batch's candidates.
+        The pairs active in ``geometry.data``: the last batch's candidates (written in place
+        by the native reader, :class:`wbik.native.ResultReader`).
     failures : int
         Queries that failed even when retried (their pair was left without a row), since the
         scene's broad phase last started over.
@@ -66,7 +68,7 @@ class DistanceQueries:
     """
 
     #: What cannot travel (see :meth:`attach`).
-    _NATIVE = frozenset(("geometry", "requests", "views", "_kernel"))
+    _NATIVE = frozenset(("geometry", "requests", "views", "_reader"))
 
     def __init__(
         self, geometry: SceneGeometry, obstacles: list[Obstacle], tolerance: float, warm_start: str
@@ -89,9 +91,6 @@ class DistanceQueries:
         """Query on ``geometry`` (a new build, or a copy's): the pairs' requests (tolerance,
         warm start) and the in-place views of their results, found and checked (geometries
         placed first: the checks query); every pair deactivated."""
-        from wbik.collision import kernels  # numba: imported when the first scene is built
-
-        self._kernel = kernels
         self.geometry = geometry
         n = len(geometry.gids)
         self.requests: list[Any] = [geometry.data.distanceRequests[k] for k in range(n)]
@@ -105,6 +104,13 @@ class DistanceQueries:
         self.views = distance_views(geometry.model, geometry.data, min(n, 8))
         self.active = np.zeros(n, dtype=np.bool_)
         geometry.data.deactivateAllCollisionPairs()
+        # The native side of the batched queries: the views, the active flags and the
+        # outputs, registered once.
+        self._reader = None
+        if self.views is not None:
+            self._reader = native.ResultReader(
+                *self.views, self.active, self._on, self._off, self._found, self._PN
+            )
 
     def __getstate__(self) -> dict:
         return {k: v for k, v in self.__dict__.items() if k not in self._NATIVE}
@@ -159,26 +165,25 @@ class DistanceQueries:
         ``cand`` (and counted in :attr:`failures`): its bound stays low, so it is asked again
         next step. ``D`` and ``PN`` may be scratch, valid until the next call.
         """
-        if self.views is not None and self.warm_start == "support":
-            h = self._query_all(cand, thr, self.views)
+        if self.views is not None and self._reader is not None and self.warm_start == "support":
+            h = self._query_all(cand, thr, self._reader)
             if h >= 0:
                 return cand, self._found[: cand.size], self._PN[: 2 * h]
         return self._query_each(cand, thr_list)
 
-    def _query_all(self, cand: np.ndarray, thr: np.ndarray, results: tuple[np.ndarray, ...]) -> int:
+    def _query_all(self, cand: np.ndarray, thr: np.ndarray, reader: native.ResultReader) -> int:
         """Query the pairs ``cand`` in one call; their distances go to ``_found`` and the
-        witness point and normal of those nearer than ``thr`` to ``_PN``, read from
-        ``results`` (the views). Returns how many those are, or -1 when a query must be
+        witness point and normal of those nearer than ``thr`` to ``_PN``, read in place
+        (``reader``, on the views). Returns how many those are, or -1 when a query must be
         repeated (see :meth:`_query_each`)."""
-        gd, kernel = self.geometry.data, self._kernel
-        a, b = kernel.activation_changes(cand, self.active, self._on, self._off)
+        gd = self.geometry.data
+        a, b = reader.activate(cand)  # active becomes cand; the switches in _on and _off
         for k in self._on[:a].tolist():
             gd.activateCollisionPair(k)
         for k in self._off[:b].tolist():
             gd.deactivateCollisionPair(k)
         pin.computeDistances(self.geometry.model, gd)
-        Dv, Nv, Pv = results
-        return kernel.read_results(cand, Dv, Nv, Pv, thr, HUGE, self._found, self._PN)
+        return reader.read(cand, thr, HUGE)
 
     def _query_each(
         self, cand: np.ndarray, thr_list: list[float]

@@ -10,8 +10,8 @@ its rows from the queried distances:
   and the tilt rows that replace some (:meth:`~RowBuilder.tilt_rows`);
 * the rows of given witnesses (:meth:`~RowBuilder.witness_rows`: the correction rows).
 
-The rows are computed by the compiled kernels (:mod:`wbik.collision.kernels`); the maths is in
-``docs/collision.md`` ("Rows", "Tilt rows").
+The rows are computed natively (:class:`wbik.native.RowKernel`, ``src/native/collision_rows.cpp``);
+the maths is in ``docs/collision.md`` ("Rows", "Tilt rows").
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from wbik import native
 from wbik.collision.broadphase import BIG, rotation_columns
 from wbik.collision.coal_views import placement_rows, placement_view
 from wbik.collision.pairs import SNAP
@@ -60,16 +61,20 @@ class RowBuilder:
         A read-only view of ``geometry.data.oMg`` (:func:`~wbik.collision.coal_views.placement_view`)
         that the tilt rows read; None: a copy each time.
     index, distance : array
-        Scratch of the last :meth:`write` and :meth:`tilt_rows`: each row's pair and distance.
+        Scratch of the last :meth:`write` and :meth:`tilt_rows`: each row's pair and distance
+        (replaced by a longer pair when :meth:`reserve` grows them).
     thr_list, beta, damper, theta, tilt_under, moving
         The caches of the last :meth:`threshold`'s dt (see there).
 
-    Pickling carries the tables, the caches and the scratch, not the geometry or the view:
-    :meth:`attach` makes those again on the copy's geometry.
+    The native rows (:class:`wbik.native.RowKernel`) hold the constant tables (a copy), the
+    dt caches and the scratch (these registered: written in place only, and registered again
+    whenever they are made anew). Pickling carries the tables, the caches and the scratch,
+    not the geometry, the view or the native rows: :meth:`attach` makes those again on the
+    copy's geometry.
     """
 
     #: What cannot travel (see :meth:`attach`).
-    _NATIVE = frozenset(("geometry", "placements", "_kernel"))
+    _NATIVE = frozenset(("geometry", "placements", "_native"))
 
     def __init__(
         self,
@@ -98,16 +103,29 @@ class RowBuilder:
         self.distance = np.zeros(0)
         self._inf_thr = np.full(n, np.inf)
         self.hold = geometry.d_s - SNAP  # correction rows: pairs deeper than this get a row
-        self.attach(geometry)
+        self._stepped = False  # whether the dt caches exist (a threshold was computed)
         self.reset()
+        self.attach(geometry)
 
     def attach(self, geometry: SceneGeometry) -> None:
-        """Write on ``geometry`` (a new build, or a copy's): the view of its placements."""
-        from wbik.collision import kernels  # numba: imported when the first scene is built
-
-        self._kernel = kernels
+        """Write on ``geometry`` (a new build, or a copy's): the view of its placements and
+        the native rows on the tables, with the dt caches and the scratch registered."""
         self.geometry = geometry
         self.placements = placement_view(geometry.data)
+        t = self.tilt
+        self._native = native.RowKernel(
+            self.relmask, geometry.d_s, SNAP, t.which, t.geom, t.start, t.counts, t.infl, t.V,
+            t.V2, TILT_EPS_P, TILT_EPS_N, TILT_SIGNS,
+        )  # fmt: skip
+        self._native.set_scratch(self.index, self.distance, self._Po, self._No, self._need)
+        if self._stepped:
+            self._register_step()
+
+    def _register_step(self) -> None:
+        self._native.set_step(
+            self.damper, self.theta, self.tilt_under, self._tilt_B, self._tilt_reach_of,
+            self._tilt_ok,
+        )  # fmt: skip
 
     def __getstate__(self) -> dict:
         return {k: v for k, v in self.__dict__.items() if k not in self._NATIVE}
@@ -122,6 +140,7 @@ class RowBuilder:
         if self.index.size < rows:
             self.index = np.zeros(rows, dtype=np.int64)
             self.distance = np.zeros(rows)
+            self._native.set_scratch(self.index, self.distance, self._Po, self._No, self._need)
 
     # ------------------------------------------------------------------ per step
     def threshold(self, dt: float) -> np.ndarray:
@@ -168,6 +187,8 @@ class RowBuilder:
             self._tilt_reach_of = np.zeros(npairs)
             self._tilt_ok = np.zeros(npairs, dtype=np.bool_)
             self._reach_dt = dt
+            self._stepped = True
+            self._register_step()
         return self._reach_cache
 
     def write(
@@ -180,12 +201,7 @@ class RowBuilder:
         ``lo`` (``Jw``: the WORLD joint Jacobians; :meth:`reserve` first); their pairs and
         distances into :attr:`index` and :attr:`distance`, the distances into ``broad``'s
         bounds. Returns ``(rows, pairs cut, tilt candidates)``."""
-        g = self.geometry
-        return self._kernel.collision_block(
-            cand, D, PN, thr, broad.low, broad.dist, g.d_s, Jw, self.relmask, self.damper,
-            SNAP, max_rows, self.tilt_under, J, lo, self.index, self.distance, self._Po,
-            self._No, self._need,
-        )  # fmt: skip
+        return self._native.block(cand, D, PN, thr, broad.low, broad.dist, Jw, max_rows, J, lo)
 
     def write_all(
         self, D: np.ndarray, PN: np.ndarray, broad: BroadPhase, Jw: np.ndarray
@@ -196,9 +212,8 @@ class RowBuilder:
         n = len(D)
         nv = self.relmask.shape[1]
         J, lo = np.empty((n, nv)), np.empty(n)
-        self._kernel.collision_block(
-            np.arange(n), D, PN, self._inf_thr, broad.low, broad.dist, self.geometry.d_s, Jw,
-            self.relmask, self.damper, SNAP, n, self.tilt_under, J, lo,
+        self._native.block_into(
+            np.arange(n), D, PN, self._inf_thr, broad.low, broad.dist, Jw, n, J, lo,
             np.empty(n, dtype=np.int64), np.empty(n), np.empty((n, 3)), np.empty((n, 3)),
             np.empty(n, dtype=np.int64),
         )  # fmt: skip
@@ -241,14 +256,7 @@ class RowBuilder:
         table = self.placements
         if table is None:  # oMg's storage could not be read in place: copy it
             table = placement_rows(self.geometry.data.oMg)
-            table.flags.writeable = False  # the type the compiled rows know (the view's)
-        t = self.tilt
-        return self._kernel.tilt_rows(
-            self._need[:c], m, table, t.geom, self.index, self.distance, lo, J, self._Po,
-            self._No, t.which, self.theta, self.beta, self.geometry.d_s, self.relmask, Jw,
-            t.V, t.V2, t.start, t.counts, t.infl, self._tilt_B, self._tilt_reach_of,
-            self._tilt_ok, max_tilt, TILT_EPS_P, TILT_EPS_N, TILT_SIGNS,
-        )  # fmt: skip
+        return self._native.tilt(m, c, table, Jw, J, lo, max_tilt)
 
     def witness_rows(
         self, ks: list[int], points: list[Any], normals: list[Any], d: np.ndarray, Jw: np.ndarray
@@ -257,8 +265,5 @@ class RowBuilder:
         normals and distances ``d`` (their bounds unused)."""
         m = len(ks)
         J, lo = np.empty((m, self.relmask.shape[1])), np.empty(m)
-        self._kernel.distance_rows(
-            np.array(ks), np.array(points), np.array(normals), d, Jw, self.relmask,
-            self.damper, SNAP, J, lo,
-        )  # fmt: skip
+        self._native.rows(np.array(ks), np.array(points), np.array(normals), d, Jw, J, lo)
         return J

@@ -3,8 +3,8 @@
 :class:`CollisionScene` holds the pairs (self-collision filtered by same/adjacent joints, the
 SRDF and nearness at the reference posture, which is reported; robot-versus-obstacle per
 link), one persistent ``pinocchio.GeometryData``, the broad phase and the per-step state; each
-step it queries the candidate pairs and writes their distance rows (compiled:
-:mod:`wbik.collision.kernels`). The maths (velocity damper, tilt rows, queries, broad phase) is
+step it queries the candidate pairs and writes their distance rows (natively:
+``src/native/collision_rows.cpp`` through :mod:`wbik.native`). The maths (velocity damper, tilt rows, queries, broad phase) is
 in ``docs/collision.md``.
 
 A scene is made of parts, each with its own tables and per-step state:
@@ -342,7 +342,8 @@ class CollisionScene:
         ``last_index[:t]`` and ``last_distance[:t]`` (valid until the next call).
 
         The hot path of :class:`wbik.CollisionAvoidanceTask`: one call for the queries (see
-        ``docs/collision.md``, "Distance queries"), the rest (bounds, the cut to ``max_rows``, rows, tilt rows) compiled.
+        ``docs/collision.md``, "Distance queries"), the rest (bounds, the cut to ``max_rows``,
+        rows, tilt rows) native.
         """
         geometry = self._ensure_built()
         n = len(self.pairs)
@@ -353,10 +354,18 @@ class CollisionScene:
             or J.shape[1] != self.model.nv
             or lo.shape != J.shape[:1]
         ):
-            # The compiled rows write without bounds checks: refuse a short block up front.
+            # Refused up front, before any query (the native rows check their outputs too).
             raise InvalidInputError(
                 f"rows_into: J must be ({rows_needed} or more, {self.model.nv}) and lo its rows, got "
                 f"J {J.shape} and lo {lo.shape}"
+            )
+        if (
+            J.dtype != np.float64
+            or lo.dtype != np.float64
+            or not (J.flags.writeable and lo.flags.writeable)
+        ):
+            raise InvalidInputError(
+                f"rows_into: J and lo must be writeable float64 arrays, got {J.dtype} and {lo.dtype}"
             )
         model, data = self.model, configuration.data
         gm, gd = geometry.model, geometry.data

@@ -3,7 +3,7 @@
 * :func:`contact_vertices` and :func:`tilt_vertices`: the points of a body whose nearest ones
   can carry a contact (large hulls reduced to :data:`TILT_VERTICES` points).
 * :func:`tilt_tables`: per pair, the side whose vertices are tracked and their segment in
-  one concatenated table (what the compiled tilt rows read).
+  one concatenated table (what the native tilt rows read).
 * :data:`TILT_EPS_P`, :data:`TILT_EPS_N`, :data:`TILT_SIGNS`: the reach cache's tolerances
   and the sign pairs of the tilt rows.
 
@@ -25,7 +25,7 @@ if TYPE_CHECKING:
     import pinocchio as pin
 
 #: How far the witness [m] and the normal [chord] may move on a tracked body before its tilt
-#: reach is computed again (see :func:`wbik.collision.kernels.tilt_rows`).
+#: reach is computed again (see :meth:`wbik.collision.rows.RowBuilder.tilt_rows`).
 TILT_EPS_P = 0.005
 TILT_EPS_N = 0.05
 #: Sign pairs (s1, s2) of the three tilt rows appended to the one replaced by (-1, -1).
