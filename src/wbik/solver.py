@@ -12,7 +12,6 @@ import math
 import time
 
 import numpy as np
-import pinocchio as pin
 
 from wbik._checks import check_dt, check_number
 from wbik.cascade import solve_cascade
@@ -89,8 +88,8 @@ class Solver:
     read-only or built once and then read: the :class:`~wbik.Robot` (its ``pinocchio.Model``
     is never written; geometry loads once, under a lock, as :func:`~wbik.load_robot` does),
     the convex hulls of :func:`~wbik.collision.convex_collision_model`, cached identity
-    matrices of :mod:`wbik.cascade` and the compiled kernels (numba compiles under its own lock;
-    the native core releases the GIL in its closed form and shares no state between solvers).
+    matrices of :mod:`wbik.cascade`; the native core's objects belong to one solver (or task)
+    each, and release the GIL while they compute.
     Obstacles shared between tasks must not be moved while a step runs. Backends never
     touch the process's file descriptors; the Python-level output some solvers print is
     dropped for the solving thread only (:class:`wbik.qp.base.QuietStdout`). A Solver,
@@ -351,22 +350,14 @@ class Solver:
 
 
 def warm_up() -> float:
-    """Compile the compiled kernels (or load them from numba's disk cache); returns seconds.
+    """Step a TALOS posture once; returns seconds.
 
-    Otherwise the first step of a :class:`Solver` (``jit=True``) and the first collision rows
-    pay it: a few seconds right after an install, a fraction of a second in later processes.
-    Call it before a real-time loop. It steps a TALOS posture and computes the collision rows
-    of every link against a wall 1.5 cm from the head camera, inside its 2 cm security
-    distance (queries in one call, tilt rows, the broad phase's second step, a correction), so
-    every kernel runs once. (The manipulability rows run in the native core: nothing to
-    compile.)
+    Nothing compiles at run time any more (the kernels are in the native core, built with the
+    package): it steps a TALOS posture once, which loads the native core and the model files,
+    and is kept for code that calls it before a real-time loop.
     """
-    import warnings
-
-    from wbik.collision.geometry import convex_collision_model
-    from wbik.collision.obstacles import Obstacle
     from wbik.robot import load_robot
-    from wbik.tasks import CollisionAvoidanceTask, PostureTask
+    from wbik.tasks import PostureTask
 
     t0 = time.perf_counter()
     robot = load_robot("talos")
@@ -374,17 +365,4 @@ def warm_up() -> float:
     posture = PostureTask()
     posture.set_target(robot.q_ref)
     Solver(Stack([[posture]])).step(conf, 0.01)
-    camera = next(g for g in convex_collision_model(robot) if g.name == "rgbd_link_0")
-    M = conf.data.oMi[camera.parentJoint] * camera.placement
-    half = float(np.asarray(camera.geometry.halfSide)[0])
-    wall_pose = pin.SE3(M.rotation, M.act(np.array([half + 0.065, 0.0, 0.0])))
-    wall = Obstacle.box((0.1, 0.6, 0.6), wall_pose, name="warm-up wall")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        task = CollisionAvoidanceTask(
-            self_collision=False, obstacles=[wall], links="all", security_distance=0.02
-        )
-        for _ in range(2):
-            task.compute_rows(conf, 0.01)
-        task.correction_rows(conf, 0.01)
     return time.perf_counter() - t0

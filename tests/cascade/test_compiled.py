@@ -1,5 +1,5 @@
-"""The compiled closed-form cascade (wbik.cascade.compiled, the native core's ClosedForm) against
-the NumPy cascade (wbik.cascade.reference), and the numba kernels' compilation.
+"""The compiled closed-form cascade (wbik.cascade.compiled, the native core's ClosedForm) and the
+native task rows against the NumPy cascade (wbik.cascade.reference) and the Python rows.
 
 ``Solver(jit=True)`` (the default) takes the compiled path when every level's closed form
 holds; ``jit=False`` always runs :func:`wbik.cascade.solve_cascade`, which the strictness,
@@ -17,7 +17,6 @@ from _wbik_helpers import N_STACKS, build_case
 import wbik
 from wbik import native
 from wbik.cascade import compiled
-from wbik.collision import kernels as collision_kernels
 
 TOL = 1e-10
 
@@ -161,46 +160,3 @@ def test_solver_reads_the_kernel_codes():
     )
 
 
-def test_warm_up_compiles_every_kernel_and_one_specialisation_serves_all_stacks():
-    """After wbik.warm_up each kernel is compiled once, and the stacks of the benchmark (one
-    level, feet hard, four levels, a one-row level above) reuse that machine code instead of
-    compiling another specialisation (seconds, in the middle of a control loop)."""
-    wbik.warm_up()
-    kernels = (
-        collision_kernels.collision_block, collision_kernels.distance_rows,
-        collision_kernels.tilt_rows, collision_kernels.advance_bounds,
-        collision_kernels.may_be_under, collision_kernels.activation_changes,
-        collision_kernels.read_results,
-    )  # fmt: skip
-    before = [len(k.signatures) for k in kernels]
-    assert all(n >= 1 for n in before), before
-    robot = wbik.load_robot("talos")
-    conf = wbik.Configuration(robot)
-    feet = [wbik.FrameTask(f) for f in robot.frames["feet"]]
-    for foot in feet:
-        foot.set_target_from_configuration(conf)
-    hand = wbik.PositionTask(robot.frames["end_effectors"][0])
-    hand.set_target_from_configuration(conf)
-    posture = wbik.PostureTask(cost=0.1)
-    posture.set_target(robot.q_ref)
-    torso = wbik.OrientationTask(robot.frames["torso"][0])
-    torso.set_target_from_configuration(conf)
-    for stack in (
-        wbik.Stack([[*feet, hand, posture]]),
-        wbik.Stack(hard=feet, levels=[[hand, posture]]),
-        wbik.Stack(hard=feet, levels=[[hand], [torso], [posture]]),
-        wbik.Stack(hard=[wbik.JointTask({"arm_left_1_joint": 0.1})], levels=[[hand], [posture]]),
-    ):
-        wbik.Solver(stack).step(conf, 0.01)
-    assert [len(k.signatures) for k in kernels] == before
-
-
-def test_stable_order_is_numpys_stable_argsort():
-    """The collision rows' cut and tilt order use a compiled insertion sort: it must order as
-    ``np.argsort(kind="stable")`` does, ties (equal gaps) included."""
-    rng = np.random.default_rng(0)
-    for n in range(40):
-        keys = rng.integers(0, 5, size=n + 3).astype(float)  # many ties; entries past n ignored
-        np.testing.assert_array_equal(
-            collision_kernels.stable_order(keys, n), np.argsort(keys[:n], kind="stable")
-        )
