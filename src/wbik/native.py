@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import pinocchio
 
+from wbik.model_files import model_bytes
+
 try:
     from wbik import _core
 except ImportError as exc:  # a source tree on sys.path, or a failed build
@@ -57,10 +59,9 @@ INFEASIBLE: int = _core.INFEASIBLE
 
 
 def serialize_model(model: pinocchio.Model) -> bytes:
-    """``model`` as Pinocchio's binary archive, which :class:`Kinematics` reads back."""
-    buffer = pinocchio.serialization.StreamBuffer()
-    model.saveToBinary(buffer)
-    return bytes(buffer.tobytes())
+    """``model`` as Pinocchio's binary archive (:func:`wbik.model_files.model_bytes`, what
+    pickling a robot uses too), which the native classes read back."""
+    return model_bytes(model)
 
 
 __all__ = [
