@@ -56,6 +56,9 @@ target_link_libraries(_core PRIVATE pinocchio::pinocchio_default)
 # hpp/fcl headers (Pinocchio 3.8 still includes them) print a deprecation note per unit.
 target_compile_definitions(_core PRIVATE WBIK_PINOCCHIO_VERSION="${pinocchio_VERSION}"
                                          COAL_DISABLE_HPP_FCL_WARNINGS)
+# No -march=native: the Pinocchio libraries of the wheel are built for the baseline ISA, and
+# Eigen's alignment of fixed-size types (SE3, 4x4 matrices) must agree across that boundary
+# (with AVX enabled here, the first call through Pinocchio crashes).
 if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   target_compile_options(_core PRIVATE -O2 -Wall -Wextra -Wno-unused-parameter)
 endif()

@@ -37,7 +37,8 @@ ClosedForm::ClosedForm(const std::vector<int64_t>& meta, int nv, DefaultBox box,
   WA_.resize(me_all, n_);
   wb_.resize(me_all);
   WAt_.resize(n_, m_);
-  Q_.resize(n_, n_);
+  P_.resize(n_, me_all);
+  xq_.resize(n_);
   qr_ = Eigen::HouseholderQR<Eigen::MatrixXd>(n_, m_);
 }
 
@@ -83,7 +84,10 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
   if (m > 0) {
     WAt_ = WA_.topRows(m).transpose();
     qr_.compute(WAt_);
-    Q_ = qr_.householderQ();
+    // Every level's weighted rows in the basis Q (P = Q^T (W A)^T), by applying the m
+    // reflectors: Q itself (n x n) is never formed.
+    P_ = WA_.transpose();
+    P_.applyOnTheLeft(qr_.householderQ().adjoint());
     const auto& R = qr_.matrixQR();
     for (int k = 0; k < last_; ++k) {
       const auto a = eq_off_[k], b = eq_off_[k + 1];
@@ -100,33 +104,38 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
       if (low <= 1e3 * tol_.rank_rtol * top) return k;
     }
   }
+  // x = Q xq: level k < last moves along its own columns of Q, the last level along the
+  // columns after them (the free space).
   Eigen::VectorXd& x = xw_;
+  Eigen::VectorXd& xq = xq_;
   x.setZero(n);
+  xq.setZero(n);
   for (int k = 0; k <= last_; ++k) {
     const auto a = eq_off_[k], b = eq_off_[k + 1];
     if (b > a) {
       const auto rows = b - a;
-      const Eigen::VectorXd r = wb_.segment(a, rows) - WA_.middleRows(a, rows) * x;
+      const Eigen::VectorXd r = m > 0 ? Eigen::VectorXd(wb_.segment(a, rows) - P_.middleCols(a, rows).transpose() * xq)
+                                      : Eigen::VectorXd(wb_.segment(a, rows) - WA_.middleRows(a, rows) * x);
       if (k < last_) {
-        const auto Qk = Q_.middleCols(a, rows);
-        const Eigen::MatrixXd C = WA_.middleRows(a, rows) * Qk;
-        Eigen::MatrixXd H = C.transpose() * C;
+        // The level's rows in its own columns: C^T = Q_k^T (W_k A_k)^T, a diagonal block of R.
+        const Eigen::MatrixXd Ct = P_.block(a, a, rows, rows);
+        Eigen::MatrixXd H = Ct * Ct.transpose();
         H.diagonal().array() += eps[k];
         Eigen::LLT<Eigen::MatrixXd> llt(H);
         if (llt.info() != Eigen::Success) return k;
-        x += Qk * llt.solve(C.transpose() * r);
+        xq.segment(a, rows) += llt.solve(Ct * r);
         ranks[k] = rows;
       } else {
         const int d = n - m;
         // Fewer rows than free directions: the row basis (rank-revealing) is NumPy's job.
         if (rows < d) return k;
         const double ref = m > 0 ? WA_.middleRows(a, rows).cwiseAbs().maxCoeff() : 0.0;
-        Eigen::MatrixXd M;
+        Eigen::MatrixXd Mt;  // (W A)_last in the free space, transposed: d x rows
         if (m > 0)
-          M = WA_.middleRows(a, rows) * Q_.rightCols(d);
+          Mt = P_.block(m, a, d, rows);
         else
-          M = WA_.middleRows(a, rows);
-        Eigen::MatrixXd H = M.transpose() * M;
+          Mt = WA_.middleRows(a, rows).transpose();
+        Eigen::MatrixXd H = Mt * Mt.transpose();
         H.diagonal().array() += eps[k];
         Eigen::LLT<Eigen::MatrixXd> llt(H);
         if (llt.info() != Eigen::Success) return k;
@@ -134,12 +143,12 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
         const auto diag = llt.matrixLLT().diagonal();
         const double low = diag.minCoeff(), high = diag.maxCoeff();
         if (low * low <= 1e-6 * std::max(high * high, ref * ref)) return k;
-        const Eigen::VectorXd z = llt.solve(M.transpose() * r);
-        if (m > 0)
-          x += Q_.rightCols(d) * z;
-        else
-          x += z;
+        xq.tail(d) += llt.solve(Mt * r);
       }
+      if (m > 0)
+        x.noalias() = qr_.householderQ() * xq;
+      else
+        x = xq;
     }
     if (!feasible(x, lb, ub, J, static_cast<int>(in_off_[0]), static_cast<int>(in_off_[k + 1])))
       return kInfeasible - k;

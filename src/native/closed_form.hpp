@@ -67,8 +67,8 @@ class ClosedForm {
   Tolerances tol_;
   // Per-step buffers, sized once.
   RowMatrix WA_;
-  Eigen::VectorXd wb_, lo_w_, hi_w_, xw_;
-  Eigen::MatrixXd WAt_, Q_;
+  Eigen::VectorXd wb_, lo_w_, hi_w_, xw_, xq_;
+  Eigen::MatrixXd WAt_, P_;
   Eigen::HouseholderQR<Eigen::MatrixXd> qr_;
 };
 
