@@ -12,7 +12,7 @@ The public API is flat::
 from wbik.collision import Obstacle, PairGroup
 from wbik.configuration import Configuration
 from wbik.exceptions import InfeasibleError, InvalidInputError, SolverNotFoundError, WbikError
-from wbik.ik import IKResult, solve_ik
+from wbik.ik import BatchIKResult, IKResult, solve_ik, solve_ik_batch
 from wbik.limits import AccelerationLimits, JointLimits, VelocityLimits
 from wbik.qp import available_backends
 from wbik.report import StepResult
@@ -53,6 +53,7 @@ __all__ = [
     "DampingTask",
     "FrameTask",
     "IKResult",
+    "BatchIKResult",
     "InfeasibleError",
     "InvalidInputError",
     "JointLimits",
@@ -81,5 +82,6 @@ __all__ = [
     "robot_names",
     "scenario_names",
     "solve_ik",
+    "solve_ik_batch",
     "warm_up",
 ]

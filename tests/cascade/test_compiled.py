@@ -158,5 +158,3 @@ def test_solver_reads_the_kernel_codes():
         native.DONE,
         native.INFEASIBLE,
     )
-
-

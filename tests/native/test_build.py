@@ -10,7 +10,9 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _load():
-    spec = importlib.util.spec_from_file_location("cmeel_prefixes", ROOT / "cmake" / "cmeel_prefixes.py")
+    spec = importlib.util.spec_from_file_location(
+        "cmeel_prefixes", ROOT / "cmake" / "cmeel_prefixes.py"
+    )
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

@@ -104,3 +104,55 @@ def test_batch_equals_single_solves_and_reaches_the_goals():
     assert success.mean() >= 0.8
     with pytest.raises(ValueError, match="goals must be"):
         plan.solve_batch(q0s, G[:, :, :3])
+
+
+def test_solve_ik_batch_equals_solve_ik_and_checks_its_input():
+    """wbik.solve_ik_batch: each answer is solve_ik's on the same problem (no restarts), the
+    goals are reached (Pinocchio's forward kinematics), progress is reported per chunk, and
+    bad stacks, goals and starts are refused naming them."""
+    robot = cached_robot("ur5")
+    frame = robot.frames["end_effectors"][0]
+    fid = robot.frame_id(frame)
+    task = wbik.FrameTask(frame)
+    stack = wbik.Stack(levels=[[task]])
+    goals = _goals(robot, frame, 25, seed=11)
+    seen = []
+    res = wbik.solve_ik_batch(
+        robot, stack, goals, tolerance=1e-6, max_iterations=100,
+        progress=lambda done, total: seen.append((done, total)),
+    )  # fmt: skip
+    assert seen[-1] == (25, 25)
+    data = robot.model.createData()
+    for i, goal in enumerate(goals):
+        task.set_target(goal)
+        one = wbik.solve_ik(robot, stack, tolerance=1e-6, max_iterations=100)
+        assert bool(res.success[i]) == one.success
+        np.testing.assert_allclose(res.q[i], one.q, atol=1e-12)
+        if res.success[i]:
+            pin.framesForwardKinematics(robot.model, data, res.q[i])
+            assert np.abs(pin.log6(goal.actInv(data.oMf[fid])).vector).max() <= 1e-6
+    assert res.success.mean() >= 0.5  # from q_ref, no restarts
+    again = wbik.solve_ik_batch(robot, stack, goals, tolerance=1e-6, restarts=50)
+    assert again.success.all()
+    for q, goal in zip(again.q, goals):
+        pin.framesForwardKinematics(robot.model, data, q)
+        assert np.abs(pin.log6(goal.actInv(data.oMf[fid])).vector).max() <= 1e-6
+        assert (q >= robot.lower - 1e-12).all() and (q <= robot.upper + 1e-12).all()
+    # Points for one position task.
+    pos = wbik.PositionTask(frame)
+    points = np.array([g.translation for g in goals[:5]])
+    out = wbik.solve_ik_batch(robot, wbik.Stack(levels=[[pos]]), points, tolerance=1e-6)
+    for q, p in zip(out.q[out.success], points[out.success]):
+        pin.framesForwardKinematics(robot.model, data, q)
+        assert np.abs(data.oMf[fid].translation - p).max() <= 1e-6
+    with pytest.raises(wbik.InvalidInputError, match="goals must have shape"):
+        wbik.solve_ik_batch(robot, stack, np.zeros((3, 3, 3)))
+    with pytest.raises(wbik.InvalidInputError, match=r"goals\[1\] has non-finite"):
+        bad = np.stack([g.homogeneous for g in goals[:3]])
+        bad[1, 0, 3] = np.nan
+        wbik.solve_ik_batch(robot, stack, bad)
+    with pytest.raises(wbik.InvalidInputError, match="q0 must be"):
+        wbik.solve_ik_batch(robot, stack, goals[:3], np.zeros((2, robot.nq)))
+    com = wbik.CoMTask()
+    with pytest.raises(wbik.InvalidInputError, match="the stack must hold"):
+        wbik.solve_ik_batch(robot, wbik.Stack(levels=[[task, com]]), goals[:3])
