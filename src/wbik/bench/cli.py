@@ -4,7 +4,9 @@
   [--json F] [--plot F] [--markdown F] [--save-qps DIR]``: every scenario (all of ``tasks/``
   by default) x backend x start; a table on stdout, progress on stderr.
 * ``wbik bench reach [--robots ur5,panda] [--targets N] [--seed S] [--budget-ms 5]
-  [--starts mid,random] [--clock cpu|wall] [--json F]``: the TRAC-IK reach protocol.
+  [--starts mid,random] [--clock cpu|wall] [--no-rtb] [--batch ROBOT|none] [--json F]``: the
+  TRAC-IK reach protocol, with Robotics Toolbox's ``ik_LM`` on the same targets (skipped,
+  named, when it is not installed) and ``PosePlan.solve_batch``'s throughput.
 * ``wbik bench qps DIR [DIR ...] [--qp A,B] [--cold] [--json F]``: replay saved QPs.
 * ``wbik bench methods ...``: the IK-method comparison of :mod:`wbik.classic.compare`.
 
@@ -168,6 +170,26 @@ def reach(argv: list[str]) -> int:
         default="cpu",
         help="measure CPU time (default; robust on a shared machine) or wall time",
     )
+    p.add_argument(
+        "--rtb",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also run Robotics Toolbox's ik_LM on the same targets (default; skipped with a "
+        "message when roboticstoolbox-python is not installed)",
+    )
+    p.add_argument(
+        "--rtb-recentre",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="centre the toolbox's joints whose range passes pi (its ik_LM wraps angles into "
+        "[-pi, pi) before its limit check; default) or keep the URDF's coordinates",
+    )
+    p.add_argument(
+        "--batch",
+        default="panda",
+        metavar="ROBOT",
+        help="time PosePlan.solve_batch on this robot's targets (default panda; none: skip)",
+    )
     p.add_argument("--json", metavar="FILE", help="write the figures as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     args = p.parse_args(argv)
@@ -180,7 +202,8 @@ def reach(argv: list[str]) -> int:
     robots = _names(args.robots) or list(ROBOTS)
     from wbik.robot import robot_names
 
-    unknown = [r for r in robots if r not in robot_names()]
+    batch = None if args.batch.lower() == "none" else args.batch
+    unknown = [r for r in [*robots, *([batch] if batch else [])] if r not in robot_names()]
     if unknown:
         raise InvalidInputError(f"unknown robot(s) {', '.join(unknown)}; see `wbik robots`")
     log = (lambda line: None) if args.quiet else report.log_line
@@ -195,6 +218,9 @@ def reach(argv: list[str]) -> int:
         clock=args.clock,
         log=log,
         progress_factory=factory,
+        rtb=args.rtb,
+        rtb_recentre=args.rtb_recentre,
+        batch=batch,
     )
     result["command"] = _command(["bench", "reach", *argv])
     print(report.reach_table(result))
@@ -203,6 +229,20 @@ def reach(argv: list[str]) -> int:
         f"goals (mid-range start): >= {goals['solve_rate']} % solved and mean <= "
         f"{goals['mean_ms']} ms; clock {args.clock}, failures counted at {args.budget_ms:g} ms"
     )
+    rtb = result.get("peers", {}).get("rtb")
+    if rtb is not None and rtb["status"] != "ran":
+        print(rtb["reason"])
+    elif rtb is not None:
+        print()
+        print(report.reach_rtb_table(result))
+        print(
+            f"Robotics Toolbox {rtb['version']} {rtb['method']}: ilimit {rtb['ilimit']}, "
+            f"slimit {rtb['slimit']}, tol {rtb['tol']:.1e} (E = |e|^2/2), joint limits on; "
+            "ratio = RTB / wbik (above 1: wbik faster); FK check: largest difference of its "
+            "end-effector placement from Pinocchio's at random configurations"
+        )
+    if "batch" in result:
+        print(report.batch_line(result["batch"]))
     if args.json:
         print(f"wrote json: {report.write_json(args.json, result).resolve()}")
     return 0

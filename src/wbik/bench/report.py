@@ -181,6 +181,40 @@ def reach_table(reach: dict[str, Any], markdown: bool = False) -> str:
     return table(header, rows, markdown)
 
 
+def reach_rtb_table(reach: dict[str, Any], markdown: bool = False) -> str:
+    """wbik and Robotics Toolbox's ``ik_LM`` on the same targets and starts: solve rate and
+    mean time of each (failures at the budget), and the ratios RTB / wbik (above 1: wbik
+    faster). Empty when the toolbox did not run."""
+    rows = []
+    for r in reach["results"]:
+        peer = r.get("peers", {}).get("rtb")
+        if peer is None:
+            continue
+        rows.append(
+            [r["robot"], r["start"], f"{r['solve_rate']:.2f} %", f"{r['mean_ms']:.3f}",
+             f"{peer['solve_rate']:.2f} %", f"{peer['mean_ms']:.3f}",
+             f"{peer['ratio_mean']:.2f}", f"{peer['ratio_p50']:.2f}",
+             _g(peer["fk_max_abs_error"])]
+        )  # fmt: skip
+    if not rows:
+        return ""
+    header = ("robot", "start", "wbik solved", "wbik mean ms", "RTB ik_LM solved",
+              "RTB mean ms", "ratio mean", "ratio p50", "FK check")  # fmt: skip
+    return table(header, rows, markdown)
+
+
+def batch_line(batch: dict[str, Any]) -> str:
+    """One line on :meth:`~wbik.pose_ik.PosePlan.solve_batch`'s throughput."""
+    b = batch
+    return (
+        f"solve_batch on {b['robot']} ({b['problems']} problems, random starts, restarts "
+        f"inside the budget): {b['converged']} converged ({b['converged_in_budget']} inside "
+        f"the budget), {b['cpu_s']:.2f} s CPU ({b['wall_s']:.2f} s wall): "
+        f"{b['solves_per_cpu_s']:,.0f} converged solves per second per core, "
+        f"{b['cpu_ms_per_problem']:.3f} ms CPU per problem"
+    )
+
+
 def qps_table(replay: dict[str, Any], markdown: bool = False) -> str:
     """Per backend: success within tolerance on the replayed QPs, then time."""
     header = ("backend", "QPs", "solved", "success", "p50 us", "p95 us", "mean us",
