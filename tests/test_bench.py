@@ -156,6 +156,36 @@ def test_reach_ur5_200_targets_are_solved():
         assert r["p50_ms"] <= r["p95_ms"] <= 100.0
 
 
+def test_reach_without_rtb_says_so_and_times_the_batch(tmp_path, capsys, monkeypatch):
+    """`wbik bench reach` where the toolbox is missing: named, skipped, the rest runs; the
+    batch entry's throughput is in the same output (wbik alone: no peer needed)."""
+    from wbik.bench.peers import rtb as rtb_peer
+
+    monkeypatch.setattr(rtb_peer, "MODULE", "no_such_roboticstoolbox")
+    out = tmp_path / "reach.json"
+    argv = ["bench", "reach", "--robots", "ur5", "--targets", "10", "--starts", "random"]
+    argv += ["--budget-ms", "100", "--batch", "panda", "--json", str(out)]
+    assert main(argv) == 0
+    captured = capsys.readouterr()
+    assert "roboticstoolbox-python) is not installed" in captured.err
+    assert "is not installed: its ik_LM is skipped" in captured.out
+    assert "converged solves per second per core" in captured.out
+    data = json.loads(out.read_text())
+    assert data["peers"]["rtb"]["status"] == "skipped"
+    assert "pip install roboticstoolbox-python" in data["peers"]["rtb"]["reason"]
+    (row,) = data["results"]
+    assert "peers" not in row and row["limit_violations"] == 0 and row["solved"] >= 9
+    batch = data["batch"]
+    assert batch["robot"] == "panda" and batch["problems"] == 10
+    assert batch["converged"] >= 9 and batch["success_flag_mismatches"] == 0
+    assert batch["solves_per_cpu_s"] == pytest.approx(batch["converged"] / batch["cpu_s"])
+    # and without either
+    assert main(["bench", "reach", "--robots", "ur5", "--targets", "5", "--no-rtb"]
+                + ["--batch", "none", "--quiet", "--json", str(out)]) == 0  # fmt: skip
+    data = json.loads(out.read_text())
+    assert "peers" not in data and "batch" not in data
+
+
 def test_missing_backend_and_peer_are_reported_by_name(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(peers_mod.PEERS, "pink", ("no_such_pink_module", "pin-pink"))
     out = tmp_path / "bench.json"
