@@ -16,30 +16,33 @@ from wbik.bench.reach import run_reach  # noqa: E402
 ROBOTS = ("ur5", "panda", "xarm7", "kinova", "z1")
 
 
-@pytest.mark.parametrize("recentre", [True, False])
 @pytest.mark.parametrize("name", ROBOTS)
-def test_rtb_forward_kinematics_equal_pinocchio(name, recentre):
+def test_rtb_forward_kinematics_equal_pinocchio(name):
     robot = load_robot(name)
-    arm = rtb_peer.RtbArm(robot, robot.frames["end_effectors"][0], recentre=recentre)
+    arm = rtb_peer.RtbArm(robot, robot.frames["end_effectors"][0])
     assert arm.n == robot.nv  # every wbik joint, the locked ones fixed
     assert arm.check_fk(samples=100, seed=3) <= rtb_peer.FK_TOLERANCE
     # the maps between the coordinates are inverse to each other
     q = robot.random_configuration(np.random.default_rng(1))
     np.testing.assert_allclose(arm.to_pin(arm.from_pin(q)), q, atol=1e-12)
-    # the toolbox's limits are wbik's (shifted where recentred)
+    # the toolbox's limits are wbik's
     limited = [k for k, c in enumerate(arm.continuous) if not c]
-    lo = np.array([robot.model.lowerPositionLimit[arm.idx_q[k]] for k in limited])
-    np.testing.assert_allclose(arm.qlim[0, limited] + arm._shift[limited], lo, atol=1e-12)
+    idx = [arm.idx_q[k] for k in limited]
+    np.testing.assert_array_equal(arm.qlim[0, limited], robot.model.lowerPositionLimit[idx])
+    np.testing.assert_array_equal(arm.qlim[1, limited], robot.model.upperPositionLimit[idx])
 
 
-def test_locked_and_recentred_joints():
+def test_locked_and_continuous_joints():
     z1 = load_robot("z1")
     assert rtb_peer.RtbArm(z1, "gripperMover").locked == {"jointGripper": 0.0}
     kinova = load_robot("kinova")
     arm = rtb_peer.RtbArm(kinova, "j2s6s200_end_effector")
     assert arm.continuous == [True, False, False, True, False, True]
-    assert arm.recentred == ["j2s6s200_joint_2", "j2s6s200_joint_3", "j2s6s200_joint_5"]
-    assert np.all(np.abs(arm.qlim[:, ~arm._cont]) <= np.pi)
+    np.testing.assert_array_equal(arm.qlim[:, arm._cont], [[-2 * np.pi] * 3, [2 * np.pi] * 3])
+    # a continuous joint's angle in the toolbox is its (cos, sin) pair in Pinocchio
+    q = arm.to_pin(np.full(6, 2.5))
+    i = arm.idx_q[0]
+    np.testing.assert_allclose(q[i : i + 2], [np.cos(2.5), np.sin(2.5)])
 
 
 def test_a_kinematics_mismatch_fails_loudly(monkeypatch):

@@ -178,13 +178,6 @@ def reach(argv: list[str]) -> int:
         "message when roboticstoolbox-python is not installed)",
     )
     p.add_argument(
-        "--rtb-recentre",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="centre the toolbox's joints whose range passes pi (its ik_LM wraps angles into "
-        "[-pi, pi) before its limit check; default) or keep the URDF's coordinates",
-    )
-    p.add_argument(
         "--batch",
         default="panda",
         metavar="ROBOT",
@@ -219,7 +212,6 @@ def reach(argv: list[str]) -> int:
         log=log,
         progress_factory=factory,
         rtb=args.rtb,
-        rtb_recentre=args.rtb_recentre,
         batch=batch,
     )
     result["command"] = _command(["bench", "reach", *argv])

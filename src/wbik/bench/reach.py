@@ -158,14 +158,13 @@ def reach_robot(
     clock: str = "cpu",
     progress: Callable[[int, int], None] | None = None,
     rtb: bool = False,
-    rtb_recentre: bool = True,
 ) -> list[dict[str, Any]]:
     """Run the protocol on one robot; one result dict per start kind (see :func:`run_reach`).
 
     With ``rtb=True`` Robotics Toolbox's ``ik_LM`` solves the same problems, target by target
     in turn with wbik, and each row gets ``peers["rtb"]``; its forward kinematics is checked
     against Pinocchio's first (:class:`~wbik.bench.peers.rtb.KinematicsMismatch` if it
-    differs). ``rtb_recentre``: see :class:`~wbik.bench.peers.rtb.RtbArm`.
+    differs).
     """
     if clock not in _CLOCKS:
         raise ValueError(f"clock must be 'cpu' or 'wall', got {clock!r}")
@@ -183,7 +182,7 @@ def reach_robot(
     budget = budget_ms * 1e-3
     arm, fk_error = None, float("nan")
     if rtb:
-        arm = rtb_peer.RtbArm(robot, frame, recentre=rtb_recentre)
+        arm = rtb_peer.RtbArm(robot, frame)
         fk_error = arm.check_fk(seed=seed)  # raises before anything is timed
         rtb_goals = [np.ascontiguousarray(g.homogeneous) for g in goals]
         rtb_tol = 0.5 * tolerance**2  # E = |e|^2 / 2 < tol: |e| < tolerance
@@ -243,7 +242,6 @@ def reach_robot(
             peer["ratio_mean"] = peer["mean_ms"] / mean
             peer["ratio_p50"] = peer["p50_ms"] / row["p50_ms"]
             peer["fk_max_abs_error"] = fk_error
-            peer["recentred_joints"] = list(arm.recentred)
             peer["locked_joints"] = dict(arm.locked)
             row["peers"] = {"rtb": peer}
         out.append(row)
@@ -322,7 +320,6 @@ def run_reach(
     log: Callable[[str], None] | None = None,
     progress_factory: Callable[[str], Callable[[int, int], None]] | None = None,
     rtb: bool = False,
-    rtb_recentre: bool = True,
     batch: str | None = None,
 ) -> dict[str, Any]:
     """The reach benchmark on several robots.
@@ -348,8 +345,6 @@ def run_reach(
     rtb : bool
         Run Robotics Toolbox's ``ik_LM`` beside wbik (skipped, with the reason in
         ``peers["rtb"]``, when the toolbox is not installed).
-    rtb_recentre : bool
-        See :class:`~wbik.bench.peers.rtb.RtbArm`.
     batch : str, optional
         Also time :meth:`~wbik.pose_ik.PosePlan.solve_batch` on this robot's problems
         (:func:`batch_throughput`).
@@ -378,7 +373,6 @@ def run_reach(
             "slimit": RTB_SLIMIT,
             "tol": 0.5 * tolerance**2,
             "joint_limits": True,
-            "recentre": rtb_recentre,
         }  # fmt: skip
         if missing:
             say(missing)
@@ -389,7 +383,6 @@ def run_reach(
         rows = reach_robot(
             name, targets=targets, seed=seed, budget_ms=budget_ms, tolerance=tolerance,
             starts=starts, clock=clock, progress=progress, rtb=run_rtb,
-            rtb_recentre=rtb_recentre,
         )  # fmt: skip
         if progress is not None and hasattr(progress, "close"):
             progress.close()

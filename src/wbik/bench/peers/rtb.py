@@ -9,17 +9,9 @@ construction: a constant transform in the joint's place). :meth:`RtbArm.check_fk
 the toolbox's forward kinematics with Pinocchio's at random configurations and raises
 :class:`KinematicsMismatch` beyond ``1e-9``: the reach run calls it before timing anything.
 
-Coordinates. A revolute joint is one angle on both sides; a continuous joint (Pinocchio's
-``(cos, sin)`` pair) is its angle for the toolbox, with the toolbox's own range for such a
-joint, ``[-2 pi, 2 pi]``. ``ik_LM`` wraps every converged angle into ``[-pi, pi)`` before it
-tests the joint limits (``std::fmod(q + pi, 2 pi) - pi`` in its ``ik.cpp``), so an answer
-that needs an angle above ``pi`` on a joint whose range passes ``pi`` (Panda's joint 6 up to
-3.75, xArm7's joint 4 up to 3.93, the Jaco's joints 2, 3 and 5 in ``[0.3, 6.0]``) is always
-rejected and the search restarts. With ``recentre=True`` (default) such a joint (range
-narrower than a turn, not inside ``[-pi, pi]``) is written as a constant rotation by the
-middle of its range followed by the joint, whose range is then centred on zero: the same
-kinematics (checked by :meth:`RtbArm.check_fk`) in the coordinates ``ik_LM`` expects;
-``recentre=False`` keeps the URDF's coordinates.
+Coordinates. The URDF's: a revolute joint is one angle on both sides; a continuous joint
+(Pinocchio's ``(cos, sin)`` pair) is its angle for the toolbox, with the toolbox's own range
+for such a joint, ``[-2 pi, 2 pi]`` (its random restarts draw inside the joint ranges).
 
 Stopping. ``ik_LM`` stops a search when ``E = 0.5 |e|^2 < tol``, ``e`` being the position and
 angle-axis errors in the world frame; ``tol = 0.5 tolerance^2`` makes ``|e| < tolerance``, so
@@ -113,13 +105,12 @@ class RtbArm:
         A registry robot (:func:`wbik.load_robot`): its URDF, locked joints and limits.
     frame : str
         The end-effector frame: a URDF link.
-    recentre : bool
-        Centre the joints whose range ``ik_LM``'s angle wrapping cannot reach (see the
-        module); ``False`` keeps the URDF's coordinates.
     """
 
-    def __init__(self, robot: Robot, frame: str, *, recentre: bool = True) -> None:
-        import roboticstoolbox as rtb
+    def __init__(self, robot: Robot, frame: str) -> None:
+        from roboticstoolbox import Robot as ToolboxRobot
+        from roboticstoolbox.ets.ET import ET
+        from roboticstoolbox.ets.ETS import ETS
         from roboticstoolbox.models.URDF.URDFRobot import URDF_read
         from xacrodoc import packages
 
@@ -130,7 +121,7 @@ class RtbArm:
         # The URDF's meshes are package://example-robot-data/robots/... URIs.
         packages.update_package_cache({"example-robot-data": str(erd.parent)})
         links, name, _ = URDF_read(path)
-        toolbox = rtb.Robot(links, name=name)
+        toolbox = ToolboxRobot(links, name=name)
         joint_of = _urdf_joints(path)
         link_of = {link.jindex: link.name for link in toolbox.links if link.isjoint}
         model = robot.model
@@ -138,12 +129,11 @@ class RtbArm:
         self.robot, self.frame, self.path = robot, frame, path
         self.fid = robot.frame_id(frame)
         parts: list[Any] = []
-        #: Per toolbox joint: Pinocchio's q index, continuous or not, shift (rad or m).
+        #: Per toolbox joint: Pinocchio's q index, and whether it is a continuous joint.
         self.idx_q: list[int] = []
         self.continuous: list[bool] = []
-        self.shift: list[float] = []
+        #: wbik's locked joints on the chain and their values (fixed in the ETS).
         self.locked: dict[str, float] = {}
-        self.recentred: list[str] = []
         for et in toolbox.ets(end=frame):
             if not et.isjoint:
                 parts.append(et)
@@ -156,32 +146,22 @@ class RtbArm:
                 else:
                     value = float(q_full[j.idx_q])
                 self.locked[jname] = value
-                parts.append(rtb.ET.SE3(et.A(value)))
+                parts.append(ET.SE3(et.A(value)))
                 continue
             j = model.joints[model.getJointId(jname)]
             continuous = j.nq == 2 and j.nv == 1
             lo, hi = model.lowerPositionLimit[j.idx_q], model.upperPositionLimit[j.idx_q]
-            shift = 0.0
             if continuous:
                 lo, hi = -2.0 * np.pi, 2.0 * np.pi  # the toolbox's own range for such a joint
-            elif (
-                recentre and et.isrotation and hi - lo < 2.0 * np.pi and (hi > np.pi or lo < -np.pi)
-            ):
-                shift = 0.5 * (lo + hi)
-                parts.append(rtb.ET.SE3(et.A(shift)))
-                self.recentred.append(jname)
+            # wbik's limits (the URDF's), the joints numbered along the chain
             parts.append(
-                getattr(rtb.ET, et.kind)(
-                    jindex=len(self.idx_q), flip=et.isflip, qlim=[lo - shift, hi - shift]
-                )
+                getattr(ET, et.kind)(jindex=len(self.idx_q), flip=et.isflip, qlim=[lo, hi])
             )
             self.idx_q.append(int(j.idx_q))
             self.continuous.append(bool(continuous))
-            self.shift.append(float(shift))
-        self.ets = rtb.ETS(parts)
+        self.ets = ETS(parts)
         self.n = len(self.idx_q)
         self.qlim = np.asarray(self.ets.qlim, dtype=float)
-        self._shift = np.asarray(self.shift)
         self._cont = np.asarray(self.continuous, dtype=bool)
         self._idx = np.asarray(self.idx_q, dtype=int)
 
@@ -190,7 +170,7 @@ class RtbArm:
         """Pinocchio's configuration of the toolbox's ``qr`` (joints off the chain from
         ``base``, default the robot's reference posture)."""
         q = (self.robot.q_ref if base is None else base).copy()
-        angle = np.asarray(qr, dtype=float) + self._shift
+        angle = np.asarray(qr, dtype=float)
         for k, i in enumerate(self.idx_q):
             if self.continuous[k]:
                 q[i], q[i + 1] = np.cos(angle[k]), np.sin(angle[k])
@@ -204,7 +184,7 @@ class RtbArm:
         out = q[self._idx].copy()
         cont = self._idx[self._cont]
         out[self._cont] = np.arctan2(q[cont + 1], q[cont])
-        return out - self._shift
+        return out
 
     def fk(self, qr: np.ndarray) -> np.ndarray:
         """The toolbox's forward kinematics of the end-effector frame (4 x 4)."""
