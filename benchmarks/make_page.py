@@ -6,7 +6,9 @@
 It runs, in one process: ``wbik bench`` on representative scenarios with every QP backend
 (warm and cold), the same stacks through Pink and PlaCo, a replay of the QPs saved by those
 runs on every backend, and ``wbik bench reach`` (the TRAC-IK protocol, 10,000 targets per
-robot). The page states the command and the machine.
+robot, with Robotics Toolbox's ``ik_LM`` on the same targets where roboticstoolbox-python is
+installed, and ``PosePlan.solve_batch``'s throughput on Panda). The page states the command and
+the machine.
 """
 
 from __future__ import annotations
@@ -59,8 +61,23 @@ def main(argv: list[str] | None = None) -> int:
         qps_cold = replay([f for f in files if f.exists()], None, cold=True, log=report.log_line)
     reach = run_reach(
         ROBOTS, targets=targets, seed=0, log=report.log_line,
-        progress_factory=lambda label: report.Progress(label, unit="targets"),
+        progress_factory=lambda label: report.Progress(label, unit="targets"), rtb=True,
+        batch="panda",
     )  # fmt: skip
+    rtb = reach["peers"]["rtb"]
+    if rtb["status"] == "ran":
+        rtb_text = (
+            f"\n\nRobotics Toolbox {rtb['version']}'s `ik_LM` on the same targets and starts, "
+            "target by target in turn with wbik, the same clock around each call and the same "
+            "independent check (joint limits too); its model read from the same URDF, its "
+            "forward kinematics checked against Pinocchio's first (FK check: the largest "
+            f"difference). Settings: `ilimit={rtb['ilimit']}`, `slimit={rtb['slimit']}`, "
+            f"`tol={rtb['tol']:.1e}` (its E = |e|^2/2), `joint_limits=True`. Ratio = RTB / "
+            "wbik (above 1: wbik faster).\n\n" + report.reach_rtb_table(reach, True)
+        )
+    else:
+        rtb_text = f"\n\n{rtb['reason']}."
+    rtb_text += "\n\n" + report.batch_line(reach["batch"]) + "."
     for data in (bench, qps, qps_cold):
         for k in ("files",):
             data.pop(k, None)
@@ -115,7 +132,8 @@ def main(argv: list[str] | None = None) -> int:
             "counted at 5 ms in the mean. Times are process CPU time (`--clock cpu`), so "
             "other jobs on this shared machine do not inflate them. Goals: at least "
             f"{GOALS['solve_rate']} % and a mean of at most {GOALS['mean_ms']} ms per robot.\n\n"
-            + report.reach_table(reach, True),
+            + report.reach_table(reach, True)
+            + rtb_text,
         ),
     ]
     page = report.markdown_page(

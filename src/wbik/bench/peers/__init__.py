@@ -22,7 +22,9 @@ norms, as in :mod:`wbik.bench.scenarios`). Ratios are ``peer / wbik`` (above 1: 
 The package, one module a peer: :mod:`~wbik.bench.peers.mapping` (the two-level mapping and
 :class:`NotExpressible`), :mod:`~wbik.bench.peers.pink` (:class:`PinkSide`),
 :mod:`~wbik.bench.peers.placo` (:class:`PlacoSide`), :mod:`~wbik.bench.peers.run` (wbik's own
-side, :func:`drive` and :func:`run_peers`).
+side, :func:`drive` and :func:`run_peers`); and, for the reach protocol rather than the
+scenarios, :mod:`~wbik.bench.peers.rtb` (Robotics Toolbox's ``ik_LM`` on the same URDF, see
+:mod:`wbik.bench.reach`), imported only when asked for.
 """
 
 from wbik.bench.peers.mapping import NotExpressible, two_levels
