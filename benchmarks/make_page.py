@@ -19,6 +19,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from wbik._progress import ProgressBar
 from wbik.bench import report
 from wbik.bench.qplog import replay
 from wbik.bench.reach import GOALS, ROBOTS, run_reach
@@ -47,8 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     argv_used = sys.argv[1:] if argv is None else list(argv)
     command = " ".join(["python benchmarks/make_page.py", *map(shlex.quote, argv_used)])
 
-    def progress(label: str) -> report.Progress:
-        return report.Progress(label)
+    def progress(label: str) -> ProgressBar:
+        return ProgressBar(label)
 
     with tempfile.TemporaryDirectory() as tmp:
         bench = run_bench(
@@ -61,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         qps_cold = replay([f for f in files if f.exists()], None, cold=True, log=report.log_line)
     reach = run_reach(
         ROBOTS, targets=targets, seed=0, log=report.log_line,
-        progress_factory=lambda label: report.Progress(label, unit="targets"), rtb=True,
+        progress_factory=lambda label: ProgressBar(label, unit="targets"), rtb=True,
         batch="panda",
     )  # fmt: skip
     rtb = reach["peers"]["rtb"]
@@ -128,8 +129,10 @@ def main(argv: list[str] | None = None) -> int:
             "inside the joint limits (seed 0), forward kinematics gives the target, "
             "`wbik.solve_ik` starts at the mid-range configuration (first column) or at a "
             "random one (second), with random restarts inside a 5 ms budget; solved when the "
-            "pose is within 1e-5 on all six axes (m, rad; checked independently), failures "
-            "counted at 5 ms in the mean. Times are process CPU time (`--clock cpu`), so "
+            "pose is within 1e-5 on all six axes (m, rad; checked independently with "
+            "Pinocchio's forward kinematics, TRAC-IK's criterion) and the answer is inside the "
+            "joint limits, failures counted at 5 ms in the mean. Times are process CPU time "
+            "(`--clock cpu`), so "
             "other jobs on this shared machine do not inflate them. Goals: at least "
             f"{GOALS['solve_rate']} % and a mean of at most {GOALS['mean_ms']} ms per robot.\n\n"
             + report.reach_table(reach, True)
