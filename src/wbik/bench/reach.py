@@ -12,7 +12,8 @@ every failure at the budget.
 
 ``clock="cpu"`` (default) measures budgets and times in process CPU time, so figures taken on a
 shared machine are not inflated by time the process spent waiting for a core; ``"wall"`` uses
-the wall clock, as TRAC-IK does on an idle machine.
+the wall clock, as TRAC-IK does on an idle machine. One untimed solve on the first target
+comes first, so that what a solver builds on its first call is not counted as a solve.
 
 A solved answer must also lie inside the joint limits (to 1e-12, the rounding of a joint put
 on its limit); ``limit_violations`` counts the answers on target but outside them.
@@ -186,6 +187,14 @@ def reach_robot(
         fk_error = arm.check_fk(seed=seed)  # raises before anything is timed
         rtb_goals = [np.ascontiguousarray(g.homogeneous) for g in goals]
         rtb_tol = 0.5 * tolerance**2  # E = |e|^2 / 2 < tol: |e| < tolerance
+    if goals:
+        # One untimed solve a side first: what a side builds on its first call (wbik's pose
+        # plan, about 1 ms) is set-up, not a solve.
+        task.set_target(goals[0])
+        solve_ik(robot, stack, mid_range(robot), tolerance=tolerance, time_budget=budget)
+        if arm is not None:
+            q0r = arm.from_pin(mid_range(robot))
+            arm.solve(rtb_goals[0], q0r, tol=rtb_tol, ilimit=RTB_ILIMIT, slimit=RTB_SLIMIT)
     out = []
     total = targets * len(starts)
     done = 0
@@ -259,7 +268,8 @@ def batch_throughput(
 ) -> dict[str, Any]:
     """:meth:`wbik.pose_ik.PosePlan.solve_batch` on the reach problems of ``name`` (its targets
     and random starts, restarts inside the budget of each problem): one native call, timed in
-    process CPU time (and wall time) around it. ``solves_per_cpu_s`` is the number of
+    process CPU time (and wall time) around it, after an untimed call on one problem (which
+    builds the native loop). ``solves_per_cpu_s`` is the number of
     converged answers (checked independently, inside the limits) per CPU second: per core,
     as the call runs on one thread."""
     if clock not in _CLOCKS:
@@ -276,6 +286,14 @@ def batch_throughput(
     q0s = np.array(reach_starts(robot, "random", targets, seed))
     G = np.array([g.homogeneous for g in goals]).reshape(targets, 1, 4, 4)
     rng = np.random.default_rng([seed, 3])
+    # untimed: the first call builds the native loop (set-up, not solves)
+    plan.solve_batch(
+        q0s[:1],
+        G[:1],
+        tolerance=tolerance,
+        time_budget=budget_ms * 1e-3,
+        rng=np.random.default_rng(seed),
+    )
     c0, w0 = time.process_time(), time.perf_counter()
     Q, success, iterations, times = plan.solve_batch(
         q0s, G, tolerance=tolerance, time_budget=budget_ms * 1e-3, restarts=1 << 30, rng=rng,
