@@ -6,7 +6,9 @@
 It runs, in one process: ``wbik bench`` on representative scenarios with every QP backend
 (warm and cold), the same stacks through Pink and PlaCo, a replay of the QPs saved by those
 runs on every backend, and ``wbik bench reach`` (the TRAC-IK protocol, 10,000 targets per
-robot). The page states the command and the machine.
+robot, with Robotics Toolbox's ``ik_LM`` on the same targets where roboticstoolbox-python is
+installed, and ``PosePlan.solve_batch``'s throughput on Panda). The page states the command and
+the machine.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from wbik._progress import ProgressBar
 from wbik.bench import report
 from wbik.bench.qplog import replay
 from wbik.bench.reach import GOALS, ROBOTS, run_reach
@@ -45,8 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     argv_used = sys.argv[1:] if argv is None else list(argv)
     command = " ".join(["python benchmarks/make_page.py", *map(shlex.quote, argv_used)])
 
-    def progress(label: str) -> report.Progress:
-        return report.Progress(label)
+    def progress(label: str) -> ProgressBar:
+        return ProgressBar(label)
 
     with tempfile.TemporaryDirectory() as tmp:
         bench = run_bench(
@@ -59,8 +62,23 @@ def main(argv: list[str] | None = None) -> int:
         qps_cold = replay([f for f in files if f.exists()], None, cold=True, log=report.log_line)
     reach = run_reach(
         ROBOTS, targets=targets, seed=0, log=report.log_line,
-        progress_factory=lambda label: report.Progress(label, unit="targets"),
+        progress_factory=lambda label: ProgressBar(label, unit="targets"), rtb=True,
+        batch="panda",
     )  # fmt: skip
+    rtb = reach["peers"]["rtb"]
+    if rtb["status"] == "ran":
+        rtb_text = (
+            f"\n\nRobotics Toolbox {rtb['version']}'s `ik_LM` on the same targets and starts, "
+            "target by target in turn with wbik, the same clock around each call and the same "
+            "independent check (joint limits too); its model read from the same URDF, its "
+            "forward kinematics checked against Pinocchio's first (FK check: the largest "
+            f"difference). Settings: `ilimit={rtb['ilimit']}`, `slimit={rtb['slimit']}`, "
+            f"`tol={rtb['tol']:.1e}` (its E = |e|^2/2), `joint_limits=True`. Ratio = RTB / "
+            "wbik (above 1: wbik faster).\n\n" + report.reach_rtb_table(reach, True)
+        )
+    else:
+        rtb_text = f"\n\n{rtb['reason']}."
+    rtb_text += "\n\n" + report.batch_line(reach["batch"]) + "."
     for data in (bench, qps, qps_cold):
         for k in ("files",):
             data.pop(k, None)
@@ -111,11 +129,14 @@ def main(argv: list[str] | None = None) -> int:
             "inside the joint limits (seed 0), forward kinematics gives the target, "
             "`wbik.solve_ik` starts at the mid-range configuration (first column) or at a "
             "random one (second), with random restarts inside a 5 ms budget; solved when the "
-            "pose is within 1e-5 on all six axes (m, rad; checked independently), failures "
-            "counted at 5 ms in the mean. Times are process CPU time (`--clock cpu`), so "
+            "pose is within 1e-5 on all six axes (m, rad; checked independently with "
+            "Pinocchio's forward kinematics, TRAC-IK's criterion) and the answer is inside the "
+            "joint limits, failures counted at 5 ms in the mean. Times are process CPU time "
+            "(`--clock cpu`), so "
             "other jobs on this shared machine do not inflate them. Goals: at least "
             f"{GOALS['solve_rate']} % and a mean of at most {GOALS['mean_ms']} ms per robot.\n\n"
-            + report.reach_table(reach, True),
+            + report.reach_table(reach, True)
+            + rtb_text,
         ),
     ]
     page = report.markdown_page(
