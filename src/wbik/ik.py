@@ -21,6 +21,7 @@ from wbik.configuration import Configuration, check_vector
 from wbik.exceptions import InvalidInputError
 from wbik.solver import Solver
 from wbik.stack import Stack
+from wbik.tasks import CoMTask, FrameTask, JointTask, PositionTask
 
 if TYPE_CHECKING:
     from wbik.robot import Robot
@@ -89,8 +90,6 @@ def solve_ik(
     steer it). Every other stack iterates :meth:`Solver.step`. ``history`` holds the largest
     axis error of the targets at each iteration.
     """
-    from wbik.tasks import CoMTask, FrameTask, JointTask
-
     t0 = time.perf_counter()
     dt = check_dt(dt, "solve_ik: dt")
     rng = np.random.default_rng() if rng is None else rng
@@ -189,8 +188,6 @@ BATCH_CHUNK = 1000
 
 def _batch_goals(goals: Any, targets: Sequence[Task], n_targets: int) -> np.ndarray:
     """``goals`` as an (N, targets, 4, 4) array of placements (see :func:`solve_ik_batch`)."""
-    from wbik.tasks import PositionTask
-
     if isinstance(goals, (list, tuple)) and goals and isinstance(goals[0], pin.SE3):
         goals = np.stack([g.homogeneous for g in goals])
     try:
@@ -249,8 +246,6 @@ def solve_ik_batch(
         A stack the pose loop cannot take (naming why), goals or starts of the wrong shape or
         not finite.
     """
-    from wbik.tasks import FrameTask
-
     targets = [t for t in stack.tasks if isinstance(t, FrameTask) and not t.is_inequality]
     plan = pose_ik.plan(robot, stack, targets) if targets else None
     if plan is None:

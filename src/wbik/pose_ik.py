@@ -54,6 +54,11 @@ STALL = 4
 clock: Callable[[], float] = time.perf_counter
 
 _FRAME, _POSITION, _ORIENTATION = 0, 1, 2
+#: The clocks the native loop reads itself: the monotonic wall clock, or process CPU time.
+_NATIVE_CLOCKS: dict[Callable[[], float], bool] = {
+    time.perf_counter: False,
+    time.process_time: True,
+}
 _dposv = _lapack.dposv
 _dsyrk = _blas.dsyrk
 
@@ -160,6 +165,7 @@ class PosePlan:
         self.single = single
         self.frame = single is not None and single.kind == _FRAME and single.full
         self._native: native.PoseIK | None = None
+        self._settings_cache: tuple[tuple, native.PoseSettings] | None = None
 
     # ------------------------------------------------------------------ the native loop
     def _native_plan(self) -> native.PoseIK:
@@ -182,10 +188,10 @@ class PosePlan:
         t = self.tg[k]
         target = t.task.target
         assert target is not None  # solve() called require_target()
-        goal = np.eye(4)
         if t.kind == _FRAME:
-            goal = target.homogeneous
-        elif t.kind == _POSITION:
+            return np.ascontiguousarray(target.homogeneous)
+        goal = np.eye(4)
+        if t.kind == _POSITION:
             goal[:3, 3] = target
         else:
             goal[:3, :3] = target
@@ -195,12 +201,17 @@ class PosePlan:
         self, tolerance: float, max_iterations: int, time_budget: float | None,
         restarts: int, damping: float, cpu_clock: bool,
     ) -> native.PoseSettings:  # fmt: skip
-        return native.PoseSettings(
+        key = (tolerance, max_iterations, time_budget, restarts, damping, cpu_clock)
+        if self._settings_cache is not None and self._settings_cache[0] == key:
+            return self._settings_cache[1]  # repeated solves with the same settings
+        settings = native.PoseSettings(
             tolerance=float(tolerance), max_iterations=int(max_iterations),
             time_budget=-1.0 if time_budget is None else float(time_budget),
             restarts=int(min(restarts, 2**62)), damping=float(damping), cpu_clock=cpu_clock,
             lm_scale=LM_SCALE, lm_floor=LM_FLOOR, max_step=MAX_STEP, stall=STALL,
         )  # fmt: skip
+        self._settings_cache = (key, settings)
+        return settings
 
     def solve(
         self,
@@ -221,7 +232,7 @@ class PosePlan:
         than ``time.perf_counter`` or ``time.process_time`` (:func:`use_clock`), which only
         the Python loop (:meth:`solve_reference`) can read.
         """
-        cpu = {time.perf_counter: False, time.process_time: True}.get(clock)
+        cpu = _NATIVE_CLOCKS.get(clock)
         if cpu is None:
             return self.solve_reference(
                 q0, tolerance=tolerance, max_iterations=max_iterations,
@@ -234,7 +245,7 @@ class PosePlan:
             loop.set_goal(k, self._goal(k))
         settings = self._settings(tolerance, max_iterations, time_budget, restarts, damping, cpu)
         q, success, iterations, attempts, elapsed, errors, history = loop.solve(
-            np.ascontiguousarray(q0, dtype=float), settings, int(rng.integers(2**63))
+            np.ascontiguousarray(q0, dtype=float), settings, int(rng.bit_generator.random_raw())
         )
         names = {t.task.name: float(e) for t, e in zip(self.tg, errors)}
         return q, bool(success), names, int(iterations), int(attempts), elapsed, history
