@@ -25,15 +25,16 @@ double now(bool cpu) {
   return std::chrono::duration<double>(clock::now().time_since_epoch()).count();
 }
 
-// J^T (J J^T + lam I)^-1 r, capped at max_step (2-norm).
-Eigen::VectorXd lm_step(const Eigen::MatrixXd& J, const Eigen::VectorXd& r, double lam,
-                        double max_step) {
-  Eigen::MatrixXd H = J * J.transpose();
+// dq = J^T (J J^T + lam I)^-1 r, capped at max_step (2-norm); H and llt are the caller's
+// buffers (no allocation once sized).
+void lm_step(const Eigen::MatrixXd& J, const Eigen::VectorXd& r, double lam, double max_step,
+             Eigen::MatrixXd& H, Eigen::LLT<Eigen::MatrixXd>& llt, Eigen::VectorXd& dq) {
+  H.noalias() = J * J.transpose();
   H.diagonal().array() += lam;
-  Eigen::VectorXd dq = J.transpose() * H.llt().solve(r);
+  llt.compute(H);
+  dq.noalias() = J.transpose() * llt.solve(r);
   const double s = dq.squaredNorm();
   if (s > max_step * max_step) dq *= max_step / std::sqrt(s);
-  return dq;
 }
 
 }  // namespace
@@ -151,7 +152,8 @@ PoseResult PoseIK::solve(const Eigen::VectorXd& q0, const PoseSettings& s, uint6
       if ((out.iterations & 3) == 0 && now(s.cpu_clock) > deadline) break;
       jacobian(J);
       const double lam = s.lm_scale * e2 + floor;
-      const Eigen::VectorXd dq = lm_step(J, e, lam, s.max_step);
+      lm_step(J, e, lam, s.max_step, H_, llt_, dq_);
+      const Eigen::VectorXd& dq = dq_;
       ++out.iterations;
       if (simple_) {
         qn = q - dq;
@@ -160,14 +162,19 @@ PoseResult PoseIK::solve(const Eigen::VectorXd& q0, const PoseSettings& s, uint6
         if (d.squaredNorm() > 0.0) {
           // Projected step: joints that crossed a limit stay on it, the others take the step
           // that best does the rest.
-          std::vector<int> free, out_idx;
+          std::vector<int>& free = free_;
+          std::vector<int>& out_idx = out_idx_;
+          free.clear();
+          out_idx.clear();
           for (int i = 0; i < model_.nv; ++i) (d[i] != 0.0 ? out_idx : free).push_back(i);
           if (!free.empty()) {
-            Eigen::MatrixXd Jf(m_, free.size());
+            Eigen::MatrixXd& Jf = Jf_;
+            Jf.resize(m_, static_cast<Eigen::Index>(free.size()));
             for (size_t j = 0; j < free.size(); ++j) Jf.col(j) = J.col(free[j]);
             Eigen::VectorXd r = e;
             for (int i : out_idx) r -= J.col(i) * (q[i] - qc[i]);
-            const Eigen::VectorXd dqf = lm_step(Jf, r, lam, s.max_step);
+            lm_step(Jf, r, lam, s.max_step, H_, llt_, dqf_);
+            const Eigen::VectorXd& dqf = dqf_;
             for (size_t j = 0; j < free.size(); ++j) {
               const int i = free[j];
               qc[i] = std::min(std::max(q[i] - dqf[j], lo_[i]), hi_[i]);

@@ -11,6 +11,7 @@
 #include <pinocchio/multibody/model.hpp>
 #include <pinocchio/spatial/se3.hpp>
 
+#include <Eigen/Cholesky>
 #include <Eigen/Core>
 #include <cstdint>
 #include <random>
@@ -79,6 +80,11 @@ class PoseIK {
   int m_;
   bool simple_;
   pinocchio::Data::Matrix6x Jframe_;
+  // The loop's buffers, sized on first use.
+  Eigen::MatrixXd H_, Jf_;
+  Eigen::LLT<Eigen::MatrixXd> llt_;
+  Eigen::VectorXd dq_, dqf_;
+  std::vector<int> free_, out_idx_;
 };
 
 }  // namespace wbik
