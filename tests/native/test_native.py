@@ -72,3 +72,33 @@ def test_the_solver_uses_the_native_closed_form():
     numpy_step = wbik.Solver(wbik.Stack([[task]]), jit=False).step(conf, 0.01)
     assert [i.method for i in native_step.levels] == ["empty", "closed_form"]
     np.testing.assert_allclose(native_step.velocity, numpy_step.velocity, atol=1e-10)
+
+
+def test_a_task_subclass_keeps_its_python_rows():
+    """A user's subclass of a built-in task (here a frame task whose error carries a 1 mm
+    offset along x) is not taken by the native rows: its own error reaches the solver, as in
+    the NumPy reference, and the step differs from the plain task's by that offset."""
+    from wbik.cascade.native_rows import takes_native_rows
+
+    offset = np.array([1e-3, 0.0, 0.0, 0.0, 0.0, 0.0])
+
+    class OffsetFrameTask(wbik.FrameTask):
+        def compute_error_and_jacobian(self, configuration):
+            e, J = super().compute_error_and_jacobian(configuration)
+            return e + offset, J
+
+    robot = cached_robot("ur5")
+    conf = wbik.Configuration(robot)
+    frame = robot.frames["end_effectors"][0]
+    plain, shifted = wbik.FrameTask(frame), OffsetFrameTask(frame)
+    target = conf.frame_pose(frame)
+    target.translation = target.translation + np.array([0.002, 0.0, 0.001])
+    for task in (plain, shifted):
+        task.set_target(target)
+        task.bind(robot)
+    assert takes_native_rows(plain) and not takes_native_rows(shifted)
+    fast = wbik.Solver(wbik.Stack([[shifted]])).step(conf, 0.01)
+    ref = wbik.Solver(wbik.Stack([[shifted]]), jit=False).step(conf, 0.01)
+    other = wbik.Solver(wbik.Stack([[plain]])).step(conf, 0.01)
+    np.testing.assert_allclose(fast.velocity, ref.velocity, atol=1e-10)
+    assert np.abs(fast.velocity - other.velocity).max() > 1e-3
