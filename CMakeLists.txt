@@ -4,12 +4,16 @@
 # and wbik checks at import that the two versions agree: Pinocchio's C++ ABI changes between
 # releases).
 cmake_minimum_required(VERSION 3.18)
-project(wbik_core LANGUAGES CXX)
+project(wbik_core LANGUAGES NONE)
 
+# Look for the compiler first, so that a missing one gets this message rather than CMake's.
+include(CheckLanguage)
+check_language(CXX)
 if(NOT CMAKE_CXX_COMPILER)
   message(FATAL_ERROR "wbik's native core needs a C++17 compiler (g++ >= 9 or clang++ >= 10); "
                       "none was found. Install one (Debian: apt install g++) and retry.")
 endif()
+enable_language(CXX)
 set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
 if(NOT CMAKE_BUILD_TYPE)
