@@ -1,5 +1,5 @@
 """The native path against the NumPy reference on every shipped scenario: 100 steps of each
-(or its whole motion when shorter), with the file's backend and with DAQP, both solvers
+(or its whole motion when shorter), with the file's backend, DAQP and OSQP, both solvers
 stepped from the same configuration at every step (so the comparison is step by step, not
 two trajectories drifting apart)."""
 
@@ -25,7 +25,7 @@ NEAR_SINGULAR = {"tiago_reach_far": 1e-4}
 @pytest.mark.parametrize("name", wbik.scenario_names())
 def test_native_steps_equal_the_numpy_reference_on_every_scenario(name):
     scenario = wbik.load_stack(name)
-    for qp in dict.fromkeys([scenario.qp, "daqp"]):
+    for qp in dict.fromkeys([scenario.qp, "daqp", "osqp"]):
         options = {k: v for k, v in scenario.solver_options.items() if k != "jit"}
         fast = wbik.Solver(scenario.stack, qp, **options)
         ref = wbik.Solver(scenario.stack, qp, jit=False, **options)
