@@ -47,7 +47,7 @@ nanobind_add_module(
   src/native/closed_form.cpp
   src/native/collision_rows.cpp
   src/native/bind_collision.cpp
-  src/native/kinematics.cpp
+  src/native/model_archive.cpp
   src/native/manipulability.cpp
   src/native/bind_manipulability.cpp
   src/native/pose_ik.cpp

@@ -31,7 +31,6 @@ inline void require(bool ok, const char* what) {
 
 void bind_cascade(nb::module_& m);
 void bind_collision(nb::module_& m);
-void bind_kinematics(nb::module_& m);
 void bind_manipulability(nb::module_& m);
 void bind_pose_ik(nb::module_& m);
 void bind_task_rows(nb::module_& m);

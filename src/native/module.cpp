@@ -1,5 +1,5 @@
 // wbik._core: the native core's Python module (nanobind). Python stays the interface: wbik.native
-// is this module's one user; each unit's bindings live beside it (bind_*.cpp, kinematics.cpp).
+// is this module's one user; each unit's bindings live beside it (bind_*.cpp).
 #include "bindings.hpp"
 
 NB_MODULE(_core, m) {
@@ -7,7 +7,6 @@ NB_MODULE(_core, m) {
   m.attr("PINOCCHIO_VERSION") = WBIK_PINOCCHIO_VERSION;
   wbik::bindings::bind_cascade(m);
   wbik::bindings::bind_collision(m);
-  wbik::bindings::bind_kinematics(m);
   wbik::bindings::bind_manipulability(m);
   wbik::bindings::bind_pose_ik(m);
   wbik::bindings::bind_task_rows(m);

@@ -102,7 +102,7 @@ def urdf_model(
     elif reference is not None:
         raise InvalidInputError(f"reference posture {reference!r} needs an SRDF file")
     for joint, value in (joint_values or {}).items():
-        _set_joint_value(full, q_full, joint, value, name)
+        set_joint_value(full, q_full, joint, value, name)
 
     names = list(full.names)[1:]
     lock_ids = []
@@ -166,7 +166,7 @@ def model_from_bytes(data: bytes) -> pin.Model:
 
 
 # ---------------------------------------------------------------------- URDF helpers
-def _set_joint_value(model: pin.Model, q: np.ndarray, joint: str, value: Any, robot: str) -> None:
+def set_joint_value(model: pin.Model, q: np.ndarray, joint: str, value: Any, robot: str) -> None:
     if not model.existJointName(joint):
         raise InvalidInputError(
             f"robot {robot!r}: unknown joint {joint!r} in joint values"

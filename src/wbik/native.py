@@ -30,8 +30,6 @@ if _core.PINOCCHIO_VERSION != pinocchio.__version__:
 
 #: The closed-form cascade of one row layout (see :class:`wbik.cascade.compiled.CompiledCascade`).
 ClosedForm = _core.ClosedForm
-#: A Pinocchio model and its data on the C++ side (see :func:`serialize_model`).
-Kinematics = _core.Kinematics
 #: Yoshikawa's manipulability index of a frame and its gradient (see
 #: :class:`wbik.tasks.manipulability_task.ManipulabilityKernel`).
 Manipulability = _core.Manipulability
@@ -65,7 +63,7 @@ def serialize_model(model: pinocchio.Model) -> bytes:
 
 
 __all__ = [
-    "DONE", "INFEASIBLE", "PINOCCHIO_VERSION", "ClosedForm", "Kinematics", "Manipulability",
+    "DONE", "INFEASIBLE", "PINOCCHIO_VERSION", "ClosedForm", "Manipulability",
     "MotionBounds", "PoseIK", "PoseSettings", "ResultReader", "RowKernel", "TaskRows",
     "serialize_model", "stable_order",
 ]  # fmt: skip

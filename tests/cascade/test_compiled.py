@@ -149,12 +149,3 @@ def test_humanoid_trajectories_same_steps(layout, kernel_calls):
         for c, r in zip(confs, (jit, ref)):
             c.integrate_inplace(r.velocity, 0.01)
     assert kernel_calls.count(native.DONE) >= 90, kernel_calls[:20]
-
-
-def test_solver_reads_the_kernel_codes():
-    """The compiled cascade keeps the native closed form's return codes as an enum: they must
-    be the native core's."""
-    assert (compiled.KernelCode.DONE, compiled.KernelCode.INFEASIBLE) == (
-        native.DONE,
-        native.INFEASIBLE,
-    )

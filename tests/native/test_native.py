@@ -17,32 +17,44 @@ def test_core_is_built_against_the_installed_pinocchio():
 
 
 @pytest.mark.parametrize("name", ["ur5", "panda", "talos", "g1", "tiago"])
-def test_native_kinematics_match_pinocchio(name):
-    """The model goes over as Pinocchio's binary archive (free-flyer infinite limits included):
-    every frame's placement at random configurations equals Python Pinocchio's."""
+def test_the_native_model_is_pythons(name):
+    """The model goes over as Pinocchio's binary archive (free-flyer infinite limits, planar
+    bases included): a frame task with the identity as its goal, on every fifth frame, gets the
+    rows Python's Pinocchio gives at random configurations, J = Jlog6(T) J_local, lo = -log6(T)."""
     robot = cached_robot(name)
     model = robot.model
-    kin = native.Kinematics(native.serialize_model(model))
-    assert (kin.nq, kin.nv) == (model.nq, model.nv)
+    rows = native.TaskRows(native.serialize_model(model))
+    frames = list(range(1, model.nframes, 5))
+    for i, fid in enumerate(frames):
+        rows.set(rows.add(0, fid, 6 * i, []), 1.0, np.eye(4).ravel())
+    J, lo = np.zeros((6 * len(frames), model.nv)), np.zeros(6 * len(frames))
     data = model.createData()
     rng = np.random.default_rng(0)
-    lo = np.clip(model.lowerPositionLimit, -np.pi, np.pi)  # free joints: huge or no limits
-    hi = np.clip(model.upperPositionLimit, -np.pi, np.pi)
+    low = np.clip(model.lowerPositionLimit, -np.pi, np.pi)  # free joints: huge or no limits
+    high = np.clip(model.upperPositionLimit, -np.pi, np.pi)
     for _ in range(5):
-        q = pin.normalize(model, rng.uniform(lo, hi))
-        kin.update(q)
-        pin.framesForwardKinematics(model, data, q)
-        for i in range(model.nframes):
-            np.testing.assert_allclose(kin.frame_placement(i), data.oMf[i].homogeneous, atol=1e-12)
+        q = pin.normalize(model, rng.uniform(low, high))
+        rows.fill(q, J, lo)
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        for i, fid in enumerate(frames):
+            T = data.oMf[fid]
+            J_ref = pin.Jlog6(T) @ pin.getFrameJacobian(model, data, fid, pin.LOCAL)
+            np.testing.assert_allclose(J[6 * i : 6 * i + 6], J_ref, atol=1e-12)
+            np.testing.assert_allclose(lo[6 * i : 6 * i + 6], -pin.log6(T).vector, atol=1e-12)
 
 
 def test_native_inputs_are_checked():
     robot = cached_robot("ur5")
-    kin = native.Kinematics(native.serialize_model(robot.model))
-    with pytest.raises(ValueError, match="q has the wrong size"):
-        kin.update(np.zeros(robot.model.nq + 1))
+    rows = native.TaskRows(native.serialize_model(robot.model))
     with pytest.raises(ValueError, match="no such frame"):
-        kin.frame_placement(robot.model.nframes)
+        rows.add(0, robot.model.nframes, 0, [])
+    rows.add(0, 1, 0, [])
+    J, lo = np.zeros((6, robot.nv)), np.zeros(6)
+    with pytest.raises(ValueError, match="q needs nq entries"):
+        rows.fill(np.zeros(robot.model.nq + 1), J, lo)
+    with pytest.raises(ValueError, match="rows end past J"):
+        rows.fill(robot.q_ref, J[:3], lo[:3])
     with pytest.raises(ValueError, match="meta"):
         native.ClosedForm(
             [2, 0, 0], 6, np.zeros((2, 0)), np.zeros((2, 0), np.int64), 1e-9, 1e-9, 1e-9

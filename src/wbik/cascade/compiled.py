@@ -26,8 +26,8 @@ class KernelCode(enum.IntEnum):
     """The native closed form's return codes: ``DONE``, or ``INFEASIBLE - k`` when level k's
     closed form is infeasible, or ``k >= 0`` when level k's rows need the NumPy cascade."""
 
-    DONE = -1
-    INFEASIBLE = -2
+    DONE = native.DONE
+    INFEASIBLE = native.INFEASIBLE
 
 
 class CompiledCascade:

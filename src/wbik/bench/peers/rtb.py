@@ -33,7 +33,7 @@ import numpy as np
 import pinocchio as pin
 
 from wbik._resources import example_robot_data_dir
-from wbik.model_files import _set_joint_value
+from wbik.model_files import set_joint_value
 from wbik.robot import Robot
 
 #: The Python module and the package that provides it.
@@ -91,7 +91,7 @@ def _full_configuration(robot: Robot, path: Path) -> tuple[pin.Model, np.ndarray
         pin.loadReferenceConfigurations(full, str(example_robot_data_dir() / spec["srdf"]), False)
         q = full.referenceConfigurations[state].copy()
     for joint, value in posture.get("joints", {}).items():
-        _set_joint_value(full, q, joint, value, robot.name)
+        set_joint_value(full, q, joint, value, robot.name)
     return full, q
 
 
