@@ -8,7 +8,8 @@ integrated (kinematics update included) on both sides. Ratios are peer / wbik (a
 faster). In the ``-far`` layouts the circle is offset by 0.47 m: the hand chases it at the
 velocity limits, which bind, so every step solves a QP. Pink runs one weighted level: the wbik
 column for the same stack is a one-level stack (``Stack(levels=[[...]])``), whose step equals
-Pink's. PlaCo runs its feet as hard tasks and the
+Pink's away from singularities and velocity reversals (wbik's default smoothing damps those:
+``docs/smoothing.md``; the figures are wbik's defaults). PlaCo runs its feet as hard tasks and the
 rest soft, which is a two-level wbik stack. Stacks a peer cannot express are marked as such.
 """
 

@@ -67,7 +67,8 @@ def _problem(robot_name: str, qp: str, collision: bool = False, robot=None):
     posture = wbik.PostureTask(cost=1e-2)
     posture.set_target(robot.q_ref)
     stack = wbik.Stack(hard=hard, levels=[[hand], [posture]])
-    return wbik.Solver(stack, qp=qp), conf
+    # Undamped: every saturated step is a QP, which is what the threads must exercise.
+    return wbik.Solver(stack, qp=qp, smoothing=False), conf
 
 
 def _run(solver, conf, steps: int, out: list | None = None) -> list:

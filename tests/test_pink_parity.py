@@ -4,6 +4,9 @@ Pink (``pink.solve_ik``, run in the same test through quadprog or daqp) and a on
 stack get the same tasks (FrameTask, PostureTask, CoMTask; same costs, gains, lm_damping and
 Tikhonov damping) at random configurations, with limits off on both sides, on ur5, panda and
 talos (the humanoid with weighted foot tasks, which fix its floating base in the same level).
+The random configurations may be near singularities, where wbik's default damps its levels
+(:class:`wbik.Smoothing`): the comparison is with ``smoothing=False``, the undamped cascade;
+``tests/cascade/test_smoothing.py`` shows the default equal to it away from singularities.
 """
 
 from __future__ import annotations
@@ -132,6 +135,7 @@ def test_one_level_matches_pink(name, gain, lm, damping):
                 **({} if backend == "default" else {"qp": backend}),
                 damping=damping,
                 shortcut=shortcut,
+                smoothing=False,  # random configurations may be near singular: Pink's own step
             )
             v = solver.step(conf, dt).velocity
             err = float(np.abs(v - v_pink["quadprog"]).max())

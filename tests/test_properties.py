@@ -206,7 +206,13 @@ def test_lower_levels_never_degrade_a_level_and_backends_agree(problem):
     n_levels = len(built)
     for k in range(n_levels):
         mine = _objective(built[k], conf, res.dq)
-        if exact.status in ("ok", "recovering"):
+        # A level the smoothing damped has an optimum that depends on which optimum the levels
+        # above chose (their residual sets the damping), and so do the levels below it:
+        # backends may pick different ones where those are not unique (zero-cost rows), so
+        # only levels with no damped level at or above them are compared across backends.
+        # Strictness (below) is checked for every level.
+        undamped = all(info.damping == 0.0 for run in (res, exact) for info in run.levels[: k + 2])
+        if exact.status in ("ok", "recovering") and undamped:
             ref = _objective(built[k], conf, exact.dq)
             assert abs(mine - ref) <= OPT_TOL * (1 + ref), (k, backend, mine, ref, res.levels)
         if k + 1 < n_levels:

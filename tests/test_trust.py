@@ -53,7 +53,10 @@ def test_default_backend_is_exact_when_velocity_limits_saturate(robot_name):
     """Item 1: ProxQP (the default, warm-started) under saturated limits gives each step's
     level-1 optimum (BVLS) and the exact active-set solver's velocity; two runs agree."""
     robot, conf, tool, stack = _out_of_reach(robot_name)
-    default, exact, again = (wbik.Solver(stack, qp=qp) for qp in ("proxqp", "daqp", "proxqp"))
+    # The exact cascade: each saturated level's box QP (the default smoothing damps them).
+    default, exact, again = (
+        wbik.Solver(stack, qp=qp, smoothing=False) for qp in ("proxqp", "daqp", "proxqp")
+    )
     worst_obj, worst_v, worst_rerun, qp_steps = 0.0, 0.0, 0.0, 0
     for _ in range(150):
         res = default.step(conf, DT)
@@ -249,7 +252,8 @@ def test_casadi_answers_never_slide_the_feet(qp):
     torso = wbik.OrientationTask("torso_2_link")
     torso.set_target_from_configuration(conf)
     stack = wbik.Stack(hard=feet, levels=[[com, hand], [torso], [posture]])
-    solver = wbik.Solver(stack, qp=qp, shortcut=False)
+    # The undamped cascade: every level a CasADi QP, as measured when the test was written.
+    solver = wbik.Solver(stack, qp=qp, shortcut=False, smoothing=False)
     targets = [conf.frame_pose(f.frame).copy() for f in feet]
     for _ in range(15):
         res = solver.step(conf, DT)

@@ -15,7 +15,8 @@ void bind_cascade(nb::module_& m) {
       .def(
           "__init__",
           [](ClosedForm* self, const std::vector<int64_t>& meta, int nv, const Mat& box_lim,
-             const IdxMat& box_idx, double rank_rtol, double feas_tol, double outside_tol) {
+             const IdxMat& box_idx, double rank_rtol, double feas_tol, double outside_tol,
+             std::vector<int64_t> task_off) {
             require(box_lim.shape(0) == 2 && box_idx.shape(0) == 2 &&
                         box_lim.shape(1) == box_idx.shape(1),
                     "ClosedForm: box_lim and box_idx must be 2 x k");
@@ -27,16 +28,17 @@ void bind_cascade(nb::module_& m) {
             box.limits = map(box_lim);
             box.index = Eigen::Map<const Eigen::Matrix<int64_t, 2, Eigen::Dynamic, Eigen::RowMajor>>(
                 box_idx.data(), 2, k);
-            new (self) ClosedForm(meta, nv, std::move(box), {rank_rtol, feas_tol, outside_tol});
+            new (self) ClosedForm(meta, nv, std::move(box), {rank_rtol, feas_tol, outside_tol},
+                                  std::move(task_off));
           },
           "meta"_a, "nv"_a, "box_lim"_a, "box_idx"_a, "rank_rtol"_a, "feas_tol"_a,
-          "outside_tol"_a)
+          "outside_tol"_a, "task_off"_a)
       .def_prop_ro("rows_above_last", &ClosedForm::rows_above_last)
       .def(
           "solve",
           [](ClosedForm& self, const Mat& J, const Vec& lo, const Vec& hi, const Vec& w,
              const Vec& eps, VecOut& lb, VecOut& ub, const Vec& q, const Vec& vlim,
-             const Vec& params, VecOut& x, IdxOut& ranks) {
+             const Vec& params, VecOut& x, IdxOut& ranks, VecOut& sigma, VecOut& added) {
             const size_t n = static_cast<size_t>(self.nv());
             require(J.shape(1) == n && lb.shape(0) == n && ub.shape(0) == n && x.shape(0) == n &&
                         vlim.shape(0) == n,
@@ -46,23 +48,27 @@ void bind_cascade(nb::module_& m) {
                     "ClosedForm.solve: lo, hi, w need one entry per row of J");
             require(eps.shape(0) == static_cast<size_t>(self.levels()) &&
                         ranks.shape(0) == static_cast<size_t>(self.levels()) &&
-                        params.shape(0) == 3,
-                    "ClosedForm.solve: eps, ranks need one entry per level, params 3");
-            auto lbm = map(lb), ubm = map(ub), xm = map(x);
+                        sigma.shape(0) == static_cast<size_t>(self.levels()) &&
+                        added.shape(0) == static_cast<size_t>(self.levels()) &&
+                        params.shape(0) == 5,
+                    "ClosedForm.solve: eps, ranks, sigma, added need one entry per level, "
+                    "params 5");
+            auto lbm = map(lb), ubm = map(ub), xm = map(x), sm = map(sigma), am = map(added);
             Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>> rm(ranks.data(), self.levels());
             bool outside = false;
             int code;
             {
               nb::gil_scoped_release release;  // pure C++ on buffers the caller owns
               code = self.solve(map(J), map(lo), map(hi), map(w), map(eps), lbm, ubm, map(q),
-                                map(vlim), map(params), xm, rm, outside);
+                                map(vlim), map(params), xm, rm, sm, am, outside);
             }
             return std::make_tuple(code, outside);
           },
           "J"_a, "lo"_a, "hi"_a, "w"_a, "eps"_a, "lb"_a, "ub"_a, "q"_a, "vlim"_a, "params"_a,
-          "x"_a, "ranks"_a,
-          "The closed-form cascade; writes x, ranks (and lb, ub when params[0] != 0). Returns "
-          "(code, outside).");
+          "x"_a, "ranks"_a, "sigma"_a, "added"_a,
+          "The closed-form cascade; writes x, ranks, sigma, added (and lb, ub when params[0] != "
+          "0). "
+          "Returns (code, outside).");
 
 }
 

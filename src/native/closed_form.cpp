@@ -24,8 +24,60 @@ bool DefaultBox::write(const MapVector& q, const MapVector& vlim, double vdt, do
   return outside;
 }
 
-ClosedForm::ClosedForm(const std::vector<int64_t>& meta, int nv, DefaultBox box, Tolerances tol)
-    : L_(static_cast<int>(meta.at(0))),
+namespace {
+
+// Rules 1 and 2 of wbik.cascade.smoothing for one level (the NumPy cascade is the reference):
+// each examined task's smallest projected singular value over its largest row cost (the
+// smallest of min(m, r) values above the rank floor, as smoothing.task_sigma), from Ct = (the
+// level's rows in its own basis)^T, r x rows; `tasks` holds [start, stop) pairs. Returns the
+// damping to add; writes sigma (the smallest over the tasks) and f (the largest singular
+// factor). r is the level's weighted residual, `above` the largest f of the levels above.
+double smoothing_damping(const Eigen::MatrixXd& Ct, const Eigen::Ref<const Eigen::VectorXd>& w,
+                         const Eigen::Ref<const RowMatrix>& WA, const Eigen::VectorXd& r,
+                         const std::vector<int64_t>& tasks, int64_t a, const Smoothing& sm,
+                         double above, double rank_rtol, double& sigma, double& f) {
+  f = 0.0;
+  if (!(sm.threshold > 0.0)) return 0.0;  // smoothing off: nothing to compute
+  double low = std::numeric_limits<double>::infinity(), added = 0.0;
+  const double eps2 = sm.threshold * sm.threshold;
+  const auto rows = Ct.cols();
+  for (size_t t = 0; t + 1 < tasks.size(); t += 2) {
+    const auto ta = tasks[t] - a, tb = tasks[t + 1] - a;
+    if (ta < 0 || tb > rows || tb <= ta) continue;
+    const double wt = w.segment(ta, tb - ta).cwiseAbs().maxCoeff();
+    if (!(wt > 0.0)) continue;
+    const auto C = Ct.middleCols(ta, tb - ta);  // r x m: the task's rows, transposed
+    const Eigen::MatrixXd G = C.cols() <= C.rows() ? Eigen::MatrixXd(C.transpose() * C)
+                                                   : Eigen::MatrixXd(C * C.transpose());
+    Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(G, Eigen::EigenvaluesOnly);
+    // Directions the levels above pin down (round-off next to the unprojected rows) are
+    // no authority, not a singularity: the smallest eigenvalue above that floor counts.
+    const double ref = rank_rtol * WA.middleRows(ta, tb - ta).cwiseAbs().maxCoeff();
+    const auto& g = es.eigenvalues();
+    Eigen::Index i = 0;
+    while (i < g.size() && !(g[i] > ref * ref)) ++i;
+    if (i == g.size()) continue;
+    const double sigma_t = std::sqrt(g[i]);
+    low = std::min(low, sigma_t / wt);
+    const double s = sigma_t / (wt * sm.threshold);
+    if (s < 1.0) {
+      const double ft = 1.0 - s * s;
+      f = std::max(f, ft);
+      const double scaled = r.segment(ta, tb - ta).squaredNorm() / (wt * wt);
+      added = std::max(added, wt * wt * ft * std::max(eps2, scaled));
+    }
+  }
+  if (low < std::numeric_limits<double>::infinity()) sigma = low;
+  if (above > 0.0 && sm.null_space > 0.0) added += sm.null_space * above * r.squaredNorm();
+  return added;
+}
+
+}  // namespace
+
+ClosedForm::ClosedForm(const std::vector<int64_t>& meta, int nv, DefaultBox box, Tolerances tol,
+                       std::vector<int64_t> task_off)
+    : task_off_(std::move(task_off)),
+      L_(static_cast<int>(meta.at(0))),
       last_(static_cast<int>(meta.at(1))),
       n_(nv),
       box_(std::move(box)),
@@ -61,9 +113,13 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
                       MapVectorOut& ub, const MapVector& q, const MapVector& vlim,
                       const MapVector& params, MapVectorOut& x_out,
                       Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>>& ranks,
-                      bool& outside) {
+                      MapVectorOut& sigma, MapVectorOut& added, bool& outside) {
   const int n = n_;
   outside = false;
+  sigma.setConstant(-1.0);
+  added.setZero();
+  const Smoothing sm{params[3], params[4]};
+  double above = 0.0;  // the largest singular factor of the task levels above
   if (params[0] != 0.0)
     outside = box_.write(q, vlim, params[1], params[2], tol_.outside_tol, lb, ub);
   ranks.setZero();
@@ -119,8 +175,13 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
       if (k < last_) {
         // The level's rows in its own columns: C^T = Q_k^T (W_k A_k)^T, a diagonal block of R.
         const Eigen::MatrixXd Ct = P_.block(a, a, rows, rows);
+        double f = 0.0;
+        if (k > 0)
+          added[k] = smoothing_damping(Ct, w.segment(a, rows), WA_.middleRows(a, rows), r,
+                                       task_off_, a, sm, above, tol_.rank_rtol, sigma[k], f);
+        above = std::max(above, f);
         Eigen::MatrixXd H = Ct * Ct.transpose();
-        H.diagonal().array() += eps[k];
+        H.diagonal().array() += eps[k] + added[k];
         Eigen::LLT<Eigen::MatrixXd> llt(H);
         if (llt.info() != Eigen::Success) return k;
         xq.segment(a, rows) += llt.solve(Ct * r);
@@ -135,8 +196,12 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
           Mt = P_.block(m, a, d, rows);
         else
           Mt = WA_.middleRows(a, rows).transpose();
+        double f = 0.0;
+        if (k > 0)
+          added[k] = smoothing_damping(Mt, w.segment(a, rows), WA_.middleRows(a, rows), r,
+                                       task_off_, a, sm, above, tol_.rank_rtol, sigma[k], f);
         Eigen::MatrixXd H = Mt * Mt.transpose();
-        H.diagonal().array() += eps[k];
+        H.diagonal().array() += eps[k] + added[k];
         Eigen::LLT<Eigen::MatrixXd> llt(H);
         if (llt.info() != Eigen::Success) return k;
         // Conditioning from the factor's diagonal, as the Python reference measures it.

@@ -5,6 +5,7 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <Eigen/Eigenvalues>
 #include <Eigen/Householder>
 #include <Eigen/QR>
 #include <cstdint>
@@ -29,6 +30,12 @@ struct Tolerances {
   double outside_tol;  // a joint further than this outside its limits is reported
 };
 
+// Rules 1 and 2 of wbik.cascade.smoothing.Smoothing (threshold 0: off).
+struct Smoothing {
+  double threshold;
+  double null_space;
+};
+
 // The default joint box: velocity limits times dt, and position limits (minus a margin) as
 // bounds on dq, widened to admit dq = 0 for a joint that starts outside.
 struct DefaultBox {
@@ -43,14 +50,20 @@ class ClosedForm {
  public:
   // meta = [L, last, eq_off[0..L], in_off[0..L]]: row offsets of each level's equality rows
   // then inequality rows in the stacked J, `last` the last level with rows.
-  ClosedForm(const std::vector<int64_t>& meta, int nv, DefaultBox box, Tolerances tol);
+  // task_off: [start, stop) of the equality rows of each task the smoothing examines, flat.
+  ClosedForm(const std::vector<int64_t>& meta, int nv, DefaultBox box, Tolerances tol,
+             std::vector<int64_t> task_off);
 
-  // The cascade at one step. `params` = [write box (0/1), dt scale, margin]; x and ranks are
-  // outputs. Returns the code; `outside` says the box found a joint outside its limits.
+  // The cascade at one step. `params` = [write box (0/1), dt scale, margin, smoothing
+  // threshold, smoothing null_space]; x, ranks, sigma and added are outputs. sigma[k] is level
+  // k's smallest projected singular value of a task over its largest row cost (levels 1..,
+  // -1 where not computed), added[k] the damping smoothing rules 1 and 2 added to it
+  // (wbik.cascade.smoothing). Returns the code; `outside` says the box found a joint outside.
   int solve(const MapRowMatrix& J, const MapVector& lo, const MapVector& hi, const MapVector& w,
             const MapVector& eps, MapVectorOut& lb, MapVectorOut& ub, const MapVector& q,
             const MapVector& vlim, const MapVector& params, MapVectorOut& x,
-            Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>>& ranks, bool& outside);
+            Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>>& ranks, MapVectorOut& sigma,
+            MapVectorOut& added, bool& outside);
 
   int levels() const { return L_; }
   int nv() const { return n_; }
@@ -61,6 +74,7 @@ class ClosedForm {
   bool feasible(const Eigen::VectorXd& x, const MapVectorOut& lb, const MapVectorOut& ub,
                 const MapRowMatrix& J, int start, int stop) const;
 
+  std::vector<int64_t> task_off_;
   int L_, last_, n_, m_;
   std::vector<int64_t> eq_off_, in_off_;
   DefaultBox box_;

@@ -9,6 +9,7 @@ The public API is flat::
     result = solver.step(configuration, dt=0.01)
 """
 
+from wbik.cascade.smoothing import Smoothing
 from wbik.collision import Obstacle, PairGroup
 from wbik.configuration import Configuration
 from wbik.exceptions import InfeasibleError, InvalidInputError, SolverNotFoundError, WbikError
@@ -68,6 +69,7 @@ __all__ = [
     "ScenarioError",
     "ScenarioResult",
     "Solver",
+    "Smoothing",
     "SolverNotFoundError",
     "Stack",
     "StepResult",

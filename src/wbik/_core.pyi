@@ -17,6 +17,7 @@ class ClosedForm:
         rank_rtol: float,
         feas_tol: float,
         outside_tol: float,
+        task_off: list[int],
     ) -> None: ...
     @property
     def rows_above_last(self) -> int: ...
@@ -34,6 +35,8 @@ class ClosedForm:
         params: NDArray[np.float64],
         x: NDArray[np.float64],
         ranks: NDArray[np.int64],
+        sigma: NDArray[np.float64],
+        added: NDArray[np.float64],
     ) -> tuple[int, bool]: ...
 
 class Manipulability:

@@ -17,6 +17,7 @@ from wbik._checks import check_dt, check_number
 from wbik.cascade import solve_cascade
 from wbik.cascade.compiled import CompiledCascade
 from wbik.cascade.layout import RowLayout
+from wbik.cascade.smoothing import Smoothing, reversed_between_bounds
 from wbik.configuration import Configuration
 from wbik.exceptions import InfeasibleError, InvalidInputError
 from wbik.limits import default_pair, write_default_pair
@@ -79,6 +80,15 @@ class Solver:
         closed form holds, the common step: the same step as the NumPy cascade, without its
         per-operation cost. ``False`` runs the NumPy cascade only (the reference). Needs
         ``shortcut``.
+    smoothing : Smoothing or bool
+        How the task levels are damped so that strict priorities move smoothly
+        (:class:`~wbik.Smoothing`, default ``Smoothing()``): near a singularity, below a
+        near-singular level, and when a level's step would leave the joint box (instead of
+        the box QP hopping between its vertices from one step to the next). Each rule is zero
+        where it is not needed, so far from singularities and limits the step is the
+        undamped one; each level's report gives ``sigma_min`` and the ``damping`` added.
+        ``False`` is ``Smoothing.off()``: every saturated level's exact box QP, as before
+        (and as Pink and mink solve a weighted level with limits). See ``docs/smoothing.md``.
 
     Notes
     -----
@@ -126,6 +136,7 @@ class Solver:
         fallback: str | None = "daqp",
         jit: bool = True,
         backend_factory=None,
+        smoothing: Smoothing | bool = True,
     ):
         if not isinstance(stack, Stack):
             raise InvalidInputError(f"Solver: expected a wbik.Stack, got {type(stack).__name__}")
@@ -149,6 +160,18 @@ class Solver:
         if backend_factory is not None and not callable(backend_factory):
             raise InvalidInputError("Solver: backend_factory must be callable (level -> backend)")
         self.backend_factory = backend_factory
+        if smoothing is True:
+            smoothing = Smoothing()
+        elif smoothing is False or smoothing is None:
+            smoothing = Smoothing.off()
+        elif not isinstance(smoothing, Smoothing):
+            raise InvalidInputError(
+                f"Solver: smoothing must be True, False or a wbik.Smoothing, got {smoothing!r}"
+            )
+        self.smoothing = smoothing
+        # Rule 3's state: steps it stays on (after_reversal), 1 (always) or 0 (off).
+        self._trust_region = int(smoothing.trust_region == "always")
+        self._last_box: tuple | None = None
         if self.fallback:
             make_backend(self.fallback, eps)
         self._fallbacks: list = []
@@ -180,8 +203,10 @@ class Solver:
             self._fallbacks.append(make_backend(self.fallback, self.eps))
 
     def reset(self) -> None:
-        """Forget the previous velocity and the backends' warm starts."""
+        """Forget the previous velocity, the smoothing's state and the backends' warm starts."""
         self.v_prev = None
+        self._trust_region = int(self.smoothing.trust_region == "always")
+        self._last_box = None
         self.reset_warm_starts()
 
     def reset_warm_starts(self) -> None:
@@ -217,7 +242,7 @@ class Solver:
         if compiled:
             box = (pair[1].scale * dt, pair[0].margin) if pair else None
             result, qp_from, outside = self._compiled.solve(
-                configuration, dt, lb, ub, self.damping, box
+                configuration, dt, lb, ub, self.damping, box, self.smoothing
             )
             if outside and pair:  # the compiled box found a joint outside: name it
                 write_default_pair(configuration, dt, pair, lb, ub, notes)
@@ -266,6 +291,7 @@ class Solver:
         # arrays change next step.
         J, lo, hi, _ = self._layout.arrays
         snapshot = (self._layout.numbered, J @ dq, lo.copy(), hi.copy(), measured)
+        self._update_trust_region(dq, lb, ub, result.levels)
         velocity = dq / dt
         self.v_prev = velocity
         out = StepResult(
@@ -278,6 +304,23 @@ class Solver:
                 "hard constraints could not hold: " + "; ".join(messages), violated=messages
             )
         return out
+
+    def _update_trust_region(self, dq, lb, ub, levels) -> None:
+        """Rule 3's state for the next step (:class:`~wbik.Smoothing`, ``trust_region``)."""
+        mode = self.smoothing.trust_region
+        if mode == "after_reversal":
+            if self._last_box is not None and reversed_between_bounds(dq, lb, ub, *self._last_box):
+                self._trust_region = self.smoothing.release
+            elif self._trust_region:  # on until `release` steps in a row without it
+                needed = any(info.trust_region for info in levels)
+                self._trust_region = self.smoothing.release if needed else self._trust_region - 1
+            if self._last_box is None or self._last_box[0].shape != dq.shape:
+                self._last_box = (dq.copy(), lb.copy(), ub.copy())
+            else:  # the previous step's buffers, refilled
+                for old, new in zip(self._last_box, (dq, lb, ub)):
+                    np.copyto(old, new)
+        else:
+            self._trust_region = int(mode == "always")
 
     def _write_box(self, configuration, dt, pair, lb, ub, notes) -> None:
         """The joint box ``lb <= dq <= ub`` from the stack's limits (the default pair in one
@@ -314,6 +357,7 @@ class Solver:
             self._layout.levels, hard.J, lo_hard, hi_hard, lb, ub, self._backends,
             damping=self.damping, shortcut=self.shortcut, polish=self.polish,
             fallbacks=self._fallbacks if self.fallback else None, qp_from=qp_from,
+            smoothing=self.smoothing, trust_region=self._trust_region > 0,
         )  # fmt: skip
 
     def _hard_equalities_not_held(self, dq) -> list[Violation]:
@@ -333,11 +377,13 @@ class Solver:
     # ------------------------------------------------------------------ pickling and copies
     def __getstate__(self) -> dict:
         """What pickling and ``copy.deepcopy`` carry: the public attributes (the stack, the
-        settings, ``v_prev``). The private ones (QP backend objects, the native closed form,
+        settings, ``v_prev``) and the smoothing's state. The private ones (QP backend objects, the native closed form,
         row buffers, scratch configuration) derive from them and are rebuilt at the next step,
         which binds the solver again: the backends start cold (see the class notes)."""
         state = {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
         state["backend_factory"] = None
+        # The smoothing's state, like v_prev, is part of the motion so far.
+        state["_trust_region"], state["_last_box"] = self._trust_region, self._last_box
         return state
 
     def __setstate__(self, state: dict) -> None:

@@ -304,7 +304,9 @@ def test_single_unconstrained_task_is_damped_least_squares(name, damping):
         gain = float(rng.uniform(0.2, 1.0))
         task = wbik.FrameTask(frame, gain=gain)
         task.set_target(target)
-        res = wbik.Solver(wbik.Stack(levels=[[task]], limits=[]), damping=damping).step(conf, 0.1)
+        res = wbik.Solver(
+            wbik.Stack(levels=[[task]], limits=[]), damping=damping, smoothing=False
+        ).step(conf, 0.1)
         J, e = _frame_rows(robot, q, target, frame)
         expected = _dls(J, -gain * e, damping)
         assert_step_close(res.dq, expected)
@@ -323,7 +325,9 @@ def test_damped_least_squares_near_a_wrist_singularity(damping):
     target = conf.frame_pose(frame) * pin.SE3(np.eye(3), np.array([0.01, 0.02, 0.03]))
     task = wbik.FrameTask(frame)
     task.set_target(target)
-    res = wbik.Solver(wbik.Stack(levels=[[task]], limits=[]), damping=damping).step(conf, 1.0)
+    res = wbik.Solver(
+        wbik.Stack(levels=[[task]], limits=[]), damping=damping, smoothing=False
+    ).step(conf, 1.0)
     J, e = _frame_rows(robot, q, target, frame)
     expected = _dls(J, -e, damping)
     assert np.linalg.svd(J, compute_uv=False).min() < 3e-3

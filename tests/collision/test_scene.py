@@ -609,7 +609,7 @@ def test_fill_rows_writes_the_rows_of_compute_rows():
         tasks[1].scene.rows_into(conf, 0.01, J_out.astype(np.float32), lo_out, 4, 1)
 
 
-def _shelf_press(limits=None, steps: int = 150):
+def _shelf_press(limits=None, steps: int = 150, smoothing=True):
     """The README's example: the Panda hand driven to a target 35 cm below, through a shelf."""
     robot = wbik.load_robot("panda")
     conf = wbik.Configuration(robot)
@@ -622,7 +622,7 @@ def _shelf_press(limits=None, steps: int = 150):
     posture = wbik.PostureTask(cost=1e-2)
     posture.set_target(robot.q_ref)
     stack = wbik.Stack(hard=[avoid], levels=[[hand], [posture]], limits=limits)
-    solver = wbik.Solver(stack)
+    solver = wbik.Solver(stack, smoothing=smoothing)
     avoid.bind(robot)
     ref = Reference(robot, avoid.pairs, [shelf])
     v, d = [], []
@@ -645,10 +645,17 @@ def test_a_hand_pressed_on_an_obstacle_comes_to_rest_smoothly_with_acceleration_
     step's answer is a vertex of the box and the distance rows: without an acceleration limit
     the Panda's wrist swings between opposite velocity limits while its fingers take turns on
     the shelf (about a hundred reversals here, for a quarter of a second). The limit that the
-    README's example adds keeps the approach smooth; the hand rests at d_s either way."""
-    v, d = _shelf_press()
-    assert reversals(v) > 20  # what the limit is for (and proof that `reversals` sees it)
+    README's example adds keeps the approach smooth; the default smoothing (its trust region
+    after the first reversal) removes most of them; the hand stays at d_s every time."""
+    v, d = _shelf_press(smoothing=False)
+    undamped = reversals(v)
+    assert undamped > 20  # what the limit is for (and proof that `reversals` sees it)
     assert d.min() >= D_S - 1e-4 and np.abs(v[-1]).max() < 1e-2
+    v, d = _shelf_press()
+    assert reversals(v) <= undamped // 3, (reversals(v), undamped)
+    # it creeps to rest along the shelf (the damped steps are small, not zero): slower
+    speed = np.abs(v).max(axis=1)
+    assert d.min() >= D_S - 1e-4 and speed[-1] < 0.05 and speed[-1] < speed[-50]
     limits = [wbik.JointLimits(), wbik.VelocityLimits(), wbik.AccelerationLimits(50.0)]
     v, d = _shelf_press(limits)
     assert reversals(v) == 0

@@ -57,7 +57,7 @@ def test_native_inputs_are_checked():
         rows.fill(robot.q_ref, J[:3], lo[:3])
     with pytest.raises(ValueError, match="meta"):
         native.ClosedForm(
-            [2, 0, 0], 6, np.zeros((2, 0)), np.zeros((2, 0), np.int64), 1e-9, 1e-9, 1e-9
+            [2, 0, 0], 6, np.zeros((2, 0)), np.zeros((2, 0), np.int64), 1e-9, 1e-9, 1e-9, [0]
         )
     above = np.ones((2, 2), np.int64)
     with pytest.raises(ValueError, match="active column is out of range"):

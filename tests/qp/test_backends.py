@@ -52,7 +52,10 @@ def _solve_case(backend: str, seed: int):
     robot, stack, conf, dt = build_case(seed)
     # contact_refinement (a Gauss-Newton touch-up of hard contacts after the cascade) is off:
     # what is compared is the cascade the backend solved.
-    solver = wbik.Solver(stack, qp=backend, shortcut=False, contact_refinement=False)
+    # The exact cascade (each saturated level's box QP), which the reference solves too.
+    solver = wbik.Solver(
+        stack, qp=backend, shortcut=False, contact_refinement=False, smoothing=False
+    )
     res = solver.step(conf, dt)
     lb, ub = box_bounds(robot, conf.q, dt)
     on_bound = int(np.count_nonzero((res.dq <= lb + 1e-9) | (res.dq >= ub - 1e-9)))

@@ -4,6 +4,7 @@
   (:class:`LevelInfo`), the result, and the thresholds.
 - :mod:`~wbik.cascade.layout`: where each task's rows live in the solver's arrays.
 - :mod:`~wbik.cascade.spaces`: the free space each level leaves, and its least squares.
+- :mod:`~wbik.cascade.smoothing`: how much each level is damped (singularities, reversals).
 - :mod:`~wbik.cascade.level_qp`: one level's QP and the certification of its answer.
 - :mod:`~wbik.cascade.reference`: the cascade in NumPy (:func:`solve_cascade`).
 - :mod:`~wbik.cascade.compiled`: the same closed forms compiled, for the common step.

@@ -47,14 +47,21 @@ class CompiledCascade:
         meta = [L, layout.last, *map(int, layout.eq_offsets), *map(int, layout.in_offsets)]
         box_lim = np.ascontiguousarray(np.vstack([robot.lower, robot.upper]), dtype=float)
         box_idx = np.ascontiguousarray(np.vstack([robot.limited_q, robot.limited_v]), np.int64)
+        # The equality rows [start, stop) of each task the smoothing examines, flattened.
+        task_off = [
+            int(off) + bound for off, lev in zip(layout.eq_offsets, layout.levels)
+            for sl in lev.tasks for bound in (sl.start, sl.stop)
+        ]  # fmt: skip
         self._native = native.ClosedForm(
             meta, n, box_lim, box_idx, rank_rtol=RANK_RTOL, feas_tol=FEAS_TOL,
-            outside_tol=OUTSIDE_TOL,
+            outside_tol=OUTSIDE_TOL, task_off=task_off,
         )  # fmt: skip
         self._n = n
-        self._box_params = np.zeros(3)
+        self._box_params = np.zeros(5)
         self._eps = np.zeros(L)
         self._ranks = np.zeros(L, dtype=np.int64)
+        self._sigma = np.zeros(L)
+        self._added = np.zeros(L)
         self._empty = [lev.empty for lev in layout.levels]
         self._last_ranks: list[int] | None = None
         self._infos: list[LevelInfo] = []
@@ -65,8 +72,11 @@ class CompiledCascade:
         than velocity coordinates (else some level has no freedom, a NumPy case)."""
         return self._native.rows_above_last < self._n
 
-    def solve(self, configuration, dt, lb, ub, damping, box=None):
+    def solve(self, configuration, dt, lb, ub, damping, box=None, smoothing=None):
         """The compiled cascade at ``configuration``.
+
+        ``smoothing``: a :class:`~wbik.cascade.smoothing.Smoothing`, whose rules 1 and 2 the
+        native code applies (rule 3 acts only on a step outside the box: the NumPy cascade's).
 
         Returns ``(result, qp_from, outside)``: ``result`` the cascade's step, or ``None`` when
         the NumPy cascade must run, ``qp_from`` then the level found infeasible in closed form
@@ -85,20 +95,29 @@ class CompiledCascade:
             params[1], params[2] = box
         else:
             params[0] = 0.0
+        threshold = smoothing.threshold if smoothing is not None else 0.0
+        params[3] = threshold
+        params[4] = smoothing.null_space if smoothing is not None else 0.0
         x = np.empty(self._n)  # a new array each step: the result keeps it
         J, lo, hi, w = layout.arrays
         code, outside = self._native.solve(
             J, lo, hi, w, eps, lb, ub, configuration.q, configuration.robot.velocity_limit,
-            params, x, self._ranks,
+            params, x, self._ranks, self._sigma, self._added,
         )  # fmt: skip
         if code != KernelCode.DONE:
             qp_from = KernelCode.INFEASIBLE - code if code <= KernelCode.INFEASIBLE else None
             return None, qp_from, outside
         ranks = self._ranks.tolist()
-        if ranks != self._last_ranks:  # the reports of a closed-form step, reused while equal
+        if ranks != self._last_ranks:  # the reports' shape, reused while the ranks are equal
             self._last_ranks = ranks
             self._infos = [
                 LevelInfo("empty") if empty else LevelInfo("closed_form", rank=rank)
                 for empty, rank in zip(self._empty, ranks)
             ]
-        return CascadeResult(x, list(self._infos)), None, outside
+        infos = [LevelInfo(i.method, rank=i.rank) for i in self._infos]
+        if threshold > 0.0:
+            for info, sigma, added in zip(infos, self._sigma.tolist(), self._added.tolist()):
+                if sigma >= 0.0:
+                    info.sigma_min = sigma
+                info.damping = added
+        return CascadeResult(x, infos), None, outside

@@ -126,7 +126,16 @@ class RowLayout:
                 if k == 0
                 else (in_block.J, in_block.lo, in_block.hi, in_block.cost)
             )
-            self.levels.append(LevelRows(eq_block.J, eq_block.lo, eq_block.cost, C, c_lo, c_hi, wc))
+            self.levels.append(
+                LevelRows(
+                    eq_block.J, eq_block.lo, eq_block.cost, C, c_lo, c_hi, wc,
+                    tasks=tuple(
+                        sl
+                        for task, sl in zip(eq_block.tasks, eq_block.slices)
+                        if not task.constant_jacobian
+                    ),
+                )
+            )  # fmt: skip
         self._damped = [(k, b.damped) for k, (b, _) in enumerate(self.blocks) if b.damped]
         self.damped_levels = [k for k, _ in self._damped]
         self.eq_offsets, self.in_offsets = eq_off, in_off

@@ -12,8 +12,15 @@ from wbik.qp.polish import polish as _polish
 _EMPTY = np.zeros(0)
 
 
-def solve_level_qp(lev, WA, eps, x, N, C_all, lo_all, hi_all, lb, ub, backend, polish, fallback):
+def solve_level_qp(
+    lev, WA, eps, x, N, C_all, lo_all, hi_all, lb, ub, backend, polish, fallback, smoothing=None
+):
     """The level's QP, handed to the backend; falls back to ``x`` on failure.
+
+    ``smoothing = (lam, B)``: the damping ``lam |B^T (x - x_prev)|^2`` that
+    :mod:`wbik.cascade.smoothing` adds, acting only in the level's projected row space ``B``
+    (n, r), so that it never competes with the slack of the level's inequality rows along
+    directions its equality rows do not span.
 
     Without levels above, the variables are ``(x, s)`` and the box goes to the backend as box
     constraints. Below a level, the frozen equalities are eliminated: ``x = x_prev + N z`` with
@@ -42,8 +49,14 @@ def solve_level_qp(lev, WA, eps, x, N, C_all, lo_all, hi_all, lb, ub, backend, p
     # semantics, so a one-level stack gives Pink's step), floored so that H stays definite.
     reg = max(eps, 1e-12)
     H.flat[: d * (nz + 1) : nz + 1] += reg
+    if smoothing is not None:
+        lam, B = smoothing
+        NB = B if N is None else N.T @ B  # (d, r)
+        H[:d, :d] += lam * (NB @ NB.T)
     if N is None:
         g_x = -WA.T @ (lev.w * lev.b) - reg * x if me else -reg * x
+        if smoothing is not None:  # proximal to x: lam B B^T (z - x) in the variables z = x'
+            g_x = g_x - smoothing[0] * (NB @ (NB.T @ x))
     else:
         g_x = M.T @ (WA @ x - lev.w * lev.b) if me else np.zeros(d)
     if mi:

@@ -28,6 +28,9 @@ class LevelRows:
     hi: np.ndarray  # (m_i,)
     wc: np.ndarray  # (m_i,) per-row slack cost
     mu: float = 0.0  # Levenberg-Marquardt damping of the level
+    # The equality rows of each task whose Jacobian varies with the configuration (the tasks
+    # the singular damping examines; joint-space tasks have no singularity).
+    tasks: tuple[slice, ...] = ()
 
     @property
     def empty(self) -> bool:
@@ -36,12 +39,24 @@ class LevelRows:
 
 @dataclass
 class LevelInfo:
-    """How one level was solved: ``"closed_form"``, ``"qp"``, ``"qp_failed"`` or ``"empty"``."""
+    """How one level was solved: ``"closed_form"``, ``"qp"``, ``"qp_failed"`` or ``"empty"``.
+
+    ``rank`` is the number of directions the level freezes for the levels below (0 for the
+    last level, which freezes nothing). ``sigma_min`` is the smallest singular value of the
+    level's weighted rows projected on its free space, divided by its largest row cost (the
+    quantity :class:`~wbik.cascade.smoothing.Smoothing` compares with its threshold; ``None``
+    where it was not computed: the hard level, a level without equality rows, smoothing off);
+    ``damping`` the damping that smoothing added to the level (units of its squared rows),
+    ``trust_region`` whether its trust-region rule set that damping.
+    """
 
     method: str
     qp_status: str = ""
     iterations: int = 0
     rank: int = 0
+    sigma_min: float | None = None
+    damping: float = 0.0
+    trust_region: bool = False
 
 
 @dataclass

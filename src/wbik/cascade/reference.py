@@ -31,6 +31,7 @@ import numpy as np
 
 from wbik.cascade.level_qp import solve_level_qp
 from wbik.cascade.records import FEAS_TOL, CascadeResult, LevelInfo, LevelRows
+from wbik.cascade.smoothing import LevelSpectrum, Smoothing, fit_in_box, task_sigma
 from wbik.cascade.spaces import ProjectedBasis, StackedBasis
 from wbik.qp.base import QPBackend
 
@@ -63,6 +64,8 @@ def solve_cascade(
     polish: bool = True,
     fallbacks: list[QPBackend] | None = None,
     qp_from: int | None = None,
+    smoothing: Smoothing | None = None,
+    trust_region: bool = False,
 ) -> CascadeResult:
     """Solve the levels in order; returns the displacement and per-level information.
 
@@ -75,6 +78,11 @@ def solve_cascade(
     solves its damped least squares on the orthonormal basis of its own projected row space,
     which a non-last level then freezes (see :class:`~wbik.cascade.spaces.StackedBasis` and :class:`~wbik.cascade.spaces.ProjectedBasis`). The
     step so has no component along frozen rows nor along directions no task spans.
+
+    With ``smoothing`` (:class:`~wbik.cascade.smoothing.Smoothing`), every level below level
+    0 is damped by its rules: near singularities, below near-singular levels, and (with
+    ``trust_region``, rule 3) when its step would leave the box; each level's report then
+    carries ``sigma_min``, ``damping`` and ``trust_region`` (rule 3 acted).
     """
     n = lb.shape[0]
     x = np.zeros(n)
@@ -86,6 +94,8 @@ def solve_cascade(
     WAs = [lev.w[:, None] * lev.A if lev.A.shape[0] else lev.A for lev in levels]
     space = StackedBasis.try_build(WAs, last, n) or ProjectedBasis(n)
     moved = False
+    smooth = smoothing is not None and smoothing.enabled
+    above = 0.0  # the largest singular factor of the task levels above
     for k, lev in enumerate(levels):
         if lev.empty:
             infos.append(LevelInfo("empty"))
@@ -94,10 +104,17 @@ def solve_cascade(
         eps = damping + lev.mu
         WA = WAs[k]
         x_try = x
-        known_qp = k == qp_from and (k == last or isinstance(space, StackedBasis))
+        sigma, added, B, trusted = None, 0.0, None, False
+        known_qp = k == qp_from and (k == last or isinstance(space, StackedBasis)) and not smooth
         if me and space.free(k) and not known_qp:
             r = lev.w * (lev.b - lev.A @ x) if moved else lev.w * lev.b
             step = space.candidate(k, WA, r, eps, k == last)
+            if smooth and k > 0 and smoothing is not None:
+                step, sigma, added, f, B, trusted = _smoothed(
+                    smoothing, space, k, k == last, WA, lev.w, lev.tasks, r, eps, above, step,
+                    x, lb, ub, trust_region, (C_all, lo_all, hi_all),
+                )  # fmt: skip
+                above = max(above, f)
             if step is not None:
                 x_try = x + step
         if (
@@ -111,8 +128,9 @@ def solve_cascade(
         else:
             x_new, info = solve_level_qp(
                 lev, WA, eps, x, space.basis(k), C_all, lo_all, hi_all, lb, ub, backends[k],
-                polish, fallbacks[k] if fallbacks else None,
+                polish, fallbacks[k] if fallbacks else None, (added, B) if added else None,
             )  # fmt: skip
+        info.sigma_min, info.damping, info.trust_region = sigma, added, trusted
         if k < last:
             info.rank = space.freeze(k) if me else 0
             if mi:
@@ -124,3 +142,45 @@ def solve_cascade(
         moved = True
         infos.append(info)
     return CascadeResult(np.minimum(np.maximum(x, lb), ub), infos)
+
+
+def _smoothed(
+    smoothing, space, k, is_last, WA, w, tasks, r, eps, above, step, x, lb, ub, trust, rows
+):
+    """Level k's step under :class:`~wbik.cascade.smoothing.Smoothing`.
+
+    Returns ``(step, sigma_min, added damping, singular factor, B, rule 3 acted)``, ``B`` the
+    orthonormal basis of the level's projected rows (where the damping acts); the step is the
+    undamped candidate itself when no rule applies.
+    """
+    B = space.level_basis(k, WA, is_last)
+    if not B.shape[1]:
+        return step, None, 0.0, 0.0, B, False
+    spectrum = LevelSpectrum(B, WA, r)
+    # Rules 1 and 2 per task (a weak regulariser beside a strong task is not a singularity).
+    sigma, f, added = np.inf, 0.0, 0.0
+    for sl in tasks:
+        wt = float(np.abs(w[sl]).max(initial=0.0))
+        if wt <= 0.0:
+            continue
+        s_t = task_sigma(spectrum.C[sl], float(np.abs(WA[sl]).max(initial=0.0)))
+        if s_t is None:
+            continue
+        f_t = smoothing.singular_factor(s_t, wt)
+        sigma = min(sigma, s_t / wt)
+        f = max(f, f_t)
+        rt = r[sl]
+        added = max(added, smoothing.damping(f_t, 0.0, float(rt @ rt), wt))
+    if above > 0.0:
+        wmax = float(np.abs(w).max())
+        added += smoothing.damping(0.0, above, float(r @ r), wmax)
+    if added > 0.0:
+        step = spectrum.step(eps + added)
+    trusted = False
+    if trust and step is not None:
+        if not _rows_hold(x + step, lb, ub, *rows):
+            lam = fit_in_box(spectrum, eps + added, x, lb, ub, rows)
+            added = lam - eps
+            step = spectrum.step(lam)
+            trusted = True
+    return step, (None if sigma == np.inf else sigma), added, f, B, trusted

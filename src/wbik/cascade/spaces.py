@@ -165,6 +165,14 @@ class StackedBasis:
         a = self.starts[k]
         return self.Qf[:, a:] if a else None
 
+    def level_basis(self, k: int, WA: np.ndarray, is_last: bool) -> np.ndarray:
+        """Orthonormal columns (n, r) spanning level k's rows projected on its free space."""
+        a, b = self.starts[k], self.ends[k]
+        if not is_last:
+            return self.Qf[:, a:b]
+        N = self.Qf[:, a:]
+        return N @ row_basis(WA @ N, float(np.abs(WA).max())).T
+
     def freeze(self, k: int) -> int:
         return self.ends[k] - self.starts[k]
 
@@ -197,6 +205,13 @@ class ProjectedBasis:
 
     def basis(self, k: int) -> np.ndarray | None:
         return None if self.Q is None else null_basis(self.Q)
+
+    def level_basis(self, k: int, WA: np.ndarray, is_last: bool) -> np.ndarray:
+        """Orthonormal columns (n, r) spanning level k's rows projected on its free space."""
+        Q = self.Q
+        if Q is None:
+            return row_basis(WA).T
+        return row_basis(WA - (WA @ Q.T) @ Q, float(np.abs(WA).max())).T
 
     def freeze(self, k: int) -> int:
         Qk, self._pending = self._pending, None

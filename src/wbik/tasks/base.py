@@ -123,6 +123,10 @@ class Task:
     """
 
     dim: int = 0
+    #: Whether the Jacobian is the same at every configuration (joint-space rows: posture,
+    #: joint, damping, linear): such a task has no kinematic singularity, and the solver's
+    #: singular damping (:class:`~wbik.Smoothing`) does not examine it.
+    constant_jacobian: ClassVar[bool] = False
     #: ``type`` of this task in a scenario file; ``None``: none. Not inherited: a subclass is
     #: registered only when it sets its own.
     toml_kind: ClassVar[str | None] = None

@@ -21,6 +21,7 @@ class DampingTask(Task):
     solutions the levels above leave free.
     """
 
+    constant_jacobian = True
     toml_kind = "damping"
     toml_keys = {"cost": COMMON_KEYS["cost"]}
     dim = 0

@@ -36,6 +36,7 @@ class LinearTask(Task):
     :math:`A\,dq = b\,dt`. The error reported is :math:`A v - b` of the last step's v.
     """
 
+    constant_jacobian = True
     toml_kind = "linear"
     toml_keys = {
         **{k: COMMON_KEYS[k] for k in ("cost", "mask", "lower", "upper")},

@@ -29,6 +29,7 @@ class PostureTask(Task):
     restricts the task to a subset; by default every non-base joint.
     """
 
+    constant_jacobian = True
     toml_kind = "posture"
     toml_keys = {**COMMON_KEYS, "joints": Key.joints(), "target": Key.target_of("posture")}
     dim = 0  # known at bind

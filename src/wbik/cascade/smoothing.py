@@ -1,0 +1,217 @@
+"""How much each level of the cascade is damped, so that strict priorities move smoothly.
+
+Three rules, each zero where it is not needed (``docs/smoothing.md`` derives and measures them;
+``benchmarks/smoothness.py`` gives the figures). For a task level k (never the hard level 0),
+with ``W_k A_k`` its weighted rows projected on the free space the levels above leave,
+``sigma`` their smallest singular value, ``w`` the level's largest row cost and ``r`` its
+weighted residual at the start of the level (``W_k (b_k - A_k x_{k-1})``):
+
+1. **Singular damping** (Nakamura and Hanafusa's singularity-robust inverse, with a
+   Levenberg-Marquardt scale): with ``s = sigma / w`` and ``f = max(0, 1 - (s / eps)^2)``,
+   the level's least squares gets ``w^2 f max(eps^2, |r / w|^2)`` of damping. Far from a
+   singularity (``s >= eps``) it is zero and the step is exactly the undamped one; at a
+   singularity it bounds the step, also for a target out of reach.
+2. **Null-space damping**: the free space a near-singular level leaves turns quickly with the
+   configuration, and a level below it that steps across it at full speed hops between
+   opposite velocity limits. Each level below gets ``mu F |r / w|^2`` more (Levenberg-
+   Marquardt's damping, scaled by ``F``, the largest ``f`` of the task levels above).
+3. **Trust region**: when a level's damped step leaves the joint box, its damping is raised
+   to the least value that brings it back inside (coordinates already on a bound excepted),
+   instead of letting the QP jump between vertices of the box; the level's QP runs only if
+   that step still violates a bound or an inequality row, with that damping.
+
+Everything a rule adds is proximal (towards the levels above's optimum) and lies in the level's
+own row space, so a lower level never degrades a higher one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from wbik._checks import check_number
+from wbik.cascade.records import RANK_RTOL
+from wbik.exceptions import InvalidInputError
+
+
+@dataclass(frozen=True)
+class Smoothing:
+    """The damping rules of the module docstring.
+
+    Parameters
+    ----------
+    threshold : float
+        ``eps``: a level is near a singularity when the smallest singular value of its
+        projected weighted rows, divided by its largest row cost, is below it (m/rad for
+        position rows, rad/rad for orientation rows). 0 turns rules 1 and 2 off.
+    null_space : float
+        ``mu`` of rule 2 (dimensionless). 0 turns it off.
+    trust_region : {"after_reversal", "always", "never"}
+        When rule 3 applies. ``"after_reversal"`` (default): from the step after one in which
+        a joint went from one velocity bound to the opposite one (the signature of the box
+        QP hopping between vertices) until a step in which every level's step fits the box
+        again; elsewhere a saturated level gets its exact box QP, which moves the unsaturated
+        joints at full speed (rule 3 slows the whole level down with its damping).
+        ``"always"``: every saturated level; ``"never"``: rule 3 off.
+    release : int
+        With ``"after_reversal"``: rule 3 turns off after this many steps in a row in which
+        no level needed it (and on again at the next reversal).
+    """
+
+    threshold: float = 0.05
+    null_space: float = 100.0
+    trust_region: Literal["after_reversal", "always", "never"] = "after_reversal"
+    release: int = 25
+
+    def __post_init__(self) -> None:
+        check_number(self.threshold, "Smoothing: threshold", minimum=0.0)
+        check_number(self.null_space, "Smoothing: null_space", minimum=0.0)
+        if isinstance(self.release, bool) or not isinstance(self.release, int) or self.release < 1:
+            raise InvalidInputError(f"Smoothing: release must be an int >= 1, got {self.release!r}")
+        if self.trust_region not in ("after_reversal", "always", "never"):
+            raise InvalidInputError(
+                "Smoothing: trust_region must be 'after_reversal', 'always' or 'never', "
+                f"got {self.trust_region!r}"
+            )
+
+    @classmethod
+    def off(cls) -> Smoothing:
+        """No rule: the undamped cascade (each saturated level's exact box QP)."""
+        return cls(threshold=0.0, null_space=0.0, trust_region="never")
+
+    @property
+    def enabled(self) -> bool:
+        return self.threshold > 0.0 or self.trust_region != "never"
+
+    def singular_factor(self, sigma: float, w: float) -> float:
+        """``f`` of rule 1 for the smallest singular value ``sigma`` and largest cost ``w``."""
+        if self.threshold <= 0.0 or w <= 0.0:
+            return 0.0
+        s = sigma / (w * self.threshold)
+        return 1.0 - s * s if s < 1.0 else 0.0
+
+    def damping(self, f: float, above: float, r2: float, w: float) -> float:
+        """Rules 1 and 2: the damping added to a level (units of its squared rows).
+
+        ``f`` the level's own singular factor, ``above`` the largest of the levels above,
+        ``r2`` the squared norm of its weighted residual, ``w`` its largest row cost.
+        """
+        if w <= 0.0:
+            return 0.0
+        scaled = r2 / (w * w)
+        eps2 = self.threshold * self.threshold
+        return w * w * (f * max(eps2, scaled) + self.null_space * above * scaled)
+
+
+def reversed_between_bounds(
+    dq: np.ndarray,
+    lb: np.ndarray,
+    ub: np.ndarray,
+    dq_prev: np.ndarray,
+    lb_prev: np.ndarray,
+    ub_prev: np.ndarray,
+) -> bool:
+    """Whether a coordinate went from one bound of its box to the opposite one in a step."""
+    f = np.flatnonzero(dq * dq_prev < 0.0)  # first the few coordinates that changed sign
+    if not f.size:
+        return False
+    x, lo, hi, xp, lop, hip = dq[f], lb[f], ub[f], dq_prev[f], lb_prev[f], ub_prev[f]
+    # (x and xp have opposite signs; an infinite bound is never reached by a finite x)
+    keep = 1.0 - 1e-9  # "on its bound": within 1e-9 of it (x = 0 is always inside)
+    with np.errstate(invalid="ignore"):
+        up = (x >= hi * keep) & (xp <= lop * keep)
+        down = (x <= lo * keep) & (xp >= hip * keep)
+    return bool(np.any(up | down))
+
+
+def task_sigma(C: np.ndarray, ref: float) -> float | None:
+    """The smallest singular value of a task's projected rows ``C`` (m, r) among those above
+    ``RANK_RTOL * ref`` (``ref``: the largest entry of its unprojected rows); smaller ones are
+    directions the levels above pin down, where the task has no authority, not a singularity.
+    ``None`` when none is."""
+    m, r = C.shape
+    G = C @ C.T if m <= r else C.T @ C
+    if not G.size:
+        return None
+    floor = (RANK_RTOL * ref) ** 2
+    g = np.linalg.eigvalsh(G)
+    kept = g[g > floor]
+    return float(np.sqrt(kept[0])) if kept.size else None
+
+
+class LevelSpectrum:
+    """A level's rows in an orthonormal basis ``B`` (n, r) of their projected row space.
+
+    The damped step for damping ``lam`` is ``B (C^T C + lam I)^-1 C^T r`` with ``C = W A B``,
+    evaluated through the eigenvectors of ``C^T C`` so that many values of ``lam`` cost one
+    product each. ``C``'s rows of one task give that task's projected singular values.
+    """
+
+    def __init__(self, B: np.ndarray, WA: np.ndarray, r: np.ndarray):
+        self.B, self.r = B, r
+        self.C = C = WA @ B
+        g, V = np.linalg.eigh(C.T @ C)
+        self.g = np.maximum(g, 0.0)
+        self.BV = B @ V
+        self.c = V.T @ (C.T @ r)
+
+    def step(self, lam: float) -> np.ndarray:
+        return self.BV @ (self.c / (self.g + lam))
+
+    def steps(self, lams: np.ndarray) -> np.ndarray:
+        """The steps (n, len(lams)) for each damping."""
+        return self.BV @ (self.c[:, None] / (self.g[:, None] + lams[None, :]))
+
+
+def fit_in_box(
+    spectrum: LevelSpectrum,
+    lam0: float,
+    x: np.ndarray,
+    lb: np.ndarray,
+    ub: np.ndarray,
+    rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> float:
+    """Rule 3: the least damping ``lam >= lam0`` whose step keeps ``x + step`` in the box
+    (and ``lo <= C (x + step) <= hi`` for ``rows = (C, lo, hi)``, the levels above's rows).
+
+    Coordinates and rows with no room in the direction the undamped step pushes them
+    (already on a bound) are left to the QP. A grid of 49 values over twelve decades brackets the least
+    feasible damping, two finer grids narrow it to about 0.1 % (the first feasible value on
+    the grid: the step shrinks towards 0, which is inside the box, as the damping grows).
+    """
+    G = None if rows is None or not rows[0].shape[0] else rows[0]
+    room_hi = ub - x
+    room_lo = lb - x
+    if G is not None:
+        c = G @ x
+        room_hi = np.concatenate([room_hi, rows[2] - c])  # type: ignore[index]
+        room_lo = np.concatenate([room_lo, rows[1] - c])  # type: ignore[index]
+
+    def moves(S: np.ndarray) -> np.ndarray:
+        return S if G is None else np.vstack([S, G @ S])
+
+    s0 = moves(spectrum.step(lam0)[:, None])[:, 0]
+    free = ~(((s0 > 0) & (room_hi <= 1e-12)) | ((s0 < 0) & (room_lo >= -1e-12)))
+    hi, lo = room_hi[free], room_lo[free]
+
+    def first_feasible(lams: np.ndarray) -> int:
+        S = moves(spectrum.steps(lams))[free]
+        ok = np.logical_and.reduce((S <= hi[:, None]) & (S >= lo[:, None]), axis=0)
+        hits = np.flatnonzero(ok)
+        return int(hits[0]) if hits.size else -1
+
+    if first_feasible(np.array([lam0])) == 0:
+        return lam0
+    scale = max(float(spectrum.g.max(initial=0.0)), lam0, 1e-12)
+    grid = lam0 + scale * np.logspace(-8.0, 4.0, 49)
+    j = first_feasible(grid)
+    if j < 0:
+        return float(grid[-1])
+    a, b = (lam0 if j == 0 else grid[j - 1]), grid[j]
+    for _ in range(2):
+        fine = np.linspace(a, b, 33)[1:]
+        k = first_feasible(fine)
+        a, b = (a if k == 0 else fine[k - 1]), fine[k]
+    return float(b)
