@@ -38,7 +38,8 @@ void bind_cascade(nb::module_& m) {
           "solve",
           [](ClosedForm& self, const Mat& J, const Vec& lo, const Vec& hi, const Vec& w,
              const Vec& eps, VecOut& lb, VecOut& ub, const Vec& q, const Vec& vlim,
-             const Vec& params, VecOut& x, IdxOut& ranks, VecOut& sigma, VecOut& added) {
+             const Vec& params, VecOut& x, IdxOut& ranks, VecOut& sigma, VecOut& added,
+             IdxOut& trusted) {
             const size_t n = static_cast<size_t>(self.nv());
             require(J.shape(1) == n && lb.shape(0) == n && ub.shape(0) == n && x.shape(0) == n &&
                         vlim.shape(0) == n,
@@ -50,22 +51,25 @@ void bind_cascade(nb::module_& m) {
                         ranks.shape(0) == static_cast<size_t>(self.levels()) &&
                         sigma.shape(0) == static_cast<size_t>(self.levels()) &&
                         added.shape(0) == static_cast<size_t>(self.levels()) &&
-                        params.shape(0) == 5,
-                    "ClosedForm.solve: eps, ranks, sigma, added need one entry per level, "
-                    "params 5");
+                        trusted.shape(0) == static_cast<size_t>(self.levels()) &&
+                        params.shape(0) == 6,
+                    "ClosedForm.solve: eps, ranks, sigma, added, trusted need one entry per "
+                    "level, params 6");
             auto lbm = map(lb), ubm = map(ub), xm = map(x), sm = map(sigma), am = map(added);
             Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>> rm(ranks.data(), self.levels());
+            Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>> tm(trusted.data(),
+                                                                     self.levels());
             bool outside = false;
             int code;
             {
               nb::gil_scoped_release release;  // pure C++ on buffers the caller owns
               code = self.solve(map(J), map(lo), map(hi), map(w), map(eps), lbm, ubm, map(q),
-                                map(vlim), map(params), xm, rm, sm, am, outside);
+                                map(vlim), map(params), xm, rm, sm, am, tm, outside);
             }
             return std::make_tuple(code, outside);
           },
           "J"_a, "lo"_a, "hi"_a, "w"_a, "eps"_a, "lb"_a, "ub"_a, "q"_a, "vlim"_a, "params"_a,
-          "x"_a, "ranks"_a, "sigma"_a, "added"_a,
+          "x"_a, "ranks"_a, "sigma"_a, "added"_a, "trusted"_a,
           "The closed-form cascade; writes x, ranks, sigma, added (and lb, ub when params[0] != "
           "0). "
           "Returns (code, outside).");

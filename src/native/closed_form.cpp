@@ -108,16 +108,103 @@ bool ClosedForm::feasible(const Eigen::VectorXd& x, const MapVectorOut& lb,
   return true;
 }
 
+double ClosedForm::trust_region(const Eigen::VectorXd& r, double lam0, const MapVectorOut& lb,
+                                const MapVectorOut& ub, const MapRowMatrix& J, int rows_end,
+                                Eigen::Index seg, bool use_q, Eigen::VectorXd& xq,
+                                Eigen::VectorXd& x) {
+  const int n = n_;
+  const auto dim = C_.rows();
+  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(C_ * C_.transpose());
+  const Eigen::VectorXd g = es.eigenvalues().cwiseMax(0.0);
+  const Eigen::MatrixXd& V = es.eigenvectors();
+  const Eigen::VectorXd c = V.transpose() * (C_ * r);
+  const int r0 = static_cast<int>(in_off_[0]);
+  const int nr = rows_end - r0;
+  // x(extra) for the damping lam0 + extra: the level's increment on top of xq_base_.
+  auto place = [&](double extra, Eigen::VectorXd& xq_out, Eigen::VectorXd& x_out) {
+    xq_out = xq_base_;
+    xq_out.segment(seg, dim).noalias() += V * c.cwiseQuotient((g.array() + (lam0 + extra)).matrix());
+    if (use_q)
+      x_out.noalias() = qr_.householderQ() * xq_out;
+    else
+      x_out = xq_out;
+  };
+  // Room of every coordinate and row above, and which of them the undamped step pushes on a
+  // bound (left to the QP).
+  Eigen::VectorXd room_hi(n + nr), room_lo(n + nr), s0(n + nr);
+  room_hi.head(n) = ub - x_base_;
+  room_lo.head(n) = lb - x_base_;
+  s0.head(n) = x - x_base_;
+  for (int i = 0; i < nr; ++i) {
+    const auto row = J.row(r0 + i);
+    const double cx = row.dot(x_base_);
+    room_hi[n + i] = hi_w_[r0 + i] - cx;
+    room_lo[n + i] = lo_w_[r0 + i] - cx;
+    s0[n + i] = row.dot(x) - cx;
+  }
+  std::vector<char> free(n + nr);
+  for (int i = 0; i < n + nr; ++i)
+    free[i] = !((s0[i] > 0 && room_hi[i] <= 1e-12) || (s0[i] < 0 && room_lo[i] >= -1e-12));
+  auto feasible_at = [&](double extra) {
+    place(extra, xt_, xtq_);
+    const Eigen::VectorXd& xs = xtq_;
+    for (int i = 0; i < n; ++i) {
+      if (!free[i]) continue;
+      const double s = xs[i] - x_base_[i];
+      if (s > room_hi[i] || s < room_lo[i]) return false;
+    }
+    for (int i = 0; i < nr; ++i) {
+      if (!free[n + i]) continue;
+      const auto row = J.row(r0 + i);
+      const double s = row.dot(xs) - row.dot(x_base_);
+      if (s > room_hi[n + i] || s < room_lo[n + i]) return false;
+    }
+    return true;
+  };
+  double lam = 0.0;
+  if (!feasible_at(0.0)) {
+    const double scale = std::max({g.size() ? g.maxCoeff() : 0.0, lam0, 1e-12});
+    double hi = 1e-8 * scale, lo = 0.0;
+    bool found = true;
+    while (!feasible_at(hi)) {
+      if (hi >= 1e4 * scale) {
+        found = false;
+        break;
+      }
+      lo = hi;
+      hi *= 10.0;
+    }
+    if (found) {
+      for (int it = 0; it < 100; ++it) {
+        if (hi - lo <= 1e-12 * hi) break;
+        const double mid = lo > 0.0 ? std::sqrt(lo * hi) : 0.5 * hi;
+        if (feasible_at(mid))
+          hi = mid;
+        else
+          lo = mid;
+      }
+    }
+    lam = hi;
+  }
+  place(lam, xq, x);
+  return lam;
+}
+
 int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVector& hi,
                       const MapVector& w, const MapVector& eps, MapVectorOut& lb,
                       MapVectorOut& ub, const MapVector& q, const MapVector& vlim,
                       const MapVector& params, MapVectorOut& x_out,
                       Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>>& ranks,
-                      MapVectorOut& sigma, MapVectorOut& added, bool& outside) {
+                      MapVectorOut& sigma, MapVectorOut& added,
+                      Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>>& trusted,
+                      bool& outside) {
   const int n = n_;
   outside = false;
   sigma.setConstant(-1.0);
   added.setZero();
+  trusted.setZero();
+  const bool trust = params[5] != 0.0;
+  Eigen::Index seg_start = 0;
   const Smoothing sm{params[3], params[4]};
   double above = 0.0;  // the largest singular factor of the task levels above
   if (params[0] != 0.0)
@@ -184,8 +271,12 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
         H.diagonal().array() += eps[k] + added[k];
         Eigen::LLT<Eigen::MatrixXd> llt(H);
         if (llt.info() != Eigen::Success) return k;
+        xq_base_ = xq;
+        x_base_ = x;
         xq.segment(a, rows) += llt.solve(Ct * r);
         ranks[k] = rows;
+        C_ = Ct;
+        seg_start = a;
       } else {
         const int d = n - m;
         // Fewer rows than free directions: the row basis (rank-revealing) is NumPy's job.
@@ -208,12 +299,26 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
         const auto diag = llt.matrixLLT().diagonal();
         const double low = diag.minCoeff(), high = diag.maxCoeff();
         if (low * low <= 1e-6 * std::max(high * high, ref * ref)) return k;
+        xq_base_ = xq;
+        x_base_ = x;
         xq.tail(d) += llt.solve(Mt * r);
+        C_ = Mt;
+        seg_start = m;
       }
       if (m > 0)
         x.noalias() = qr_.householderQ() * xq;
       else
         x = xq;
+      // Rule 3 (wbik.cascade.smoothing.fit_in_box, the same search): the least extra damping
+      // that keeps the step inside the box and the rows above.
+      const int above_end = static_cast<int>(in_off_[k]);
+      if (trust && k > 0 &&
+          !feasible(x, lb, ub, J, static_cast<int>(in_off_[0]), above_end)) {
+        const double lam = trust_region(r, eps[k] + added[k], lb, ub, J, above_end, seg_start,
+                                        m > 0, xq, x);
+        added[k] += lam;
+        trusted[k] = 1;
+      }
     }
     if (!feasible(x, lb, ub, J, static_cast<int>(in_off_[0]), static_cast<int>(in_off_[k + 1])))
       return kInfeasible - k;

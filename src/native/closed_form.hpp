@@ -55,7 +55,8 @@ class ClosedForm {
              std::vector<int64_t> task_off);
 
   // The cascade at one step. `params` = [write box (0/1), dt scale, margin, smoothing
-  // threshold, smoothing null_space]; x, ranks, sigma and added are outputs. sigma[k] is level
+  // threshold, smoothing null_space, trust region on (0/1)]; x, ranks, sigma, added and
+  // trusted (rule 3 acted on the level) are outputs. sigma[k] is level
   // k's smallest projected singular value of a task over its largest row cost (levels 1..,
   // -1 where not computed), added[k] the damping smoothing rules 1 and 2 added to it
   // (wbik.cascade.smoothing). Returns the code; `outside` says the box found a joint outside.
@@ -63,7 +64,8 @@ class ClosedForm {
             const MapVector& eps, MapVectorOut& lb, MapVectorOut& ub, const MapVector& q,
             const MapVector& vlim, const MapVector& params, MapVectorOut& x,
             Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>>& ranks, MapVectorOut& sigma,
-            MapVectorOut& added, bool& outside);
+            MapVectorOut& added, Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>>& trusted,
+            bool& outside);
 
   int levels() const { return L_; }
   int nv() const { return n_; }
@@ -73,6 +75,11 @@ class ClosedForm {
  private:
   bool feasible(const Eigen::VectorXd& x, const MapVectorOut& lb, const MapVectorOut& ub,
                 const MapRowMatrix& J, int start, int stop) const;
+  // Rule 3 for the level whose rows in its own coordinates are C_ (increment starting at
+  // xq_base_[seg]): the extra damping found, with xq and x set to the damped step.
+  double trust_region(const Eigen::VectorXd& r, double lam0, const MapVectorOut& lb,
+                      const MapVectorOut& ub, const MapRowMatrix& J, int rows_end,
+                      Eigen::Index seg, bool use_q, Eigen::VectorXd& xq, Eigen::VectorXd& x);
 
   std::vector<int64_t> task_off_;
   int L_, last_, n_, m_;
@@ -81,7 +88,8 @@ class ClosedForm {
   Tolerances tol_;
   // Per-step buffers, sized once.
   RowMatrix WA_;
-  Eigen::VectorXd wb_, lo_w_, hi_w_, xw_, xq_;
+  Eigen::VectorXd wb_, lo_w_, hi_w_, xw_, xq_, xq_base_, x_base_, xt_, xtq_;
+  Eigen::MatrixXd C_;  // the current level's rows in its own coordinates (transposed)
   Eigen::MatrixXd WAt_, P_;
   Eigen::HouseholderQR<Eigen::MatrixXd> qr_;
 };

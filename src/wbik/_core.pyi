@@ -37,6 +37,7 @@ class ClosedForm:
         ranks: NDArray[np.int64],
         sigma: NDArray[np.float64],
         added: NDArray[np.float64],
+        trusted: NDArray[np.int64],
     ) -> tuple[int, bool]: ...
 
 class Manipulability:

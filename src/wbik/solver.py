@@ -242,7 +242,14 @@ class Solver:
         if compiled:
             box = (pair[1].scale * dt, pair[0].margin) if pair else None
             result, qp_from, outside = self._compiled.solve(
-                configuration, dt, lb, ub, self.damping, box, self.smoothing
+                configuration,
+                dt,
+                lb,
+                ub,
+                self.damping,
+                box,
+                self.smoothing,
+                self._trust_region > 0,
             )
             if outside and pair:  # the compiled box found a joint outside: name it
                 write_default_pair(configuration, dt, pair, lb, ub, notes)

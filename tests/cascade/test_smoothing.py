@@ -213,3 +213,33 @@ def test_bad_settings_are_named(kwargs, match):
 def test_solver_rejects_a_smoothing_that_is_not_one():
     with pytest.raises(wbik.InvalidInputError, match="smoothing"):
         wbik.Solver(wbik.Stack(levels=[[wbik.PostureTask()]]), smoothing="yes")
+
+
+@pytest.mark.parametrize("robot_name", ["ur5", "talos"])
+def test_native_trust_region_is_the_reference_one(robot_name):
+    """Rule 3 runs in the native closed form: step by step from the same configuration, its
+    velocity is the NumPy reference's (``jit=False``), on an out-of-reach target where the
+    trust region acts on most steps (``trust_region="always"``)."""
+    robot = wbik.load_robot(robot_name)
+    conf = wbik.Configuration(robot)
+    hand = wbik.PositionTask(robot.frame("end_effectors"))
+    hand.set_target(conf.frame_pose(hand.frame).translation + [1.0, 0.3, 0.2])
+    posture = wbik.PostureTask(cost=0.1)
+    posture.set_target(robot.q_ref)
+    hard = [wbik.FrameTask(f) for f in robot.frames.get("feet", [])]
+    for foot in hard:
+        foot.set_target_from_configuration(conf)
+    smoothing = Smoothing(trust_region="always")
+    stack = wbik.Stack(hard=hard, levels=[[hand], [posture]])
+    native = wbik.Solver(stack, qp="daqp", smoothing=smoothing)
+    reference = wbik.Solver(stack, qp="daqp", smoothing=smoothing, jit=False)
+    natively_trusted = 0
+    for _ in range(80):
+        a = native.step(conf, DT)
+        b = reference.step(conf, DT)
+        np.testing.assert_allclose(a.velocity, b.velocity, rtol=0, atol=1e-9)
+        natively_trusted += any(
+            info.trust_region and info.method == "closed_form" for info in a.levels
+        )
+        conf.integrate_inplace(a.velocity, DT)
+    assert natively_trusted > 20

@@ -57,11 +57,12 @@ class CompiledCascade:
             outside_tol=OUTSIDE_TOL, task_off=task_off,
         )  # fmt: skip
         self._n = n
-        self._box_params = np.zeros(5)
+        self._box_params = np.zeros(6)
         self._eps = np.zeros(L)
         self._ranks = np.zeros(L, dtype=np.int64)
         self._sigma = np.zeros(L)
         self._added = np.zeros(L)
+        self._trusted = np.zeros(L, dtype=np.int64)
         self._empty = [lev.empty for lev in layout.levels]
         self._last_ranks: list[int] | None = None
         self._infos: list[LevelInfo] = []
@@ -72,11 +73,11 @@ class CompiledCascade:
         than velocity coordinates (else some level has no freedom, a NumPy case)."""
         return self._native.rows_above_last < self._n
 
-    def solve(self, configuration, dt, lb, ub, damping, box=None, smoothing=None):
+    def solve(self, configuration, dt, lb, ub, damping, box=None, smoothing=None, trust=False):
         """The compiled cascade at ``configuration``.
 
-        ``smoothing``: a :class:`~wbik.cascade.smoothing.Smoothing`, whose rules 1 and 2 the
-        native code applies (rule 3 acts only on a step outside the box: the NumPy cascade's).
+        ``smoothing``: a :class:`~wbik.cascade.smoothing.Smoothing`, whose rules the native
+        code applies (rule 3 with ``trust``, the solver's state for it).
 
         Returns ``(result, qp_from, outside)``: ``result`` the cascade's step, or ``None`` when
         the NumPy cascade must run, ``qp_from`` then the level found infeasible in closed form
@@ -98,11 +99,12 @@ class CompiledCascade:
         threshold = smoothing.threshold if smoothing is not None else 0.0
         params[3] = threshold
         params[4] = smoothing.null_space if smoothing is not None else 0.0
+        params[5] = 1.0 if trust else 0.0
         x = np.empty(self._n)  # a new array each step: the result keeps it
         J, lo, hi, w = layout.arrays
         code, outside = self._native.solve(
             J, lo, hi, w, eps, lb, ub, configuration.q, configuration.robot.velocity_limit,
-            params, x, self._ranks, self._sigma, self._added,
+            params, x, self._ranks, self._sigma, self._added, self._trusted,
         )  # fmt: skip
         if code != KernelCode.DONE:
             qp_from = KernelCode.INFEASIBLE - code if code <= KernelCode.INFEASIBLE else None
@@ -115,9 +117,12 @@ class CompiledCascade:
                 for empty, rank in zip(self._empty, ranks)
             ]
         infos = [LevelInfo(i.method, rank=i.rank) for i in self._infos]
-        if threshold > 0.0:
+        if threshold > 0.0 or trust:
             for info, sigma, added in zip(infos, self._sigma.tolist(), self._added.tolist()):
                 if sigma >= 0.0:
                     info.sigma_min = sigma
                 info.damping = added
+        if trust:
+            for info, trusted in zip(infos, self._trusted.tolist()):
+                info.trust_region = bool(trusted)
         return CascadeResult(x, infos), None, outside

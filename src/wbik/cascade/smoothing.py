@@ -35,6 +35,8 @@ from wbik._checks import check_number
 from wbik.cascade.records import RANK_RTOL
 from wbik.exceptions import InvalidInputError
 
+_ALL = np.logical_and.reduce
+
 
 @dataclass(frozen=True)
 class Smoothing:
@@ -177,9 +179,9 @@ def fit_in_box(
     (and ``lo <= C (x + step) <= hi`` for ``rows = (C, lo, hi)``, the levels above's rows).
 
     Coordinates and rows with no room in the direction the undamped step pushes them
-    (already on a bound) are left to the QP. A grid of 49 values over twelve decades brackets the least
-    feasible damping, two finer grids narrow it to about 0.1 % (the first feasible value on
-    the grid: the step shrinks towards 0, which is inside the box, as the damping grows).
+    (already on a bound) are left to the QP. The extra damping is bracketed by powers of ten
+    from ``1e-8`` times the level's scale, then narrowed by geometric bisection to 1e-12
+    relative, keeping the feasible end; ``src/native/closed_form.cpp`` runs the same search.
     """
     G = None if rows is None or not rows[0].shape[0] else rows[0]
     room_hi = ub - x
@@ -189,29 +191,31 @@ def fit_in_box(
         room_hi = np.concatenate([room_hi, rows[2] - c])  # type: ignore[index]
         room_lo = np.concatenate([room_lo, rows[1] - c])  # type: ignore[index]
 
-    def moves(S: np.ndarray) -> np.ndarray:
-        return S if G is None else np.vstack([S, G @ S])
+    def moves(s: np.ndarray) -> np.ndarray:
+        return s if G is None else np.concatenate([s, G @ s])
 
-    s0 = moves(spectrum.step(lam0)[:, None])[:, 0]
+    s0 = moves(spectrum.step(lam0))
     free = ~(((s0 > 0) & (room_hi <= 1e-12)) | ((s0 < 0) & (room_lo >= -1e-12)))
-    hi, lo = room_hi[free], room_lo[free]
+    hi_room, lo_room = room_hi[free], room_lo[free]
 
-    def first_feasible(lams: np.ndarray) -> int:
-        S = moves(spectrum.steps(lams))[free]
-        ok = np.logical_and.reduce((S <= hi[:, None]) & (S >= lo[:, None]), axis=0)
-        hits = np.flatnonzero(ok)
-        return int(hits[0]) if hits.size else -1
+    def feasible(extra: float) -> bool:
+        m = moves(spectrum.step(lam0 + extra))[free]
+        return bool(_ALL(m <= hi_room) and _ALL(m >= lo_room))
 
-    if first_feasible(np.array([lam0])) == 0:
+    if feasible(0.0):
         return lam0
     scale = max(float(spectrum.g.max(initial=0.0)), lam0, 1e-12)
-    grid = lam0 + scale * np.logspace(-8.0, 4.0, 49)
-    j = first_feasible(grid)
-    if j < 0:
-        return float(grid[-1])
-    a, b = (lam0 if j == 0 else grid[j - 1]), grid[j]
-    for _ in range(2):
-        fine = np.linspace(a, b, 33)[1:]
-        k = first_feasible(fine)
-        a, b = (a if k == 0 else fine[k - 1]), fine[k]
-    return float(b)
+    hi, lo = 1e-8 * scale, 0.0
+    while not feasible(hi):
+        if hi >= 1e4 * scale:
+            return lam0 + hi
+        lo, hi = hi, 10.0 * hi
+    for _ in range(100):
+        if hi - lo <= 1e-12 * hi:
+            break
+        mid = np.sqrt(lo * hi) if lo > 0.0 else 0.5 * hi
+        if feasible(mid):
+            hi = mid
+        else:
+            lo = mid
+    return lam0 + hi
