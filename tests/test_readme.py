@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
+import pytest
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -96,3 +97,22 @@ def test_docs_trust_example_reports_the_measured_foot_error():
     reported = scope["result"].tasks[scope["left"].name].residual
     assert abs(reported - scope["measured"]) < 1e-12
     assert scope["result"].status == "ok"
+
+
+def test_docs_smoothing_example_damps_the_stretched_arm():
+    """docs/smoothing.md's example runs as written: the UR5 stretched towards a target out of
+    reach reports the smallest singular value of its tool-position Jacobian (SVD here), below
+    the threshold, and the damping of rule 1 for it."""
+    doc = Path(__file__).resolve().parents[1] / "docs" / "smoothing.md"
+    code = re.findall(r"```python\n(.*?)```", doc.read_text(), re.S)[0]
+    scope: dict = {}
+    exec(compile(code, "docs/smoothing.md", "exec"), scope)
+    hand, configuration, level = scope["hand"], scope["configuration"], scope["level"]
+    # the level's rows at the start of the last step are those of the configuration before it
+    before = scope["wbik"].Configuration(
+        configuration.robot, configuration.integrate(-scope["result"].velocity, 0.01)
+    )
+    J = hand.compute_error_and_jacobian(before)[1]
+    sigma = np.linalg.svd(J, compute_uv=False).min()
+    assert level.sigma_min == pytest.approx(sigma, rel=1e-6) and sigma < 0.05
+    assert level.damping > 0.0
