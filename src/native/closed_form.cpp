@@ -261,7 +261,8 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
                                       : Eigen::VectorXd(wb_.segment(a, rows) - WA_.middleRows(a, rows) * x);
       if (k < last_) {
         // The level's rows in its own columns: C^T = Q_k^T (W_k A_k)^T, a diagonal block of R.
-        const Eigen::MatrixXd Ct = P_.block(a, a, rows, rows);
+        C_ = P_.block(a, a, rows, rows);  // kept in C_ for rule 3, not copied again
+        const Eigen::MatrixXd& Ct = C_;
         double f = 0.0;
         if (k > 0)
           added[k] = smoothing_damping(Ct, w.segment(a, rows), WA_.middleRows(a, rows), r,
@@ -275,18 +276,18 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
         x_base_ = x;
         xq.segment(a, rows) += llt.solve(Ct * r);
         ranks[k] = rows;
-        C_ = Ct;
         seg_start = a;
       } else {
         const int d = n - m;
         // Fewer rows than free directions: the row basis (rank-revealing) is NumPy's job.
         if (rows < d) return k;
         const double ref = m > 0 ? WA_.middleRows(a, rows).cwiseAbs().maxCoeff() : 0.0;
-        Eigen::MatrixXd Mt;  // (W A)_last in the free space, transposed: d x rows
+        // (W A)_last in the free space, transposed: d x rows (kept in C_ for rule 3)
         if (m > 0)
-          Mt = P_.block(m, a, d, rows);
+          C_ = P_.block(m, a, d, rows);
         else
-          Mt = WA_.middleRows(a, rows).transpose();
+          C_ = WA_.middleRows(a, rows).transpose();
+        const Eigen::MatrixXd& Mt = C_;
         double f = 0.0;
         if (k > 0)
           added[k] = smoothing_damping(Mt, w.segment(a, rows), WA_.middleRows(a, rows), r,
@@ -302,7 +303,6 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
         xq_base_ = xq;
         x_base_ = x;
         xq.tail(d) += llt.solve(Mt * r);
-        C_ = Mt;
         seg_start = m;
       }
       if (m > 0)

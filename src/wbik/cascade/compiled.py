@@ -116,12 +116,13 @@ class CompiledCascade:
                 LevelInfo("empty") if empty else LevelInfo("closed_form", rank=rank)
                 for empty, rank in zip(self._empty, ranks)
             ]
+        if not (threshold > 0.0 or trust):  # nothing per step: the shared reports
+            return CascadeResult(x, list(self._infos)), None, outside
         infos = [LevelInfo(i.method, rank=i.rank) for i in self._infos]
-        if threshold > 0.0 or trust:
-            for info, sigma, added in zip(infos, self._sigma.tolist(), self._added.tolist()):
-                if sigma >= 0.0:
-                    info.sigma_min = sigma
-                info.damping = added
+        for info, sigma, added in zip(infos, self._sigma.tolist(), self._added.tolist()):
+            if sigma >= 0.0:
+                info.sigma_min = sigma
+            info.damping = added
         if trust:
             for info, trusted in zip(infos, self._trusted.tolist()):
                 info.trust_region = bool(trusted)
