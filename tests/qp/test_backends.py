@@ -327,3 +327,32 @@ def test_missing_reasons_come_from_the_table(monkeypatch):
         monkeypatch.undo()
         registry.available_backends.cache_clear()
     assert registry.available_backends() == BACKENDS
+
+
+def test_daqp_takes_the_pinned_rows_a_lower_level_inherits():
+    """A direction the levels above pinned reaches a lower level as bands of width ~1e-12 on
+    parallel rows of very different norms (1e-5 and 0.27: a held foot seen through a level's
+    free space): DAQP's own setup refuses that set ("overdetermined initial active set"); the
+    backend hands it one independent equality instead and returns the optimum, with duals
+    for every row it was given."""
+    import daqp
+
+    n = 3
+    H, g = np.eye(n), -np.ones(n)  # unconstrained optimum x = (1, 1, 1)
+    v = np.array([0.6, 0.8, 0.0])
+    C = np.array([1e-5 * v, 0.27 * v, [0.0, 0.0, 1.0]])
+    lo = np.array([-1e-12, -1e-12, -np.inf])
+    hi = np.array([1e-12, 1e-12, 0.5])
+    raw = daqp.Model()
+    raw.settings = {"primal_tol": 1e-10, "eta_prox": 1e-10}
+    assert raw.setup(H, g, C, hi, lo, np.zeros(3, dtype=np.int32))[0] == -6  # the refusal
+    none = np.zeros((0, n))
+    sol = registry.make_backend("daqp").solve(
+        H, g, none, np.zeros(0), C, lo, hi, np.full(n, -np.inf), np.full(n, np.inf)
+    )
+    assert sol.x is not None, sol.status
+    # Closed form: (1, 1) projected off v, and x2 on its bound.
+    np.testing.assert_allclose(sol.x, [0.16, -0.12, 0.5], atol=1e-9)
+    y_A, y_C, z = sol.duals
+    assert y_C.shape == (3,) and y_A.shape == (0,)
+    np.testing.assert_allclose(H @ sol.x + g + C.T @ y_C + z, 0.0, atol=1e-8)

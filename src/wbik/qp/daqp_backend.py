@@ -34,6 +34,77 @@ _EXITS = {
 }
 
 
+def independent_rows(A: np.ndarray, rtol: float = 1e-10) -> np.ndarray:
+    """Indices (sorted) of a linearly independent subset of the rows of ``A`` that spans them
+    (QR with column pivoting of ``A^T``; a row whose pivot is below ``rtol`` times the largest
+    is implied by the others)."""
+    import scipy.linalg
+
+    if A.shape[0] == 0:
+        return np.zeros(0, dtype=int)
+    _, R, piv = scipy.linalg.qr(A.T, mode="economic", pivoting=True)
+    d = np.abs(np.diag(R))
+    rank = int(np.sum(d > rtol * max(float(d[0]) if d.size else 0.0, 1e-300)))
+    return np.sort(piv[:rank])
+
+
+class _Rows:
+    """The rows as DAQP can start from them, and the way back for the duals.
+
+    Vacuous rows (near zero, their band holding 0) are dropped, bands narrower than
+    :data:`_BAND` become equalities, and the equalities are reduced to an independent set. A
+    direction pinned by the levels above reaches a lower level as such rows (a band of width
+    1e-12 on a row of norm 1e-11): DAQP takes a band that narrow for an equality and a
+    dependent set of them as "overdetermined initial active set". The caller certifies the
+    answer against every row it was given, dropped ones included.
+    """
+
+    def __init__(
+        self,
+        C: np.ndarray,
+        l: np.ndarray,
+        u: np.ndarray,
+        A: np.ndarray,
+        b: np.ndarray,  # noqa: E741
+    ) -> None:
+        self.mC, self.mA = C.shape[0], A.shape[0]
+        norms = np.linalg.norm(C, axis=1)
+        scale = max(float(norms.max()) if norms.size else 0.0, 1.0)
+        vacuous = (norms <= 1e-9 * scale) & (l <= _BAND) & (u >= -_BAND)
+        narrow = ~vacuous & (u - l <= _BAND)
+        self.kept = np.flatnonzero(~(vacuous | narrow))
+        self.narrow = np.flatnonzero(narrow)
+        A_all = np.vstack([A, C[self.narrow]]) if self.narrow.size else A
+        b_all = np.concatenate([b, 0.5 * (l[self.narrow] + u[self.narrow])])
+        self.eq = independent_rows(A_all)
+        self.C, self.l, self.u = C[self.kept], l[self.kept], u[self.kept]
+        self.A, self.b = A_all[self.eq], b_all[self.eq]
+
+    def duals(self, lam_C: np.ndarray, lam_A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Duals of the original C and A rows from those of the rows handed to DAQP."""
+        yC = np.zeros(self.mC)
+        yC[self.kept] = lam_C
+        y_all = np.zeros(self.mA + self.narrow.size)
+        y_all[self.eq] = lam_A
+        yC[self.narrow] = y_all[self.mA :]
+        return yC, y_all[: self.mA]
+
+
+#: Width [m] under which a band is an equality for DAQP.
+_BAND = 1e-10
+
+
+def _setup_flag(result: object) -> int:
+    """The exit flag of ``daqp.Model.setup`` (an int, or ``(flag, time)``)."""
+    flag = result[0] if isinstance(result, tuple) else result
+    return 0 if flag is None else int(flag)  # type: ignore[call-overload]
+
+
+def setup_failed(result: object) -> bool:
+    """Whether ``daqp.Model.setup`` returned a failure."""
+    return _setup_flag(result) < 0
+
+
 class DAQPBackend(QPBackend):
     """``daqp.Model``, set up for each QP; exact to its primal tolerance of 1e-10."""
 
@@ -70,6 +141,8 @@ class DAQPBackend(QPBackend):
         warm: bool,
     ) -> QPSolution:
         n = H.shape[0]
+        given = _Rows(C, l, u, A, b)
+        C, l, u, A, b = given.C, given.l, given.u, given.A, given.b  # noqa: E741
         me = A.shape[0]
         boxed = bool(np.isfinite(lb).any() or np.isfinite(ub).any())
         rows = np.vstack([C, A]) if me else C
@@ -86,12 +159,17 @@ class DAQPBackend(QPBackend):
         model = self._daqp.Model()
         try:
             model.settings = self._settings
-            model.setup(
+            setup = model.setup(
                 np.ascontiguousarray(H), np.ascontiguousarray(g),
                 np.ascontiguousarray(rows) if rows.shape[0] else np.zeros((0, n)),
                 bupper, blower, sense,
             )  # fmt: skip
-            x, _fval, flag, info = model.solve()
+            # setup() reports a failure (bounds crossing, a Hessian it cannot factor) in its
+            # exit flag and leaves the model unusable: solve() would then raise.
+            flag = _setup_flag(setup)
+            x, info = None, {}
+            if flag >= 0:
+                x, _fval, flag, info = model.solve()
             for settings, reg in _RETRIES:
                 if flag not in (-1, -2):
                     break
@@ -104,15 +182,19 @@ class DAQPBackend(QPBackend):
                 Hr.flat[:: n + 1] += reg * max(float(Hr.diagonal().max()), 1.0)
                 model = self._daqp.Model()
                 model.settings = dict(self._settings, **settings)
-                model.setup(
+                setup = model.setup(
                     Hr, np.ascontiguousarray(g),
                     np.ascontiguousarray(rows) if rows.shape[0] else np.zeros((0, n)),
                     bupper, blower, sense,
                 )  # fmt: skip
-                x, _fval, flag, info = model.solve()
+                flag = _setup_flag(setup)
+                if flag >= 0:
+                    x, _fval, flag, info = model.solve()
         except Exception as exc:  # a backend error is a failed solve, never a crash
             return QPSolution(None, f"error: {type(exc).__name__}: {exc}")
         status = _EXITS.get(int(flag), f"exit {int(flag)}")
+        if x is None and flag < 0 and setup_failed(setup):
+            status = f"setup failed ({status})"
         iterations = int(info.get("iterations", 0)) if isinstance(info, dict) else 0
         if flag < 1 or x is None or not np.isfinite(x).all():
             return QPSolution(None, status, iterations)
@@ -123,5 +205,6 @@ class DAQPBackend(QPBackend):
             nb = n if boxed else 0
             mi = C.shape[0]
             zb = lam[:n] if boxed else np.zeros(n)
-            duals = (lam[nb + mi :], lam[nb : nb + mi], zb)
+            y_C, y_A = given.duals(lam[nb : nb + mi], lam[nb + mi :])
+            duals = (y_A, y_C, zb)
         return QPSolution(np.asarray(x, dtype=float), status, iterations, duals=duals)
