@@ -62,10 +62,10 @@ class _Rows:
     def __init__(
         self,
         C: np.ndarray,
-        l: np.ndarray,
+        l: np.ndarray,  # noqa: E741
         u: np.ndarray,
         A: np.ndarray,
-        b: np.ndarray,  # noqa: E741
+        b: np.ndarray,
     ) -> None:
         self.mC, self.mA = C.shape[0], A.shape[0]
         norms = np.linalg.norm(C, axis=1)
