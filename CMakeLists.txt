@@ -74,3 +74,4 @@ install(TARGETS _core LIBRARY DESTINATION wbik)
 # package so an installed wbik finds them from any working directory.
 install(DIRECTORY robots/ DESTINATION wbik/robots)
 install(DIRECTORY tasks/ DESTINATION wbik/tasks_data)
+install(DIRECTORY retarget/ DESTINATION wbik/retarget_data)

@@ -116,3 +116,20 @@ def test_docs_smoothing_example_damps_the_stretched_arm():
     sigma = np.linalg.svd(J, compute_uv=False).min()
     assert level.sigma_min == pytest.approx(sigma, rel=1e-6) and sigma < 0.05
     assert level.damping > 0.0
+
+
+def test_docs_retargeting_example_runs_and_holds_its_guarantees(tmp_path, monkeypatch):
+    """docs/retargeting.md's example runs as written on the shipped real excerpt: limits,
+    ground and boxes, self-collision and foot holds all held, and every file written."""
+    doc = Path(__file__).resolve().parents[1] / "docs" / "retargeting.md"
+    code = re.findall(r"```python\n(.*?)```", doc.read_text(), re.S)[0]
+    monkeypatch.chdir(tmp_path)
+    scope: dict = {}
+    exec(compile(code, "docs/retargeting.md", "exec"), scope)
+    m = scope["metrics"]
+    assert m.frames == 240 and m.penetration_frames == 0.0 and m.self_collision_frames == 0.0
+    assert m.position_limit_violations == 0 and m.velocity_limit_violations == 0
+    assert m.sliding_mean <= 0.002
+    stem = scope["clip"].stem
+    for suffix in (".npz", ".csv", "_metrics.json", "_metrics.txt", ".png", ".html"):
+        assert (tmp_path / "retargeted" / f"{stem}{suffix}").is_file(), suffix

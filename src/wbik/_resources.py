@@ -1,8 +1,8 @@
-"""Where wbik's shipped data (robots/*.toml, tasks/*.toml) lives.
+"""Where wbik's shipped data (robots/*.toml, tasks/*.toml, retarget/) lives.
 
-In a wheel the data sits inside the package (``wbik/robots``, ``wbik/tasks_data``); in a source
-checkout or editable install it sits at the repository top level (``robots/``, ``tasks/``),
-two levels above the package (``src/wbik``).
+In a wheel the data sits inside the package (``wbik/robots``, ``wbik/tasks_data``,
+``wbik/retarget_data``); in a source checkout or editable install it sits at the repository top
+level (``robots/``, ``tasks/``, ``retarget/``), two levels above the package (``src/wbik``).
 """
 
 from __future__ import annotations
@@ -27,6 +27,11 @@ def robots_dir() -> Path:
 def tasks_dir() -> Path:
     """Folder holding the declarative task stacks (scenarios)."""
     return _data_dir("tasks_data", "tasks")
+
+
+def retarget_dir() -> Path:
+    """Folder holding the retargeting data: ``skeletons/``, ``mappings/`` and the test clip."""
+    return _data_dir("retarget_data", "retarget")
 
 
 def example_robot_data_dir() -> Path:

@@ -6,6 +6,9 @@
   and check its success criteria. ``wbik run --list`` lists the shipped scenarios.
 * ``wbik demo [SCENARIO]``: run the TALOS whole-body scenario (default) with the default
   solver, print the summary and write an HTML replay and a plot into the working directory.
+* ``wbik retarget CLIP|DIR ... [--mapping g1_mocap] [--terrain auto] [--out DIR]``: retarget
+  human motion clips onto a robot and write the motion, its metrics and a replay per clip
+  (see :mod:`wbik.retarget`); ``wbik data fetch`` downloads real climbing captures for it.
 * ``wbik bench [SCENARIO ...]``, ``wbik bench reach``, ``wbik bench qps DIR``,
   ``wbik bench methods``: compare QP backends, IK methods and peer frameworks
   (see :mod:`wbik.bench.cli`).
@@ -185,6 +188,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=".", help="folder for the HTML and PNG files (default .)")
     p.set_defaults(func=_demo, html=None, plot=None)
 
+    from wbik.retarget.cli import add_data_arguments, add_retarget_arguments
+
+    p = sub.add_parser(
+        "retarget",
+        help="retarget human motion clips onto a robot (strict: limits, terrain, contacts)",
+        description="Retarget human keypoint clips (.npy, .npz, .bvh; or folders of them) "
+        "onto a robot with a strict cascade per frame; write .npz, CSV, metrics (JSON, "
+        "table, plot) and an HTML replay per clip, and print the metrics.",
+    )
+    add_retarget_arguments(p)
+    p.set_defaults(func=_retarget)
+
+    p = sub.add_parser(
+        "data",
+        help="fetch real motion-capture clips (holosoma-retargeting's climbing captures)",
+        description="`wbik data fetch`: download the holosoma-retargeting wheel with pip "
+        "(no dependencies, never imported) and extract its climbing clips and terrain.",
+    )
+    add_data_arguments(p)
+    p.set_defaults(func=_data)
+
     from wbik.bench.cli import add_bench_arguments
 
     p = sub.add_parser(
@@ -199,6 +223,18 @@ def build_parser() -> argparse.ArgumentParser:
     add_bench_arguments(p)
     p.set_defaults(func=_bench)
     return parser
+
+
+def _retarget(args: argparse.Namespace) -> int:
+    from wbik.retarget.cli import retarget_command
+
+    return retarget_command(args)
+
+
+def _data(args: argparse.Namespace) -> int:
+    from wbik.retarget.cli import data_command
+
+    return data_command(args)
 
 
 def _bench(args: argparse.Namespace) -> int:

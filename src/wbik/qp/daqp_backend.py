@@ -97,7 +97,7 @@ _BAND = 1e-10
 def _setup_flag(result: object) -> int:
     """The exit flag of ``daqp.Model.setup`` (an int, or ``(flag, time)``)."""
     flag = result[0] if isinstance(result, tuple) else result
-    return 0 if flag is None else int(flag)  # type: ignore[call-overload]
+    return int(flag) if isinstance(flag, (int, np.integer)) else 0
 
 
 def setup_failed(result: object) -> bool:

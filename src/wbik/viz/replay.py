@@ -98,6 +98,8 @@ def animation_html(
     *,
     obstacles: Sequence[BoxObstacle] = (),
     markers: Mapping[str, np.ndarray] | None = None,
+    meshes: Sequence[tuple[str, np.ndarray, np.ndarray]] = (),
+    marker_radius: float = 0.02,
     title: str = "wbik replay",
     subtitle: str = "",
     info: str = "",
@@ -118,6 +120,10 @@ def animation_html(
         Boxes drawn semi-transparent red.
     markers : dict of str to array (N, 3), optional
         Moving points (task targets) drawn as small spheres [m, world].
+    meshes : list of (name, vertices (n, 3), faces (m, 3))
+        Static scene meshes [m, world] (terrain), drawn semi-transparent blue.
+    marker_radius : float
+        Radius [m] of the marker spheres.
     title, subtitle, info : str
         Page title, a line under it and a collapsible plain-text block (e.g. a summary).
     fps : float
@@ -195,10 +201,14 @@ def animation_html(
         V, F = box_mesh(np.asarray(ob.size, dtype=float) / 2)
         cmd.set_mesh(f"/meshcat/obstacles/{_safe(ob.name)}", V, F, 0xD62728, 0.5)
         cmd.set_transform(f"/meshcat/obstacles/{_safe(ob.name)}", ob.placement.homogeneous)
+    for name, V, F in meshes:
+        V = np.asarray(V, dtype=float)
+        cmd.set_mesh(f"/meshcat/scene/{_safe(name)}", V, np.asarray(F), 0x4C8BC8, 0.6)
+        extent_pts.append(V)
     tracks = {f"/meshcat/robot/{_safe(model.names[j])}": (P[j], Q[j]) for j in joints}
     for k, (name, pts) in enumerate((markers or {}).items()):
         pts = np.asarray(pts, dtype=float)[picks]
-        V, F = sphere_mesh(0.02, 8)
+        V, F = sphere_mesh(marker_radius, 8)
         path = f"/meshcat/targets/{_safe(name)}"
         cmd.set_mesh(path, V, F, MARKER_COLORS[k % len(MARKER_COLORS)], 0.8)
         cmd.set_transform(path, _pose(pts[0], np.array([0, 0, 0, 1.0])))
