@@ -83,3 +83,17 @@ def test_the_lafan1_mapping_retargets_lafan1_named_keypoints():
     metrics = Retargeter(m, terrain).run(motion).metrics()
     assert metrics.penetration_frames == 0 and metrics.self_collision_frames == 0
     assert metrics.position_limit_violations == 0 and metrics.velocity_limit_violations == 0
+
+
+def test_the_talos_mapping_retargets_the_excerpt_on_a_flat_floor():
+    """talos_mocap: the first 2 s of the excerpt (standing, then a first step) onto TALOS on a
+    flat floor, the hard guarantees held and the level-1 points within a few centimetres."""
+    from wbik.retarget import Retargeter, Terrain, example_clip, load_motion
+
+    m = load_mapping("talos_mocap")
+    assert m.robot_name == "talos" and m.scale == pytest.approx(1.75 / 1.78)
+    motion = load_motion(example_clip()).slice(0, 60)
+    metrics = Retargeter(m, Terrain()).run(motion).metrics()
+    assert metrics.penetration_frames == 0 and metrics.self_collision_frames == 0
+    assert metrics.position_limit_violations == 0 and metrics.velocity_limit_violations == 0
+    assert metrics.tracking_by_level["level 1"] < 0.05 and metrics.flips == 0

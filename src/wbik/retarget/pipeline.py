@@ -60,6 +60,9 @@ TOLERANCE = 1e-5
 SELF_SECURITY = 0.01
 #: Influence distance [m] of the terrain and self-collision rows.
 INFLUENCE = 0.05
+#: Weight [m] of the previous frame's bending side in a two-bone target (a human bend of
+#: this size turns the side halfway).
+BEND_MEMORY = 0.02
 #: How near [m] a robot toe must be to its target, in x and y, for its foot to be held.
 LANDING_RADIUS = 0.02
 #: Frames over which a released foot's target returns to the human's.
@@ -238,7 +241,8 @@ def two_bone_target(
     """Where a joint K (T, 3) goes between targets ``A`` and ``B`` (T, 3) with bones A-K of
     length ``l1`` and K-B of ``l2`` [m]: on the circle of such points about A-B (the distance
     A-B clamped to what the bones span), at the side the human's joint ``human_k`` bends to
-    from the human's A-B axis (straight on: the previous frame's side)."""
+    from the human's A-B axis, the previous frame's side counting as a bend of
+    :data:`BEND_MEMORY` (so a straight limb keeps its side)."""
     d_vec = B - A
     d = np.linalg.norm(d_vec, axis=1)
     u = d_vec / np.maximum(d, 1e-12)[:, None]
@@ -250,15 +254,15 @@ def two_bone_target(
     bend = human_k - human_a
     bend -= np.sum(bend * h_axis, axis=1)[:, None] * h_axis
     bend -= np.sum(bend * u, axis=1)[:, None] * u  # into the robot's circle plane
-    n = np.linalg.norm(bend, axis=1)
     side = np.zeros_like(bend)
     last = np.array([1.0, 0.0, 0.0])
     for t in range(len(bend)):
-        if n[t] > 1e-6:
-            last = bend[t] / n[t]
-        else:  # a straight human limb: keep the side of the frame before
-            last = last - np.dot(last, u[t]) * u[t]
-            last /= max(np.linalg.norm(last), 1e-12)
+        # The previous side, weighted as a bend of BEND_MEMORY: a nearly straight human limb
+        # (whose bend direction is noise) keeps its side instead of spinning the joint.
+        w = bend[t] + BEND_MEMORY * (last - np.dot(last, u[t]) * u[t])
+        n = float(np.linalg.norm(w))
+        if n > 1e-12:
+            last = w / n
         side[t] = last
     return A + along[:, None] * u + radius[:, None] * side
 
