@@ -7,7 +7,8 @@ with the same mapping, scale and targets, and both are scored by the same
     wbik data fetch                       # the five climbing clips (holosoma-retargeting)
     python benchmarks/retarget.py [CLIP_OR_DIR ...] [--frames N] [--json out.json]
 
-``--sweep`` instead runs wbik alone with the solver settings ``docs/retargeting.md`` compares
+``--every N`` keeps every N-th frame of each clip (4: the 30 frames/s holosoma-retargeting
+reads these 120 frames/s clips at). ``--sweep`` instead runs wbik alone with the solver settings ``docs/retargeting.md`` compares
 (level damping, substeps, the cascade's smoothing, an acceleration limit) and prints one row
 each. Without a clip it runs every clip that ``wbik data fetch`` put in its default folder, or the
 shipped excerpt when there is none. ``--frames N`` keeps the first N frames of each clip. The
@@ -47,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mapping", default="g1_mocap")
     ap.add_argument("--json", help="write every metric of both sides here")
     ap.add_argument("--sweep", action="store_true", help="compare wbik's settings instead")
+    ap.add_argument("--every", type=int, default=1, help="keep every N-th frame")
     args = ap.parse_args(argv)
     files: list[Path] = []
     for item in args.clips:
@@ -59,6 +61,8 @@ def main(argv: list[str] | None = None) -> int:
         return sweep(files, mapping, args.frames)
     for clip in files:
         motion = load_motion(clip, skeleton=mapping.skeleton)
+        if args.every > 1:
+            motion = motion.every(args.every)
         if args.frames:
             motion = motion.slice(0, min(args.frames, motion.frames))
         urdf = terrain_beside(clip)

@@ -127,7 +127,7 @@ def test_docs_retargeting_example_runs_and_holds_its_guarantees(tmp_path, monkey
     scope: dict = {}
     exec(compile(code, "docs/retargeting.md", "exec"), scope)
     m = scope["metrics"]
-    assert m.frames == 240 and m.penetration_frames == 0.0 and m.self_collision_frames == 0.0
+    assert m.frames == 480 and m.penetration_frames == 0.0 and m.self_collision_frames == 0.0
     assert m.position_limit_violations == 0 and m.velocity_limit_violations == 0
     assert m.sliding_mean <= 0.002
     stem = scope["clip"].stem

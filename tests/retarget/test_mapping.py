@@ -92,7 +92,7 @@ def test_the_talos_mapping_retargets_the_excerpt_on_a_flat_floor():
 
     m = load_mapping("talos_mocap")
     assert m.robot_name == "talos" and m.scale == pytest.approx(1.75 / 1.78)
-    motion = load_motion(example_clip()).slice(0, 60)
+    motion = load_motion(example_clip()).slice(0, 240)
     metrics = Retargeter(m, Terrain()).run(motion).metrics()
     assert metrics.penetration_frames == 0 and metrics.self_collision_frames == 0
     assert metrics.position_limit_violations == 0 and metrics.velocity_limit_violations == 0

@@ -98,7 +98,7 @@ def test_npy_needs_a_skeleton_unless_it_is_the_53_joint_set(tmp_path):
         load_motion(path)
     np.save(path, np.zeros((3, 53, 3)))
     motion = load_motion(path)
-    assert motion.joint_names == load_skeleton("mocap").joints and motion.fps == 30.0
+    assert motion.joint_names == load_skeleton("mocap").joints and motion.fps == 120.0
     with pytest.raises(
         InvalidInputError, match=r"unknown skeleton 'mocapp' \(did you mean 'mocap'\?\)"
     ):

@@ -19,6 +19,8 @@ def add_retarget_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="retargeted", help="output folder (default ./retargeted)")
     p.add_argument("--fps", type=float, help="frame rate of the clips (overrides the files')")
     p.add_argument("--frames", metavar="A:B", help="retarget frames A to B-1 only")
+    p.add_argument("--every", type=int, default=1, metavar="N",
+                   help="keep every N-th frame (e.g. 4: 120 to 30 frames/s)")  # fmt: skip
     p.add_argument("--substeps", type=int, default=1, help="cascade steps per frame (default 1)")
     p.add_argument("--qp", default="proxqp", help="QP backend (default proxqp)")
     p.add_argument("--no-html", action="store_true", help="skip the HTML replay")
@@ -78,6 +80,8 @@ def retarget_command(args: argparse.Namespace) -> int:
         motion = load_motion(clip, skeleton=mapping.skeleton, fps=args.fps)
         if window is not None:
             motion = motion.slice(window[0], window[1] if window[1] is not None else motion.frames)
+        if args.every != 1:
+            motion = motion.every(args.every)
         if args.terrain == "none":
             urdf = None
         elif args.terrain == "auto":

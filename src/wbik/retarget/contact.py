@@ -13,7 +13,7 @@ def detect_contact(toe: np.ndarray, fps: float, terrain: Terrain, rule: ContactR
 
     In contact: horizontal speed at most ``rule.speed`` [m/s] (backward difference; frame 0
     takes frame 1's) and height above the surface under the toe at most ``rule.height`` [m].
-    Runs of either state shorter than ``rule.min_frames`` then take their neighbours' state
+    Runs of either state shorter than ``rule.min_duration`` then take their neighbours' state
     (first the short contacts are dropped, then the short lifts filled), so one noisy frame
     neither locks nor releases a foot. Last, a contact ends at the first frame whose toe is
     ``rule.radius`` or more (horizontally) from where the contact began; that frame is out
@@ -28,8 +28,9 @@ def detect_contact(toe: np.ndarray, fps: float, terrain: Terrain, rule: ContactR
         speed[0] = step[0]
     height = toe[:, 2] - terrain.surface_height(toe)
     contact = (speed <= rule.speed) & (height <= rule.height)
-    contact = _drop_short(contact, True, rule.min_frames)
-    contact = _drop_short(contact, False, rule.min_frames)
+    min_frames = max(1, round(rule.min_duration * fps))
+    contact = _drop_short(contact, True, min_frames)
+    contact = _drop_short(contact, False, min_frames)
     anchor = None
     for t in range(T):
         if not contact[t]:

@@ -1,7 +1,7 @@
 """Real motion-capture clips for retargeting: holosoma-retargeting's climbing captures.
 
 The ``holosoma-retargeting`` wheel (Apache-2.0, Amazon FAR team) ships five climbing
-sequences of the 53-joint "mocap" skeleton (12,939 frames at 30 frames/s) with the box terrain
+sequences of the 53-joint "mocap" skeleton (12,939 frames at 120 frames/s) with the box terrain
 of each as URDF and OBJ files. :func:`fetch_demo_data` downloads the wheel with ``pip download
 --no-deps`` (or reads a wheel file given) and extracts only those files, never importing the
 package (which pulls torch), with a ``NOTICE`` naming the source and its licence.
@@ -30,7 +30,7 @@ NOTICE = """\
 These files are extracted unchanged from the holosoma-retargeting {version} wheel
 (https://pypi.org/project/holosoma-retargeting/, Amazon FAR team), distributed under the
 Apache License, Version 2.0 (https://www.apache.org/licenses/LICENSE-2.0): the climbing
-motion-capture sequences (global joint positions, T x 53 x 3, metres, z up, 30 frames/s)
+motion-capture sequences (global joint positions, T x 53 x 3, metres, z up, 120 frames/s)
 and their box terrain (URDF + OBJ). Fetched by `wbik data fetch`; see SHA256SUMS.
 """
 
@@ -99,11 +99,11 @@ def fetch_demo_data(dest: str | Path | None = None, wheel: str | Path | None = N
 
 
 def example_clip() -> Path:
-    """The excerpt shipped with wbik: 240 frames (8 s) of climbing sequence 0, with its box
-    terrain beside it (``retarget/clips/climb_seq0_excerpt``; licence in its ``NOTICE``)."""
+    """The excerpt shipped with wbik: 480 frames (4 s at 120 frames/s) of climbing sequence 0,
+    both feet stepping up onto a box, with its box terrain beside it (``retarget/clips/climb_seq0_excerpt``; licence in its ``NOTICE``)."""
     from wbik._resources import retarget_dir
 
-    return retarget_dir() / "clips" / "climb_seq0_excerpt" / "mocap_climb_seq_0_f1080-1320.npz"
+    return retarget_dir() / "clips" / "climb_seq0_excerpt" / "mocap_climb_seq_0_f1050-1530.npz"
 
 
 def clips(folder: str | Path) -> list[Path]:

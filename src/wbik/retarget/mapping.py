@@ -85,13 +85,13 @@ class Foot:
 class ContactRule:
     """A human toe is in contact while its horizontal speed is at most ``speed`` [m/s] and its
     height above the surface below it (after scaling) at most ``height`` [m]; contact and
-    flight phases shorter than ``min_frames`` are merged into their neighbours; a contact
+    flight phases shorter than ``min_duration`` [s] are merged into their neighbours; a contact
     ends where the toe has moved ``radius`` [m] (horizontally) from where it began, and the
     next one begins there (a slow shuffle is a sequence of contacts, not one long slide)."""
 
     speed: float = 0.3
     height: float = 0.05
-    min_frames: int = 3
+    min_duration: float = 0.1
     radius: float = 0.03
 
 
@@ -263,7 +263,7 @@ def load_mapping(source: str | Path) -> RetargetMapping:
         ))  # fmt: skip
 
     contact_t = r.table(spec.get("contact", {}), ("contact",))
-    r.keys(contact_t, ("speed", "height", "min_frames", "radius"), ("contact",), "[contact]")
+    r.keys(contact_t, ("speed", "height", "min_duration", "radius"), ("contact",), "[contact]")
     rule = ContactRule(
         speed=r.number(
             contact_t.get("speed", 0.3), ("contact", "speed"), unit="m/s", positive=True
@@ -271,7 +271,9 @@ def load_mapping(source: str | Path) -> RetargetMapping:
         height=r.number(
             contact_t.get("height", 0.05), ("contact", "height"), unit="m", positive=True
         ),  # fmt: skip
-        min_frames=r.integer(contact_t.get("min_frames", 3), ("contact", "min_frames"), minimum=1),
+        min_duration=r.number(
+            contact_t.get("min_duration", 0.1), ("contact", "min_duration"), unit="s", minimum=0.0
+        ),
         radius=r.number(
             contact_t.get("radius", 0.03), ("contact", "radius"), unit="m", positive=True
         ),

@@ -106,6 +106,14 @@ class HumanMotion:
         """Trajectory (T, 3) [m] of keypoint ``name``."""
         return self.positions[:, self.index(name)]
 
+    def every(self, k: int) -> HumanMotion:
+        """Every ``k``-th frame, at ``fps / k``."""
+        if int(k) < 1:
+            raise InvalidInputError(f"every: expected a positive frame step, got {k!r}")
+        return HumanMotion(
+            np.array(self.positions[:: int(k)]), self.joint_names, self.fps / int(k), self.source
+        )
+
     def slice(self, start: int, stop: int) -> HumanMotion:
         """Frames ``start:stop`` as a new motion."""
         return HumanMotion(

@@ -65,8 +65,8 @@ INFLUENCE = 0.05
 BEND_MEMORY = 0.02
 #: How near [m] a robot toe must be to its target, in x and y, for its foot to be held.
 LANDING_RADIUS = 0.02
-#: Frames over which a released foot's target returns to the human's.
-RELEASE_FRAMES = 6
+#: Time [s] over which a released foot's target returns to the human's.
+RELEASE_TIME = 0.2
 #: Steps of the first frame (from the reference posture, velocity limits as every frame's).
 FIRST_FRAME_ITERATIONS = 60
 
@@ -434,9 +434,9 @@ class Retargeter:
                     target = np.array([*held_xy[name], target[2]])
                 elif name in released:
                     # After a release the x, y target moves from where the foot was held to
-                    # the human's over RELEASE_FRAMES frames, not in one.
+                    # the human's over RELEASE_TIME, not in one frame.
                     xy, since = released[name]
-                    w = (t - since + 1) / RELEASE_FRAMES
+                    w = (t - since + 1) / max(1.0, RELEASE_TIME * motion.fps)
                     if w >= 1.0:
                         del released[name]
                     else:
