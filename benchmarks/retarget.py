@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     out: dict[str, dict[str, object]] = {}
     warnings.simplefilter("ignore")  # the self-pair notice of the URDF, once per retargeter
     if args.sweep:
-        return sweep(files, mapping, args.frames)
+        return sweep(files, mapping, args.frames, args.every)
     for clip in files:
         motion = load_motion(clip, skeleton=mapping.skeleton)
         if args.every > 1:
@@ -94,7 +94,10 @@ def main(argv: list[str] | None = None) -> int:
 
 #: The settings ``--sweep`` compares (keyword arguments of :class:`wbik.retarget.Retargeter`).
 SWEEP: dict[str, dict[str, object]] = {
-    "default (damping 3e-2, 1 step)": {},
+    "default (damping from the rate)": {},
+    "damping 3e-2": {"damping": 3e-2},
+    "damping 1e-1": {"damping": 1e-1},
+    "damping 3e-1": {"damping": 3e-1},
     "damping 1e-2": {"damping": 1e-2},
     "damping 3e-3": {"damping": 3e-3},
     "damping 1e-12 (none)": {"damping": 1e-12},
@@ -104,11 +107,13 @@ SWEEP: dict[str, dict[str, object]] = {
 }
 
 
-def sweep(files: list[Path], mapping: object, frames: int | None) -> int:
+def sweep(files: list[Path], mapping: object, frames: int | None, every: int = 1) -> int:
     print(f"{'setting':34s} {'frames/s':>9s} {'track mm':>9s} {'L1 mm':>7s} {'jitter':>8s} "
           f"{'pen.':>7s} {'slide mm':>9s} {'conflicts':>9s}")  # fmt: skip
     for clip in files:
         motion = load_motion(clip, skeleton=mapping.skeleton)  # type: ignore[attr-defined]
+        if every > 1:
+            motion = motion.every(every)
         if frames:
             motion = motion.slice(0, min(frames, motion.frames))
         urdf = terrain_beside(clip)

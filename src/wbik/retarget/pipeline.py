@@ -47,11 +47,23 @@ from wbik.solver import Solver
 from wbik.stack import Stack
 from wbik.tasks import CollisionAvoidanceTask, PositionTask, PostureTask, Task
 
-#: Tikhonov damping of every level (``Solver(damping=...)``): the retargeting stack pins most
-#: directions with its levels, and the nearly pinned ones (a straight knee, a wrist roll the
-#: hand tip barely sees) would otherwise swing between velocity limits. Measured in
-#: docs/retargeting.md against Smoothing and acceleration limits.
-DAMPING = 3e-2
+#: The Tikhonov damping of every level (``Solver(damping=...)``) follows the frame rate, so that
+#: a target is approached with the time constant DAMPING_TIME [s] at any rate: a level step
+#: takes the share ``s^2 / (s^2 + damping)`` of a residual along a direction of gain ``s``,
+#: taken as DAMPING_LEVER [m/rad] (a limb), and ``1 - exp(-1 / (fps DAMPING_TIME))`` a frame is
+#: that time constant. The retargeting stack pins most directions with its levels; the nearly
+#: pinned ones (a straight knee, a wrist roll a hand tip barely sees) swing between velocity
+#: limits undamped. Measured in docs/retargeting.md against Smoothing and acceleration limits.
+DAMPING_TIME = 0.02
+DAMPING_LEVER = 0.3
+
+
+def level_damping(fps: float) -> float:
+    """The default level damping at ``fps`` frames per second (0.021 at 30, 0.17 at 120)."""
+    share = 1.0 - math.exp(-1.0 / (fps * DAMPING_TIME))
+    return DAMPING_LEVER**2 * (1.0 / share - 1.0)
+
+
 #: A hard row off by more than this [m, rad] after a step is a conflict: a foot hold is a
 #: nonlinear equality solved to first order each step, so micrometres remain (and are
 #: corrected by the next step).
@@ -286,8 +298,9 @@ class Retargeter:
         The cascade's smoothing (:class:`wbik.Smoothing`).
     acceleration : float, optional
         A hard joint acceleration limit [rad/s^2] (:class:`wbik.AccelerationLimits`).
-    damping : float
-        Tikhonov damping of every level (:class:`wbik.Solver`'s ``damping``).
+    damping : float, optional
+        Tikhonov damping of every level (:class:`wbik.Solver`'s ``damping``); default
+        :func:`level_damping` at each clip's frame rate.
     tolerance : float
         How far [m, rad] a hard row may be off after a step before the frame reports a
         conflict (:class:`wbik.Solver`'s ``tolerance``).
@@ -305,7 +318,7 @@ class Retargeter:
         self_collision: bool = True,
         smoothing: bool | Smoothing = False,
         acceleration: float | None = None,
-        damping: float = DAMPING,
+        damping: float | None = None,
         tolerance: float = TOLERANCE,
         solver_options: dict[str, Any] | None = None,
     ) -> None:
@@ -314,6 +327,7 @@ class Retargeter:
         if int(substeps) < 1:
             raise ValueError(f"substeps must be at least 1, got {substeps!r}")
         self.substeps = int(substeps)
+        self.damping = damping
         self.robot = robot_with_sites(
             load_robot(self.mapping.robot_name),
             self.mapping.sites,
@@ -350,7 +364,8 @@ class Retargeter:
             levels[kp.level - 1].append(self.trackers[kp.human])
         self.solver = Solver(
             Stack(hard=[avoid, *self.holds], levels=[*levels, [self.posture]], limits=limits),
-            qp=qp, smoothing=smoothing, damping=damping, tolerance=tolerance,
+            qp=qp, smoothing=smoothing, damping=1e-12 if damping is None else damping,
+            tolerance=tolerance,
             **(solver_options or {}),
         )  # fmt: skip
 
@@ -404,6 +419,7 @@ class Retargeter:
         start = time.perf_counter()
         conf = Configuration(robot, self.initial_configuration(targets, float(yaw[0])))
         self.solver.reset()  # no previous velocity, smoothing state or warm start from a clip before
+        self.solver.damping = level_damping(motion.fps) if self.damping is None else self.damping
         for hold in self.holds:
             hold.release()
         sides = {f.side: i for i, f in enumerate(m.feet)}
