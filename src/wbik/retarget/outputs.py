@@ -18,6 +18,10 @@ from scipy.spatial import ConvexHull
 from wbik.retarget.metrics import RetargetMetrics
 from wbik.retarget.pipeline import RetargetResult
 
+#: Frame rate [1/s] of the HTML replay at most (in real time: a 120 frames/s clip plays every
+#: 4th frame, which keeps the page small).
+REPLAY_FPS = 30.0
+
 
 def atomic_write(path: Path, write: Callable[[Path], object]) -> Path:
     """Call ``write(tmp)`` on a temporary file in ``path``'s folder, then rename it to
@@ -93,7 +97,7 @@ def replay_html(result: RetargetResult, metrics: RetargetMetrics | None = None) 
         title=f"wbik retarget: {Path(result.source).name or 'clip'}",
         subtitle=f"{result.robot.name}, {result.frames} frames at {result.fps:g} fps",
         info=info,
-        fps=result.fps,
+        fps=min(result.fps, REPLAY_FPS),
     )
 
 
