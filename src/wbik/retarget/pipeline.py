@@ -75,10 +75,8 @@ INFLUENCE = 0.05
 #: Weight [m] of the previous frame's bending side in a two-bone target (a human bend of
 #: this size turns the side halfway).
 BEND_MEMORY = 0.02
-#: How near [m] a robot toe must be to its target, in x and y, for its foot to be held; after
-#: LANDING_TIME [s] of contact it is held wherever it is on the surface.
+#: How near [m] a robot toe must be to its target, in x and y, for its foot to be held.
 LANDING_RADIUS = 0.02
-LANDING_TIME = 0.1
 #: Time [s] over which a released foot's target returns to the human's.
 RELEASE_TIME = 0.2
 #: Steps of the first frame (from the reference posture, velocity limits as every frame's).
@@ -372,16 +370,11 @@ class Retargeter:
         )  # fmt: skip
 
     def _landed(
-        self, conf: Configuration, side: int, targets: dict[str, np.ndarray], t: int, late: bool
+        self, conf: Configuration, side: int, targets: dict[str, np.ndarray], t: int
     ) -> bool:
-        """Whether foot ``side`` is to be held now: its robot toe within :data:`LANDING_RADIUS`
-        of the human toe's target in x, y and within the contact height of the surface under
-        it, or, once the contact is ``late`` (begun LANDING_TIME ago), wherever it is. Holding
-        a foot that has not arrived would keep it off its mark for the whole contact; never
-        holding a foot that cannot arrive (a target beyond a box's edge) would let it slide
-        for the whole contact while the human's is planted."""
-        if late:
-            return True
+        """Whether foot ``side``'s robot toe is within :data:`LANDING_RADIUS` of the human
+        toe's target in x, y and within the contact height of the surface under it: holding
+        a foot that has not arrived would keep it off its mark for the whole contact."""
         foot = self.mapping.feet[side]
         toe = conf.frame_pose(foot.robot_toe).translation
         goal = targets.get(foot.toe)
@@ -435,7 +428,6 @@ class Retargeter:
             if kp.foot is not None:
                 feet_kps[sides[kp.foot]].append(kp.human)
         held_xy: dict[str, np.ndarray] = {}
-        began = [0, 0]  # frame at which each foot's current contact began
         released: dict[str, tuple[np.ndarray, int]] = {}
         for t in range(T):
             state = (bool(contact[t, 0]), bool(contact[t, 1])) if t else (False, False)
@@ -443,10 +435,7 @@ class Retargeter:
                 # A foot is held where the previous frame left it once its contact began and
                 # the robot foot has landed there (see _landed); its keypoints then aim at
                 # their own held x, y (only their height moves).
-                if state[side] and not contact[t - 1, side]:
-                    began[side] = t
-                late = t - began[side] >= LANDING_TIME * motion.fps
-                if state[side] and not hold.held and self._landed(conf, side, targets, t, late):
+                if state[side] and not hold.held and self._landed(conf, side, targets, t):
                     hold.hold(conf)
                     for foot_kp in feet_kps[side]:
                         point = self.trackers[foot_kp].frame
