@@ -124,16 +124,6 @@ def format_table(columns: dict[str, RetargetMetrics]) -> str:
     return "\n".join(lines)
 
 
-def _placements(robot: Robot, q: np.ndarray, frames: Sequence[int]) -> np.ndarray:
-    model, data = robot.model, robot.model.createData()
-    out = np.zeros((len(q), len(frames), 3))
-    for t, qt in enumerate(q):
-        pin.framesForwardKinematics(model, data, qt)
-        for k, f in enumerate(frames):
-            out[t, k] = data.oMf[f].translation
-    return out
-
-
 def _point_distance(p: np.ndarray, solid: coal.ConvexBase, floor: float | None) -> float:
     """Signed distance [m] from point ``p`` to the scene (a solid and the floor)."""
     d = math.inf if floor is None else float(p[2] - floor)
@@ -179,13 +169,8 @@ def evaluate(
     # Tracking: every mapped robot point against its target.
     kps = list(mapping.keypoints)
     fids = [model.getFrameId(k.robot) for k in kps]
-    P = _placements(robot, q, fids)  # (T, K, 3)
-    err = np.stack([np.linalg.norm(P[:, i] - targets[k.human], axis=1) for i, k in
-                    enumerate(kps)], axis=1)  # fmt: skip
-    by_level = {
-        f"level {lv}": float(err[:, [i for i, k in enumerate(kps) if k.level == lv]].mean())
-        for lv in sorted({k.level for k in kps})
-    }
+    toe_ids = [model.getFrameId(f.robot_toe) for f in mapping.feet]
+    points = np.zeros((T, len(fids) + len(toe_ids), 3))  # mapped points, then toes (one FK)
 
     # Collision bodies (convex hulls) against the scene and each other.
     objects = convex_collision_model(robot)
@@ -207,6 +192,8 @@ def evaluate(
     for t in range(T):
         pin.forwardKinematics(model, data, q[t])
         pin.updateFramePlacements(model, data)
+        for n, f in enumerate(fids + toe_ids):
+            points[t, n] = data.oMf[f].translation
         tfs = []
         for o in objects:
             M = data.oMf[o.parentFrame] * o.placement
@@ -222,9 +209,15 @@ def evaluate(
             d = coal.distance(objects[i].geometry, tfs[i], objects[j].geometry, tfs[j], req, res)
             self_d[t] = min(self_d[t], d)
 
+    P, toes = points[:, : len(fids)], points[:, len(fids) :]  # (T, K, 3), (T, 2, 3)
+    err = np.stack([np.linalg.norm(P[:, i] - targets[k.human], axis=1) for i, k in
+                    enumerate(kps)], axis=1)  # fmt: skip
+    by_level = {
+        f"level {lv}": float(err[:, [i for i, k in enumerate(kps) if k.level == lv]].mean())
+        for lv in sorted({k.level for k in kps})
+    }
+
     # Foot sliding at the robot toe points, while the human toe is in contact.
-    toe_ids = [model.getFrameId(f.robot_toe) for f in mapping.feet]
-    toes = _placements(robot, q, toe_ids)  # (T, 2, 3)
     slide = np.zeros((T, 2))
     slide[1:] = np.linalg.norm(np.diff(toes[:, :, :2], axis=0), axis=2)
     held = np.asarray(contact, dtype=bool).copy()

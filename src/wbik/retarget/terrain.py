@@ -96,9 +96,7 @@ class Terrain:
                     bvh = coal.MeshLoader().load(str(file), scale)
                     V = np.array([bvh.vertex(i) for i in range(bvh.num_vertices)])
                 elif box is not None:
-                    half = np.array([float(x) for x in box.get("size", "").split()]) / 2
-                    V = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1)
-                                  for sz in (-1, 1)]) * half  # fmt: skip
+                    V = _CORNERS * np.array([float(x) for x in box.get("size", "").split()]) / 2
                 else:
                     continue
                 solids.append(Solid(name, V @ M.rotation.T + M.translation))
@@ -113,10 +111,13 @@ class Terrain:
         """Boxes of edge lengths ``size`` [m] at ``pose`` (centre), and the floor."""
         solids = []
         for k, (size, pose) in enumerate(boxes):
-            half = np.asarray(size, dtype=float) / 2
-            V = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
-            solids.append(Solid(f"box{k}", (V * half) @ pose.rotation.T + pose.translation))
+            V = _CORNERS * np.asarray(size, dtype=float) / 2
+            solids.append(Solid(f"box{k}", V @ pose.rotation.T + pose.translation))
         return cls(floor=floor, solids=tuple(solids))
+
+
+#: The 8 corners of a box of half-size 1.
+_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
 
 
 def _origin(element: ET.Element | None) -> pin.SE3:

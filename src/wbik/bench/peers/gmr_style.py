@@ -97,11 +97,8 @@ class GMRStyleRetargeter:
                                   orientation_cost=0.0)  # fmt: skip
             self.tasks[kp.human] = task
             self.stage2.append(task)
-            if kp.level == 1:
-                s1 = mink.FrameTask(kp.robot, frame_type, position_cost=kp.cost,
-                                    orientation_cost=0.0)  # fmt: skip
-                self.tasks[kp.human + "/1"] = s1
-                self.stage1.append(s1)
+            if kp.level == 1:  # stage 1 solves a subset of the same tasks (same targets)
+                self.stage1.append(task)
         self.limits = [mink.ConfigurationLimit(self.model)]
         # Pinocchio <-> MuJoCo coordinates: the free joint is [xyz, quat wxyz] in MuJoCo and
         # [xyz, quat xyzw] in Pinocchio; the hinge joints are matched by name.
@@ -144,8 +141,6 @@ class GMRStyleRetargeter:
             for kp in m.keypoints:
                 target = mink.SE3.from_translation(targets[kp.human][t])
                 self.tasks[kp.human].set_target(target)  # type: ignore[attr-defined]
-                if kp.level == 1:
-                    self.tasks[kp.human + "/1"].set_target(target)  # type: ignore[attr-defined]
             for tasks in (self.stage1, self.stage2):
                 before = _error(tasks, conf)
                 for _ in range(MAX_ITERATIONS):
