@@ -124,7 +124,7 @@ void bind_pose_ik(nb::module_& m) {
             require(goals.shape(0) == N && goals.shape(1) == 4 * T && goals.shape(2) == 4,
                     "PoseIK.solve_batch: goals is N x (4 targets) x 4");
             require(seeds.shape(0) == N, "PoseIK.solve_batch: one seed per problem");
-            std::vector<double> Q(N * nq), times(N);
+            std::vector<double> Q(N * nq), times(N), errors(N * T);
             std::vector<uint8_t> success(N);
             std::vector<int64_t> iterations(N);
             {
@@ -138,13 +138,16 @@ void bind_pose_ik(nb::module_& m) {
                 success[i] = r.success;
                 iterations[i] = r.iterations;
                 times[i] = r.time;
+                std::copy(r.errors.begin(), r.errors.end(), errors.begin() + i * T);
               }
             }
             return std::make_tuple(owned_matrix(std::move(Q), N, nq), owned(std::move(success)),
-                                   owned(std::move(iterations)), owned(std::move(times)));
+                                   owned(std::move(iterations)), owned(std::move(times)),
+                                   owned_matrix(std::move(errors), N, T));
           },
           "q0s"_a, "goals"_a, "settings"_a, "seeds"_a,
-          "Many solves in one call (the GIL released): (Q, success, iterations, time).");
+          "Many solves in one call (the GIL released): (Q, success, iterations, time, errors), "
+          "errors being each target's largest masked axis error at Q (N x targets).");
 }
 
 }  // namespace wbik::bindings

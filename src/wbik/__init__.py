@@ -9,11 +9,18 @@ The public API is flat::
     result = solver.step(configuration, dt=0.01)
 """
 
+from wbik.batch_ik import BatchIKResult, solve_ik_batch
 from wbik.cascade.smoothing import Smoothing
 from wbik.collision import Obstacle, PairGroup
 from wbik.configuration import Configuration
-from wbik.exceptions import InfeasibleError, InvalidInputError, SolverNotFoundError, WbikError
-from wbik.ik import BatchIKResult, IKResult, solve_ik, solve_ik_batch
+from wbik.exceptions import (
+    InfeasibleError,
+    InvalidInputError,
+    MissingDependencyError,
+    SolverNotFoundError,
+    WbikError,
+)
+from wbik.ik import IKResult, solve_ik
 from wbik.limits import AccelerationLimits, JointLimits, VelocityLimits
 from wbik.qp import available_backends
 from wbik.report import StepResult
@@ -57,6 +64,7 @@ __all__ = [
     "BatchIKResult",
     "InfeasibleError",
     "InvalidInputError",
+    "MissingDependencyError",
     "JointLimits",
     "JointTask",
     "LinearTask",

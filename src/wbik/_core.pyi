@@ -100,7 +100,13 @@ class PoseIK:
         goals: NDArray[np.float64],
         settings: PoseSettings,
         seeds: NDArray[np.uint64],
-    ) -> tuple[NDArray[np.float64], NDArray[np.uint8], NDArray[np.int64], NDArray[np.float64]]: ...
+    ) -> tuple[
+        NDArray[np.float64],
+        NDArray[np.uint8],
+        NDArray[np.int64],
+        NDArray[np.float64],
+        NDArray[np.float64],
+    ]: ...
 
 class TaskRows:
     def __init__(self, model: bytes) -> None: ...

@@ -27,3 +27,7 @@ class InfeasibleError(WbikError, RuntimeError):
     def __init__(self, message: str, violated: list[str] | None = None) -> None:
         super().__init__(message)
         self.violated = list(violated or [])
+
+
+class MissingDependencyError(WbikError, ImportError):
+    """An optional dependency is not installed (the message names the extra that brings it)."""

@@ -2,18 +2,17 @@
 
 Pose targets on a plain stack take the dedicated Levenberg-Marquardt loop of
 :mod:`wbik.pose_ik` (native); every other stack iterates :meth:`wbik.Solver.step`.
-:func:`solve_ik_batch` runs the pose loop on many targets in native calls.
+:func:`wbik.solve_ik_batch` (:mod:`wbik.batch_ik`) runs the pose loop on many targets.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pinocchio as pin
 
 from wbik import pose_ik
 from wbik._checks import check_dt
@@ -21,7 +20,7 @@ from wbik.configuration import Configuration, check_vector
 from wbik.exceptions import InvalidInputError
 from wbik.solver import Solver
 from wbik.stack import Stack
-from wbik.tasks import CoMTask, FrameTask, JointTask, PositionTask
+from wbik.tasks import CoMTask, FrameTask, JointTask
 
 if TYPE_CHECKING:
     from wbik.robot import Robot
@@ -170,116 +169,3 @@ def solve_ik(
         time.perf_counter() - t0,
         history,
     )
-
-
-@dataclass
-class BatchIKResult:
-    """What :func:`solve_ik_batch` returns: one row per problem."""
-
-    q: np.ndarray  #: (N, nq) the best configuration found for each problem
-    success: np.ndarray  #: (N,) bool: every target within ``tolerance`` on every axis
-    iterations: np.ndarray  #: (N,) Levenberg-Marquardt iterations, all restarts together
-    time: np.ndarray  #: (N,) seconds spent on each problem
-
-
-#: Problems handed to the native loop per call of :func:`solve_ik_batch` (progress between).
-BATCH_CHUNK = 1000
-
-
-def _batch_goals(goals: Any, targets: Sequence[Task], n_targets: int) -> np.ndarray:
-    """``goals`` as an (N, targets, 4, 4) array of placements (see :func:`solve_ik_batch`)."""
-    if isinstance(goals, (list, tuple)) and goals and isinstance(goals[0], pin.SE3):
-        goals = np.stack([g.homogeneous for g in goals])
-    try:
-        G = np.asarray(goals, dtype=float)
-    except (TypeError, ValueError):
-        raise InvalidInputError(
-            "solve_ik_batch: goals must be an array of placements (N, 4, 4) or "
-            "(N, targets, 4, 4), a list of pinocchio.SE3, or points (N, 3) for one position task"
-        ) from None
-    if G.ndim == 2 and G.shape[1] == 3 and n_targets == 1 and isinstance(targets[0], PositionTask):
-        points = G
-        G = np.tile(np.eye(4), (points.shape[0], 1, 1))
-        G[:, :3, 3] = points
-    if G.ndim == 3 and n_targets == 1:
-        G = G[:, None]
-    if G.ndim != 4 or G.shape[1:] != (n_targets, 4, 4):
-        raise InvalidInputError(
-            f"solve_ik_batch: goals must have shape (N, {n_targets}, 4, 4) for the stack's "
-            f"{n_targets} target(s) (or (N, 4, 4) for one), got {G.shape}"
-        )
-    if not np.isfinite(G).all():
-        bad = int(np.flatnonzero(~np.isfinite(G).reshape(G.shape[0], -1).all(axis=1))[0])
-        raise InvalidInputError(f"solve_ik_batch: goals[{bad}] has non-finite entries")
-    return G
-
-
-def solve_ik_batch(
-    robot: Robot,
-    stack: Stack,
-    goals: Any,
-    q0: np.ndarray | None = None,
-    *,
-    tolerance: float = 1e-5,
-    max_iterations: int = 200,
-    time_budget: float | None = None,
-    restarts: int = 0,
-    rng: np.random.Generator | None = None,
-    damping: float = 1e-12,
-    progress: Callable[[int, int], None] | None = None,
-) -> BatchIKResult:
-    """Global IK on many pose targets in native calls (the GIL released while they run).
-
-    The stack is what :func:`solve_ik`'s pose loop takes: frame, position and orientation
-    equality tasks, no hard task, only posture or damping tasks besides them. ``goals``
-    gives each problem's targets in the stack's order of those tasks: (N, 4, 4) placements
-    for one target (a list of ``pinocchio.SE3`` too; (N, 3) points for one position task), or
-    (N, targets, 4, 4); a position target reads the translation, an orientation target the
-    rotation. ``q0`` is one start (nq,) for all, or one per problem (N, nq); default
-    ``robot.q_ref``. The settings mean what they mean in :func:`solve_ik` (``time_budget``
-    per problem). ``progress(done, total)`` is called after every :data:`BATCH_CHUNK`
-    problems. Each answer equals :func:`solve_ik`'s on the same problem without restarts.
-
-    Raises
-    ------
-    InvalidInputError
-        A stack the pose loop cannot take (naming why), goals or starts of the wrong shape or
-        not finite.
-    """
-    targets = [t for t in stack.tasks if isinstance(t, FrameTask) and not t.is_inequality]
-    plan = pose_ik.plan(robot, stack, targets) if targets else None
-    if plan is None:
-        raise InvalidInputError(
-            "solve_ik_batch: the stack must hold frame, position or orientation equality tasks "
-            "and, besides them, only posture or damping tasks, with nothing hard and only joint "
-            "or velocity limits (the pose loop's stacks; solve_ik takes any other stack)"
-        )
-    G = _batch_goals(goals, targets, len(targets))
-    n = G.shape[0]
-    if q0 is None:
-        Q0 = np.tile(robot.q_ref, (n, 1))
-    else:
-        Q0 = np.asarray(q0, dtype=float)
-        if Q0.ndim == 1:
-            Q0 = np.tile(check_vector(Q0, robot.nq, "solve_ik_batch: q0"), (n, 1))
-        elif Q0.shape != (n, robot.nq) or not np.isfinite(Q0).all():
-            raise InvalidInputError(
-                f"solve_ik_batch: q0 must be (nq,) = ({robot.nq},) or (N, nq) = ({n}, "
-                f"{robot.nq}), finite; got shape {Q0.shape}"
-            )
-    rng = np.random.default_rng() if rng is None else rng
-    out = BatchIKResult(
-        np.empty((n, robot.nq)), np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64),
-        np.zeros(n),
-    )  # fmt: skip
-    for start in range(0, n, BATCH_CHUNK):
-        stop = min(start + BATCH_CHUNK, n)
-        Q, ok, its, times = plan.solve_batch(
-            Q0[start:stop], G[start:stop], tolerance=tolerance, max_iterations=max_iterations,
-            time_budget=time_budget, restarts=restarts, rng=rng, damping=damping,
-        )  # fmt: skip
-        out.q[start:stop], out.success[start:stop] = Q, ok
-        out.iterations[start:stop], out.time[start:stop] = its, times
-        if progress is not None:
-            progress(stop, n)
-    return out

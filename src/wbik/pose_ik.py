@@ -254,19 +254,21 @@ class PosePlan:
         self,
         q0s: np.ndarray,
         goals: np.ndarray,
+        seeds: np.ndarray,
         *,
         tolerance: float = 1e-5,
         max_iterations: int = 200,
         time_budget: float | None = None,
         restarts: int = 0,
-        rng: np.random.Generator | None = None,
         damping: float = 1e-12,
         cpu_clock: bool = False,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Many problems in one native call (the GIL released): ``q0s`` (N, nq) starts,
         ``goals`` (N, targets, 4, 4) placements (as :meth:`_goal` builds them; the time budget
-        applies to each problem). Returns ``(Q, success, iterations, time)``, one row each."""
-        rng = np.random.default_rng() if rng is None else rng
+        applies to each problem), ``seeds`` (N,) the restarts' random seed of each problem (so an
+        answer does not depend on which call solved it). Returns ``(Q, success, iterations,
+        time, errors)``, one row each; ``errors`` (N, targets) is each target's largest masked
+        axis error at ``Q``."""
         q0s = np.ascontiguousarray(q0s, dtype=float)
         n_targets = len(self.tg)
         goals = np.ascontiguousarray(goals, dtype=float)
@@ -275,14 +277,14 @@ class PosePlan:
                 f"solve_batch: goals must be (N, {n_targets}, 4, 4) for N = {q0s.shape[0]} "
                 f"starts, got {goals.shape}"
             )
-        seeds = np.asarray(rng.integers(2**63, size=q0s.shape[0]), dtype=np.uint64)
+        seeds = np.ascontiguousarray(seeds, dtype=np.uint64)
         settings = self._settings(
             tolerance, max_iterations, time_budget, restarts, damping, cpu_clock
         )
-        Q, success, iterations, times = self._native_plan().solve_batch(
+        Q, success, iterations, times, errors = self._native_plan().solve_batch(
             q0s, goals.reshape(q0s.shape[0], 4 * n_targets, 4), settings, seeds
         )
-        return Q, success.astype(bool), iterations, times
+        return Q, success.astype(bool), iterations, times, errors
 
     # ------------------------------------------------------------------ the Python reference
     def solve_reference(

@@ -89,7 +89,10 @@ def test_batch_equals_single_solves_and_reaches_the_goals():
     goals = _goals(robot, frame, 40, seed=7)
     q0s = np.tile(robot.q_ref, (len(goals), 1))
     G = np.stack([g.homogeneous for g in goals])[:, None]
-    Q, success, iterations, times = plan.solve_batch(q0s, G, tolerance=1e-6, max_iterations=100)
+    seeds = np.zeros(len(goals), dtype=np.uint64)
+    Q, success, iterations, times, errors = plan.solve_batch(
+        q0s, G, seeds, tolerance=1e-6, max_iterations=100
+    )
     data = robot.model.createData()
     for i, goal in enumerate(goals):
         task.set_target(goal)
@@ -100,10 +103,12 @@ def test_batch_equals_single_solves_and_reaches_the_goals():
             pin.framesForwardKinematics(robot.model, data, Q[i])
             err = pin.log6(goal.actInv(data.oMf[fid])).vector
             assert np.abs(err).max() <= 1e-6
+            # The reported error is the largest axis error (Pinocchio's log6 here).
+            assert errors[i, 0] == pytest.approx(np.abs(err).max(), rel=1e-6, abs=1e-12)
             assert (Q[i] >= robot.lower - 1e-12).all() and (Q[i] <= robot.upper + 1e-12).all()
     assert success.mean() >= 0.8
     with pytest.raises(ValueError, match="goals must be"):
-        plan.solve_batch(q0s, G[:, :, :3])
+        plan.solve_batch(q0s, G[:, :, :3], seeds)
 
 
 def test_solve_ik_batch_equals_solve_ik_and_checks_its_input():
@@ -147,10 +152,28 @@ def test_solve_ik_batch_equals_solve_ik_and_checks_its_input():
         assert np.abs(data.oMf[fid].translation - p).max() <= 1e-6
     with pytest.raises(wbik.InvalidInputError, match="goals must have shape"):
         wbik.solve_ik_batch(robot, stack, np.zeros((3, 3, 3)))
-    with pytest.raises(wbik.InvalidInputError, match=r"goals\[1\] has non-finite"):
-        bad = np.stack([g.homogeneous for g in goals[:3]])
-        bad[1, 0, 3] = np.nan
-        wbik.solve_ik_batch(robot, stack, bad)
+    # A bad item is reported by index; the others are solved as they would be alone.
+    bad = np.stack([g.homogeneous for g in goals[:4]])
+    bad[1, 0, 3] = np.nan
+    bad[2, :3, :3] *= 2.0  # not a rotation
+    items = list(goals[:4])
+    items[3] = np.zeros(5)  # no reading of a (5,) item
+    q0s = np.tile(robot.q_ref, (4, 1))
+    q0s[0, 2] = np.inf
+    for given in (bad, items):
+        part = wbik.solve_ik_batch(robot, stack, given, q0s, tolerance=1e-6, max_iterations=100)
+        expected = {1: "goals[1] has non-finite", 2: "goals[2]: the rotation part is not"}
+        if given is items:
+            expected = {3: "goals[3]: shape (5,), expected (1, 4, 4)"}
+        expected[0] = "q0[0] has non-finite"
+        assert sorted(part.invalid) == sorted(expected)
+        for i, text in expected.items():
+            assert part.invalid[i].startswith(text)
+            assert not part.success[i] and np.isinf(part.errors[i]).all()
+            assert np.isfinite(part.q[i]).all()
+        for i in sorted(set(range(4)) - set(expected)):
+            assert bool(part.success[i]) == bool(res.success[i])
+            np.testing.assert_array_equal(part.q[i], res.q[i])
     with pytest.raises(wbik.InvalidInputError, match="q0 must be"):
         wbik.solve_ik_batch(robot, stack, goals[:3], np.zeros((2, robot.nq)))
     com = wbik.CoMTask()

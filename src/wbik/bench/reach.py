@@ -285,18 +285,12 @@ def batch_throughput(
     goals = reach_targets(robot, frame, targets, seed)
     q0s = np.array(reach_starts(robot, "random", targets, seed))
     G = np.array([g.homogeneous for g in goals]).reshape(targets, 1, 4, 4)
-    rng = np.random.default_rng([seed, 3])
+    seeds = np.random.default_rng([seed, 3]).integers(2**63, size=targets, dtype=np.uint64)
     # untimed: the first call builds the native loop (set-up, not solves)
-    plan.solve_batch(
-        q0s[:1],
-        G[:1],
-        tolerance=tolerance,
-        time_budget=budget_ms * 1e-3,
-        rng=np.random.default_rng(seed),
-    )
+    plan.solve_batch(q0s[:1], G[:1], seeds[:1], tolerance=tolerance, time_budget=budget_ms * 1e-3)
     c0, w0 = time.process_time(), time.perf_counter()
-    Q, success, iterations, times = plan.solve_batch(
-        q0s, G, tolerance=tolerance, time_budget=budget_ms * 1e-3, restarts=1 << 30, rng=rng,
+    Q, success, iterations, times, _ = plan.solve_batch(
+        q0s, G, seeds, tolerance=tolerance, time_budget=budget_ms * 1e-3, restarts=1 << 30,
         cpu_clock=clock == "cpu",
     )  # fmt: skip
     cpu, wall = time.process_time() - c0, time.perf_counter() - w0
