@@ -45,6 +45,14 @@ class ProgressBar:
         self.stream.flush()
         self.shown = True
 
+    def message(self, text: str) -> None:
+        """Print ``text`` on stdout without breaking the bar (on a terminal, the bar's line
+        is cleared first and redrawn at the next update)."""
+        if self.shown and self._tty:
+            self.stream.write("\r\033[K")
+            self.stream.flush()
+        print(text, flush=True)
+
     def close(self) -> None:
         if self.shown and self._tty:
             self.stream.write("\n")

@@ -99,6 +99,7 @@ class DistanceQueries:
             req.epa_tolerance = self.tolerance
             if self.warm_start == "cached":
                 req.gjk_initial_guess = coal.GJKInitialGuess.CachedGuess
+        self._cold = self.warm_starts()  # what start_over() gives back
         # Queries in one call (pinocchio.computeDistances over the active pairs), results read
         # in place; None: one Python call per query (see coal_views.distance_views).
         self.views = distance_views(geometry.model, geometry.data, min(n, 8))
@@ -128,6 +129,11 @@ class DistanceQueries:
         for req, (guess, hint) in zip(self.requests, warm):
             req.cached_gjk_guess = guess
             req.cached_support_func_guess = hint
+
+    def start_over(self) -> None:
+        """Give every pair the warm start it had before its first query (so that the next
+        queries return what a fresh scene's would, to the last bit)."""
+        self.set_warm_starts(self._cold)
 
     # ------------------------------------------------------------------ per step
     def sync_obstacles(self, low: np.ndarray) -> bool:

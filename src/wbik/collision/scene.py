@@ -272,6 +272,13 @@ class CollisionScene:
         self.queries = 0  # narrow-phase queries in the last step
         self.narrow.failures = 0
 
+    def start_over(self) -> None:
+        """Forget every step so far (broad-phase bounds, caches, coal's warm starts): the next
+        rows are a fresh scene's, to the last bit. For a new motion (a clip, an episode)."""
+        if self.geometry is not None:
+            self._reset_broad_phase()
+            self.narrow.start_over()
+
     # ------------------------------------------------------------------ pickling and copies
     def __getstate__(self) -> dict:
         """Pickling and ``copy.deepcopy`` carry the pairs, the obstacles and every piece of

@@ -4,9 +4,13 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from wbik._progress import ProgressBar
 from wbik.exceptions import InvalidInputError
+
+if TYPE_CHECKING:
+    from wbik.retarget.dataset import ClipJob
 
 
 def add_retarget_arguments(p: argparse.ArgumentParser) -> None:
@@ -25,8 +29,13 @@ def add_retarget_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--qp", default="proxqp", help="QP backend (default proxqp)")
     p.add_argument("--no-html", action="store_true", help="skip the HTML replay")
     p.add_argument("--no-plot", action="store_true", help="skip the plot")
-    p.add_argument("--skip-existing", action="store_true",
-                   help="skip clips whose .npz is already in the output folder")  # fmt: skip
+    p.add_argument("--redo", action="store_true",
+                   help="retarget clips again whose outputs are finished (by default a re-run "
+                   "skips them: resumable)")  # fmt: skip
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="retarget N clips at a time on Ray (a local cluster; the distributed "
+                   "extra)")  # fmt: skip
+    p.add_argument("--address", help="a running Ray cluster to retarget the clips on")
 
 
 def add_data_arguments(p: argparse.ArgumentParser) -> None:
@@ -45,71 +54,91 @@ def _frames(text: str | None) -> tuple[int, int | None] | None:
         raise InvalidInputError(f"--frames: expected A:B (frame numbers), got {text!r}") from None
 
 
-def retarget_command(args: argparse.Namespace) -> int:
+def clip_jobs(items: list[str], terrain: str) -> list[ClipJob]:
+    """The clips that ``wbik retarget``'s arguments name, each with its output name (relative
+    to the folder given, so that clips of one name in two subfolders stay apart) and terrain."""
     from wbik.retarget.data import clips as find_clips
     from wbik.retarget.data import terrain_beside
-    from wbik.retarget.mapping import load_mapping
-    from wbik.retarget.metrics import format_table
-    from wbik.retarget.motion import load_motion
-    from wbik.retarget.outputs import write_outputs
-    from wbik.retarget.pipeline import Retargeter
-    from wbik.retarget.terrain import Terrain
+    from wbik.retarget.dataset import ClipJob
 
-    files: list[Path] = []
-    for item in args.clips:
+    jobs: list[ClipJob] = []
+    for item in items:
         path = Path(item)
         if path.is_dir():
             found = find_clips(path)
             if not found:
                 raise InvalidInputError(f"{path}: no .npy, .npz or .bvh file in it")
-            files += found
+            pairs = [(clip, clip.relative_to(path).with_suffix("").as_posix()) for clip in found]
         elif path.is_file():
-            files.append(path)
+            pairs = [(path, path.stem)]
         else:
             raise InvalidInputError(f"no such clip or folder: {path}")
-    window = _frames(args.frames)
-    mapping = load_mapping(args.mapping)
-    out = Path(args.out)
-    retargeters: dict[str, Retargeter] = {}
-    summary = {}
-    for clip in files:
-        stem = clip.stem
-        if args.skip_existing and (out / f"{stem}.npz").is_file():
-            print(f"{stem}: done before, skipped")
-            continue
-        motion = load_motion(clip, skeleton=mapping.skeleton, fps=args.fps)
-        if window is not None:
-            motion = motion.slice(window[0], window[1] if window[1] is not None else motion.frames)
-        if args.every != 1:
-            motion = motion.every(args.every)
-        if args.terrain == "none":
-            urdf = None
-        elif args.terrain == "auto":
-            urdf = terrain_beside(clip)
-        else:
-            urdf = Path(args.terrain)
-        key = str(urdf)
-        if key not in retargeters:
-            terrain = Terrain.from_urdf(urdf) if urdf is not None else Terrain()
-            retargeters[key] = Retargeter(mapping, terrain, qp=args.qp, substeps=args.substeps)
-        bar = ProgressBar(f"retarget {stem}", unit="frames")
-        result = retargeters[key].run(motion, progress=bar)
+        for clip, stem in pairs:
+            if terrain == "none":
+                urdf = None
+            elif terrain == "auto":
+                urdf = terrain_beside(clip)
+            else:
+                urdf = Path(terrain)
+                if not urdf.is_file():
+                    raise InvalidInputError(f"--terrain: no such file: {urdf}")
+            jobs.append(ClipJob(clip, stem, urdf))
+    return jobs
+
+
+def retarget_command(args: argparse.Namespace) -> int:
+    from wbik.retarget.dataset import ClipOutcome, RetargetOptions, retarget_dataset
+    from wbik.retarget.mapping import load_mapping
+    from wbik.retarget.metrics import dataset_table, format_table
+
+    jobs = clip_jobs(args.clips, args.terrain)
+    if args.every < 1:
+        raise InvalidInputError(f"--every: expected a positive integer, got {args.every}")
+    load_mapping(args.mapping)  # a bad mapping fails here, before any clip
+    options = RetargetOptions(
+        out=Path(args.out), mapping=args.mapping, fps=args.fps, window=_frames(args.frames),
+        every=args.every, substeps=args.substeps, qp=args.qp, html=not args.no_html,
+        plot=not args.no_plot,
+    )  # fmt: skip
+    distributed = args.workers is not None or args.address is not None
+    bar = ProgressBar("retarget", unit="clips") if distributed or len(jobs) > 1 else None
+
+    def report(outcome: ClipOutcome) -> None:
+        say = print if bar is None else bar.message
+        if outcome.error is not None:
+            say(f"{outcome.stem}: FAILED: {outcome.error}")
+            return
+        m = outcome.metrics
+        assert m is not None  # a clip that did not fail has its metrics
+        lines = [f"{outcome.stem}: {m.frames} frames, {outcome.scene}, "
+                 f"{m.frames_per_second:.1f} frames/s"]  # fmt: skip
+        for frame, names in list(outcome.conflicts.items())[:5]:
+            lines.append(f"  frame {frame}: hard constraints in conflict: {'; '.join(names)}")
+        if len(outcome.conflicts) > 5:
+            lines.append(f"  ... and {len(outcome.conflicts) - 5} more frames with conflicts")
+        lines.append("  wrote " + ", ".join(str(p) for p in outcome.written.values()))
+        say("\n".join(lines))
+
+    def frames_bar(stem: str) -> ProgressBar:
+        return ProgressBar(f"retarget {stem}", unit="frames")
+
+    outcomes = retarget_dataset(
+        jobs, options, workers=args.workers, address=args.address, resume=not args.redo,
+        progress=bar, on_outcome=report, frame_progress=None if bar is not None else frames_bar,
+    )  # fmt: skip
+    if bar is not None:
         bar.close()
-        metrics = result.metrics()
-        written = write_outputs(
-            result, out, stem, html=not args.no_html, plot=not args.no_plot, metrics=metrics
-        )
-        scene = f"terrain {urdf.name}" if urdf is not None else "flat floor"
-        print(f"{stem}: {motion.frames} frames, {scene}, {metrics.frames_per_second:.1f} frames/s")
-        for frame, names in list(result.conflicts.items())[:5]:
-            print(f"  frame {frame}: hard constraints in conflict: {'; '.join(names)}")
-        if len(result.conflicts) > 5:
-            print(f"  ... and {len(result.conflicts) - 5} more frames with conflicts")
-        print("  wrote " + ", ".join(str(p) for p in written.values()))
-        summary[stem] = metrics
-    if summary:
-        print(format_table(summary))
-    return 0
+    skipped = [o.stem for o in outcomes.values() if o.skipped]
+    if skipped:
+        print(f"{len(skipped)} clip(s) finished before, kept (--redo to do them again): "
+              + ", ".join(skipped[:5]) + (" ..." if len(skipped) > 5 else ""))  # fmt: skip
+    rows = {o.stem: o.metrics for o in outcomes.values() if o.metrics is not None}
+    failed = [o.stem for o in outcomes.values() if o.error is not None]
+    if len(rows) == 1 and not failed:
+        print(format_table(rows))
+    elif rows or failed:
+        print(dataset_table(rows, failed))
+    return 1 if failed else 0
 
 
 def data_command(args: argparse.Namespace) -> int:

@@ -36,6 +36,7 @@ import numpy as np
 import pinocchio as pin
 
 from wbik.collision.geometry import convex_collision_model, points_vector
+from wbik.exceptions import InvalidInputError
 from wbik.retarget.mapping import RetargetMapping
 from wbik.retarget.terrain import Terrain
 from wbik.robot import Robot
@@ -83,6 +84,16 @@ class RetargetMetrics:
         path.write_text(json.dumps(self.as_dict(), indent=2) + "\n", encoding="utf-8")
         return path
 
+    @classmethod
+    def load_json(cls, path: str | Path) -> RetargetMetrics:
+        """The metrics :meth:`save_json` wrote (without the per-frame ``series``)."""
+        path = Path(path)
+        try:
+            values = json.loads(path.read_text(encoding="utf-8"))
+            return cls(**values)
+        except (ValueError, TypeError) as error:
+            raise InvalidInputError(f"{path}: not a metrics file of wbik: {error}") from None
+
     def table(self) -> str:
         """The metrics as an aligned text table."""
         return format_table({"wbik": self})
@@ -121,6 +132,69 @@ def format_table(columns: dict[str, RetargetMetrics]) -> str:
             text = f"{1000 * v:.2f}" if fmt == "mm" else fmt.format(v)
             cells.append(text.rjust(w))
         lines.append(label.ljust(label_w) + "  " + "  ".join(cells))
+    return "\n".join(lines)
+
+
+#: Columns of the dataset table: header, attribute, format ("mm": a length shown in mm).
+DATASET_COLUMNS: tuple[tuple[str, str, str], ...] = (
+    ("frames", "frames", "{:d}"),
+    ("frames/s", "frames_per_second", "{:.1f}"),
+    ("penetr.", "penetration_frames", "{:.1%}"),
+    ("slide mm", "sliding_mean", "mm"),
+    ("slide max", "sliding_max", "mm"),
+    ("contact", "contact_precision", "{:.1%}"),
+    ("self-coll.", "self_collision_frames", "{:.1%}"),
+    ("limits", "position_limit_violations", "{:d}"),
+    ("track mm", "tracking_error", "mm"),
+    ("jitter", "jitter", "{:.2f}"),
+    ("flips", "flips", "{:d}"),
+    ("conflicts", "conflict_frames", "{:d}"),
+)
+#: How the dataset table's last line combines clips: by frames (means), sum or max.
+_COMBINE = {
+    "frames": "sum", "position_limit_violations": "sum", "flips": "sum",
+    "conflict_frames": "sum", "sliding_max": "max", "frames_per_second": "rate",
+}  # fmt: skip
+
+
+def dataset_table(rows: dict[str, RetargetMetrics], failed: Sequence[str] = ()) -> str:
+    """One line a clip and a last line for them all (frame-weighted means, sums of counts,
+    the largest slide, all frames over all the solve time), then the clips in ``failed``."""
+    label_w = max([len(n) for n in rows] + [len("all clips"), 4])
+    widths = [max(len(h), 8) for h, _, _ in DATASET_COLUMNS]
+
+    def line(label: str, values: dict[str, float]) -> str:
+        cells = []
+        for (_, attr, fmt), w in zip(DATASET_COLUMNS, widths):
+            v = values[attr]
+            cells.append((f"{1000 * v:.2f}" if fmt == "mm" else fmt.format(v)).rjust(w))
+        return label.ljust(label_w) + "  " + "  ".join(cells)
+
+    header = (
+        "clip".ljust(label_w)
+        + "  "
+        + "  ".join(h.rjust(w) for (h, _, _), w in zip(DATASET_COLUMNS, widths))
+    )
+    lines = [header] + [line(n, vars(m)) for n, m in rows.items()]
+    if len(rows) > 1:
+        frames = np.array([m.frames for m in rows.values()], dtype=float)
+        total: dict[str, float] = {}
+        for _, attr, _ in DATASET_COLUMNS:
+            v = np.array([getattr(m, attr) for m in rows.values()], dtype=float)
+            how = _COMBINE.get(attr, "mean")
+            if how == "rate":  # all frames over all the time
+                x = frames.sum() / (frames / v).sum()
+            else:
+                x = (
+                    v.sum()
+                    if how == "sum"
+                    else v.max()
+                    if how == "max"
+                    else v @ frames / frames.sum()
+                )
+            total[attr] = int(x) if isinstance(getattr(next(iter(rows.values())), attr), int) else x
+        lines.append(line("all clips", total))
+    lines += [f"{name}: FAILED" for name in failed]
     return "\n".join(lines)
 
 

@@ -115,14 +115,11 @@ def write_outputs(
     out = Path(out_dir)
     stem = stem or Path(result.source).stem or "clip"
     metrics = metrics if metrics is not None else result.metrics()
+    # The metrics JSON goes last: its presence marks the clip finished (a resumed dataset run
+    # does again any clip without it).
     files = {
         "npz": atomic_write(out / f"{stem}.npz", result.save_npz),
         "csv": atomic_write(out / f"{stem}.csv", result.save_csv),
-        "json": atomic_write(out / f"{stem}_metrics.json", metrics.save_json),
-        "table": atomic_write(
-            out / f"{stem}_metrics.txt",
-            lambda p: p.write_text(metrics.table() + "\n", encoding="utf-8"),
-        ),
     }
     if plot:
         files["plot"] = write_plot(result, metrics, out / f"{stem}.png")
@@ -131,4 +128,9 @@ def write_outputs(
         files["html"] = atomic_write(
             out / f"{stem}.html", lambda p: p.write_text(page, encoding="utf-8")
         )
+    files["table"] = atomic_write(
+        out / f"{stem}_metrics.txt",
+        lambda p: p.write_text(metrics.table() + "\n", encoding="utf-8"),
+    )
+    files["json"] = atomic_write(out / f"{stem}_metrics.json", metrics.save_json)
     return files

@@ -418,7 +418,10 @@ class Retargeter:
         conflicts: dict[int, list[str]] = {}
         start = time.perf_counter()
         conf = Configuration(robot, self.initial_configuration(targets, float(yaw[0])))
-        self.solver.reset()  # no previous velocity, smoothing state or warm start from a clip before
+        # Nothing from a clip before (previous velocity, smoothing state, QP and collision
+        # warm starts): a clip's answer is the same whichever clips this retargeter ran.
+        self.solver.reset()
+        self.avoid.reset()
         self.solver.damping = level_damping(motion.fps) if self.damping is None else self.damping
         for hold in self.holds:
             hold.release()

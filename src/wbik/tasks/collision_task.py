@@ -292,6 +292,12 @@ class CollisionAvoidanceTask(Task):
         assert self.scene is not None  # made by bind
         return self.scene
 
+    def reset(self) -> None:
+        """Forget the steps so far (broad-phase bounds, coal's warm starts): the next step's
+        rows are what a new task's would be, to the last bit. For a new motion."""
+        if self.scene is not None:
+            self.scene.start_over()
+
     @property
     def pairs(self) -> list[PairInfo]:
         """The watched pairs (needs a bound robot)."""
