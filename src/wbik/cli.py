@@ -6,14 +6,18 @@
   and check its success criteria. ``wbik run --list`` lists the shipped scenarios.
 * ``wbik demo [SCENARIO]``: run the TALOS whole-body scenario (default) with the default
   solver, print the summary and write an HTML replay and a plot into the working directory.
-* ``wbik retarget CLIP|DIR ... [--mapping g1_mocap] [--terrain auto] [--out DIR]``: retarget
-  human motion clips onto a robot and write the motion, its metrics and a replay per clip
-  (see :mod:`wbik.retarget`); ``wbik data fetch`` downloads real climbing captures for it.
+* ``wbik retarget CLIP|DIR ... [--mapping g1_mocap] [--terrain auto] [--out DIR]
+  [--workers N | --address A]``: retarget human motion clips onto a robot and write the
+  motion, its metrics and a replay per clip (see :mod:`wbik.retarget`), resumable, on Ray
+  with ``--workers``; ``wbik data fetch`` downloads real climbing captures for it.
+* ``wbik reachability ROBOT [--frame F] [--voxel 0.05] [--orientations K]``: a capability
+  map (see :mod:`wbik.reachability`).
 * ``wbik bench [SCENARIO ...]``, ``wbik bench reach``, ``wbik bench qps DIR``,
   ``wbik bench methods``: compare QP backends, IK methods and peer frameworks
   (see :mod:`wbik.bench.cli`).
 
-Exit codes: 0 success; 1 the run finished but missed a success criterion; 2 an error (bad
+Exit codes: 0 success; 1 the run finished but missed a success criterion (or a clip of a
+dataset failed); 2 an error (bad
 scenario file, unknown backend, missing optional package). Failures end with one line
 ``wbik: ...`` on stderr that says why.
 """
@@ -209,6 +213,32 @@ def build_parser() -> argparse.ArgumentParser:
     add_data_arguments(p)
     p.set_defaults(func=_data)
 
+    p = sub.add_parser(
+        "reachability",
+        help="a capability map: the share of orientations IK reaches in each voxel",
+        description="For each voxel of a fixed-base robot's workspace, the share of K evenly "
+        "spread orientations that global IK reaches at its centre within the joint limits "
+        "(optionally free of self-collision); writes the map (.npz), slices (.png) and a "
+        "point cloud (.html).",
+    )
+    p.add_argument("robot", help="a registry robot name (fixed base)")
+    p.add_argument("--frame", help="the frame to place (default: the first end effector)")
+    p.add_argument("--voxel", type=float, default=0.05, help="voxel edge [m] (default 0.05)")
+    p.add_argument("--orientations", type=int, default=32, metavar="K",
+                   help="orientations tried per voxel (default 32)")  # fmt: skip
+    p.add_argument("--restarts", type=int, default=2,
+                   help="random restarts per problem after q_ref (default 2)")  # fmt: skip
+    p.add_argument("--collision", action="store_true",
+                   help="count only answers free of self-collision")  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="seed of the restarts (default 0)")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="solve on a local Ray cluster of N workers (the distributed extra)")  # fmt: skip
+    p.add_argument("--address", help="a running Ray cluster to solve on")
+    p.add_argument("--out", help="output .npz (default ROBOT_reachability.npz; .png and "
+                   ".html beside it)")  # fmt: skip
+    p.add_argument("--no-html", action="store_true", help="skip the point-cloud page")
+    p.set_defaults(func=_reachability)
+
     from wbik.bench.cli import add_bench_arguments
 
     p = sub.add_parser(
@@ -235,6 +265,33 @@ def _data(args: argparse.Namespace) -> int:
     from wbik.retarget.cli import data_command
 
     return data_command(args)
+
+
+def _reachability(args: argparse.Namespace) -> int:
+    from wbik._progress import ProgressBar
+    from wbik.reachability import reachability_map
+
+    out = Path(args.out or f"{args.robot}_reachability.npz")
+    bar = ProgressBar(f"reachability {args.robot}", unit="voxels")
+    grid = reachability_map(
+        args.robot, args.frame, voxel=args.voxel, orientations_per_voxel=args.orientations,
+        collision=args.collision, restarts=args.restarts, seed=args.seed, workers=args.workers,
+        address=args.address, progress=bar,
+    )  # fmt: skip
+    bar.close()
+    written = [grid.save(out), grid.plot(out.with_suffix(".png"))]
+    if not args.no_html:
+        written.append(grid.html(out.with_suffix(".html")))
+    solved = grid.settings["voxels_solved"]
+    k = grid.orientations.shape[0]
+    print(f"{grid.robot}, {grid.frame}: {solved} voxels of {grid.voxel * 100:g} cm within reach "
+          f"x {k} orientations, {grid.seconds:.1f} s ({solved * k / grid.seconds:,.0f} IK "
+          "problems/s)")  # fmt: skip
+    print(f"  reached at all: {int((grid.share > 0).sum())} voxels; in every orientation: "
+          f"{int((grid.share == 1).sum())}; mean share within reach: "
+          f"{grid.share.ravel()[grid.share.ravel() > 0].mean() if (grid.share > 0).any() else 0:.1%}")  # fmt: skip
+    print("  wrote " + ", ".join(map(str, written)))
+    return 0
 
 
 def _bench(args: argparse.Namespace) -> int:

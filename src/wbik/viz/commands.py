@@ -80,6 +80,35 @@ class MeshcatCommands:
         }
         self.send({"type": "set_object", "object": obj, "path": path})
 
+    def set_points(self, path: str, P: np.ndarray, colors: np.ndarray, size: float) -> None:
+        """A point cloud: points ``P`` (n, 3) [m], ``colors`` (n, 3) RGB in [0, 1], each
+        drawn ``size`` [m] across (three.js ``Points``, as meshcat's own ``PointCloud``)."""
+        geometry_id, material_id, object_id = self.uuid(), self.uuid(), self.uuid()
+        geometry = {
+            "uuid": geometry_id,
+            "type": "BufferGeometry",
+            "data": {
+                "attributes": {
+                    "position": self.array(P.astype(np.float32).ravel(), 3),
+                    "color": self.array(colors.astype(np.float32).ravel(), 3),
+                }
+            },
+        }
+        material = {
+            "uuid": material_id, "type": "PointsMaterial", "size": float(size),
+            "vertexColors": True,
+        }  # fmt: skip
+        obj = {
+            "metadata": {"version": 4.5, "type": "Object"},
+            "geometries": [geometry],
+            "materials": [material],
+            "object": {
+                "uuid": object_id, "type": "Points", "geometry": geometry_id,
+                "material": material_id, "matrix": [float(x) for x in np.eye(4).ravel()],
+            },
+        }  # fmt: skip
+        self.send({"type": "set_object", "object": obj, "path": path})
+
     def set_transform(self, path: str, M: np.ndarray) -> None:
         self.send(
             {"type": "set_transform", "path": path, "matrix": [float(x) for x in M.T.ravel()]}

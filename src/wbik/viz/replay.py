@@ -99,6 +99,7 @@ def animation_html(
     obstacles: Sequence[BoxObstacle] = (),
     markers: Mapping[str, np.ndarray] | None = None,
     meshes: Sequence[tuple[str, np.ndarray, np.ndarray]] = (),
+    clouds: Sequence[tuple[str, np.ndarray, np.ndarray, float]] = (),
     marker_radius: float = 0.02,
     title: str = "wbik replay",
     subtitle: str = "",
@@ -122,6 +123,8 @@ def animation_html(
         Moving points (task targets) drawn as small spheres [m, world].
     meshes : list of (name, vertices (n, 3), faces (m, 3))
         Static scene meshes [m, world] (terrain), drawn semi-transparent blue.
+    clouds : list of (name, points (n, 3), colors (n, 3), size)
+        Static point clouds [m, world], RGB in [0, 1], points ``size`` [m] across.
     marker_radius : float
         Radius [m] of the marker spheres.
     title, subtitle, info : str
@@ -205,6 +208,10 @@ def animation_html(
         V = np.asarray(V, dtype=float)
         cmd.set_mesh(f"/meshcat/scene/{_safe(name)}", V, np.asarray(F), 0x4C8BC8, 0.6)
         extent_pts.append(V)
+    for name, pts, colors, size in clouds:
+        pts = np.asarray(pts, dtype=float)
+        cmd.set_points(f"/meshcat/clouds/{_safe(name)}", pts, np.asarray(colors), size)
+        extent_pts.append(pts)
     tracks = {f"/meshcat/robot/{_safe(model.names[j])}": (P[j], Q[j]) for j in joints}
     for k, (name, pts) in enumerate((markers or {}).items()):
         pts = np.asarray(pts, dtype=float)[picks]
