@@ -23,6 +23,7 @@ from wbik.exceptions import (
 from wbik.ik import IKResult, solve_ik
 from wbik.limits import AccelerationLimits, JointLimits, VelocityLimits
 from wbik.qp import available_backends
+from wbik.reachability import ReachabilityMap, reachability_map
 from wbik.report import StepResult
 from wbik.robot import Robot, load_robot, robot_names
 from wbik.scenario import Scenario, ScenarioError, ScenarioResult, load_stack, scenario_names
@@ -72,6 +73,7 @@ __all__ = [
     "PositionTask",
     "PostureTask",
     "RelativeFrameTask",
+    "ReachabilityMap",
     "Robot",
     "Scenario",
     "ScenarioError",
@@ -89,6 +91,7 @@ __all__ = [
     "available_backends",
     "load_robot",
     "load_stack",
+    "reachability_map",
     "robot_names",
     "scenario_names",
     "solve_ik",

@@ -34,13 +34,16 @@ def _q(out: Path, stem: str) -> np.ndarray:
 
 
 def test_ray_dataset_equals_the_serial_run_and_resumes(ray_cluster, dataset, tmp_path):
+    """Bit for bit with DAQP (exact, in C): ProxQP's vectorised code rounds by where its
+    workspace lies in memory, so its trajectories agree between processes to rounding only
+    (docs/dataset_scale.md)."""
     jobs = clip_jobs([str(dataset)], "auto")
     assert [j.stem for j in jobs] == ["a/step", "a/walk", "b/walk"]
     serial_out, ray_out = tmp_path / "serial", tmp_path / "ray"
-    serial = retarget_dataset(jobs, RetargetOptions(serial_out, html=False, plot=False))
+    serial = retarget_dataset(jobs, RetargetOptions(serial_out, qp="daqp", html=False, plot=False))
     seen = []
     on_ray = retarget_dataset(
-        jobs, RetargetOptions(ray_out, html=False, plot=False), workers=2,
+        jobs, RetargetOptions(ray_out, qp="daqp", html=False, plot=False), workers=2,
         progress=lambda d, t: seen.append((d, t)),
     )  # fmt: skip
     assert seen[-1] == (3, 3)
@@ -56,7 +59,7 @@ def test_ray_dataset_equals_the_serial_run_and_resumes(ray_cluster, dataset, tmp
     (ray_out / "a" / ".walk.npz.tmp123.npz").write_bytes(b"half")
     ran = []
     again = retarget_dataset(
-        jobs, RetargetOptions(ray_out, html=False, plot=False), workers=2,
+        jobs, RetargetOptions(ray_out, qp="daqp", html=False, plot=False), workers=2,
         on_outcome=lambda o: ran.append(o.stem),
     )  # fmt: skip
     assert ran == ["a/walk"]

@@ -20,7 +20,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import nnls
 
 #: Scaled primal violation a certified point may have (displacements: 1e-10 m or rad at most
 #: for unit-sized bounds).
@@ -137,5 +136,7 @@ def _estimated(grad, A, C, c, lo, hi, x, lb, ub) -> float:
     # grad = sum(lambda_i * n_i), lambda >= 0 over the outward-normal columns (at a lower bound
     # the gradient may point into the row: +C_i; at an upper bound -C_i; equalities both).
     M = np.hstack(cols)
+    from scipy.optimize import nnls  # imported here: scipy.optimize adds ~0.5 s to every start
+
     lam, _ = nnls(M, grad, maxiter=50 * (M.shape[1] + 1))
     return float(np.abs(M @ lam - grad).max(initial=0.0))

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.linalg import lapack as _lapack
-from scipy.optimize import nnls
 
 #: Distances to a bound under which a row is guessed active, tried in order.
 ACTIVE_TOLS = (1e-7, 1e-5)
@@ -136,6 +135,8 @@ def _solve_on_active(H, g, C, lo, hi, at_lo, at_hi) -> np.ndarray | None:
         return x if np.abs(grad).max() <= KKT_RTOL * (1.0 + np.abs(g).max()) else None
     lo_rows, hi_rows = np.flatnonzero(at_lo), np.flatnonzero(at_hi)
     M = np.hstack([C[lo_rows].T, -C[hi_rows].T])
+    from scipy.optimize import nnls  # imported here: scipy.optimize adds ~0.5 s to every start
+
     _, resid = nnls(M, grad, maxiter=50 * (M.shape[1] + 1))
     scale = 1.0 + np.abs(g).max() + np.abs(H).max() * (1.0 + np.abs(x).max())
     if resid > KKT_RTOL * scale * np.sqrt(n):

@@ -10,13 +10,15 @@
 * :mod:`~wbik.retarget.pipeline`: the stack and the per-frame loop (:func:`retarget`);
 * :mod:`~wbik.retarget.metrics`: penetration, sliding, contact, limits, tracking, jitter;
 * :mod:`~wbik.retarget.outputs`: ``.npz``, CSV, metrics report, plot and HTML replay;
-* :mod:`~wbik.retarget.data`: fetching holosoma-retargeting's real captures.
+* :mod:`~wbik.retarget.data`: fetching holosoma-retargeting's real captures;
+* :mod:`~wbik.retarget.dataset`: whole datasets, one task a clip, resumable, on Ray.
 
 This package imports the core (robot, tasks, solver) and ``wbik.scenario``'s file reader;
 nothing below it imports it.
 """
 
 from wbik.retarget.data import example_clip, fetch_demo_data
+from wbik.retarget.dataset import ClipJob, ClipOutcome, RetargetOptions, retarget_dataset
 from wbik.retarget.mapping import RetargetMapping, load_mapping, mapping_names
 from wbik.retarget.metrics import RetargetMetrics, evaluate
 from wbik.retarget.motion import HumanMotion, MotionFileError, load_motion
@@ -26,10 +28,13 @@ from wbik.retarget.skeletons import Skeleton, load_skeleton, skeleton_names
 from wbik.retarget.terrain import Solid, Terrain
 
 __all__ = [
+    "ClipJob",
+    "ClipOutcome",
     "HumanMotion",
     "MotionFileError",
     "RetargetMapping",
     "RetargetMetrics",
+    "RetargetOptions",
     "RetargetResult",
     "Retargeter",
     "Skeleton",
@@ -43,6 +48,7 @@ __all__ = [
     "load_skeleton",
     "mapping_names",
     "retarget",
+    "retarget_dataset",
     "skeleton_names",
     "write_outputs",
 ]
