@@ -16,10 +16,10 @@ import numpy as np
 import pinocchio as pin
 
 from wbik import pose_ik
-from wbik.distributed.engine import check_workers, map_tasks
+from wbik.distributed.engine import check_workers, cluster, map_tasks
 from wbik.exceptions import InvalidInputError
 from wbik.stack import Stack
-from wbik.tasks import FrameTask, PositionTask
+from wbik.tasks import FrameTask, OrientationTask, PositionTask
 
 if TYPE_CHECKING:
     from wbik.robot import Robot
@@ -31,11 +31,12 @@ StackOrFactory: TypeAlias = Stack | Callable[["Robot"], Stack]
 
 #: Problems handed to the native loop per call in one process (progress between).
 BATCH_CHUNK = 1000
-#: Problems per Ray task at most (a task should last long against Ray's cost of about 15 ms
-#: a task here, and there should be several per worker so that a slow chunk does not idle
-#: the others).
+#: Problems per Ray task at most (a task should last long against what Ray costs a task, about
+#: 0.1 s here with moving its inputs and results, and there should be several per worker so
+#: that a slow chunk does not idle the others).
 MAX_TASK_CHUNK = 25_000
-#: How far (m) a placement's rotation part may be from a rotation matrix (R^T R = I).
+#: How far a placement's rotation part may be from a rotation matrix (largest entry of
+#: R^T R - I, unitless).
 ROTATION_TOL = 1e-6
 
 
@@ -43,12 +44,14 @@ ROTATION_TOL = 1e-6
 class BatchIKResult:
     """What :func:`solve_ik_batch` returns: one row per problem, in input order."""
 
-    q: np.ndarray  #: (N, nq) the best configuration found (an invalid item's start)
+    #: (N, nq) the best configuration found; an invalid item's start (``q_ref`` when its start
+    #: was the bad part)
+    q: np.ndarray
     success: np.ndarray  #: (N,) bool: every target within ``tolerance`` on every axis
-    #: (N, targets) each target's largest masked axis error at ``q`` [m or rad]; inf if invalid
-    errors: np.ndarray
     iterations: np.ndarray  #: (N,) Levenberg-Marquardt iterations, all restarts together
     time: np.ndarray  #: (N,) seconds spent on each problem
+    #: (N, targets) each target's largest masked axis error at ``q`` [m or rad]; inf if invalid
+    errors: np.ndarray
     #: Items refused before any work, by index: why (their ``success`` is False).
     invalid: dict[int, str] = field(default_factory=dict)
 
@@ -114,12 +117,20 @@ def _goals(goals: Any, targets: Sequence[Task]) -> tuple[np.ndarray, dict[int, s
                 G[i] = _item_goal(item, targets)
             except ValueError as error:
                 invalid[i] = f"goals[{i}]: {error}"
-    flat = G.reshape(G.shape[0], -1)
-    for i in np.flatnonzero(~np.isfinite(flat).all(axis=1)):
+    # Only what each target reads is checked: a position target's rotation part and an
+    # orientation target's translation are set to the identity's, whatever they held.
+    rotation = np.array([not isinstance(t, PositionTask) for t in targets])
+    translation = np.array([not isinstance(t, OrientationTask) for t in targets])
+    G = G.copy()
+    G[:, ~rotation, :3, :3] = np.eye(3)
+    G[:, ~translation, :3, 3] = 0.0
+    G[:, :, 3] = (0.0, 0.0, 0.0, 1.0)
+    for i in np.flatnonzero(~np.isfinite(G.reshape(G.shape[0], -1)).all(axis=1)):
         invalid.setdefault(int(i), f"goals[{i}] has non-finite entries")
     R = np.nan_to_num(G[:, :, :3, :3])
     off = np.abs(np.einsum("ntji,ntjk->ntik", R, R) - np.eye(3)).max(axis=(1, 2, 3), initial=0)
-    for i in np.flatnonzero(off > ROTATION_TOL):
+    det = np.linalg.det(R).min(axis=1, initial=1.0)
+    for i in np.flatnonzero((off > ROTATION_TOL) | (det < 0)):
         invalid.setdefault(int(i), f"goals[{i}]: the rotation part is not a rotation matrix")
     return G, invalid
 
@@ -210,7 +221,7 @@ def solve_ik_batch(
     machine's cores and stopped at the end, unless ``ray.init`` was called before).
     ``chunk_size`` problems go to each call (default :data:`BATCH_CHUNK` in one process, about
     a quarter of a worker's share on Ray, 1,000 to 25,000). ``progress(done, total)`` is called after each
-    chunk. The answers do not depend on the chunks or workers: each problem's restart seed is
+    chunk (``total``: the valid items). The answers do not depend on the chunks or workers: each problem's restart seed is
     drawn from ``rng`` before any work (bit for bit equal without a time budget).
 
     Raises
@@ -236,29 +247,39 @@ def solve_ik_batch(
         "restarts": restarts, "damping": damping,
     }  # fmt: skip
     out = BatchIKResult(
-        Q0.copy(), np.zeros(n, dtype=bool), np.full((n, len(targets)), np.inf),
-        np.zeros(n, dtype=np.int64), np.zeros(n), dict(sorted(invalid.items())),
+        Q0.copy(), np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64), np.zeros(n),
+        np.full((n, len(targets)), np.inf), dict(sorted(invalid.items())),
     )  # fmt: skip
     todo = np.setdiff1d(np.arange(n), np.fromiter(invalid, dtype=np.int64, count=len(invalid)))
     distributed = workers is not None or address is not None
-    if chunk_size is None:
-        share = math.ceil(todo.size / (4 * (workers or 2))) if distributed else BATCH_CHUNK
-        chunk_size = min(max(share, BATCH_CHUNK), MAX_TASK_CHUNK)
-    chunks = [todo[i : i + chunk_size] for i in range(0, todo.size, chunk_size)]
     solved = [0]
 
-    def store(k: int, answer: tuple[np.ndarray, ...]) -> None:
-        idx = chunks[k]
-        out.q[idx], out.success[idx], out.iterations[idx], out.time[idx], out.errors[idx] = answer
-        solved[0] += idx.size
-        if progress is not None:
-            progress(solved[0], todo.size)
+    def run(tasks_at_once: int) -> None:
+        size = chunk_size
+        if size is None:
+            share = math.ceil(todo.size / (4 * tasks_at_once)) if distributed else BATCH_CHUNK
+            size = min(max(share, BATCH_CHUNK), MAX_TASK_CHUNK)
+        chunks = [todo[i : i + size] for i in range(0, todo.size, size)]
 
-    payload = stack if distributed and not isinstance(stack, Stack) else built
-    inputs = [(robot, payload, Q0[idx], G[idx], seeds[idx], settings) for idx in chunks]
+        def store(k: int, answer: tuple[np.ndarray, ...]) -> None:
+            idx = chunks[k]
+            out.q[idx], out.success[idx], out.iterations[idx], out.time[idx] = answer[:4]
+            out.errors[idx] = answer[4]
+            solved[0] += idx.size
+            if progress is not None:
+                progress(solved[0], todo.size)
+
+        payload = stack if distributed and not isinstance(stack, Stack) else built
+        inputs = [(robot, payload, Q0[idx], G[idx], seeds[idx], settings) for idx in chunks]
+        if distributed:
+            map_tasks(solve_chunk, inputs, workers=workers, address=address, on_result=store)
+        else:
+            for k, args in enumerate(inputs):
+                store(k, solve_chunk(*args))
+
     if distributed:
-        map_tasks(solve_chunk, inputs, workers=workers, address=address, on_result=store)
+        with cluster(workers, address) as c:  # chunks sized by the workers it has
+            run(c.workers)
     else:
-        for k, args in enumerate(inputs):
-            store(k, solve_chunk(*args))
+        run(1)
     return out

@@ -287,9 +287,10 @@ def _reachability(args: argparse.Namespace) -> int:
     print(f"{grid.robot}, {grid.frame}: {solved} voxels of {grid.voxel * 100:g} cm within reach "
           f"x {k} orientations, {grid.seconds:.1f} s ({solved * k / grid.seconds:,.0f} IK "
           "problems/s)")  # fmt: skip
-    print(f"  reached at all: {int((grid.share > 0).sum())} voxels; in every orientation: "
-          f"{int((grid.share == 1).sum())}; mean share within reach: "
-          f"{grid.share.ravel()[grid.share.ravel() > 0].mean() if (grid.share > 0).any() else 0:.1%}")  # fmt: skip
+    reached = grid.share[grid.share > 0]
+    print(f"  reached at all: {reached.size} voxels; in every orientation: "
+          f"{int((grid.share == 1).sum())}; mean share of the voxels reached: "
+          f"{reached.mean() if reached.size else 0.0:.1%}")  # fmt: skip
     print("  wrote " + ", ".join(map(str, written)))
     return 0
 

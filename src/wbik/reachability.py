@@ -4,7 +4,7 @@ orientations that global IK reaches at its centre, within the joint limits.
 Every "reached" is an IK answer checked by the native loop's own forward kinematics (each
 axis within ``tolerance``), so a voxel is never called reachable without a configuration that
 reaches it; a voxel may be called unreachable when IK missed an answer (the restarts lower
-that; ``benchmarks/reachability.py`` measures it against a denser reference). The K
+that; ``benchmarks/distributed.py`` measures it against a denser reference). The K
 orientations are the same in every voxel: a super-Fibonacci spiral on SO(3) (Alexa, "Super-
 Fibonacci spirals", CVPR 2022), evenly spread for any K. Voxels farther from the chain's first
 joint than the sum of its link lengths are unreachable and not solved.
@@ -12,6 +12,7 @@ joint than the sum of its link lengths are unreachable and not solved.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections.abc import Callable
@@ -75,9 +76,15 @@ def _chain(robot: Robot, frame: str) -> tuple[np.ndarray, float]:
     for j in joints[:-1]:
         reach += float(np.linalg.norm(model.jointPlacements[j].translation))
     for j in joints:
-        if model.joints[j].shortname().startswith(("JointModelP", "JointModelPrismatic")):
+        kind = model.joints[j].shortname()
+        if kind in ("JointModelPX", "JointModelPY", "JointModelPZ") or "Prismatic" in kind:
             i = model.joints[j].idx_q
-            reach += float(max(abs(model.lowerPositionLimit[i]), abs(model.upperPositionLimit[i])))
+            travel = max(abs(model.lowerPositionLimit[i]), abs(model.upperPositionLimit[i]))
+            if not math.isfinite(travel) or travel > 1e3:
+                raise InvalidInputError(
+                    f"reachability: prismatic joint {model.names[j]!r} has no finite limits"
+                )
+            reach += float(travel)
     return origin, reach
 
 
@@ -126,7 +133,7 @@ class ReachabilityMap:
         from wbik.retarget.outputs import atomic_write
 
         path = Path(path)
-        meta = np.array([repr(self.settings)])
+        meta = np.array([json.dumps(self.settings)])
 
         def write(tmp: Path) -> None:
             with open(tmp, "wb") as f:
@@ -142,8 +149,6 @@ class ReachabilityMap:
     @classmethod
     def load(cls, path: str | Path) -> ReachabilityMap:
         """A map :meth:`save` wrote."""
-        import ast
-
         try:
             with np.load(path, allow_pickle=False) as d:
                 k = int(d["k"])
@@ -151,7 +156,7 @@ class ReachabilityMap:
                     str(d["robot"]), str(d["frame"]), float(d["voxel"]), d["origin"],
                     d["share"], d["orientations"],
                     np.unpackbits(d["reached"], axis=-1, count=k).astype(bool),
-                    ast.literal_eval(str(d["settings"][0])), float(d["seconds"]),
+                    json.loads(str(d["settings"][0])), float(d["seconds"]),
                 )  # fmt: skip
         except (KeyError, ValueError, OSError) as error:
             raise InvalidInputError(f"{path}: not a reachability map of wbik: {error}") from None
@@ -295,6 +300,8 @@ def reachability_map(
     robot.frame_id(frame)  # names it when unknown
     if not (isinstance(voxel, (int, float)) and 0.005 <= voxel <= 1.0):
         raise InvalidInputError(f"reachability: voxel must be in [0.005, 1] m, got {voxel!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**63:
+        raise InvalidInputError(f"reachability: seed must be an integer in [0, 2^63), got {seed!r}")
     k = int(orientations_per_voxel)
     if k < 1 or k != orientations_per_voxel:
         raise InvalidInputError(
@@ -314,7 +321,10 @@ def reachability_map(
     todo = np.flatnonzero(np.linalg.norm(points - centre, axis=1) <= reach)
     counters = todo[:, None].astype(np.uint64) * np.uint64(k) + np.arange(k, dtype=np.uint64)
     seeds = _splitmix(counters ^ _splitmix(np.uint64(seed) * np.ones(1, dtype=np.uint64)))
-    settings = {"tolerance": tolerance, "max_iterations": max_iterations, "restarts": restarts}
+    settings = {
+        "tolerance": float(tolerance), "max_iterations": int(max_iterations),
+        "restarts": int(restarts),
+    }  # fmt: skip
     chunks = [np.arange(i, min(i + VOXELS_PER_TASK, todo.size))
               for i in range(0, todo.size, VOXELS_PER_TASK)]  # fmt: skip
     reached = grid.reached.reshape(-1, k)
@@ -338,8 +348,8 @@ def reachability_map(
             store(c, reach_chunk(*args))
     grid.share = grid.reached.mean(axis=-1)
     grid.settings = {
-        **settings, "seed": seed, "collision": collision, "chain_origin": centre.tolist(),
-        "reach_bound": reach, "voxels_solved": int(todo.size),
+        **settings, "seed": int(seed), "collision": bool(collision),
+        "chain_origin": centre.tolist(), "reach_bound": reach, "voxels_solved": int(todo.size),
     }  # fmt: skip
     grid.seconds = time.perf_counter() - t0
     return grid

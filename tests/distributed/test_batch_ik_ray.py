@@ -33,7 +33,7 @@ def _stack(
     robot: wbik.Robot, frame: str, marker: str | None = None, driver: int | None = None
 ) -> wbik.Stack:
     """The batch's stack; with ``marker``, the first worker process (not ``driver``) to build
-    it is killed (SIGKILL) while its chunk runs: a worker that dies mid-run."""
+    it is killed (SIGKILL) as its chunk starts: a worker that dies mid-run."""
     if marker is not None and os.getpid() != driver and not os.path.exists(marker):
         Path(marker).write_text(str(os.getpid()))
         os.kill(os.getpid(), signal.SIGKILL)
@@ -67,7 +67,7 @@ def test_ray_batch_equals_the_serial_batch(ray_cluster):
 
 
 def test_a_killed_worker_changes_nothing(ray_cluster, tmp_path):
-    """A worker killed (SIGKILL) while its chunk runs: Ray runs the chunk again, and the
+    """A worker killed (SIGKILL) as it starts a chunk: Ray runs the chunk again, and the
     output equals the serial run's bit for bit."""
     ray_cluster.cloudpickle.register_pickle_by_value(sys.modules[__name__])
     robot, frame, goals = _problem(800, seed=5)

@@ -21,6 +21,12 @@ def _square_or_die(x: int, marker: str, driver: int) -> tuple[int, int]:
     return x * x, os.getpid()
 
 
+def _always_die_on_2(x: int, driver: int) -> int:
+    if x == 2 and os.getpid() != driver:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return x
+
+
 def _fail_on(x: int) -> int:
     if x == 2:
         raise KeyError(f"no item {x}")
@@ -45,6 +51,16 @@ def test_a_task_error_is_raised_as_itself(ray_cluster):
     ray_cluster.cloudpickle.register_pickle_by_value(sys.modules[__name__])
     with pytest.raises(KeyError, match="no item 2"):
         map_tasks(_fail_on, [(x,) for x in range(4)], workers=2)
+
+
+def test_a_task_whose_worker_always_dies_fails_alone(ray_cluster):
+    ray_cluster.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    out = map_tasks(
+        _always_die_on_2, [(x, os.getpid()) for x in range(4)], workers=2,
+        on_failure=lambda i, why: f"lost {i}: {why[:30]}",
+    )  # fmt: skip
+    assert out[:2] == [0, 1] and out[3] == 3
+    assert out[2].startswith("lost 2: its worker died 4 times")
 
 
 def test_an_open_session_is_used_and_left_open(ray_cluster):

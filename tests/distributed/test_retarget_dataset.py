@@ -3,6 +3,7 @@ clips left unfinished, a bad clip fails alone."""
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -67,6 +68,30 @@ def test_ray_dataset_equals_the_serial_run_and_resumes(ray_cluster, dataset, tmp
     np.testing.assert_array_equal(_q(ray_out, "a/walk"), _q(serial_out, "a/walk"))
     # The kept clips' metrics are read back, equal to the first run's.
     assert again["b/walk"].metrics.tracking_error == on_ray["b/walk"].metrics.tracking_error
+
+
+def test_resume_redoes_what_changed_and_skips_outputs(dataset, tmp_path):
+    """Serial: other options redo a finished clip (saying so), --redo redoes it, and files
+    under the output folder or hidden are not clips."""
+    dataset = Path(shutil.copytree(dataset, tmp_path / "clips"))
+    out = dataset / "retargeted"  # inside the dataset folder
+    (dataset / "a" / ".walk.npz.tmp99.npz").write_bytes(b"half")  # a hidden leftover
+    jobs = clip_jobs([str(dataset)], "auto", out)
+    assert [j.stem for j in jobs] == ["a/step", "a/walk", "b/walk"]
+    first = retarget_dataset(jobs[:1], RetargetOptions(out, qp="daqp", html=False, plot=False))
+    assert first["a/step"].metrics.frames == 32
+    assert [j.stem for j in clip_jobs([str(dataset)], "auto", out)] == [j.stem for j in jobs]
+    every2 = RetargetOptions(out, qp="daqp", every=2, html=False, plot=False)
+    second = retarget_dataset(jobs[:1], every2)
+    assert not second["a/step"].skipped and "other options" in second["a/step"].notice
+    assert second["a/step"].metrics.frames == 16
+    third = retarget_dataset(jobs[:1], every2)
+    assert third["a/step"].skipped and third["a/step"].metrics.frames == 16
+    q_before, marker = _q(out, "a/step"), done_marker(out, "a/step")
+    marker_time = marker.stat().st_mtime_ns
+    redo = retarget_dataset(jobs[:1], every2, resume=False)
+    assert not redo["a/step"].skipped and marker.stat().st_mtime_ns > marker_time
+    np.testing.assert_array_equal(_q(out, "a/step"), q_before)  # DAQP: the same bits again
 
 
 def test_a_bad_clip_fails_alone(ray_cluster, dataset, tmp_path, capsys):

@@ -147,6 +147,13 @@ def test_solve_ik_batch_equals_solve_ik_and_checks_its_input():
     pos = wbik.PositionTask(frame)
     points = np.array([g.translation for g in goals[:5]])
     out = wbik.solve_ik_batch(robot, wbik.Stack(levels=[[pos]]), points, tolerance=1e-6)
+    # A position target reads the translation only: whatever the rotation part holds.
+    junk = np.zeros((5, 4, 4))
+    junk[:, :3, 3] = points
+    junk[:, :3, :3] = np.nan
+    again = wbik.solve_ik_batch(robot, wbik.Stack(levels=[[pos]]), junk, tolerance=1e-6)
+    assert not again.invalid
+    np.testing.assert_array_equal(again.q, out.q)
     for q, p in zip(out.q[out.success], points[out.success]):
         pin.framesForwardKinematics(robot.model, data, q)
         assert np.abs(data.oMf[fid].translation - p).max() <= 1e-6

@@ -41,7 +41,8 @@ class Cluster:
     cpus: int
     #: The address connected to; ``None`` for a local cluster.
     address: str | None
-    #: Whether this run started the cluster (and shuts it down at the end).
+    #: Whether this call opened the session (started the local cluster, or connected to
+    #: ``address``), and so closes it at the end.
     started: bool
 
 
@@ -67,7 +68,9 @@ def cluster(workers: int | None = None, address: str | None = None) -> Iterator[
         A running cluster's address (``"auto"``, ``"ray://host:10001"``, ``"host:6379"``).
 
     A Ray session already open in this process (``ray.init`` called by the user) is used as
-    it is and left open; one this call starts is shut down when the block ends.
+    it is and left open (``address`` is then ignored); one this call opens (a local cluster it
+    starts, or its connection to ``address``) is closed when the block ends. Workers on another
+    machine read and write the paths they are given: a dataset needs a filesystem they share.
     """
     check_workers(workers)
     ray = _ray()
@@ -75,6 +78,7 @@ def cluster(workers: int | None = None, address: str | None = None) -> Iterator[
     if not ray.is_initialized():
         if address is not None:
             ray.init(address=address, logging_level=logging.WARNING)
+            started = True
         else:
             ray.init(
                 num_cpus=workers or os.cpu_count() or 1,
@@ -98,6 +102,7 @@ def map_tasks(
     address: str | None = None,
     progress: Callable[[int, int], None] | None = None,
     on_result: Callable[[int, Any], None] | None = None,
+    on_failure: Callable[[int, str], Any] | None = None,
 ) -> list[Any]:
     """``[fn(*args) for args in inputs]``, one Ray task each, on :func:`cluster`'s cluster.
 
@@ -106,8 +111,11 @@ def map_tasks(
     many are in flight (a worker has its next input at hand when it finishes one), on a
     larger one no more than ``workers``. ``on_result(i, result)`` and ``progress(done, total)``
     are called here as results arrive, in completion order; the list returned is in input
-    order. A task whose worker process dies is run again, up to :data:`RETRIES` times; an
-    exception raised by ``fn`` is raised here as itself, and the other tasks are cancelled.
+    order. A task whose worker process dies is run again, up to :data:`RETRIES` times; when
+    it has died every time, ``on_failure(i, why)`` gives its result, passed on to
+    ``on_result`` as any other (without ``on_failure``,
+    :class:`~wbik.WbikError` is raised). An exception raised by ``fn`` is raised here as
+    itself, and the other tasks are cancelled.
     """
     ray = _ray()
     n = len(inputs)
@@ -132,9 +140,10 @@ def map_tasks(
                     except ray.exceptions.RayTaskError as error:
                         raise error.as_instanceof_cause() from None
                     except ray.exceptions.RayError as error:
-                        raise WbikError(
-                            f"task {i} of {n} failed {RETRIES + 1} times on Ray: {error}"
-                        ) from None
+                        why = f"its worker died {RETRIES + 1} times on Ray: {error}"
+                        if on_failure is None:
+                            raise WbikError(f"task {i} of {n}: {why}") from None
+                        results[i] = on_failure(i, why)
                     done += 1
                     if on_result is not None:
                         on_result(i, results[i])

@@ -54,18 +54,25 @@ def _frames(text: str | None) -> tuple[int, int | None] | None:
         raise InvalidInputError(f"--frames: expected A:B (frame numbers), got {text!r}") from None
 
 
-def clip_jobs(items: list[str], terrain: str) -> list[ClipJob]:
+def clip_jobs(items: list[str], terrain: str, out: str | Path | None = None) -> list[ClipJob]:
     """The clips that ``wbik retarget``'s arguments name, each with its output name (relative
-    to the folder given, so that clips of one name in two subfolders stay apart) and terrain."""
+    to the folder given, so that clips of one name in two subfolders stay apart) and terrain,
+    as absolute paths (workers on other machines are given them). In a folder, files under
+    ``out`` (the outputs of a run) and hidden ones are left out."""
     from wbik.retarget.data import clips as find_clips
     from wbik.retarget.data import terrain_beside
     from wbik.retarget.dataset import ClipJob
 
     jobs: list[ClipJob] = []
     for item in items:
-        path = Path(item)
+        path = Path(item).resolve()
         if path.is_dir():
-            found = find_clips(path)
+            skip = None if out is None else Path(out).resolve()
+            found = [
+                clip for clip in find_clips(path)
+                if not any(part.startswith(".") for part in clip.relative_to(path).parts)
+                and (skip is None or not clip.resolve().is_relative_to(skip))
+            ]  # fmt: skip
             if not found:
                 raise InvalidInputError(f"{path}: no .npy, .npz or .bvh file in it")
             pairs = [(clip, clip.relative_to(path).with_suffix("").as_posix()) for clip in found]
@@ -79,7 +86,7 @@ def clip_jobs(items: list[str], terrain: str) -> list[ClipJob]:
             elif terrain == "auto":
                 urdf = terrain_beside(clip)
             else:
-                urdf = Path(terrain)
+                urdf = Path(terrain).resolve()
                 if not urdf.is_file():
                     raise InvalidInputError(f"--terrain: no such file: {urdf}")
             jobs.append(ClipJob(clip, stem, urdf))
@@ -91,12 +98,14 @@ def retarget_command(args: argparse.Namespace) -> int:
     from wbik.retarget.mapping import load_mapping
     from wbik.retarget.metrics import dataset_table, format_table
 
-    jobs = clip_jobs(args.clips, args.terrain)
+    jobs = clip_jobs(args.clips, args.terrain, args.out)
     if args.every < 1:
         raise InvalidInputError(f"--every: expected a positive integer, got {args.every}")
     load_mapping(args.mapping)  # a bad mapping fails here, before any clip
+    mapping = Path(args.mapping)
     options = RetargetOptions(
-        out=Path(args.out), mapping=args.mapping, fps=args.fps, window=_frames(args.frames),
+        out=Path(args.out).resolve(),
+        mapping=str(mapping.resolve()) if mapping.suffix == ".toml" else args.mapping, fps=args.fps, window=_frames(args.frames),
         every=args.every, substeps=args.substeps, qp=args.qp, html=not args.no_html,
         plot=not args.no_plot,
     )  # fmt: skip
@@ -108,6 +117,8 @@ def retarget_command(args: argparse.Namespace) -> int:
         if outcome.error is not None:
             say(f"{outcome.stem}: FAILED: {outcome.error}")
             return
+        if outcome.notice:
+            say(f"{outcome.stem}: {outcome.notice}")
         m = outcome.metrics
         assert m is not None  # a clip that did not fail has its metrics
         lines = [f"{outcome.stem}: {m.frames} frames, {outcome.scene}, "

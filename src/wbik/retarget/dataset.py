@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from wbik.distributed.engine import map_tasks
-from wbik.exceptions import WbikError
+from wbik.exceptions import InvalidInputError, WbikError
 from wbik.retarget.metrics import RetargetMetrics
 from wbik.retarget.motion import load_motion
 from wbik.retarget.outputs import write_outputs
@@ -66,6 +66,8 @@ class ClipOutcome:
     skipped: bool = False
     seconds: float = 0.0
     scene: str = ""
+    #: Why a clip finished before was done again (other options, a file that changed), or "".
+    notice: str = ""
 
 
 def done_marker(out: Path, stem: str) -> Path:
@@ -73,9 +75,23 @@ def done_marker(out: Path, stem: str) -> Path:
     return out / f"{stem}_metrics.json"
 
 
-#: Retargeters built in this process, by (mapping, terrain, qp, substeps): a worker that
-#: runs many clips of one scene loads the robot and the terrain once.
+def run_record(job: ClipJob, options: RetargetOptions) -> dict[str, object]:
+    """What a clip's outputs were made from (the clip file, its size and time, the terrain and
+    the options): a resumed run keeps outputs only when this is unchanged."""
+    stat = job.clip.stat()
+    return {
+        "clip": str(job.clip.resolve()), "size": stat.st_size, "mtime_ns": stat.st_mtime_ns,
+        "terrain": None if job.terrain is None else str(job.terrain.resolve()),
+        "mapping": options.mapping, "fps": options.fps,
+        "window": None if options.window is None else list(options.window),
+        "every": options.every, "substeps": options.substeps, "qp": options.qp,
+    }  # fmt: skip
+
+
+#: Retargeters built in this process, by (mapping, terrain, qp, substeps), the last few: a
+#: worker that runs many clips of one scene loads the robot and the terrain once.
 _RETARGETERS: dict[tuple[str, str, str, int], Retargeter] = {}
+_KEEP = 8
 
 
 def retarget_clip(
@@ -89,6 +105,8 @@ def retarget_clip(
     """
     t0 = time.perf_counter()
     outcome = ClipOutcome(job.stem)
+    # A clip being done again is unfinished until its new outputs are all written.
+    done_marker(options.out, job.stem).unlink(missing_ok=True)
     outcome.scene = f"terrain {job.terrain.name}" if job.terrain is not None else "flat floor"
     try:
         key = (options.mapping, str(job.terrain), options.qp, options.substeps)
@@ -98,6 +116,8 @@ def retarget_clip(
             retargeter = Retargeter(
                 options.mapping, terrain, qp=options.qp, substeps=options.substeps
             )
+            if len(_RETARGETERS) >= _KEEP:
+                del _RETARGETERS[next(iter(_RETARGETERS))]  # the oldest
             _RETARGETERS[key] = retargeter
         motion = load_motion(job.clip, skeleton=retargeter.mapping.skeleton, fps=options.fps)
         if options.window is not None:
@@ -110,7 +130,7 @@ def retarget_clip(
         outcome.conflicts = dict(result.conflicts)
         outcome.written = write_outputs(
             result, options.out, job.stem, html=options.html, plot=options.plot,
-            metrics=outcome.metrics,
+            metrics=outcome.metrics, run=run_record(job, options),
         )  # fmt: skip
     except (WbikError, OSError, ValueError) as error:
         outcome.error = f"{job.clip}: {error}"
@@ -133,8 +153,10 @@ def retarget_dataset(
 ) -> dict[str, ClipOutcome]:
     """Retarget ``jobs``, one task each; the outcomes by stem, in the jobs' order.
 
-    With ``resume`` (default) a clip whose outputs are finished (:func:`done_marker`) is not
-    done again; its metrics are read back. ``workers`` or ``address`` run the clips on Ray
+    With ``resume`` (default) a clip whose outputs are finished (:func:`done_marker`) from the
+    same clip file and options (:func:`run_record`) is not done again; its metrics are read
+    back. A finished clip made otherwise, or whose metrics do not read, is done again (its
+    ``notice`` says why). ``workers`` or ``address`` run the clips on Ray
     (:mod:`wbik.distributed`; a worker that dies has its clip run again), largest file
     first so that no worker is left with a long clip at the end; otherwise they run here in
     order. ``progress(done, total)`` counts clips, skipped ones included;
@@ -147,20 +169,28 @@ def retarget_dataset(
         raise WbikError(f"two clips would write the same outputs: {', '.join(twice)}")
     outcomes: dict[str, ClipOutcome] = {}
     todo: list[ClipJob] = []
+    notices: dict[str, str] = {}
     for job in jobs:
         marker = done_marker(options.out, job.stem)
         if resume and marker.is_file():
-            outcomes[job.stem] = ClipOutcome(
-                job.stem, metrics=RetargetMetrics.load_json(marker), skipped=True
-            )
-        else:
-            todo.append(job)
+            if RetargetMetrics.load_run(marker) != run_record(job, options):
+                notices[job.stem] = "done again: made from another file or other options"
+            else:
+                try:
+                    outcomes[job.stem] = ClipOutcome(
+                        job.stem, metrics=RetargetMetrics.load_json(marker), skipped=True
+                    )
+                    continue
+                except InvalidInputError as error:
+                    notices[job.stem] = f"done again: {error}"
+        todo.append(job)
     total, done = len(jobs), len(jobs) - len(todo)
     if progress is not None and done:
         progress(done, total)
 
     def finished(outcome: ClipOutcome) -> None:
         nonlocal done
+        outcome.notice = notices.get(outcome.stem, "")
         outcomes[outcome.stem] = outcome
         done += 1
         if on_outcome is not None:
@@ -170,9 +200,13 @@ def retarget_dataset(
 
     if workers is not None or address is not None:
         todo.sort(key=lambda job: -os.path.getsize(job.clip))
+
+        def lost(i: int, why: str) -> ClipOutcome:  # its worker died every time it ran it
+            return ClipOutcome(todo[i].stem, error=f"{todo[i].clip}: {why}")
+
         map_tasks(
             retarget_clip, [(job, options) for job in todo], workers=workers, address=address,
-            on_result=lambda _, outcome: finished(outcome),
+            on_result=lambda _, outcome: finished(outcome), on_failure=lost,
         )  # fmt: skip
     else:
         for job in todo:

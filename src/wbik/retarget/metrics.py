@@ -78,11 +78,22 @@ class RetargetMetrics:
         out.pop("series")
         return out
 
-    def save_json(self, path: str | Path) -> Path:
-        """Write :meth:`as_dict` to ``path``."""
+    def save_json(self, path: str | Path, run: dict[str, object] | None = None) -> Path:
+        """Write :meth:`as_dict` to ``path``, with ``run`` (what produced them: clip and
+        options, for a resumed dataset run to compare) under the key ``"run"``."""
         path = Path(path)
-        path.write_text(json.dumps(self.as_dict(), indent=2) + "\n", encoding="utf-8")
+        values = self.as_dict() if run is None else {**self.as_dict(), "run": run}
+        path.write_text(json.dumps(values, indent=2) + "\n", encoding="utf-8")
         return path
+
+    @staticmethod
+    def load_run(path: str | Path) -> dict[str, object] | None:
+        """The ``run`` record :meth:`save_json` wrote beside the metrics, or ``None``."""
+        try:
+            run = json.loads(Path(path).read_text(encoding="utf-8")).get("run")
+        except (OSError, ValueError, AttributeError):
+            return None
+        return run if isinstance(run, dict) else None
 
     @classmethod
     def load_json(cls, path: str | Path) -> RetargetMetrics:
@@ -90,8 +101,9 @@ class RetargetMetrics:
         path = Path(path)
         try:
             values = json.loads(path.read_text(encoding="utf-8"))
+            values.pop("run", None)
             return cls(**values)
-        except (ValueError, TypeError) as error:
+        except (OSError, ValueError, TypeError, AttributeError) as error:
             raise InvalidInputError(f"{path}: not a metrics file of wbik: {error}") from None
 
     def table(self) -> str:

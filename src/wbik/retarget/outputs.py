@@ -109,9 +109,11 @@ def write_outputs(
     html: bool = True,
     plot: bool = True,
     metrics: RetargetMetrics | None = None,
+    run: dict[str, object] | None = None,
 ) -> dict[str, Path]:
-    """Write ``STEM.npz``, ``STEM.csv``, ``STEM_metrics.json``, ``STEM_metrics.txt`` and, when
-    asked, ``STEM.png`` and ``STEM.html`` into ``out_dir``; returns them by kind."""
+    """Write ``STEM.npz``, ``STEM.csv``, ``STEM_metrics.txt``, when asked ``STEM.png`` and
+    ``STEM.html``, and last ``STEM_metrics.json`` (with ``run`` in it, see
+    :meth:`RetargetMetrics.save_json`) into ``out_dir``; returns them by kind."""
     out = Path(out_dir)
     stem = stem or Path(result.source).stem or "clip"
     metrics = metrics if metrics is not None else result.metrics()
@@ -132,5 +134,5 @@ def write_outputs(
         out / f"{stem}_metrics.txt",
         lambda p: p.write_text(metrics.table() + "\n", encoding="utf-8"),
     )
-    files["json"] = atomic_write(out / f"{stem}_metrics.json", metrics.save_json)
+    files["json"] = atomic_write(out / f"{stem}_metrics.json", lambda p: metrics.save_json(p, run))
     return files
