@@ -12,7 +12,7 @@ from __future__ import annotations
 import difflib
 import math
 import numbers
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -144,3 +144,11 @@ def check_rotation(R: np.ndarray, what: str) -> None:
         raise InvalidInputError(
             f"{what} is a reflection, not a rotation: det R = {det:.6g} (a rotation has det +1)"
         )
+
+
+def split_names(values: Sequence[str] | None) -> list[str] | None:
+    """Command-line names given with spaces or commas between: ``["a,b", "c"]`` -> ``["a",
+    "b", "c"]``; ``None`` stays ``None``."""
+    if values is None:
+        return None
+    return [v.strip() for item in values for v in item.split(",") if v.strip()]

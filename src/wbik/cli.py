@@ -42,16 +42,23 @@ DEMO_SCENARIO = "talos_reach"
 
 
 def _robots(args: argparse.Namespace) -> int:
-    from wbik.robot import load_robot, robot_names, robot_spec
+    from wbik.robot import is_robot_file, load_robot, robot_names, robot_spec
 
     if args.name:
         robot = load_robot(args.name)
-        spec = robot_spec(args.name)
+        if is_robot_file(args.name):
+            spec = getattr(robot, "spec", None) or {"file": str(Path(args.name).resolve())}
+        else:
+            spec = robot_spec(args.name)
         print(f"{robot.name}: {robot.description}")
         print(f"  family        {robot.family}")
         print(f"  base          {robot.base}")
         print(f"  nq / nv       {robot.nq} / {robot.nv}")
-        print(f"  urdf          {spec['urdf']}")
+        print(
+            f"  urdf          {spec['urdf']}"
+            if "urdf" in spec
+            else f"  file          {spec['file']}"
+        )
         if "srdf" in spec:
             print(f"  srdf          {spec['srdf']}")
         print(f"  limited joints {robot.limited_q.size} of {robot.model.njoints - 1}")
@@ -75,20 +82,34 @@ def _robots(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_scenario(source: str, qp: str | None, duration: float | None) -> ScenarioResult:
+def _run_scenario(
+    source: str,
+    qp: str | None,
+    duration: float | None,
+    dt: float | None = None,
+    quiet: bool = False,
+) -> ScenarioResult:
     from wbik.scenario import load_stack
 
     scenario = load_stack(source)
+    if dt is not None:
+        if not (dt > 0 and math.isfinite(dt)) or dt > scenario.duration:
+            raise WbikError(
+                f"--dt must be finite, > 0 and at most the duration ({scenario.duration:g} s), "
+                f"got {dt:g}"
+            )
+        scenario.dt = dt
     steps = None
     if duration is not None:
         if not (duration > 0 and math.isfinite(duration)):
             raise WbikError(f"--duration must be finite and > 0 seconds, got {duration:g}")
         steps = max(int(round(duration / scenario.dt)), 1)
-    bar = ProgressBar(f"{scenario.name} ({qp or scenario.qp})")
+    bar = None if quiet else ProgressBar(f"{scenario.name} ({qp or scenario.qp})")
     try:
         result = scenario.run(qp, steps=steps, progress=bar)
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
     return result
 
 
@@ -98,7 +119,11 @@ def _report(
     default_html: Path | None = None,
     default_plot: Path | None = None,
 ) -> int:
-    print(result.summary())
+    if getattr(args, "quiet", False):
+        verdict = "passed" if result.passed else "FAILED"
+        print(f"{result.scenario.name} ({result.qp}): {verdict}")
+    else:
+        print(result.summary())
     html_path = args.html or default_html
     plot_path = args.plot or default_plot
     written = []
@@ -138,7 +163,7 @@ def _run(args: argparse.Namespace) -> int:
     if not args.scenario:
         raise WbikError("wbik run needs a SCENARIO (a shipped name or a .toml path); see --list")
     resolve_scenario(args.scenario)
-    result = _run_scenario(args.scenario, args.qp, args.duration)
+    result = _run_scenario(args.scenario, args.qp, args.duration, args.dt, args.quiet)
     return _report(result, args)
 
 
@@ -162,9 +187,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="wbik", description="Whole-body inverse kinematics with strict task priorities."
     )
+    from wbik import __version__
+
+    parser.add_argument("--version", action="version", version=f"wbik {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("robots", help="list the robot registry, or detail one robot")
-    p.add_argument("name", nargs="?", help="robot to detail")
+    p.add_argument("name", nargs="?",
+                   help="robot to detail: a registry name or a robot file (.urdf, .xml, .toml)")  # fmt: skip
     p.set_defaults(func=_robots)
 
     p = sub.add_parser(
@@ -178,6 +207,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", metavar="FILE", help="write a plot of errors and solve times (PNG)")
     p.add_argument("--json", metavar="FILE", help="write the results as JSON")
     p.add_argument("--duration", type=float, metavar="S", help="run S seconds instead")
+    p.add_argument("--dt", type=float, metavar="S", help="step of S seconds instead")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar and no summary table: the verdict only")  # fmt: skip
     p.add_argument("--list", action="store_true", help="list the shipped scenarios")
     p.set_defaults(func=_run)
 

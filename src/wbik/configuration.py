@@ -106,6 +106,15 @@ class Configuration:
     """
 
     def __init__(self, robot: Robot, q: np.ndarray | None = None) -> None:
+        if not isinstance(robot, Robot):
+            hint = (
+                "; wrap a Pinocchio model: wbik.Configuration(wbik.Robot(model))"
+                if isinstance(robot, pin.Model)
+                else ""
+            )
+            raise InvalidInputError(
+                f"Configuration: expected a wbik.Robot, got {type(robot).__name__}{hint}"
+            )
         self.robot = robot
         self.model = robot.model
         self.data = robot.model.createData()

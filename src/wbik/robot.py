@@ -15,6 +15,7 @@ robot comes back through this module's ``_rebuild``, under the registry's lock.
 from __future__ import annotations
 
 import functools
+import os
 import pickle
 import sys
 import threading
@@ -444,21 +445,65 @@ _KNOWN_KEYS = {
 _LOAD_LOCK = threading.RLock()
 
 
-def load_robot(name: str) -> Robot:
-    """Load registry robot ``name`` (``wbik robots`` lists them). Loaded once, then shared.
+#: What :func:`load_robot` reads as a file, not a registry name: URDF, MJCF, robot TOML.
+ROBOT_FILE_SUFFIXES = (".urdf", ".xml", ".mjcf", ".toml")
+
+
+def is_robot_file(name: str | os.PathLike[str]) -> bool:
+    """Whether :func:`load_robot` takes ``name`` as a file (a path, or a robot-file suffix)."""
+    return isinstance(name, os.PathLike) or Path(name).suffix.lower() in ROBOT_FILE_SUFFIXES
+
+
+def load_robot(name: str | os.PathLike[str]) -> Robot:
+    """Load registry robot ``name`` (``wbik robots`` lists them), or a robot file. Loaded once,
+    then shared.
 
     The file ``robots/NAME.toml`` names the URDF and SRDF inside example-robot-data, the base
     joint, frames by role, the reference posture, velocity limits and joints to lock; see the
-    README's "Robot files" section. Thread-safe: concurrent first calls load it once.
+    README's "Robot files" section. A path to your own robot may be given instead: a URDF
+    (``.urdf``, fixed base: :meth:`Robot.from_urdf` takes more options), an MJCF (``.xml``,
+    ``.mjcf``) or a robot TOML file with the registry's keys, whose ``urdf`` and ``srdf`` are
+    relative to the TOML file (or else inside example-robot-data). Thread-safe: concurrent
+    first calls load it once.
     """
     with _LOAD_LOCK:
-        return _load_robot(name)
+        if is_robot_file(name):
+            return _load_robot_file(str(Path(name).resolve()))
+        return _load_robot(str(name))
+
+
+@functools.cache
+def _load_robot_file(path: str) -> Robot:
+    file = Path(path)
+    if not file.is_file():
+        raise InvalidInputError(f"no such robot file: {file}")
+    suffix = file.suffix.lower()
+    if suffix == ".urdf":
+        robot = Robot.from_urdf(file, package_dirs=[file.parent, file.parent.parent])
+    elif suffix in (".xml", ".mjcf"):
+        robot = Robot.from_mjcf(file)
+    else:
+        with file.open("rb") as f:
+            try:
+                spec = tomllib.load(f)
+            except tomllib.TOMLDecodeError as exc:
+                raise InvalidInputError(f"{file}: {exc}") from exc
+        spec.setdefault("name", file.stem)
+        robot = _robot_from_spec(spec, str(file), file.parent)
+        robot._recipe = ("registry", path)
+    return robot
 
 
 @functools.cache
 def _load_robot(name: str) -> Robot:
-    spec = robot_spec(name)
-    where = f"robots/{name}.toml"
+    robot = _robot_from_spec(robot_spec(name), f"robots/{name}.toml", None)
+    robot._recipe = ("registry", name)
+    return robot
+
+
+def _robot_from_spec(spec: dict[str, Any], where: str, folder: Path | None) -> Robot:
+    """The robot a registry entry describes; ``folder``: where a robot file's own URDF and
+    SRDF are looked for first (``None``: example-robot-data only)."""
     unknown = set(spec) - _KNOWN_KEYS
     if unknown:
         raise InvalidInputError(f"{where}: unknown key(s) {sorted(unknown)}")
@@ -468,12 +513,21 @@ def _load_robot(name: str) -> Robot:
     if spec["family"] not in FAMILIES:
         raise InvalidInputError(f"{where}: family must be one of {FAMILIES}")
     erd = example_robot_data_dir()
+
+    def find(key: str) -> Path:
+        own = folder / spec[key] if folder is not None else None
+        found = own if own is not None and own.is_file() else erd / spec[key]
+        if not found.is_file():
+            raise InvalidInputError(f"{where}: {key}: no such file {spec[key]!r}")
+        return found
+
     posture = spec.get("reference_posture", {})
+    dirs = [erd.parent.parent] if folder is None else [folder, folder.parent, erd.parent.parent]
     robot = Robot.from_urdf(
-        erd / spec["urdf"],
+        find("urdf"),
         base=spec["base"],
-        srdf=erd / spec["srdf"] if "srdf" in spec else None,
-        package_dirs=[erd.parent.parent],
+        srdf=find("srdf") if "srdf" in spec else None,
+        package_dirs=dirs,
         lock_joints=spec.get("lock_joints", []),
         reference=posture.get("srdf_state"),
         joint_values=posture.get("joints"),
@@ -486,7 +540,6 @@ def _load_robot(name: str) -> Robot:
         description=spec.get("description", ""),
     )
     robot.spec = spec
-    robot._recipe = ("registry", name)
     return robot
 
 

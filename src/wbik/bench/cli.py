@@ -3,7 +3,7 @@
 * ``wbik bench [SCENARIO ...] [--qp A,B] [--start warm,cold] [--steps N] [--peers [P,Q]]
   [--json F] [--plot F] [--markdown F] [--save-qps DIR]``: every scenario (all of ``tasks/``
   by default) x backend x start; a table on stdout, progress on stderr.
-* ``wbik bench reach [--robots ur5,panda] [--targets N] [--seed S] [--budget-ms 5]
+* ``wbik bench reach [--robots ur5 panda] [--targets N] [--seed S] [--budget-ms 5]
   [--starts mid,random] [--clock cpu|wall] [--no-rtb] [--batch ROBOT|none] [--json F]``: the
   TRAC-IK reach protocol, with Robotics Toolbox's ``ik_LM`` on the same targets (skipped,
   named, when it is not installed) and ``PosePlan.solve_batch``'s throughput.
@@ -20,18 +20,12 @@ import argparse
 import shlex
 from functools import partial
 
+from wbik._checks import split_names
 from wbik._progress import ProgressBar
 from wbik.exceptions import InvalidInputError
 
 #: Words after ``wbik bench`` that select a mode instead of naming a scenario.
 MODES = ("reach", "qps", "methods")
-
-
-def _names(values: list[str] | None) -> list[str] | None:
-    """``["a,b", "c"]`` -> ``["a", "b", "c"]``; ``None`` stays ``None``."""
-    if values is None:
-        return None
-    return [v.strip() for item in values for v in item.split(",") if v.strip()]
 
 
 def add_bench_arguments(p: argparse.ArgumentParser) -> None:
@@ -90,7 +84,7 @@ def bench(args: argparse.Namespace, argv: list[str] | None = None) -> int:
     from wbik.bench import report
     from wbik.bench.scenarios import run_bench
 
-    starts = _names([args.start]) or []
+    starts = split_names([args.start]) or []
     for s in starts:
         if s not in ("warm", "cold"):
             raise InvalidInputError(f"--start takes warm and/or cold, got {s!r}")
@@ -99,10 +93,10 @@ def bench(args: argparse.Namespace, argv: list[str] | None = None) -> int:
     quiet = args.quiet
     log = (lambda line: None) if quiet else report.log_line
     factory = None if quiet else ProgressBar
-    peers = None if args.peers is None else _names([args.peers])
+    peers = None if args.peers is None else split_names([args.peers])
     result = run_bench(
         args.scenario or None,
-        _names(args.qp),
+        split_names(args.qp),
         starts=starts,
         steps=args.steps,
         shortcut=args.shortcut,
@@ -157,7 +151,11 @@ def reach(argv: list[str]) -> int:
         "mid-range (and random) starts, a time budget, 1e-5 on all six pose axes.",
     )
     p.add_argument(
-        "--robots", action="append", metavar="A,B", help=f"robots (default: {', '.join(ROBOTS)})"
+        "--robots",
+        nargs="+",
+        action="extend",
+        metavar="NAME",
+        help=f"robots, spaces or commas between (default: {', '.join(ROBOTS)})",
     )
     p.add_argument("--targets", type=int, default=10_000, help="targets per robot (10000)")
     p.add_argument("--seed", type=int, default=0, help="seed of targets, starts and restarts")
@@ -188,11 +186,11 @@ def reach(argv: list[str]) -> int:
     args = p.parse_args(argv)
     if args.targets < 1 or not args.budget_ms > 0 or not args.tolerance > 0:
         raise InvalidInputError("--targets must be >= 1, --budget-ms and --tolerance > 0")
-    starts = _names([args.starts]) or []
+    starts = split_names([args.starts]) or []
     for s in starts:
         if s not in ("mid", "random"):
             raise InvalidInputError(f"--starts takes mid and/or random, got {s!r}")
-    robots = _names(args.robots) or list(ROBOTS)
+    robots = split_names(args.robots) or list(ROBOTS)
     from wbik.robot import robot_names
 
     batch = None if args.batch.lower() == "none" else args.batch
@@ -260,7 +258,7 @@ def qps(argv: list[str]) -> int:
     log = (lambda line: None) if args.quiet else report.log_line
     try:
         result = replay(
-            args.paths, _names(args.qp), cold=args.cold, primal_tol=args.primal_tol, log=log
+            args.paths, split_names(args.qp), cold=args.cold, primal_tol=args.primal_tol, log=log
         )
     except (FileNotFoundError, ValueError) as exc:
         raise InvalidInputError(str(exc)) from None

@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, Any, TextIO, cast
 
 import numpy as np
 
+from wbik._checks import split_names
 from wbik.classic.base import IKMethod
 from wbik.classic.result import ClassicIKResult
 from wbik.classic.target import parse_target
@@ -94,7 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="wbik bench methods",
         description="Compare the classical IK methods and the QP stack on random targets.",
     )
-    parser.add_argument("--robots", nargs="+", default=list(DEFAULT_ROBOTS), help="registry robots")
+    parser.add_argument("--robots", nargs="+", action="extend", metavar="NAME",
+                        help="registry robots, spaces or commas between (default: "
+                        f"{' '.join(DEFAULT_ROBOTS)})")  # fmt: skip
     parser.add_argument("--targets", type=int, default=200, help="targets per robot (default 200)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the targets")
     parser.add_argument("--tolerance", type=float, default=1e-6, help="success threshold [m, rad]")
@@ -375,7 +378,7 @@ def main(argv: list[str] | None = None) -> int:
     progress = Progress(quiet=args.quiet)
     sections = []
     t0 = time.perf_counter()
-    for name in args.robots:
+    for name in split_names(args.robots) or list(DEFAULT_ROBOTS):
         try:
             section = run_robot(name, args, progress)
         except WbikError as exc:

@@ -16,7 +16,7 @@ from wbik._resources import tasks_dir
 from wbik.configuration import Configuration, unit_norm_groups
 from wbik.exceptions import InvalidInputError
 from wbik.limits import AccelerationLimits, JointLimits, VelocityLimits
-from wbik.robot import load_robot, robot_names
+from wbik.robot import is_robot_file, load_robot, robot_names
 from wbik.scenario.motions import Target
 from wbik.scenario.reader import KeyPath, Reader, ScenarioError, describe, format_key
 from wbik.scenario.results import Criteria
@@ -71,7 +71,10 @@ _TOP_KEYS = (
     "name", "description", "robot", "duration", "dt", "qp", "hard", "levels", "tasks",
     "initial", "solver", "limits", "obstacles", "success",
 )  # fmt: skip
-_SOLVER_KEYS = ("damping", "shortcut", "strict", "tolerance", "eps", "contact_refinement")
+_SOLVER_KEYS = (
+    "damping", "shortcut", "strict", "tolerance", "eps", "contact_refinement", "polish",
+    "fallback", "jit",
+)  # fmt: skip
 _SUCCESS_KEYS = (
     "final_error", "max_error", "max_drift", "min_travel", "min_clearance", "within_limits",
     "max_infeasible_steps", "max_degraded_steps",
@@ -122,13 +125,23 @@ class _Loader:
         name = r.string(r.get(doc, "name", ("name",), self.path.stem), ("name",))
         description = r.string(r.get(doc, "description", (), ""), ("description",))
         robot_name = r.string(r.get(doc, "robot", ()), ("robot",))
-        if robot_name not in robot_names():
+        if is_robot_file(robot_name):  # your own robot: a path relative to this file
+            robot_file = (Path(self.path).parent / robot_name).resolve()
+            if not robot_file.is_file():
+                raise r.error(("robot",), f"no such robot file: {robot_file}")
+            try:
+                self.robot = robot = load_robot(robot_file)
+            except InvalidInputError as exc:
+                raise r.error(("robot",), str(exc)) from None
+        elif robot_name not in robot_names():
             raise r.error(
                 ("robot",),
                 f"unknown robot {robot_name!r}{did_you_mean(robot_name, robot_names())}; "
-                f"expected one of: {', '.join(robot_names())}",
+                f"expected one of: {', '.join(robot_names())}, or a robot file (.urdf, .xml, "
+                ".toml) relative to this file",
             )
-        self.robot = robot = load_robot(robot_name)
+        else:
+            self.robot = robot = load_robot(robot_name)
         self.duration = r.number(r.get(doc, "duration", ()), ("duration",), positive=True, unit="s")
         dt = r.number(r.get(doc, "dt", (), 0.01), ("dt",), positive=True, unit="s")
         if dt > self.duration:
@@ -360,9 +373,20 @@ class _Loader:
         for k in ("tolerance", "eps"):
             if k in spec:
                 out[k] = r.number(spec[k], ("solver", k), positive=True)
-        for k in ("shortcut", "strict", "contact_refinement"):
+        for k in ("shortcut", "strict", "contact_refinement", "polish", "jit"):
             if k in spec:
                 out[k] = r.boolean(spec[k], ("solver", k))
+        if "fallback" in spec:
+            # A backend name, or "none" (TOML has no null) to report uncertified levels.
+            name = r.string(spec["fallback"], ("solver", "fallback"))
+            if name != "none":
+                from wbik.qp import make_backend
+
+                try:
+                    make_backend(name, 1e-9)
+                except InvalidInputError as exc:
+                    raise r.error(("solver", "fallback"), str(exc)) from None
+            out["fallback"] = None if name == "none" else name
         return out
 
     def _criteria(self, spec: Any, tasks: dict[str, Task]) -> Criteria:
