@@ -18,7 +18,8 @@ from wbik.classic import METHODS, ClassicIKResult, make_method, solve
 from wbik.classic.compare import main
 from wbik.exceptions import InvalidInputError
 
-UR5_METHODS = [m for m in METHODS if m != "planar-2link"]
+# The learned methods (approximate alone) have their own tests in test_classic_learned.py.
+UR5_METHODS = [m for m in METHODS if m not in ("planar-2link", "learned", "learned+qp")]
 
 
 def independent_errors(robot, frame, q, target: pin.SE3) -> tuple[float, float]:
@@ -72,6 +73,17 @@ def test_restarts_and_the_solve_helper():
     assert max(r.info["attempts"] for r in multi) > 1 or all(single)
     with pytest.raises(InvalidInputError, match="unknown IK method"):
         make_method("simulated-annealing", robot)
+    # The learned methods by name: the network trained as asked, then the QP warm-started.
+    from wbik.classic.learned import LearnedIK, LearnedWarmStartIK
+
+    learned = make_method("learned", robot, "tool0", samples=500, epochs=2)
+    assert isinstance(learned, LearnedIK) and learned.net is not None
+    both = make_method(
+        "learned+qp", robot, "tool0", samples=500, epochs=2, tolerance=1e-6, restarts=10
+    )
+    assert isinstance(both, LearnedWarmStartIK) and both.learned.net is not None
+    res = both.solve(targets[0], robot.q_ref)
+    assert res.success and independent_errors(robot, "tool0", res.q, targets[0])[0] <= 1e-6
     with pytest.raises(InvalidInputError, match="restarts"):
         make_method("dls", robot, restarts=-1)
 

@@ -187,3 +187,27 @@ def test_start_outside_never_goes_further_out(name, joint, backend, shortcut):
     others = iq != idx
     assert np.all(conf.q[iq][others] >= lo_all[others] - LIMIT_TOL)
     assert np.all(conf.q[iq][others] <= hi_all[others] + LIMIT_TOL)
+
+
+def test_a_joint_resting_on_its_limit_is_reported_active():
+    """A joint on its lower limit that the posture pulls further down stays there (dq = 0)
+    step after step, and every step names its lower bound in ``active`` (not only the step
+    that brought it there)."""
+    robot = wbik.load_robot("ur5")
+    q = robot.q_ref.copy()
+    j = robot.joint_id("elbow_joint")
+    i = robot.model.joints[j].idx_q
+    q[i] = robot.model.lowerPositionLimit[i]
+    conf = wbik.Configuration(robot, q)
+    posture = wbik.PostureTask()
+    target = robot.q_ref.copy()
+    target[i] = robot.model.lowerPositionLimit[i] - 1.0  # beyond the limit
+    posture.set_target(target)
+    solver = wbik.Solver(wbik.Stack(levels=[[posture]]))
+    for _ in range(5):
+        result = solver.step(conf, 0.01)
+        assert abs(result.velocity[robot.model.joints[j].idx_v]) <= 1e-12
+        assert "elbow_joint lower bound" in result.active
+        assert "elbow_joint upper bound" not in result.active
+        conf.integrate_inplace(result.velocity, 0.01)
+    assert conf.q[i] == pytest.approx(robot.model.lowerPositionLimit[i], abs=1e-12)

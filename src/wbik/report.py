@@ -122,7 +122,8 @@ class StepResult:
 
     @property
     def active(self) -> list[str]:
-        """Box bounds active at the solution (``"<joint> upper bound"``)."""
+        """Box bounds active at the solution (``"<joint> upper bound"``): those the step's
+        ``dq`` meets, a joint resting on its limit included."""
         return active_bounds(self._robot, self.dq, *self._bounds)
 
     def level_residual(self, level: int) -> float:
@@ -148,9 +149,11 @@ def task_report(
 def active_bounds(
     robot: Robot, dq: np.ndarray, lb: np.ndarray, ub: np.ndarray, tol: float = 1e-9
 ) -> list[str]:
+    """The bounds of the box ``lb <= dq <= ub`` that ``dq`` meets (within ``tol``), named by
+    joint: a joint resting on a limit (bound 0, ``dq`` 0) among them."""
     names: list[str] = []
-    at_lo = np.flatnonzero(np.isfinite(lb) & (dq <= lb + tol) & (lb < 0))
-    at_hi = np.flatnonzero(np.isfinite(ub) & (dq >= ub - tol) & (ub > 0))
+    at_lo = np.flatnonzero(np.isfinite(lb) & (dq <= lb + tol))
+    at_hi = np.flatnonzero(np.isfinite(ub) & (dq >= ub - tol))
     if at_lo.size or at_hi.size:
         owner: dict[int, str] = {}
         for jid in range(1, robot.model.njoints):

@@ -23,6 +23,7 @@ Every ``method.solve(target, q0)`` returns a :class:`ClassicIKResult` (``q``, ``
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -45,8 +46,23 @@ from wbik.exceptions import InvalidInputError
 if TYPE_CHECKING:
     from wbik.robot import Robot
 
+
 #: Method name -> (class, default keyword arguments).
-METHODS: dict[str, tuple[type[IKMethod], dict[str, Any]]] = {
+def _learned_qp(robot: Robot, frame: str | None = None, **options: Any) -> IKMethod:
+    """``learned+qp``: a :class:`~wbik.classic.learned.LearnedIK` trained with the training
+    options (``mode``, ``hidden``, ``samples``, ``epochs``, ``batch``, ``progress``), warm
+    starting the QP IK (``fallback``, ``qp_options``; the rest go to both)."""
+    training = {k: options.pop(k) for k in _TRAINING if k in options}
+    warm = {k: options.pop(k) for k in ("fallback", "qp_options") if k in options}
+    return LearnedWarmStartIK(LearnedIK(robot, frame, **training, **options), **warm, **options)
+
+
+_TRAINING = ("mode", "hidden", "samples", "epochs", "batch", "progress")
+
+
+#: Each method's builder ``(robot, frame, **options)`` and its default options. The learned
+#: methods train their network when built (about 4 s with the defaults).
+METHODS: dict[str, tuple[Callable[..., IKMethod], dict[str, Any]]] = {
     "closed-form": (URAnalyticIK, {}),
     "planar-2link": (Planar2LinkIK, {}),
     "pinv": (PseudoInverseIK, {}),
@@ -58,6 +74,8 @@ METHODS: dict[str, tuple[type[IKMethod], dict[str, Any]]] = {
     "fabrik": (FABRIKIK, {}),
     "nlp": (None, {}),  # type: ignore[dict-item]  # imported lazily (CasADi build)
     "nlp-constrained": (None, {"formulation": "constrained"}),  # type: ignore[dict-item]
+    "learned": (LearnedIK, {}),
+    "learned+qp": (_learned_qp, {}),
     "qp": (QPStackIK, {}),
 }
 
