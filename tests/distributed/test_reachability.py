@@ -108,3 +108,20 @@ def test_query_files_and_bad_input(panda_map, tmp_path):
     with pytest.raises(wbik.InvalidInputError, match="not a reachability map"):
         (tmp_path / "bad.npz").write_bytes(b"x")
         ReachabilityMap.load(tmp_path / "bad.npz")
+
+
+def test_the_reachability_command(tmp_path, capsys):
+    """`wbik reachability` writes the map, its slices and its page, and says what it found."""
+    from wbik.cli import main
+
+    out = tmp_path / "ur5.npz"
+    assert main(["reachability", "ur5", "--voxel", "0.3", "--orientations", "4",
+                 "--out", str(out)]) == 0  # fmt: skip
+    text = capsys.readouterr().out
+    grid = ReachabilityMap.load(out)
+    assert grid.robot == "ur5" and grid.orientations.shape == (4, 4)
+    assert out.with_suffix(".png").stat().st_size > 10_000
+    assert "voxels reached" in out.with_suffix(".html").read_text()
+    assert f"reached at all: {int((grid.share > 0).sum())} voxels" in text
+    assert main(["reachability", "ur5", "--voxel", "0"]) == 2  # named, before any work
+    assert "voxel must be in [0.005, 1] m" in capsys.readouterr().err
