@@ -253,7 +253,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(optionally free of self-collision); writes the map (.npz), slices (.png) and a "
         "point cloud (.html).",
     )
-    p.add_argument("robot", help="a registry robot name (fixed base)")
+    p.add_argument("robot", help="a registry robot name or a robot file (fixed base)")
     p.add_argument("--frame", help="the frame to place (default: the first end effector)")
     p.add_argument("--voxel", type=float, default=0.05, help="voxel edge [m] (default 0.05)")
     p.add_argument("--orientations", type=int, default=32, metavar="K",
@@ -303,7 +303,7 @@ def _reachability(args: argparse.Namespace) -> int:
     from wbik._progress import ProgressBar
     from wbik.reachability import reachability_map
 
-    out = Path(args.out or f"{args.robot}_reachability.npz")
+    out = Path(args.out or f"{Path(args.robot).stem}_reachability.npz")
     bar = ProgressBar(f"reachability {args.robot}", unit="voxels")
     grid = reachability_map(
         args.robot, args.frame, voxel=args.voxel, orientations_per_voxel=args.orientations,
@@ -313,7 +313,9 @@ def _reachability(args: argparse.Namespace) -> int:
     bar.close()
     written = [grid.save(out), grid.plot(out.with_suffix(".png"))]
     if not args.no_html:
-        written.append(grid.html(out.with_suffix(".html")))
+        from wbik.robot import load_robot
+
+        written.append(grid.html(out.with_suffix(".html"), robot=load_robot(args.robot)))
     solved = grid.settings["voxels_solved"]
     k = grid.orientations.shape[0]
     print(f"{grid.robot}, {grid.frame}: {solved} voxels of {grid.voxel * 100:g} cm within reach "

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from wbik.atomic_files import atomic_write
 from wbik.batch_ik import solve_chunk
 from wbik.distributed.engine import check_workers, map_tasks
 from wbik.exceptions import InvalidInputError
@@ -130,8 +131,6 @@ class ReachabilityMap:
 
     def save(self, path: str | Path) -> Path:
         """Write the map as ``.npz`` (the grid, the shares, the reached bits, the settings)."""
-        from wbik.retarget.outputs import atomic_write
-
         path = Path(path)
         meta = np.array([json.dumps(self.settings)])
 
@@ -190,21 +189,19 @@ class ReachabilityMap:
         fig.colorbar(im, ax=axes, label="share of orientations reached")
         fig.suptitle(f"{self.robot}, {self.frame}: {self.voxel * 100:g} cm voxels, "
                      f"{self.orientations.shape[0]} orientations")  # fmt: skip
-        from wbik.retarget.outputs import atomic_write
-
         out = atomic_write(Path(path), lambda tmp: fig.savefig(tmp, dpi=100, format="png"))
         plt.close(fig)
         return out
 
-    def html(self, path: str | Path) -> Path:
+    def html(self, path: str | Path, robot: Robot | None = None) -> Path:
         """The voxels reached at all as a point cloud (coloured by share) around the robot
-        at its reference posture, a self-contained page."""
+        at its reference posture, a self-contained page; ``robot`` defaults to the registry
+        robot of the map's name (give it for a robot of your own)."""
         import matplotlib
 
-        from wbik.retarget.outputs import atomic_write
         from wbik.viz.replay import animation_html
 
-        robot = load_robot(self.robot)
+        robot = load_robot(self.robot) if robot is None else robot
         on = self.share > 0
         pts = self.centres()[on]
         colors = matplotlib.colormaps["viridis"](self.share[on])[:, :3]

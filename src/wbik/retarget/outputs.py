@@ -7,42 +7,18 @@ interrupted run never leaves a half-written file under the final name.
 
 from __future__ import annotations
 
-import os
-import tempfile
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial import ConvexHull
 
+from wbik.atomic_files import atomic_write
 from wbik.retarget.metrics import RetargetMetrics
 from wbik.retarget.pipeline import RetargetResult
 
 #: Frame rate [1/s] of the HTML replay at most (in real time: a 120 frames/s clip plays every
 #: 4th frame, which keeps the page small).
 REPLAY_FPS = 30.0
-
-
-def atomic_write(path: Path, write: Callable[[Path], object]) -> Path:
-    """Call ``write(tmp)`` on a temporary file in ``path``'s folder, then rename it to
-    ``path``; the temporary file is removed if ``write`` fails."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it private; the result is not
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def write_plot(result: RetargetResult, metrics: RetargetMetrics, path: str | Path) -> Path:
