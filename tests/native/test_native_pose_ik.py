@@ -7,6 +7,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 from _wbik_helpers import cached_robot
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import wbik
 from wbik import pose_ik
@@ -167,10 +169,10 @@ def test_solve_ik_batch_equals_solve_ik_and_checks_its_input():
     items[3] = np.zeros(5)  # no reading of a (5,) item
     q0s = np.tile(robot.q_ref, (4, 1))
     q0s[0, 2] = np.inf
-    for given in (bad, items):
-        part = wbik.solve_ik_batch(robot, stack, given, q0s, tolerance=1e-6, max_iterations=100)
+    for batch in (bad, items):
+        part = wbik.solve_ik_batch(robot, stack, batch, q0s, tolerance=1e-6, max_iterations=100)
         expected = {1: "goals[1] has non-finite", 2: "goals[2]: the rotation part is not"}
-        if given is items:
+        if batch is items:
             expected = {3: "goals[3]: shape (5,), expected (1, 4, 4)"}
         expected[0] = "q0[0] has non-finite"
         assert sorted(part.invalid) == sorted(expected)
@@ -186,3 +188,31 @@ def test_solve_ik_batch_equals_solve_ik_and_checks_its_input():
     com = wbik.CoMTask()
     with pytest.raises(wbik.InvalidInputError, match="the stack must hold"):
         wbik.solve_ik_batch(robot, wbik.Stack(levels=[[task, com]]), goals[:3])
+
+
+@settings(max_examples=40, deadline=None)
+@given(chunk=st.integers(1, 45), seed=st.integers(0, 2**31 - 1))
+def test_batch_answers_do_not_depend_on_chunks_and_stay_in_limits(chunk, seed):
+    """Any chunking gives the same answers bit for bit; starts up to 1 rad outside the limits
+    give answers inside them, and ``success`` and ``errors`` are what Pinocchio measures."""
+    robot = cached_robot("ur5")
+    frame = robot.frames["end_effectors"][0]
+    fid = robot.frame_id(frame)
+    stack = wbik.Stack(levels=[[wbik.FrameTask(frame)]])
+    goals = np.stack([g.homogeneous for g in _goals(robot, frame, 30, seed=seed % 1000)])
+    rng = np.random.default_rng(seed)
+    q0s = rng.uniform(robot.lower - 1.0, robot.upper + 1.0, (30, robot.nq))
+    kw = dict(tolerance=1e-6, max_iterations=60, restarts=2)
+    whole = wbik.solve_ik_batch(robot, stack, goals, q0s, rng=np.random.default_rng(seed), **kw)
+    parts = wbik.solve_ik_batch(
+        robot, stack, goals, q0s, rng=np.random.default_rng(seed), chunk_size=chunk, **kw
+    )
+    np.testing.assert_array_equal(parts.q, whole.q)
+    np.testing.assert_array_equal(parts.errors, whole.errors)
+    data = robot.model.createData()
+    for q, goal, ok, err in zip(whole.q, goals, whole.success, whole.errors[:, 0]):
+        assert (q >= robot.lower - 1e-12).all() and (q <= robot.upper + 1e-12).all()
+        pin.framesForwardKinematics(robot.model, data, q)
+        measured = np.abs(pin.log6(pin.SE3(goal).actInv(data.oMf[fid])).vector).max()
+        assert err == pytest.approx(measured, rel=1e-6, abs=1e-12)
+        assert bool(ok) == (measured <= 1e-6)
