@@ -26,7 +26,14 @@ from wbik.qp import available_backends
 from wbik.reachability import ReachabilityMap, reachability_map
 from wbik.report import StepResult
 from wbik.robot import Robot, load_robot, robot_names
-from wbik.scenario import Scenario, ScenarioError, ScenarioResult, load_stack, scenario_names
+from wbik.scenario import (
+    Scenario,
+    ScenarioError,
+    ScenarioResult,
+    load_stack,
+    save_stack,
+    scenario_names,
+)
 from wbik.solver import Solver, warm_up
 from wbik.stack import Stack
 from wbik.tasks import (
@@ -91,6 +98,7 @@ __all__ = [
     "available_backends",
     "load_robot",
     "load_stack",
+    "save_stack",
     "reachability_map",
     "robot_names",
     "scenario_names",

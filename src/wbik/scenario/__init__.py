@@ -32,7 +32,8 @@ The package, one idea a module: :mod:`~wbik.scenario.reader` (TOML with line loc
 solver settings, criteria), :mod:`~wbik.scenario.task_tables` (``[tasks.NAME]`` tables: the
 task registry, see :meth:`wbik.Task.from_toml`), :mod:`~wbik.scenario.targets` (``target``
 tables), :mod:`~wbik.scenario.runner` (:class:`Scenario` and its run, with the time
-convention), :mod:`~wbik.scenario.results` (:class:`ScenarioResult`, criteria and checks).
+convention), :mod:`~wbik.scenario.results` (:class:`ScenarioResult`, criteria and checks),
+:mod:`~wbik.scenario.writer` (:func:`save_stack`: a stack back to a file).
 """
 
 from wbik.scenario.loader import INITIAL_UNIT_TOL, load_stack, resolve_scenario, scenario_names
@@ -48,6 +49,7 @@ from wbik.scenario.results import (
     min_clearance,
 )
 from wbik.scenario.runner import MAX_STEPS, VELOCITY_LIMIT_RTOL, BoxObstacle, Scenario
+from wbik.scenario.writer import save_stack
 
 __all__ = [
     "Check",
@@ -62,6 +64,7 @@ __all__ = [
     "Waypoints",
     "load_stack",
     "resolve_scenario",
+    "save_stack",
     "scenario_names",
     # also importable from here, as from the single module this package replaced
     "Criteria",

@@ -13,6 +13,7 @@ import pinocchio as pin
 
 from wbik._checks import did_you_mean
 from wbik._resources import tasks_dir
+from wbik.cascade.smoothing import Smoothing
 from wbik.configuration import Configuration, unit_norm_groups
 from wbik.exceptions import InvalidInputError
 from wbik.limits import AccelerationLimits, JointLimits, VelocityLimits
@@ -37,6 +38,8 @@ else:  # pragma: no cover
 #: within this of 1 (digits typed by hand); further off it is an error (it would scale the
 #: robot).
 INITIAL_UNIT_TOL = 1e-3
+#: A norm this close to 1 is unit to rounding: the values are kept as they are.
+UNIT_ROUNDING = 4e-16
 
 
 def scenario_names() -> list[str]:
@@ -73,8 +76,9 @@ _TOP_KEYS = (
 )  # fmt: skip
 _SOLVER_KEYS = (
     "damping", "shortcut", "strict", "tolerance", "eps", "contact_refinement", "polish",
-    "fallback", "jit",
+    "fallback", "jit", "smoothing",
 )  # fmt: skip
+_SMOOTHING_KEYS = ("threshold", "null_space", "trust_region", "release")
 _SUCCESS_KEYS = (
     "final_error", "max_error", "max_drift", "min_travel", "min_clearance", "within_limits",
     "max_infeasible_steps", "max_degraded_steps",
@@ -297,6 +301,8 @@ class _Loader:
                 continue
             i = start - joint.idx_q
             norm = float(np.linalg.norm(vals[i : i + size]))
+            if abs(norm - 1.0) <= UNIT_ROUNDING:
+                continue  # unit to rounding (a saved file): the values are kept to the bit
             if not abs(norm - 1.0) <= INITIAL_UNIT_TOL:
                 raise self.r.error(
                     key,
@@ -316,15 +322,15 @@ class _Loader:
         for i, ob in enumerate(spec):
             key = ("obstacles", i)
             ob = r.table(ob, key)
-            r.keys(ob, ("name", "type", "size", "position", "rpy"), key, "an obstacle")
+            r.keys(ob, ("name", "type", "size", "position", "rpy", "rotation"), key, "an obstacle")
             name = r.string(r.get(ob, "name", key, f"obstacle{i}"), key + ("name",))
             r.string(r.get(ob, "type", key, "box"), key + ("type",), ["box"])
             size = r.vector(r.get(ob, "size", key), key + ("size",), 3, unit="m")
             if np.any(size <= 0):
                 raise r.error(key + ("size",), "expected box lengths > 0 (m)")
             pos = r.vector(r.get(ob, "position", key), key + ("position",), 3, unit="m")
-            rpy = r.vector(r.get(ob, "rpy", key, [0.0, 0.0, 0.0]), key + ("rpy",), 3, unit="rad")
-            out.append(BoxObstacle(name, size, pin.SE3(pin.rpy.rpyToMatrix(*rpy), pos)))
+            R = r.rotation(ob, key)
+            out.append(BoxObstacle(name, size, pin.SE3(np.eye(3) if R is None else R, pos)))
         return out
 
     def _limits(self, spec: Any) -> list | None:
@@ -387,7 +393,31 @@ class _Loader:
                 except InvalidInputError as exc:
                     raise r.error(("solver", "fallback"), str(exc)) from None
             out["fallback"] = None if name == "none" else name
+        if "smoothing" in spec:
+            out["smoothing"] = self._smoothing(spec["smoothing"])
         return out
+
+    def _smoothing(self, value: Any) -> bool | Smoothing:
+        """``[solver] smoothing``: true (the default rules), false (off) or a table of
+        :class:`~wbik.Smoothing`'s fields."""
+        r, key = self.r, ("solver", "smoothing")
+        if isinstance(value, bool):
+            return value
+        table = r.table(value, key)
+        r.keys(table, _SMOOTHING_KEYS, key, "a smoothing table (or true / false)")
+        kw: dict[str, Any] = {}
+        for k in ("threshold", "null_space"):
+            if k in table:
+                kw[k] = r.number(table[k], key + (k,), minimum=0.0)
+        if "trust_region" in table:
+            kw["trust_region"] = r.string(
+                table["trust_region"],
+                key + ("trust_region",),
+                ["after_reversal", "always", "never"],
+            )
+        if "release" in table:
+            kw["release"] = r.integer(table["release"], key + ("release",), minimum=1)
+        return Smoothing(**kw)
 
     def _criteria(self, spec: Any, tasks: dict[str, Task]) -> Criteria:
         r = self.r

@@ -15,12 +15,16 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeAlias
 
 import numpy as np
+import pinocchio as pin
 
 from wbik._checks import did_you_mean, range_terms
 from wbik.exceptions import InvalidInputError
 
 if TYPE_CHECKING:
     from wbik.robot import Robot
+
+#: How far from orthonormal a ``rotation`` matrix of a file may be (digits typed by hand).
+ROTATION_TOL = 1e-9
 
 
 class ScenarioError(InvalidInputError):
@@ -284,6 +288,32 @@ class Reader:
                 key, f"expected a non-empty array of [x, y, z] points (m), got {describe(value)}"
             )
         return np.array([self.vector(p, key + (i,), 3, unit="m") for i, p in enumerate(value)])
+
+    def rotation(self, table: Mapping, key: KeyPath) -> np.ndarray | None:
+        """The rotation a table gives: ``rpy = [roll, pitch, yaw]`` (rad) or ``rotation``, a
+        3x3 matrix by rows (what :func:`wbik.save_stack` writes when roll-pitch-yaw would not
+        give the rotation back to the last bit); ``None`` when it has neither."""
+        if "rpy" in table and "rotation" in table:
+            raise self.error(key + ("rotation",), "give either rpy or rotation, not both")
+        if "rpy" in table:
+            rpy = self.vector(table["rpy"], key + ("rpy",), 3, unit="rad")
+            return np.asarray(pin.rpy.rpyToMatrix(*rpy))
+        if "rotation" not in table:
+            return None
+        rkey = key + ("rotation",)
+        value = table["rotation"]
+        if not isinstance(value, list) or len(value) != 3:
+            raise self.error(
+                rkey, f"expected a 3x3 rotation matrix (3 rows), got {describe(value)}"
+            )
+        R = np.array([self.vector(row, rkey + (i,), 3) for i, row in enumerate(value)])
+        if not (
+            np.allclose(R @ R.T, np.eye(3), rtol=0.0, atol=ROTATION_TOL) and np.linalg.det(R) > 0.0
+        ):
+            raise self.error(
+                rkey, f"expected a rotation matrix (R R^T = I to {ROTATION_TOL:g}, det R = +1)"
+            )
+        return R
 
     def names(self, value: Any, key: KeyPath, what: str = "names") -> list[str]:
         if not isinstance(value, list) or not all(isinstance(x, str) for x in value):

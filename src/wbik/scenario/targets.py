@@ -11,7 +11,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 
 from wbik.configuration import Configuration
 from wbik.robot import Robot
@@ -22,11 +21,14 @@ from wbik.tasks.keys import Key
 
 _MOTIONS = ("fixed", "line", "circle", "waypoints")
 _MOTION_KEYS = {
-    "fixed": ("motion", "position", "offset", "rpy"),
-    "line": ("motion", "position", "offset", "rpy", "start_time", "end_time", "interpolation"),
-    "circle": ("motion", "rpy", "radius", "period", "plane", "start_time"),
-    "waypoints": ("motion", "points", "offsets", "times", "rpy", "interpolation"),
-}
+    "fixed": ("motion", "position", "offset", "rpy", "rotation"),
+    "line": (
+        "motion", "position", "offset", "rpy", "rotation", "start_time", "end_time",
+        "interpolation",
+    ),
+    "circle": ("motion", "rpy", "rotation", "radius", "period", "plane", "start_time"),
+    "waypoints": ("motion", "points", "offsets", "times", "rpy", "rotation", "interpolation"),
+}  # fmt: skip
 
 
 class TargetReader:
@@ -73,22 +75,25 @@ class TargetReader:
         motion = r.string(t.get("motion", "fixed"), tkey + ("motion",), _MOTIONS)
         r.keys(t, _MOTION_KEYS[motion], tkey, f"a {motion!r} target")
         if tkind == "orientation":
-            if motion != "fixed" or set(t) - {"motion", "rpy"}:
+            if motion != "fixed" or set(t) - {"motion", "rpy", "rotation"}:
                 raise r.error(
-                    tkey, "an orientation target takes only rpy = [roll, pitch, yaw] (rad)"
+                    tkey,
+                    "an orientation target takes only rpy = [roll, pitch, yaw] (rad) or "
+                    "rotation = [[...], [...], [...]]",
                 )
-            if "rpy" in t:
-                task.set_target(
-                    pin.rpy.rpyToMatrix(*r.vector(t["rpy"], tkey + ("rpy",), 3, unit="rad"))
-                )
+            R = r.rotation(t, tkey)
+            if R is not None:
+                task.set_target(R)
             return None
-        if "rpy" in t and tkind != "pose":
-            raise r.error(tkey + ("rpy",), f"a {kind!r} task has no orientation target")
+        for k in ("rpy", "rotation"):
+            if k in t and tkind != "pose":
+                raise r.error(tkey + (k,), f"a {kind!r} task has no orientation target")
         current = task.target
         if tkind == "pose":
             p0, rotation = current.translation.copy(), current.rotation.copy()
-            if "rpy" in t:
-                rotation = pin.rpy.rpyToMatrix(*r.vector(t["rpy"], tkey + ("rpy",), 3, unit="rad"))
+            R = r.rotation(t, tkey)
+            if R is not None:
+                rotation = R
         else:
             p0, rotation = np.array(current, dtype=float), None
         motion_obj = self._motion(motion, t, tkey, p0)
@@ -171,12 +176,16 @@ class TargetReader:
         for jname, v in r.table(r.get(t, "joints", key), key + ("joints",)).items():
             r.joint(jname, key + ("joints", jname), robot)
             j = robot.model.joints[robot.joint_id(jname)]
-            x = r.number(v, key + ("joints", jname), unit="rad or m")
+            jkey = key + ("joints", jname)
+            if isinstance(v, list):  # the joint's nq values, as in [initial]
+                q[j.idx_q : j.idx_q + j.nq] = r.vector(v, jkey, j.nq, unit="rad or m")
+                continue
+            x = r.number(v, jkey, unit="rad or m")
             if j.nq == 1:
                 q[j.idx_q] = x
             elif j.nq == 2 and j.nv == 1:
                 q[j.idx_q : j.idx_q + 2] = np.cos(x), np.sin(x)
             else:
-                raise r.error(key + ("joints", jname), f"joint {jname!r} is not a 1-DoF joint")
+                raise r.error(jkey, f"expected an array of {j.nq} numbers for joint {jname!r}")
         task.set_target(q)
         return None

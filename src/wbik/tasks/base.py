@@ -16,6 +16,7 @@ near singularities when the error is large.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
 
@@ -23,7 +24,7 @@ import numpy as np
 
 from wbik._checks import check_number
 from wbik.exceptions import InvalidInputError
-from wbik.tasks.keys import COMMON_KEYS, Key
+from wbik.tasks.keys import ABSENT, COMMON_KEYS, Key, collapse, plain
 
 if TYPE_CHECKING:
     from wbik.configuration import Configuration
@@ -167,6 +168,62 @@ class Task:
         construction. Override it when one key depends on another (:class:`~wbik.LinearTask`).
         """
         return cls(**context.keywords(cls, table))
+
+    def to_toml(self) -> dict[str, Any]:
+        """This task's ``[tasks.NAME]`` table of a scenario file, without ``type`` and
+        ``target``: what :func:`wbik.save_stack` writes, and :meth:`from_toml` reads back into
+        the same task.
+
+        Each key of :attr:`toml_keys` comes from :meth:`toml_value`; a value equal to the
+        constructor's default is left out, so the table lists what differs from the defaults.
+
+        Raises
+        ------
+        InvalidInputError
+            The task holds something a scenario file cannot say (a collision task's sphere
+            obstacle, say), named.
+        """
+        defaults = _constructor_defaults(type(self))
+        table: dict[str, Any] = {}
+        # The task's own keys (frame, joints, ...) first, then the common ones.
+        keys = sorted(self.toml_keys, key=lambda k: k in COMMON_KEYS)
+        for key in keys:
+            spec = self.toml_keys[key]
+            if spec.target is not None:
+                continue
+            value = self.toml_value(key)
+            if value is ABSENT or value is None:
+                continue
+            value = plain(value)
+            arg = spec.arg or key
+            if arg in defaults and value == plain(defaults[arg]):
+                continue
+            table[key] = value
+        return table
+
+    def toml_value(self, key: str) -> Any:
+        """The value of scenario-file key ``key`` (one of :attr:`toml_keys`) for
+        :meth:`to_toml`; ``ABSENT`` (:data:`wbik.tasks.keys.ABSENT`) leaves it out.
+
+        The common keys come from the constructor's arguments (a per-axis cost or bound as one
+        number when every axis has it), the others from the attribute of the constructor
+        keyword they fill; a task whose keys are not its attributes overrides this.
+        """
+        common = ("cost", "mask", "lower", "upper")
+        if key in common:
+            raw = self._raw[common.index(key)]
+            if raw is None:
+                return ABSENT
+            return plain(np.asarray(raw, dtype=bool)) if key == "mask" else collapse(raw)
+        spec = self.toml_keys[key]
+        name = spec.arg or key
+        try:
+            return getattr(self, name)
+        except AttributeError:
+            raise TypeError(
+                f"{type(self).__qualname__}.toml_value: scenario key {key!r} is not an "
+                f"attribute {name!r}; override toml_value for it"
+            ) from None
 
     def __init__(
         self,
@@ -381,3 +438,16 @@ def _scaled(
     d *= gain
     d[open_idx] = b[open_idx]
     return d
+
+
+def _constructor_defaults(cls: type) -> dict[str, Any]:
+    """Keyword defaults of ``cls``'s constructor, through the ``**kwargs`` it passes up."""
+    out: dict[str, Any] = {}
+    for klass in cls.__mro__:
+        init = klass.__dict__.get("__init__")
+        if init is None:
+            continue
+        for p in inspect.signature(init).parameters.values():
+            if p.default is not inspect.Parameter.empty:
+                out.setdefault(p.name, p.default)
+    return out

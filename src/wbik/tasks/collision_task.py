@@ -37,7 +37,7 @@ from wbik.collision.pairs import PairGroup, PairInfo
 from wbik.collision.scene import CollisionScene
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task
-from wbik.tasks.keys import Key
+from wbik.tasks.keys import ABSENT, Key
 
 if TYPE_CHECKING:
     from wbik.configuration import Configuration
@@ -258,6 +258,52 @@ class CollisionAvoidanceTask(Task):
     @property
     def obstacles(self) -> list[Obstacle]:
         return [r[2] for r in self._requests if r[0] == "obstacle"]
+
+    # ------------------------------------------------------------------ scenario files
+    def to_toml(self) -> dict[str, Any]:
+        """As :meth:`Task.to_toml`. A scenario file says what the constructor takes: the
+        robot's own pairs in one default group, and obstacles (each in its own default group)
+        against the same links; a task built further (:meth:`add_self_collision` with links or
+        distances, obstacles against different links, other options) is refused, named."""
+        why = self._not_in_a_file()
+        if why:
+            raise InvalidInputError(f"{self.name}: a scenario file cannot say {why}")
+        table = super().to_toml()
+        # Always written: an absent key means every obstacle of the file.
+        table["obstacles"] = self.toml_value("obstacles")
+        return table
+
+    def _not_in_a_file(self) -> str:
+        """What about this task a scenario file cannot say ("" when nothing)."""
+        if self._options != dict(convex=True, broad_phase="motion", warm_start="support"):
+            return f"its options {self._options} (the file's are the defaults)"
+        selfs = [r for r in self._requests if r[0] == "self"]
+        if selfs and self._requests[0][0] != "self" or len(selfs) > 1:
+            return "self-collision pairs added after obstacles, or more than one group of them"
+        defaults = {k: getattr(PairGroup("x", **self._defaults), k) for k in self._defaults}
+        for req in self._requests:
+            group = req[1]
+            if {k: getattr(group, k) for k in defaults} != defaults:
+                return f"pair group {group.name!r}'s own distances (the file has one set)"
+            if req[0] == "self" and req[2:] != (None, None, None):
+                return "self-collision pairs among chosen links (or from an SRDF of its own)"
+        links = {repr(r[3]) for r in self._requests if r[0] == "obstacle"}
+        if len(links) > 1:
+            return "obstacles watched against different links"
+        return ""
+
+    def toml_value(self, key: str) -> Any:
+        """As :meth:`Task.toml_value`, from the pairs this task watches."""
+        obstacle_requests = [r for r in self._requests if r[0] == "obstacle"]
+        if key == "self_collision":
+            return any(r[0] == "self" for r in self._requests)
+        if key == "obstacles":
+            return [r[2].name for r in obstacle_requests]
+        if key == "links":
+            return obstacle_requests[0][3] if obstacle_requests else ABSENT
+        if key in self._defaults:
+            return self._defaults[key]
+        return super().toml_value(key)
 
     # ------------------------------------------------------------------ binding
     def bind(self, robot: Robot) -> None:

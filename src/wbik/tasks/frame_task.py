@@ -12,7 +12,7 @@ from numpy.typing import ArrayLike
 from wbik._checks import all_finite, check_rotation
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task, as_cost
-from wbik.tasks.keys import COMMON_KEYS, Key
+from wbik.tasks.keys import ABSENT, COMMON_KEYS, Key, collapse
 
 if TYPE_CHECKING:
     from wbik.configuration import Configuration
@@ -94,6 +94,17 @@ class FrameTask(Task):
     def bind(self, robot: Robot) -> None:
         super().bind(robot)
         self.frame_id = robot.frame_id(self.frame)
+
+    def toml_value(self, key: str) -> Any:
+        """As :meth:`Task.toml_value`, with a pose's six costs written as ``position_cost``
+        and ``orientation_cost`` (a subclass without those keys writes ``cost``)."""
+        if key == "cost" and "position_cost" in self.toml_keys:
+            return ABSENT
+        if key == "position_cost":
+            return collapse(self.cost[:3])
+        if key == "orientation_cost":
+            return collapse(self.cost[3:])
+        return super().toml_value(key)
 
     def set_target(self, target: pin.SE3 | ArrayLike) -> None:
         """Set the target pose (``pinocchio.SE3`` or 4x4 matrix) in the world.

@@ -10,8 +10,10 @@ readers (errors say ``file, line N: tasks.NAME.KEY: expected ...``) and calls
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 if TYPE_CHECKING:
     from wbik.scenario.reader import KeyPath
@@ -183,3 +185,32 @@ COMMON_KEYS: dict[str, Key] = {
     "upper": Key.bound("upper"),
     "lm_damping": Key.number(minimum=0.0),
 }
+
+
+def plain(value: Any) -> Any:
+    """``value`` as TOML writes it: NumPy arrays and scalars as lists and Python numbers, tuples
+    as lists, mappings with plain values (what :meth:`wbik.Task.to_toml` returns)."""
+    if isinstance(value, np.ndarray):
+        return [plain(x) for x in value]
+    if isinstance(value, (list, tuple)):
+        return [plain(x) for x in value]
+    if isinstance(value, Mapping):
+        return {str(k): plain(v) for k, v in value.items()}
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        return float(value)
+    return value
+
+
+def collapse(value: Any) -> Any:
+    """A per-axis cost or bound as written: one number when every axis has the same one (what
+    the loader broadcasts back), else the array."""
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        return float(arr)
+    if arr.size and np.all(arr == arr.flat[0]):
+        return float(arr.flat[0])
+    return plain(arr)

@@ -176,6 +176,10 @@ class JointTask(PostureTask):
     def default_name(self) -> str:
         return f"JointTask({', '.join(self.values)})"
 
+    def toml_value(self, key: str) -> Any:
+        """As :meth:`Task.toml_value`; ``joints`` is the table of target values."""
+        return dict(self.values) if key == "joints" else super().toml_value(key)
+
     def bind(self, robot: Robot) -> None:
         super().bind(robot)
         q = robot.q_ref.copy()
