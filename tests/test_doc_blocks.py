@@ -14,7 +14,11 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 #: Files whose every Python block a dedicated test runs: file -> (blocks, the tests).
 DEDICATED = {
-    "README.md": (3, "test_readme.py (blocks 1, 2), distributed/test_docs.py (block 3)"),
+    "README.md": (
+        4,
+        "test_readme.py (blocks 1, 2), distributed/test_docs.py (the batch block), "
+        "test_viz_live.py (the viewer block)",
+    ),
     "docs/dataset_scale.md": (2, "distributed/test_docs.py"),
     "docs/retargeting.md": (1, "test_readme.py::test_docs_retargeting_example_..."),
     "docs/smoothing.md": (1, "test_readme.py::test_docs_smoothing_example_..."),

@@ -53,6 +53,7 @@ from wbik.tasks import (
     Task,
 )
 from wbik.violations import Violation, ViolationKind
+from wbik.viz.live import LiveViewer, view
 
 __version__ = "0.1.0"
 
@@ -92,6 +93,7 @@ __all__ = [
     "StepResult",
     "Task",
     "VelocityLimits",
+    "LiveViewer",
     "Violation",
     "ViolationKind",
     "WbikError",
@@ -104,5 +106,6 @@ __all__ = [
     "scenario_names",
     "solve_ik",
     "solve_ik_batch",
+    "view",
     "warm_up",
 ]

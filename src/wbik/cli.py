@@ -183,6 +183,29 @@ def _demo(args: argparse.Namespace) -> int:
     return _report(result, args, out / f"{stem}.html", out / f"{stem}.png")
 
 
+def _view(args: argparse.Namespace) -> int:
+    from wbik.scenario import load_stack
+    from wbik.viz.live import view
+
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        raise WbikError(f"--duration must be finite and > 0 seconds, got {args.duration:g}")
+    if not 0 <= args.port <= 65535:
+        raise WbikError(f"--port must be in [0, 65535], got {args.port}")
+    scenario = load_stack(args.scenario)
+    solver = scenario.make_solver(args.qp)
+    view(
+        solver,
+        scenario.configuration(),
+        dt=scenario.dt,
+        scenario=scenario,
+        host=args.host,
+        port=args.port,
+        playing=not args.paused,
+        duration=args.duration,
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="wbik", description="Whole-body inverse kinematics with strict task priorities."
@@ -212,6 +235,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="no progress bar and no summary table: the verdict only")  # fmt: skip
     p.add_argument("--list", action="store_true", help="list the shipped scenarios")
     p.set_defaults(func=_run)
+
+    p = sub.add_parser(
+        "view",
+        help="solve a scenario live in the browser: drag its targets, watch levels and limits",
+        description="Solve a scenario in real time and draw it in the browser (viser): the "
+        "robot, a draggable gizmo on each target, obstacles, collision pairs, and a panel "
+        "with play/pause/step/reset, each level's status, task errors and active limits.",
+    )
+    p.add_argument("scenario", help="a shipped scenario name or a .toml path")
+    p.add_argument("--qp", help="QP backend (default: the scenario's, usually proxqp)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to serve on (default 127.0.0.1, this machine only; 0.0.0.0: all)")  # fmt: skip
+    p.add_argument("--port", type=int, default=8080, help="port (default 8080)")
+    p.add_argument("--paused", action="store_true", help="start paused (the page's Play starts)")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="serve S seconds of wall time, then exit (default: until Ctrl-C)")  # fmt: skip
+    p.set_defaults(func=_view)
 
     p = sub.add_parser(
         "demo",

@@ -364,6 +364,20 @@ class CollisionAvoidanceTask(Task):
             seen.setdefault(k, x)
         return [(self.scene.pairs[k], x) for k, x in seen.items()]
 
+    def witnesses(
+        self, configuration: Configuration
+    ) -> list[tuple[PairInfo, float, np.ndarray, np.ndarray]]:
+        """The pairs that got rows in the last :meth:`compute_rows`, each with its distance
+        [m] and witness points on its first and second body (world, m) at ``configuration``
+        (one exact query a pair: for drawing them, as the live viewer does)."""
+        if self.scene is None:
+            return []
+        out = []
+        for k in dict.fromkeys(self._last[0].tolist()):
+            d, p1, p2, _ = self.scene.witness(configuration, k)
+            out.append((self.scene.pairs[k], float(d), p1, p2))
+        return out
+
     # ------------------------------------------------------------------ maths
     @property
     def is_inequality(self) -> bool:

@@ -126,3 +126,9 @@ def geometry_mesh(geometry: Any, cell: float = 0.0) -> tuple[np.ndarray, np.ndar
     if kind == "Capsule":
         return sphere_mesh(float(geometry.radius), half=float(geometry.halfLength))
     return None
+
+
+def safe_name(name: str) -> str:
+    """``name`` as a scene-node name: letters, digits and ``_-.`` kept, anything else ``_``
+    (a ``/`` would open a new level of the scene tree)."""
+    return "".join(c if c.isalnum() or c in "_-." else "_" for c in name)

@@ -21,7 +21,7 @@ import pinocchio as pin
 
 from wbik.viz.commands import MeshcatCommands
 from wbik.viz.extra import VizUnavailableError, require_module
-from wbik.viz.meshes import box_mesh, floor_meshes, geometry_mesh, sphere_mesh
+from wbik.viz.meshes import box_mesh, floor_meshes, geometry_mesh, safe_name, sphere_mesh
 
 if TYPE_CHECKING:  # pragma: no cover
     from wbik.robot import Robot
@@ -34,10 +34,6 @@ MARKER_COLORS = (0xFF8C00, 0x32CD32, 0xFF1493, 0x1E90FF, 0xFFD700)
 def _hex(rgba: Sequence[float] | np.ndarray) -> int:
     r, g, b = (int(round(255 * min(max(float(c), 0.0), 1.0))) for c in list(rgba)[:3])
     return (r << 16) | (g << 8) | b
-
-
-def _safe(name: str) -> str:
-    return "".join(c if c.isalnum() or c in "_-." else "_" for c in name)
 
 
 def _meshcat_bundle() -> str:
@@ -176,7 +172,7 @@ def animation_html(
         color = getattr(go, "meshColor", np.array([0.8, 0.8, 0.8, 1.0]))
         opacity = float(color[3]) if len(color) > 3 and 0 < color[3] <= 1 else 1.0
         cmd.set_mesh(
-            f"/meshcat/robot/{_safe(model.names[jid])}/{_safe(go.name)}",
+            f"/meshcat/robot/{safe_name(model.names[jid])}/{safe_name(go.name)}",
             V,
             F,
             _hex(color),
@@ -197,26 +193,26 @@ def animation_html(
             Q[j][f] = pin.Quaternion(M.rotation).coeffs()  # x, y, z, w
         extent_pts.append(np.array([data.oMi[j].translation for j in range(model.njoints)]))
     for j in joints:
-        cmd.set_transform(f"/meshcat/robot/{_safe(model.names[j])}", _pose(P[j][0], Q[j][0]))
+        cmd.set_transform(f"/meshcat/robot/{safe_name(model.names[j])}", _pose(P[j][0], Q[j][0]))
 
     # Obstacles and target markers.
     for ob in obstacles:
         V, F = box_mesh(np.asarray(ob.size, dtype=float) / 2)
-        cmd.set_mesh(f"/meshcat/obstacles/{_safe(ob.name)}", V, F, 0xD62728, 0.5)
-        cmd.set_transform(f"/meshcat/obstacles/{_safe(ob.name)}", ob.placement.homogeneous)
+        cmd.set_mesh(f"/meshcat/obstacles/{safe_name(ob.name)}", V, F, 0xD62728, 0.5)
+        cmd.set_transform(f"/meshcat/obstacles/{safe_name(ob.name)}", ob.placement.homogeneous)
     for name, V, F in meshes:
         V = np.asarray(V, dtype=float)
-        cmd.set_mesh(f"/meshcat/scene/{_safe(name)}", V, np.asarray(F), 0x4C8BC8, 0.6)
+        cmd.set_mesh(f"/meshcat/scene/{safe_name(name)}", V, np.asarray(F), 0x4C8BC8, 0.6)
         extent_pts.append(V)
     for name, pts, colors, size in clouds:
         pts = np.asarray(pts, dtype=float)
-        cmd.set_points(f"/meshcat/clouds/{_safe(name)}", pts, np.asarray(colors), size)
+        cmd.set_points(f"/meshcat/clouds/{safe_name(name)}", pts, np.asarray(colors), size)
         extent_pts.append(pts)
-    tracks = {f"/meshcat/robot/{_safe(model.names[j])}": (P[j], Q[j]) for j in joints}
+    tracks = {f"/meshcat/robot/{safe_name(model.names[j])}": (P[j], Q[j]) for j in joints}
     for k, (name, pts) in enumerate((markers or {}).items()):
         pts = np.asarray(pts, dtype=float)[picks]
         V, F = sphere_mesh(marker_radius, 8)
-        path = f"/meshcat/targets/{_safe(name)}"
+        path = f"/meshcat/targets/{safe_name(name)}"
         cmd.set_mesh(path, V, F, MARKER_COLORS[k % len(MARKER_COLORS)], 0.8)
         cmd.set_transform(path, _pose(pts[0], np.array([0, 0, 0, 1.0])))
         tracks[path] = (pts, np.tile([0.0, 0.0, 0.0, 1.0], (len(pts), 1)))
