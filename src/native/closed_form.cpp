@@ -303,6 +303,7 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
         xq_base_ = xq;
         x_base_ = x;
         xq.tail(d) += llt.solve(Mt * r);
+        ranks[k] = d;  // well conditioned on the whole free space (checked above)
         seg_start = m;
       }
       if (m > 0)

@@ -8,7 +8,9 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+import pinocchio as pin
 
+from wbik.exceptions import WbikError
 from wbik.violations import Violation
 
 if TYPE_CHECKING:
@@ -32,8 +34,10 @@ if TYPE_CHECKING:
 class TaskReport:
     """One task after a step.
 
-    ``error`` is |e(q)| before the step (the task's own units; for a band, the distance
-    outside it); ``residual`` is what the step left undone in the linearised task,
+    ``error`` is |e(q)| **before** the step, at the configuration the step was solved at (the
+    task's own units; for a band, the distance outside it): the error the step set out to
+    correct. :meth:`StepResult.errors_after` measures each task after the step, at
+    ``q + dq``. ``residual`` is what the step left undone in the linearised task,
     |J dq - (-gain e)| (equality) or the band excess (inequality); ``held`` says whether the
     residual is below the solver's tolerance.
     """
@@ -85,6 +89,7 @@ class StepResult:
         bounds: tuple[np.ndarray, np.ndarray],
         robot: Robot,
         tol: float,
+        q: np.ndarray | None = None,
     ) -> None:
         self.velocity = velocity
         self.dq = dq
@@ -94,6 +99,7 @@ class StepResult:
         self.solve_time = solve_time
         # (numbered row blocks, J dq of the cascade, lo, hi): copies taken at the step.
         self._snapshot, self._bounds, self._robot, self._tol = snapshot, bounds, robot, tol
+        self._q = q
         self._tasks: dict[str, TaskReport] | None = None
 
     @property
@@ -119,6 +125,27 @@ class StepResult:
                         )
                     self._tasks[task.name] = report
         return self._tasks
+
+    def errors_after(self) -> dict[str, float]:
+        """Each task's error **after** the step, measured at ``q + dq`` (the configuration the
+        step leads to), by task name.
+
+        The measure is :meth:`wbik.Task.violation`'s, the same as :attr:`TaskReport.error`
+        (which is the error before the step): |e| over the kept axes for an equality, the
+        distance outside the band for an inequality, a collision task's security-distance
+        shortfalls. Computed at each call (one kinematics pass at ``q + dq``, each task's
+        error there); no task's or solver's state moves, so the next step is the same.
+        """
+        if self._q is None:
+            raise WbikError(
+                "errors_after: this result does not know the configuration it was solved at"
+            )
+        from wbik.configuration import Configuration
+
+        model = self._robot.model
+        after = Configuration(self._robot, pin.integrate(model, self._q, self.dq))
+        numbered = self._snapshot[0]
+        return {task.name: task.violation(after) for _, block in numbered for task in block.tasks}
 
     @property
     def active(self) -> list[str]:

@@ -304,6 +304,7 @@ class Solver:
         out = StepResult(
             velocity, dq, status, violated, result.levels, time.perf_counter() - t0,
             snapshot, (lb.copy(), ub.copy()), configuration.robot, self.tolerance,
+            configuration.q.copy(),
         )  # fmt: skip
         if (self.strict if strict is None else strict) and status == "infeasible":
             messages = [str(v) for v in violated]

@@ -117,6 +117,8 @@ class StackedBasis:
 
     def __init__(self, Qf: np.ndarray, starts: list[int], ends: list[int]):
         self.Qf, self.starts, self.ends = Qf, starts, ends
+        #: The rank of the last level's rows on the free space (set by its candidate).
+        self.last_rank: int | None = None
 
     @classmethod
     def try_build(cls, WAs: list[np.ndarray], last: int, n: int) -> StackedBasis | None:
@@ -158,7 +160,8 @@ class StackedBasis:
             return dls_on(self.Qf[:, a:b], WA, r, eps)
         # The last level: anything in the free space, in the coordinates of its basis N.
         N = self.Qf[:, a:]
-        z, _ = dls(WA @ N, r, eps, float(np.abs(WA).max()))
+        z, Qk = dls(WA @ N, r, eps, float(np.abs(WA).max()))
+        self.last_rank = N.shape[1] if Qk is None else Qk.shape[0]
         return None if z is None else N @ z
 
     def basis(self, k: int) -> np.ndarray | None:
@@ -187,6 +190,8 @@ class ProjectedBasis:
     def __init__(self, n: int):
         self.n = n
         self.Q: np.ndarray | None = None  # (r, n); None: nothing frozen yet
+        #: The rank of the last level's rows on the free space (set by its candidate).
+        self.last_rank: int | None = None
         self._pending: np.ndarray | None = None
 
     def free(self, k: int) -> int:
@@ -197,6 +202,8 @@ class ProjectedBasis:
         ref = 0.0 if Q is None else float(np.abs(WA).max())
         MP = WA if Q is None else WA - (WA @ Q.T) @ Q
         step, Qk = dls(MP, r, eps, ref, Q)
+        if is_last:
+            self.last_rank = self.free(k) if Qk is None else Qk.shape[0]
         if Qk is None and not is_last:
             # Everything left is frozen: the complement of Q (or all of R^n).
             Qk = eye(self.n) if Q is None else null_basis(Q).T

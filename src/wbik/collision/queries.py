@@ -16,6 +16,7 @@ See ``docs/collision.md``, "Distance queries".
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import coal
@@ -116,17 +117,23 @@ class DistanceQueries:
     def __getstate__(self) -> dict:
         return {k: v for k, v in self.__dict__.items() if k not in self._NATIVE}
 
-    def warm_starts(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        """coal's GJK warm start of each pair: the initial guess and support-function hint
-        each query leaves in its ``DistanceRequest``."""
+    def warm_starts(
+        self, pairs: Sequence[int] | None = None
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """coal's GJK warm start of each pair (or of ``pairs``): the initial guess and
+        support-function hint each query leaves in its ``DistanceRequest``."""
+        requests = self.requests if pairs is None else [self.requests[k] for k in pairs]
         return [
-            (np.array(r.cached_gjk_guess), np.array(r.cached_support_func_guess))
-            for r in self.requests
+            (np.array(r.cached_gjk_guess), np.array(r.cached_support_func_guess)) for r in requests
         ]
 
-    def set_warm_starts(self, warm: list[tuple[np.ndarray, np.ndarray]]) -> None:
-        """Give each pair's request the warm start :meth:`warm_starts` returned."""
-        for req, (guess, hint) in zip(self.requests, warm):
+    def set_warm_starts(
+        self, warm: list[tuple[np.ndarray, np.ndarray]], pairs: Sequence[int] | None = None
+    ) -> None:
+        """Give each pair's request (or those of ``pairs``) the warm start :meth:`warm_starts`
+        returned."""
+        requests = self.requests if pairs is None else [self.requests[k] for k in pairs]
+        for req, (guess, hint) in zip(requests, warm):
             req.cached_gjk_guess = guess
             req.cached_support_func_guess = hint
 

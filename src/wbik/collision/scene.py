@@ -468,24 +468,36 @@ class CollisionScene:
         return geometry
 
     def distances(self, configuration: Configuration) -> np.ndarray:
-        """Exact distance [m] of every watched pair (no broad phase), in :attr:`pairs` order."""
+        """Exact distance [m] of every watched pair (no broad phase), in :attr:`pairs` order.
+
+        A measurement: coal's warm starts are put back, so the next step's rows are what they
+        would have been without it, to the last bit."""
         self._place(configuration)
         result, pairs = self.narrow.result, self.pairs
-        return np.array([result(k, pairs[k]).min_distance for k in range(len(pairs))])
+        warm = self.narrow.warm_starts()
+        try:
+            return np.array([result(k, pairs[k]).min_distance for k in range(len(pairs))])
+        finally:
+            self.narrow.set_warm_starts(warm)
 
     def witness(
         self, configuration: Configuration, k: int
     ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
         """``(d, p1, p2, n)`` of pair ``k``: distance [m], witness points on the first and
-        second body and the unit normal from the first to the second (world frame)."""
+        second body and the unit normal from the first to the second (world frame). A
+        measurement, as :meth:`distances`: the pair's warm start is put back."""
         self._place(configuration)
-        res = self.narrow.result(int(k), self.pairs[int(k)])
-        return (
-            res.min_distance,
-            np.array(res.getNearestPoint1()),
-            np.array(res.getNearestPoint2()),
-            np.array(res.normal),
-        )
+        warm = self.narrow.warm_starts([int(k)])
+        try:
+            res = self.narrow.result(int(k), self.pairs[int(k)])
+            return (
+                res.min_distance,
+                np.array(res.getNearestPoint1()),
+                np.array(res.getNearestPoint2()),
+                np.array(res.normal),
+            )
+        finally:
+            self.narrow.set_warm_starts(warm, [int(k)])
 
     def exact_rows(
         self, configuration: Configuration, dt: float = 1.0
