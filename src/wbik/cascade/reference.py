@@ -133,15 +133,15 @@ def solve_cascade(
         info.sigma_min, info.damping, info.trust_region = sigma, added, trusted
         if k < last:
             info.rank = space.freeze(k) if me else 0
-        elif me and space.free(k):
-            if space.last_rank is None:  # the candidate was skipped (a known QP level)
-                space.last_rank = space.level_basis(k, WA, True).shape[1]
-            info.rank = space.last_rank
             if mi:
                 c = lev.C @ x_new
                 C_all = np.vstack([C_all, lev.C])
                 lo_all = np.concatenate([lo_all, np.minimum(lev.lo, c)])
                 hi_all = np.concatenate([hi_all, np.maximum(lev.hi, c)])
+        elif me and space.free(k):
+            if space.last_rank is None:  # the candidate was skipped (a known QP level)
+                space.last_rank = space.level_basis(k, WA, True).shape[1]
+            info.rank = space.last_rank
         x = x_new
         moved = True
         infos.append(info)
