@@ -73,8 +73,8 @@ class CoMPolygonTask(Task):
         How far inside the polygon the CoM stays [m]; finite (negative grows the polygon).
     recompute_tolerance : float
         Contact motion [m] that triggers a new polygon, finite and >= 0.
-    **kwargs
-        :class:`~wbik.tasks.Task` arguments (``cost``, ``gain``, ``name``, ...).
+    cost, gain, lm_damping, name
+        The arguments every task takes; see :class:`~wbik.Task` (the rows are ``e <= 0``).
 
     Raises
     ------
@@ -100,7 +100,10 @@ class CoMPolygonTask(Task):
         foot_size: tuple[float, float] = (0.20, 0.10),
         margin: float = 0.01,
         recompute_tolerance: float = 1e-6,
-        **kwargs: Any,
+        cost: float | np.ndarray = 1.0,
+        gain: float = 1.0,
+        lm_damping: float = 0.0,
+        name: str | None = None,
     ) -> None:
         if not contacts or isinstance(contacts, str):
             raise InvalidInputError(
@@ -124,8 +127,7 @@ class CoMPolygonTask(Task):
         self._cache_key: np.ndarray | None = None
         self._cache: tuple[np.ndarray, np.ndarray] | None = None
         self.dim = 4 * len(self.contacts)
-        kwargs.setdefault("upper", 0.0)
-        super().__init__(**kwargs)
+        super().__init__(upper=0.0, cost=cost, gain=gain, lm_damping=lm_damping, name=name)
         self._fids: list[int] = []
 
     def default_name(self) -> str:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -21,14 +21,37 @@ class CoMTask(Task):
 
     Error (3,) [m]: :math:`e = c(q) - c^*` in world axes; Jacobian: :math:`J_{com}(q)`
     (3, nv). ``mask=[True, True, False]`` keeps the horizontal axes only.
+
+    Parameters
+    ----------
+    cost, gain, mask, lower, upper, lm_damping, name
+        The arguments every task takes (costs in 1/[error]); see :class:`~wbik.Task`.
     """
 
     toml_kind = "com"
     toml_keys = {**COMMON_KEYS, "target": Key.target_of("point")}
     dim = 3
 
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
+    def __init__(
+        self,
+        *,
+        cost: float | np.ndarray = 1.0,
+        gain: float = 1.0,
+        mask: np.ndarray | None = None,
+        lower: float | np.ndarray | None = None,
+        upper: float | np.ndarray | None = None,
+        lm_damping: float = 0.0,
+        name: str | None = None,
+    ) -> None:
+        super().__init__(
+            cost=cost,
+            gain=gain,
+            mask=mask,
+            lower=lower,
+            upper=upper,
+            lm_damping=lm_damping,
+            name=name,
+        )
         self.target: np.ndarray | None = None
 
     def default_name(self) -> str:

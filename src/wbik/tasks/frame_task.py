@@ -55,6 +55,10 @@ class FrameTask(Task):
         Frame name as in the URDF.
     position_cost, orientation_cost : float or (3,) array
         Costs of the translation [1/m] and rotation [1/rad] axes.
+    cost : (6,) array, optional
+        All six costs at once (instead of the two above).
+    gain, mask, lower, upper, lm_damping, name
+        The arguments every task takes; see :class:`~wbik.Task`.
     """
 
     toml_kind = "frame"
@@ -73,17 +77,31 @@ class FrameTask(Task):
         *,
         position_cost: float | np.ndarray = 1.0,
         orientation_cost: float | np.ndarray = 1.0,
-        **kwargs: Any,
+        cost: float | np.ndarray | None = None,
+        gain: float = 1.0,
+        mask: np.ndarray | None = None,
+        lower: float | np.ndarray | None = None,
+        upper: float | np.ndarray | None = None,
+        lm_damping: float = 0.0,
+        name: str | None = None,
     ) -> None:
         self.frame = frame
-        cost = np.concatenate(
-            [
-                as_cost(position_cost, 3, "position_cost"),
-                as_cost(orientation_cost, 3, "orientation_cost"),
-            ]
+        if cost is None:  # the six costs from the position and orientation ones
+            cost = np.concatenate(
+                [
+                    as_cost(position_cost, 3, "position_cost"),
+                    as_cost(orientation_cost, 3, "orientation_cost"),
+                ]
+            )
+        super().__init__(
+            cost=cost,
+            gain=gain,
+            mask=mask,
+            lower=lower,
+            upper=upper,
+            lm_damping=lm_damping,
+            name=name,
         )
-        kwargs.setdefault("cost", cost)
-        super().__init__(**kwargs)
         self.target: pin.SE3 | None = None
         #: Pinocchio id of ``frame`` on the bound robot (-1 until :meth:`bind`).
         self.frame_id = -1
@@ -163,15 +181,42 @@ class PositionTask(FrameTask):
 
     Error (3,) [m]: :math:`e = p_f - p_t` in world axes. Jacobian: the translation rows of the
     LOCAL_WORLD_ALIGNED frame Jacobian. ``PositionTask.inside_box`` keeps the point in a box.
+
+    Parameters
+    ----------
+    frame : str
+        Frame name as in the URDF.
+    cost, gain, mask, lower, upper, lm_damping, name
+        The arguments every task takes (costs in 1/[error]); see :class:`~wbik.Task`.
     """
 
     toml_kind = "position"
     toml_keys = {**COMMON_KEYS, "frame": Key.frame(required=True), "target": Key.target_of("point")}
     dim = 3
 
-    def __init__(self, frame: str, *, cost: float | np.ndarray = 1.0, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        frame: str,
+        *,
+        cost: float | np.ndarray = 1.0,
+        gain: float = 1.0,
+        mask: np.ndarray | None = None,
+        lower: float | np.ndarray | None = None,
+        upper: float | np.ndarray | None = None,
+        lm_damping: float = 0.0,
+        name: str | None = None,
+    ) -> None:
         self.frame = frame
-        Task.__init__(self, cost=cost, **kwargs)
+        Task.__init__(
+            self,
+            cost=cost,
+            gain=gain,
+            mask=mask,
+            lower=lower,
+            upper=upper,
+            lm_damping=lm_damping,
+            name=name,
+        )
         self.target = None
         self.frame_id = -1
 
@@ -185,7 +230,9 @@ class PositionTask(FrameTask):
         on the same frame, so both can be in one stack (names are unique in a stack).
         """
         kwargs.setdefault("name", f"{cls.__name__}.inside_box({frame})")
-        task = cls(frame, lower=lower, upper=upper, **kwargs)
+        task = cls(
+            frame, lower=np.asarray(lower, dtype=float), upper=np.asarray(upper, dtype=float), **kwargs
+        )
         task.target = np.zeros(3)
         return task
 
@@ -240,6 +287,13 @@ class OrientationTask(FrameTask):
 
     Error (3,) [rad]: :math:`e = \log_3(R_t^T R_f)`, in the frame's axes. Jacobian:
     :math:`J_{\log_3}(R_t^T R_f)` times the angular rows of the LOCAL frame Jacobian.
+
+    Parameters
+    ----------
+    frame : str
+        Frame name as in the URDF.
+    cost, gain, mask, lower, upper, lm_damping, name
+        The arguments every task takes (costs in 1/[error]); see :class:`~wbik.Task`.
     """
 
     toml_kind = "orientation"
@@ -250,9 +304,29 @@ class OrientationTask(FrameTask):
     }
     dim = 3
 
-    def __init__(self, frame: str, *, cost: float | np.ndarray = 1.0, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        frame: str,
+        *,
+        cost: float | np.ndarray = 1.0,
+        gain: float = 1.0,
+        mask: np.ndarray | None = None,
+        lower: float | np.ndarray | None = None,
+        upper: float | np.ndarray | None = None,
+        lm_damping: float = 0.0,
+        name: str | None = None,
+    ) -> None:
         self.frame = frame
-        Task.__init__(self, cost=cost, **kwargs)
+        Task.__init__(
+            self,
+            cost=cost,
+            gain=gain,
+            mask=mask,
+            lower=lower,
+            upper=upper,
+            lm_damping=lm_damping,
+            name=name,
+        )
         self.target = None
         self.frame_id = -1
 

@@ -34,6 +34,15 @@ class LinearTask(Task):
     r"""Rows :math:`A v = b` on the velocity v (nv) [units of b per second of A's], or a band
     ``lower <= A v <= upper`` when bounds are given. In displacement form the rows are
     :math:`A\,dq = b\,dt`. The error reported is :math:`A v - b` of the last step's v.
+
+    Parameters
+    ----------
+    A : array (m, nv)
+        The rows, finite.
+    b : array (m,), optional
+        The right-hand side (an equality); or give ``lower`` / ``upper`` for a band.
+    cost, gain, mask, lower, upper, lm_damping, name
+        The arguments every task takes (costs in 1/[error]); see :class:`~wbik.Task`.
     """
 
     constant_jacobian = True
@@ -59,7 +68,11 @@ class LinearTask(Task):
         *,
         lower: float | np.ndarray | None = None,
         upper: float | np.ndarray | None = None,
-        **kwargs: Any,
+        cost: float | np.ndarray = 1.0,
+        gain: float = 1.0,
+        mask: np.ndarray | None = None,
+        lm_damping: float = 0.0,
+        name: str | None = None,
     ) -> None:
         try:
             A = np.atleast_2d(np.asarray(A, dtype=float))
@@ -77,7 +90,15 @@ class LinearTask(Task):
         if b is None and lower is None and upper is None:
             raise InvalidInputError("LinearTask needs b (equality) or lower/upper (band)")
         self.b = None if b is None else check_vector(b, self.dim, "LinearTask: b")
-        super().__init__(lower=lower, upper=upper, **kwargs)
+        super().__init__(
+            cost=cost,
+            gain=gain,
+            mask=mask,
+            lower=lower,
+            upper=upper,
+            lm_damping=lm_damping,
+            name=name,
+        )
 
     def bind(self, robot: Robot) -> None:
         if self.A.shape[1] != robot.nv:

@@ -261,6 +261,8 @@ class ManipulabilityTask(_RebindsOnArrival, Task):
         Joints whose columns enter the index and whose coordinates the task moves.
     cost, gain, name
         As for every task (cost in 1/rad).
+    cost, gain, name
+        The arguments every task takes; see :class:`~wbik.Task`.
     """
 
     toml_kind = "manipulability"
@@ -283,7 +285,9 @@ class ManipulabilityTask(_RebindsOnArrival, Task):
         alpha: float = 0.01,
         max_step: float = 0.05,
         joints: Sequence[str] | None = None,
-        **kwargs: Any,
+        cost: float | np.ndarray = 1.0,
+        gain: float = 1.0,
+        name: str | None = None,
     ) -> None:
         if rows not in _ROWS:
             raise InvalidInputError(f"ManipulabilityTask: rows must be one of {sorted(_ROWS)}")
@@ -292,7 +296,7 @@ class ManipulabilityTask(_RebindsOnArrival, Task):
         self.frame, self.rows = frame, rows
         self.alpha, self.max_step = float(alpha), float(max_step)
         self.joints = None if joints is None else list(joints)
-        super().__init__(**kwargs)
+        super().__init__(cost=cost, gain=gain, name=name)
         self._kernel: ManipulabilityKernel | None = None
 
     def default_name(self) -> str:
@@ -368,6 +372,8 @@ class ManipulabilityConstraint(_RebindsOnArrival, Task):
         Floor of the index, in its units (m^3 for "translation" and "all", 1 for "rotation").
     rows, joints
         As for :class:`ManipulabilityTask`.
+    cost, gain, name
+        The arguments every task takes; see :class:`~wbik.Task`.
     """
 
     toml_kind = "manipulability_constraint"
@@ -388,7 +394,9 @@ class ManipulabilityConstraint(_RebindsOnArrival, Task):
         rows: str = "all",
         *,
         joints: Sequence[str] | None = None,
-        **kwargs: Any,
+        cost: float | np.ndarray = 1.0,
+        gain: float = 1.0,
+        name: str | None = None,
     ) -> None:
         if rows not in _ROWS:
             raise InvalidInputError(
@@ -398,8 +406,7 @@ class ManipulabilityConstraint(_RebindsOnArrival, Task):
             raise InvalidInputError("ManipulabilityConstraint: w_min must be finite and >= 0")
         self.frame, self.rows, self.w_min = frame, rows, float(w_min)
         self.joints = None if joints is None else list(joints)
-        kwargs["lower"] = self.w_min
-        super().__init__(**kwargs)
+        super().__init__(lower=self.w_min, cost=cost, gain=gain, name=name)
         self._kernel: ManipulabilityKernel | None = None
 
     def default_name(self) -> str:

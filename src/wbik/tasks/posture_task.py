@@ -27,6 +27,13 @@ class PostureTask(Task):
     Error [rad or m]: :math:`e = (q \ominus q^*)` restricted to the task's tangent indices
     (``pin.difference(q*, q)``); Jacobian: the matching rows of the identity. ``joints``
     restricts the task to a subset; by default every non-base joint.
+
+    Parameters
+    ----------
+    joints : list of str, optional
+        The joints driven (default every joint but the base).
+    cost, gain, mask, lower, upper, lm_damping, name
+        The arguments every task takes (costs in 1/[error]); see :class:`~wbik.Task`.
     """
 
     constant_jacobian = True
@@ -34,9 +41,28 @@ class PostureTask(Task):
     toml_keys = {**COMMON_KEYS, "joints": Key.joints(), "target": Key.target_of("posture")}
     dim = 0  # known at bind
 
-    def __init__(self, *, joints: Sequence[str] | None = None, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        *,
+        joints: Sequence[str] | None = None,
+        cost: float | np.ndarray = 1.0,
+        gain: float = 1.0,
+        mask: np.ndarray | None = None,
+        lower: float | np.ndarray | None = None,
+        upper: float | np.ndarray | None = None,
+        lm_damping: float = 0.0,
+        name: str | None = None,
+    ) -> None:
         self.joints = None if joints is None else list(joints)
-        super().__init__(**kwargs)
+        super().__init__(
+            cost=cost,
+            gain=gain,
+            mask=mask,
+            lower=lower,
+            upper=upper,
+            lm_damping=lm_damping,
+            name=name,
+        )
         self.target: np.ndarray | None = None
         self._idx = np.zeros(0, dtype=int)
 
@@ -150,16 +176,43 @@ class JointTask(PostureTask):
     """Drive named joints to given values (rad or m; a continuous joint takes its angle).
 
     Example: ``JointTask({"elbow_joint": 1.2, "wrist_1_joint": -1.0})``.
+
+    Parameters
+    ----------
+    targets : dict of str to float
+        Joint name to target value [rad or m].
+    cost, gain, mask, lower, upper, lm_damping, name
+        The arguments every task takes (costs in 1/[error]); see :class:`~wbik.Task`.
     """
 
     toml_kind = "joint"
     toml_keys = {**COMMON_KEYS, "joints": Key.custom(_joint_values, required=True, arg="targets")}
 
-    def __init__(self, targets: Mapping[str, float], **kwargs: Any) -> None:
+    def __init__(
+        self,
+        targets: Mapping[str, float],
+        *,
+        cost: float | np.ndarray = 1.0,
+        gain: float = 1.0,
+        mask: np.ndarray | None = None,
+        lower: float | np.ndarray | None = None,
+        upper: float | np.ndarray | None = None,
+        lm_damping: float = 0.0,
+        name: str | None = None,
+    ) -> None:
         if not targets:
             raise InvalidInputError("JointTask needs at least one joint")
         self.values = self._values(targets, "JointTask")
-        super().__init__(joints=list(self.values), **kwargs)
+        super().__init__(
+            joints=list(self.values),
+            cost=cost,
+            gain=gain,
+            mask=mask,
+            lower=lower,
+            upper=upper,
+            lm_damping=lm_damping,
+            name=name,
+        )
 
     @staticmethod
     def _values(targets: Mapping[str, float], what: str) -> dict[str, float]:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
@@ -23,6 +23,15 @@ class RelativeFrameTask(FrameTask):
     error (6,) [m; rad] :math:`e = \log_6(T_{rt}^{-1} T_{rf})`; Jacobian
     :math:`J = J_{\log_6}(T_{tf}) \left({}^f J_f - \mathrm{Ad}_{T_{fr}}\, {}^r J_r\right)`,
     both frame Jacobians LOCAL. Moving both frames together leaves the error unchanged.
+
+    Parameters
+    ----------
+    frame, root : str
+        The frame driven and the frame its pose is expressed in.
+    position_cost, orientation_cost : float or (3,) array
+        Costs of the translation [1/m] and rotation [1/rad] axes.
+    cost, gain, mask, lower, upper, lm_damping, name
+        The arguments every task takes (costs in 1/[error]); see :class:`~wbik.Task`.
     """
 
     toml_kind = "relative_frame"
@@ -35,10 +44,27 @@ class RelativeFrameTask(FrameTask):
         "target": Key.target_of("pose", world=False),  # in root's axes
     }
 
-    def __init__(self, frame: str, root: str, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        frame: str,
+        root: str,
+        *,
+        position_cost: float | np.ndarray = 1.0,
+        orientation_cost: float | np.ndarray = 1.0,
+        cost: float | np.ndarray | None = None,
+        gain: float = 1.0,
+        mask: np.ndarray | None = None,
+        lower: float | np.ndarray | None = None,
+        upper: float | np.ndarray | None = None,
+        lm_damping: float = 0.0,
+        name: str | None = None,
+    ) -> None:
         self.root = root
         self._rid = -1
-        super().__init__(frame, **kwargs)
+        super().__init__(
+            frame, position_cost=position_cost, orientation_cost=orientation_cost,
+            cost=cost, gain=gain, mask=mask, lower=lower, upper=upper, lm_damping=lm_damping, name=name,
+        )  # fmt: skip
 
     def default_name(self) -> str:
         return f"RelativeFrameTask({self.frame} in {self.root})"
