@@ -299,6 +299,7 @@ class Configuration:
         return pin.difference(self.model, q_a, q_b)
 
     def copy(self) -> Configuration:
+        """A new configuration of the same robot at the same ``q``."""
         return Configuration(self.robot, self.q)
 
     def __reduce__(self) -> tuple[type[Configuration], tuple[Robot, np.ndarray]]:

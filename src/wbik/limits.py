@@ -55,6 +55,7 @@ class JointLimits:
         v_prev: np.ndarray | None,
         report: list[Violation],
     ) -> None:
+        """Narrow the box ``lb <= dq <= ub`` (in place, per velocity coordinate) to these limits for a step of ``dt`` seconds."""
         _intersect_position_bounds(configuration, self.margin, lb, ub, report)
 
 
@@ -149,6 +150,7 @@ class VelocityLimits:
         v_prev: np.ndarray | None,
         report: list[Violation],
     ) -> None:
+        """Narrow the box ``lb <= dq <= ub`` (in place, per velocity coordinate) to these limits for a step of ``dt`` seconds."""
         vmax = self.bound(configuration, dt)
         np.minimum(ub, vmax, out=ub)
         np.negative(vmax, out=vmax)
@@ -181,6 +183,7 @@ class AccelerationLimits:
         v_prev: np.ndarray | None,
         report: list[Violation],
     ) -> None:
+        """Narrow the box ``lb <= dq <= ub`` (in place, per velocity coordinate) to these limits for a step of ``dt`` seconds."""
         nv = configuration.model.nv
         a = np.broadcast_to(self.a_max, (nv,))
         if v_prev is None:

@@ -106,6 +106,7 @@ class ReachabilityMap:
 
     @property
     def shape(self) -> tuple[int, int, int]:
+        """Voxels along x, y and z."""
         nx, ny, nz = self.share.shape
         return nx, ny, nz
 

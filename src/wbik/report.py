@@ -109,6 +109,7 @@ class StepResult:
 
     @property
     def tasks(self) -> dict[str, TaskReport]:
+        """Per-task reports (:class:`TaskReport`) by name, computed from the returned ``dq`` on first access."""
         if self._tasks is None:
             self._tasks = {}
             numbered, Jx, lo, hi, measured = self._snapshot

@@ -152,10 +152,12 @@ class Robot:
     # ------------------------------------------------------------------ names
     @property
     def nq(self) -> int:
+        """Size of a configuration ``q``."""
         return self.model.nq
 
     @property
     def nv(self) -> int:
+        """Size of a velocity, the tangent space (``nq`` minus one per quaternion or (cos, sin) pair)."""
         return self.model.nv
 
     @property

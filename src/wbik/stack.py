@@ -104,13 +104,16 @@ class Stack:
 
     @property
     def tasks(self) -> list[Task]:
+        """Every task, level by level (level 0 first)."""
         return [t for level in self.levels for t in level]
 
     @property
     def hard(self) -> list[Task]:
+        """The tasks of level 0 (hard constraints)."""
         return self.levels[0]
 
     def level_of(self, task: Task) -> int:
+        """The level of ``task`` (0: hard); raises when it is not in the stack."""
         for k, level in enumerate(self.levels):
             if any(task is t for t in level):
                 return k

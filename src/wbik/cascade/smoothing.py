@@ -85,6 +85,7 @@ class Smoothing:
 
     @property
     def enabled(self) -> bool:
+        """Whether any rule is on."""
         return self.threshold > 0.0 or self.trust_region != "never"
 
     def singular_factor(self, sigma: float, w: float) -> float:

@@ -117,6 +117,7 @@ class ScenarioResult:
 
     @property
     def steps(self) -> int:
+        """Control steps run."""
         return len(self.statuses)
 
     @property
@@ -126,6 +127,7 @@ class ScenarioResult:
 
     @property
     def failures(self) -> list[Check]:
+        """The success criteria that failed."""
         return [c for c in self.checks if not c.passed]
 
     @property
@@ -139,9 +141,11 @@ class ScenarioResult:
         return sum(s == "degraded" for s in self.statuses)
 
     def final_error(self, task: str) -> float:
+        """Error of ``task`` at the end of the run (its units)."""
         return float(self.errors[task][-1])
 
     def worst_error(self, task: str) -> float:
+        """Largest error of ``task`` over the run (its units)."""
         return float(np.max(self.errors[task]))
 
     def step_time_percentiles(self) -> dict[str, float]:

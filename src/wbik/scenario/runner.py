@@ -145,6 +145,7 @@ class Scenario:
             target.apply(t)
 
     def level_of(self, name: str) -> int:
+        """The level of task ``name`` in the stack (0: hard)."""
         return self.stack.level_of(self.tasks[name])
 
     def run(

@@ -312,6 +312,7 @@ class Task:
         return arr
 
     def default_name(self) -> str:
+        """The name a task gets when none is given (its class, with its frame where it has one)."""
         return type(self).__name__
 
     # ------------------------------------------------------------------ binding

@@ -257,6 +257,7 @@ class CollisionAvoidanceTask(Task):
 
     @property
     def obstacles(self) -> list[Obstacle]:
+        """The obstacles the task watches (:meth:`add_obstacle` adds one)."""
         return [r[2] for r in self._requests if r[0] == "obstacle"]
 
     # ------------------------------------------------------------------ scenario files

@@ -65,6 +65,7 @@ class CoMTask(Task):
         self.target = c.copy()
 
     def set_target_from_configuration(self, configuration: Configuration) -> None:
+        """Target the centre of mass at ``configuration``."""
         self.target = configuration.com
 
     def compute_error_and_jacobian(

@@ -19,6 +19,13 @@ class DampingTask(Task):
 
     Error: 0 (nv); Jacobian: identity. Placed last, it picks the least motion among the
     solutions the levels above leave free.
+
+    Parameters
+    ----------
+    cost : float
+        Its weight [1/(rad or m)] (a scalar: every coordinate alike).
+    name : str, optional
+        See :class:`~wbik.Task`.
     """
 
     constant_jacobian = True
@@ -35,11 +42,11 @@ class DampingTask(Task):
         self.finalize_dims()
         self._eye = np.eye(robot.nv)
 
-    def set_target(self, target: Any = None) -> None:  # nothing to target
-        pass
+    def set_target(self, target: Any = None) -> None:
+        """Accepted and ignored: the task pulls ``dq`` to zero, it has no target."""
 
     def set_target_from_configuration(self, configuration: Configuration) -> None:
-        pass
+        """Nothing to take: the task has no target."""
 
     def compute_error_and_jacobian(
         self, configuration: Configuration

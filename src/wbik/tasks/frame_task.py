@@ -231,7 +231,10 @@ class PositionTask(FrameTask):
         """
         kwargs.setdefault("name", f"{cls.__name__}.inside_box({frame})")
         task = cls(
-            frame, lower=np.asarray(lower, dtype=float), upper=np.asarray(upper, dtype=float), **kwargs
+            frame,
+            lower=np.asarray(lower, dtype=float),
+            upper=np.asarray(upper, dtype=float),
+            **kwargs,
         )
         task.target = np.zeros(3)
         return task

@@ -112,6 +112,7 @@ class LinearTask(Task):
         self.b = check_vector(b, self.dim, f"{self.name}: b").copy()
 
     def set_target_from_configuration(self, configuration: Configuration) -> None:
+        """Nothing to take: ``b`` stays (it is a velocity, not a function of q)."""
         pass
 
     def compute_error_and_jacobian(

@@ -127,6 +127,7 @@ class PostureTask(Task):
         self.target = q.copy()
 
     def set_target_from_configuration(self, configuration: Configuration) -> None:
+        """Target the configuration itself (its ``q``)."""
         self.ensure_bound(configuration)
         self.target = configuration.q.copy()
 

@@ -194,6 +194,7 @@ class LiveViewer:
 
     @property
     def playing(self) -> bool:
+        """Whether :meth:`run` steps (the page's Play / Pause button toggles it)."""
         return self._playing
 
     @property
