@@ -7,6 +7,15 @@ PINOCCHIO_VERSION: str
 DONE: int
 INFEASIBLE: int
 
+def reversal_and_keep(
+    dq: NDArray[np.float64],
+    lb: NDArray[np.float64],
+    ub: NDArray[np.float64],
+    dq_prev: NDArray[np.float64],
+    lb_prev: NDArray[np.float64],
+    ub_prev: NDArray[np.float64],
+) -> bool: ...
+
 class ClosedForm:
     def __init__(
         self,

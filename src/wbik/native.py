@@ -49,6 +49,9 @@ ResultReader = _core.ResultReader
 RowKernel = _core.RowKernel
 #: ``np.argsort(keys[:n], kind="stable")``, the order of the collision rows' cut.
 stable_order = _core.stable_order
+#: Smoothing rule 3's trigger, :func:`wbik.cascade.smoothing.reversed_between_bounds`, with the
+#: step's ``dq`` and box copied into the previous step's buffers, in one pass.
+reversal_and_keep = _core.reversal_and_keep
 #: The Pinocchio release the core was compiled against.
 PINOCCHIO_VERSION: str = _core.PINOCCHIO_VERSION
 #: ``ClosedForm.solve``'s codes besides a level index (see :class:`~wbik.cascade.compiled.KernelCode`).

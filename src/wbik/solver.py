@@ -13,11 +13,12 @@ import time
 
 import numpy as np
 
+from wbik import native
 from wbik._checks import check_dt, check_number
 from wbik.cascade import solve_cascade
 from wbik.cascade.compiled import CompiledCascade
 from wbik.cascade.layout import RowLayout
-from wbik.cascade.smoothing import Smoothing, reversed_between_bounds
+from wbik.cascade.smoothing import Smoothing
 from wbik.configuration import Configuration
 from wbik.exceptions import InfeasibleError, InvalidInputError
 from wbik.limits import default_pair, write_default_pair
@@ -317,16 +318,16 @@ class Solver:
         """Rule 3's state for the next step (:class:`~wbik.Smoothing`, ``trust_region``)."""
         mode = self.smoothing.trust_region
         if mode == "after_reversal":
-            if self._last_box is not None and reversed_between_bounds(dq, lb, ub, *self._last_box):
+            if self._last_box is None or self._last_box[0].shape != dq.shape:
+                reversed_ = False
+                self._last_box = (dq.copy(), lb.copy(), ub.copy())
+            else:  # the test, and the previous step's buffers refilled, in one native pass
+                reversed_ = native.reversal_and_keep(dq, lb, ub, *self._last_box)
+            if reversed_:
                 self._trust_region = self.smoothing.release
             elif self._trust_region:  # on until `release` steps in a row without it
                 needed = any(info.trust_region for info in levels)
                 self._trust_region = self.smoothing.release if needed else self._trust_region - 1
-            if self._last_box is None or self._last_box[0].shape != dq.shape:
-                self._last_box = (dq.copy(), lb.copy(), ub.copy())
-            else:  # the previous step's buffers, refilled
-                for old, new in zip(self._last_box, (dq, lb, ub)):
-                    np.copyto(old, new)
         else:
             self._trust_region = int(mode == "always")
 
