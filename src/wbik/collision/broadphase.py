@@ -101,14 +101,26 @@ def moving_columns(model: pin.Model, jid: int) -> set[int]:
     return cols
 
 
+_COLUMN_JOINTS: dict[int, tuple[pin.Model, list[int]]] = {}
+
+
+def _column_joints(model: pin.Model) -> list[int]:
+    """The joint of each tangent column of ``model`` (built once per model: the motion bounds
+    ask it for every column of every pair)."""
+    hit = _COLUMN_JOINTS.get(id(model))
+    if hit is None or hit[0] is not model:
+        owner = [0] * model.nv
+        for j in range(1, model.njoints):
+            jm = model.joints[j]
+            owner[jm.idx_v : jm.idx_v + jm.nv] = [j] * jm.nv
+        hit = _COLUMN_JOINTS[id(model)] = (model, owner)
+    return hit[1]
+
+
 def lever(model: pin.Model, joint_reach: dict[tuple[int, int], float], col: int, g: int) -> float:
     """Bound on |d(distance)/d q_col| for a point of geometry g (m per rad, or 1 per m);
     ``joint_reach`` as :func:`joint_reach_table` returns it."""
-    jid = next(
-        j
-        for j in range(1, model.njoints)
-        if model.joints[j].idx_v <= col < model.joints[j].idx_v + model.joints[j].nv
-    )
+    jid = _column_joints(model)[col]
     jm = model.joints[jid]
     kind = joint_kind(jm)
     rho = joint_reach[(jid, g)]
