@@ -256,7 +256,11 @@ class Solver:
                 write_default_pair(configuration, dt, pair, lb, ub, notes)
         notes += self._hard_rows_outside()
         if result is None:
-            result = self._numpy_cascade(lb, ub, qp_from)
+            # The last level handed to its QP comes with the smoothing the native code applied.
+            hint = None
+            if compiled and qp_from is not None and qp_from == self._layout.last:
+                hint = self._compiled.smoothing_of(qp_from)
+            result = self._numpy_cascade(lb, ub, qp_from, hint)
         dq = result.x
         if not math.isfinite(dq @ dq) and not np.isfinite(dq).all():
             # Never hand NaN to a control loop: name the task whose rows were not finite.
@@ -354,7 +358,7 @@ class Solver:
             if (hard.lo[sl] > _START_TOL).any() or (hard.hi[sl] < -_START_TOL).any()
         ]
 
-    def _numpy_cascade(self, lb, ub, qp_from):
+    def _numpy_cascade(self, lb, ub, qp_from, last_smoothing=None):
         """The NumPy cascade (:func:`~wbik.cascade.solve_cascade`), hard rows clipped to admit
         dq = 0."""
         _, hard = self._layout.hard
@@ -366,6 +370,7 @@ class Solver:
             self._layout.levels, hard.J, lo_hard, hi_hard, lb, ub, self._backends,
             damping=self.damping, shortcut=self.shortcut, polish=self.polish,
             fallbacks=self._fallbacks if self.fallback else None, qp_from=qp_from,
+            last_smoothing=last_smoothing,
             smoothing=self.smoothing, trust_region=self._trust_region > 0,
         )  # fmt: skip
 

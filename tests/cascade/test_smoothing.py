@@ -243,3 +243,40 @@ def test_native_trust_region_is_the_reference_one(robot_name):
         )
         conf.integrate_inplace(a.velocity, DT)
     assert natively_trusted > 20
+
+
+def test_a_last_level_handed_to_its_qp_keeps_the_native_smoothing():
+    """When the native closed form applies every rule to the last level and the box still
+    stops it, the NumPy cascade solves that level's damped QP with the native damping (not
+    worked out again): step by step from the same configuration its velocity and level report
+    are the reference's (``jit=False``), on TALOS chasing a target at its velocity limits."""
+    robot = wbik.load_robot("talos")
+    conf = wbik.Configuration(robot)
+    feet = [
+        wbik.FrameTask(f, position_cost=10.0, orientation_cost=10.0) for f in robot.frames["feet"]
+    ]
+    for foot in feet:
+        foot.set_target_from_configuration(conf)
+    hand = wbik.PositionTask(robot.frame("end_effectors"))
+    com = wbik.CoMTask()
+    com.set_target_from_configuration(conf)
+    posture = wbik.PostureTask(cost=0.1)
+    posture.set_target(robot.q_ref)
+    start = conf.frame_pose(hand.frame).translation + [0.3, 0.2, -0.3]
+    stack = wbik.Stack([[*feet, com, hand, posture]])
+    smoothing = Smoothing(trust_region="always")
+    native = wbik.Solver(stack, qp="daqp", smoothing=smoothing)
+    reference = wbik.Solver(stack, qp="daqp", smoothing=smoothing, jit=False)
+    handed = 0
+    for i in range(80):
+        t = i * DT
+        hand.set_target(start + 0.05 * np.array([0.0, np.sin(np.pi * t), np.cos(np.pi * t) - 1.0]))
+        a = native.step(conf, DT)
+        b = reference.step(conf, DT)
+        np.testing.assert_allclose(a.velocity, b.velocity, rtol=0, atol=1e-8)
+        la, lb_ = a.levels[-1], b.levels[-1]
+        assert (la.method, la.trust_region, la.rank) == (lb_.method, lb_.trust_region, lb_.rank)
+        assert la.damping == pytest.approx(lb_.damping, rel=1e-9, abs=1e-15)
+        handed += la.method == "qp" and la.damping > 0.0
+        conf.integrate_inplace(a.velocity, DT)
+    assert handed > 20  # the case happened: damped QP levels, most steps

@@ -48,6 +48,7 @@ def test_native_reversal_equals_the_numpy_reference_and_keeps_the_step(now, befo
 
 def test_a_joint_flipping_between_its_velocity_limits_is_a_reversal():
     lb, ub = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+
     def prev():
         return np.array([1.0, 0.2]), lb.copy(), ub.copy()
 

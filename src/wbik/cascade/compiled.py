@@ -73,6 +73,14 @@ class CompiledCascade:
         than velocity coordinates (else some level has no freedom, a NumPy case)."""
         return self._native.rows_above_last < self._n
 
+    def smoothing_of(self, k: int) -> tuple[float | None, float, bool]:
+        """Level ``k``'s smoothing as the last :meth:`solve` found it: ``(sigma_min or None,
+        added damping, rule 3 acted)``. For the level it handed to its QP (``qp_from``), the
+        native code had applied every rule before the box stopped it: the NumPy cascade takes
+        these instead of working them out again."""
+        sigma = float(self._sigma[k])
+        return (sigma if sigma >= 0.0 else None), float(self._added[k]), bool(self._trusted[k])
+
     def solve(self, configuration, dt, lb, ub, damping, box=None, smoothing=None, trust=False):
         """The compiled cascade at ``configuration``.
 

@@ -66,6 +66,7 @@ def solve_cascade(
     qp_from: int | None = None,
     smoothing: Smoothing | None = None,
     trust_region: bool = False,
+    last_smoothing: tuple[float | None, float, bool] | None = None,
 ) -> CascadeResult:
     """Solve the levels in order; returns the displacement and per-level information.
 
@@ -83,6 +84,11 @@ def solve_cascade(
     0 is damped by its rules: near singularities, below near-singular levels, and (with
     ``trust_region``, rule 3) when its step would leave the box; each level's report then
     carries ``sigma_min``, ``damping`` and ``trust_region`` (rule 3 acted).
+
+    ``last_smoothing = (sigma_min, damping, trust_region)``: with ``qp_from`` the last level,
+    what the compiled closed form found for it when it applied the rules (the solver passes
+    it): that level goes to its damped QP with it, its closed-form candidate and rules not
+    worked out again.
     """
     n = lb.shape[0]
     x = np.zeros(n)
@@ -106,6 +112,14 @@ def solve_cascade(
         x_try = x
         sigma, added, B, trusted = None, 0.0, None, False
         known_qp = k == qp_from and (k == last or isinstance(space, StackedBasis)) and not smooth
+        hinted = smooth and k > 0 and k == qp_from == last and last_smoothing is not None
+        if hinted and me and space.free(k):
+            assert last_smoothing is not None
+            sigma, added, trusted = last_smoothing
+            if added > 0.0:
+                B = space.level_basis(k, WA, True)
+                space.last_rank = B.shape[1]
+            known_qp = True
         if me and space.free(k) and not known_qp:
             r = lev.w * (lev.b - lev.A @ x) if moved else lev.w * lev.b
             step = space.candidate(k, WA, r, eps, k == last)
