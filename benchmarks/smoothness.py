@@ -16,6 +16,11 @@ Cases (dt = 0.01 s, DAQP):
   acceleration limit.
 * ``ur5_out_of_reach``: hand target 1.5 m away (out of reach), posture below.
 * ``talos_out_of_reach``: feet hard; CoM; left hand target 1.5 m ahead; posture below.
+* ``retarget_climb``: the shipped climbing excerpt (480 frames at 120 frames/s) retargeted onto
+  Unitree G1 (``wbik.retarget``: terrain, contacts and limits hard, keypoints below). "before"
+  is its cascade undamped (``damping=1e-12``), "default" the retargeter's defaults (its level
+  damping from the frame rate; the cascade's smoothing is off there, docs/retargeting.md says
+  why); its ``L1 error`` column is the tracking error, the mean keypoint distance (m).
 
 Metrics over the actuated joints: ``reversal steps``, the share of steps in which some joint
 goes from one velocity limit to the opposite one; ``rms acc`` (rad/s^2) and ``rms jerk``
@@ -151,15 +156,15 @@ def run(case: Case, robot, steps: int, settings: dict) -> dict:
     return metrics(robot, np.array(velocities), np.array(errors))
 
 
-def metrics(robot, V: np.ndarray, errors: np.ndarray) -> dict:
+def metrics(robot, V: np.ndarray, errors: np.ndarray, dt: float = DT) -> dict:
     """The figures of the module docstring from the velocities (steps, nv)."""
     actuated = np.asarray(robot.limited_v, dtype=int)
     V = V[:, actuated]
     vmax = robot.velocity_limit[actuated]
     high, low = V >= vmax * (1 - 1e-6), V <= -vmax * (1 - 1e-6)
     reversal = (high[1:] & low[:-1]) | (low[1:] & high[:-1])
-    acc = np.diff(V, axis=0) / DT
-    jerk = np.diff(acc, axis=0) / DT
+    acc = np.diff(V, axis=0) / dt
+    jerk = np.diff(acc, axis=0) / dt
     return {
         "reversal_steps": float(reversal.any(axis=1).mean()),
         "reversals": int(reversal.sum()),
@@ -168,6 +173,24 @@ def metrics(robot, V: np.ndarray, errors: np.ndarray) -> dict:
         "l1_error": float(errors.mean()),
     }
 
+
+def run_retarget(settings: dict) -> dict:
+    """The ``retarget_climb`` case: the example clip onto G1, the figures from its frames."""
+    import wbik.retarget as rt
+
+    clip = rt.example_clip()
+    motion = rt.load_motion(clip)
+    terrain = rt.Terrain.from_urdf(clip.parent / "multi_boxes.urdf")
+    result = rt.retarget(motion, "g1_mocap", terrain, **settings)
+    model, dt = result.robot.model, 1.0 / result.fps
+    V = np.array([pin.difference(model, a, b) / dt for a, b in zip(result.q[:-1], result.q[1:])])
+    tracking = result.metrics().series["tracking"]  # mean keypoint distance per frame [m]
+    return metrics(result.robot, V, np.asarray(tracking[1:]), dt)
+
+
+#: The retargeter undamped (the cascade before issue #18) and with its defaults.
+RETARGET_BEFORE: dict = {"damping": 1e-12}
+RETARGET_AFTER: dict = {}
 
 #: The solver before issue #18: no smoothing, no singularity damping.
 BEFORE: dict = {"smoothing": False}
@@ -178,7 +201,7 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--json", default=None)
-    parser.add_argument("--cases", default=",".join(c.name for c in CASES))
+    parser.add_argument("--cases", default=",".join([*(c.name for c in CASES), "retarget_climb"]))
     parser.add_argument("--threshold", type=float, default=None, help="Smoothing.threshold")
     parser.add_argument("--null-space", type=float, default=None, help="Smoothing.null_space")
     parser.add_argument("--trust-region", type=int, default=None, help="Smoothing.trust_region")
@@ -210,6 +233,15 @@ def main(argv=None) -> None:
             print(
                 f"{case.name:20s} {label:8s} {m['reversal_steps']:10.2%} {m['reversals']:9d}"
                 f" {m['rms_acc']:9.1f} {m['rms_jerk']:10.0f} {m['l1_error']:10.2e}"
+            )
+    if "retarget_climb" in chosen:
+        for label, kw in (("before", RETARGET_BEFORE), ("default", RETARGET_AFTER)):
+            m = run_retarget(kw)
+            rows.append({"case": "retarget_climb", "solver": label, **m})
+            print(
+                f"{'retarget_climb':20s} {label:8s} {m['reversal_steps']:10.2%} "
+                f"{m['reversals']:9d} {m['rms_acc']:9.1f} {m['rms_jerk']:10.0f} "
+                f"{m['l1_error']:10.2e}"
             )
     if args.json:
         with open(args.json, "w") as f:

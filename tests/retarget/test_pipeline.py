@@ -111,6 +111,17 @@ def test_the_real_excerpt_meets_the_hard_guarantees():
     assert m.sliding_mean <= 0.002 and m.sliding_frames <= 0.05
     assert m.flips == 0
     assert set(result.status) <= {"ok", "recovering"}, set(result.status)
+    # Smooth (issue #18's goal): under 1 % of frames take a joint from one velocity limit to the
+    # opposite one, and the RMS joint acceleration is far below the undamped cascade's (4,316
+    # rad/s^2 with 3,458 reversals: python benchmarks/smoothness.py --cases retarget_climb).
+    model = result.robot.model
+    v = np.array([pin.difference(model, a, b) for a, b in zip(result.q[:-1], result.q[1:])])
+    v *= result.fps
+    vmax = result.robot.velocity_limit * (1 - 1e-6)
+    high, low = v >= vmax, v <= -vmax
+    reversal = (high[1:] & low[:-1]) | (low[1:] & high[:-1])
+    assert reversal.any(axis=1).mean() < 0.01
+    assert m.jitter < 50.0
 
 
 def test_penetration_and_sliding_metrics_match_their_closed_forms():
