@@ -85,7 +85,25 @@ def test_every_task_shows_its_full_signature(reference):
         entry = _text(page, f"{cls.__name__}.__init__")
         for p in params:
             assert re.search(rf"\b{p}\b", entry), f"{cls.__name__}: {p} not in its signature"
-        # and each argument is documented in the class docstring
-        doc = inspect.getdoc(cls) or ""
-        for p in params:
-            assert re.search(rf"\b{p}\b", doc), f"{cls.__name__}: argument {p} is not documented"
+        # and each argument has an entry in the class docstring's Parameters section
+        documented = _parameters_section(inspect.getdoc(cls) or "")
+        missing = [p for p in params if p not in documented]
+        assert not missing, f"{cls.__name__}: no Parameters entry for {missing}"
+
+
+def _parameters_section(doc: str) -> set[str]:
+    """The names a numpy-style docstring's ``Parameters`` section documents (an entry line is
+    ``name : type`` or ``a, b, c``, flush left; its description is indented)."""
+    lines = doc.split("\n")
+    try:
+        start = next(i for i, line in enumerate(lines) if line.strip() == "Parameters") + 2
+    except StopIteration:
+        return set()
+    names: set[str] = set()
+    for i in range(start, len(lines)):
+        line = lines[i]
+        if i + 1 < len(lines) and set(lines[i + 1].strip()) == {"-"}:
+            break  # the next section's heading
+        if line and not line.startswith(" "):
+            names.update(n.strip() for n in line.split(" :")[0].split(","))
+    return names

@@ -62,7 +62,12 @@ def _talos_everything():
     tasks = {
         "left_foot": wbik.FrameTask(feet[0], name="left_foot"),
         "right_foot": wbik.FrameTask(feet[1], name="right_foot", position_cost=[1.0, 2.0, 3.0]),
-        "balance": wbik.CoMPolygonTask(feet, foot_size=(0.21, 0.11), margin=0.03, name="balance"),
+        "balance": wbik.CoMPolygonTask(
+            feet, foot_size=(0.21, 0.11), margin=0.03, recompute_tolerance=1e-3, name="balance"
+        ),
+        "box": wbik.PositionTask.inside_box(
+            "gripper_right_joint", None, [1.5, 1.5, 2.0], name="box"
+        ),
         "avoid": wbik.CollisionAvoidanceTask(
             self_collision=False,
             obstacles=[box],
@@ -129,7 +134,7 @@ def _talos_everything():
     stack = wbik.Stack(
         hard=[tasks[n] for n in ("left_foot", "right_foot", "balance", "avoid")],
         levels=[
-            [tasks["hand"], tasks["reach"], tasks["height"]],
+            [tasks["hand"], tasks["reach"], tasks["height"], tasks["box"]],
             [tasks["torso"], tasks["head"], tasks["elbow"], tasks["wrist"], tasks["no_singular"]],
             [tasks["dexterity"], tasks["posture"], tasks["damping"]],
         ],
@@ -231,6 +236,19 @@ def test_what_a_file_cannot_say_is_refused_before_writing(tmp_path):
     grouped.add_self_collision(["wrist_*"], ["base_link*"], security_distance=0.05)
     with pytest.raises(wbik.InvalidInputError, match="a scenario file cannot say"):
         wbik.save_stack(wbik.Stack([[grouped]]), out, robot=robot)
+    talos = wbik.load_robot("talos")
+    feet = ["left_sole_link", "right_sole_link"]
+    masked = wbik.CoMPolygonTask(feet, mask=[True] * 7 + [False], name="poly")
+    with pytest.raises(wbik.InvalidInputError, match="cannot say its mask"):
+        wbik.save_stack(wbik.Stack([[masked]]), out, robot=talos)
+    with pytest.raises(wbik.InvalidInputError, match="q0: "):
+        wbik.save_stack(wbik.Stack([[wbik.PostureTask()]]), out, robot=robot, q0=np.full(6, np.nan))
+    with pytest.raises(wbik.InvalidInputError, match="dt"):
+        wbik.save_stack(wbik.Stack([[wbik.PostureTask()]]), out, robot=robot, dt=0.0)
+    bound = wbik.PostureTask()
+    bound.bind(talos)
+    with pytest.raises(wbik.InvalidInputError, match="is bound to robot 'talos'"):
+        wbik.save_stack(wbik.Stack([[bound]]), out, robot=robot)
     assert not out.exists() and not list(tmp_path.iterdir())
 
 

@@ -137,6 +137,27 @@ def test_the_page_connects_draws_the_robot_and_a_dragged_target_moves_the_soluti
             assert np.linalg.norm(moved - (moved @ axis) * axis) < 1e-4, (
                 "moved off its axis"
             )  # float32 in the page
+
+            # Again while the viewer steps on its own thread and draws every frame: the drag
+            # is not drawn over (the gizmo the user holds keeps the page's pose) nor lost.
+            viewer.start()
+            viewer.play()
+            time.sleep(0.5)
+            before = hand.target.translation.copy()
+            grab = before + 0.75 * gizmo.size * axis
+            a, b = _project(client.camera, grab), _project(client.camera, grab + 0.12 * axis)
+            page.mouse.move(*a)
+            page.mouse.down()
+            for k in range(1, 13):
+                page.mouse.move(a[0] + (b[0] - a[0]) * k / 12, a[1] + (b[1] - a[1]) * k / 12)
+                time.sleep(0.05)
+            page.mouse.up()
+            _wait(lambda: (hand.target.translation - before) @ axis > 0.06, 10, "the drag")
+            time.sleep(0.3)
+            viewer.stop()
+            moved = hand.target.translation - before
+            assert 0.06 < moved @ axis < 0.2, moved
+            assert viewer.steps > 20  # it was stepping all along
             browser.close()
 
         # The solution follows the dragged target (and the scenario's line no longer moves

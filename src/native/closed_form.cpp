@@ -296,9 +296,20 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
         H.diagonal().array() += eps[k] + added[k];
         Eigen::LLT<Eigen::MatrixXd> llt(H);
         if (llt.info() != Eigen::Success) return k;
-        // Conditioning from the factor's diagonal, as the Python reference measures it.
+        // Conditioning from the factor's diagonal, as the Python reference measures it. With
+        // smoothing's damping added it is the undamped rows' conditioning that says whether
+        // the level spans the whole free space (its rank, reported): else NumPy's row basis.
         const auto diag = llt.matrixLLT().diagonal();
-        const double low = diag.minCoeff(), high = diag.maxCoeff();
+        double low = diag.minCoeff(), high = diag.maxCoeff();
+        if (added[k] > 0.0) {
+          Eigen::MatrixXd H0 = Mt * Mt.transpose();
+          H0.diagonal().array() += eps[k];
+          Eigen::LLT<Eigen::MatrixXd> llt0(H0);
+          if (llt0.info() != Eigen::Success) return k;
+          const auto d0 = llt0.matrixLLT().diagonal();
+          low = d0.minCoeff();
+          high = d0.maxCoeff();
+        }
         if (low * low <= 1e-6 * std::max(high * high, ref * ref)) return k;
         xq_base_ = xq;
         x_base_ = x;

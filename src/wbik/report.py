@@ -3,6 +3,7 @@ its per-task :class:`TaskReport`, computed from the velocity actually returned."
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -134,8 +135,11 @@ class StepResult:
         The measure is :meth:`wbik.Task.violation`'s, the same as :attr:`TaskReport.error`
         (which is the error before the step): |e| over the kept axes for an equality, the
         distance outside the band for an inequality, a collision task's security-distance
-        shortfalls. Computed at each call (one kinematics pass at ``q + dq``, each task's
-        error there); no task's or solver's state moves, so the next step is the same.
+        shortfalls. Computed at each call: one kinematics pass at ``q + dq`` and each task's
+        error there (a collision task's exact distance of every pair it watches, no broad
+        phase: milliseconds on a humanoid's self-collision pairs). Each task is measured on a
+        shallow copy and the exact queries put coal's warm starts back, so no task's or
+        solver's state moves and the next step is the same.
         """
         if self._q is None:
             raise WbikError(
@@ -146,7 +150,12 @@ class StepResult:
         model = self._robot.model
         after = Configuration(self._robot, pin.integrate(model, self._q, self.dq))
         numbered = self._snapshot[0]
-        return {task.name: task.violation(after) for _, block in numbered for task in block.tasks}
+        # A shallow copy keeps the caches a measurement refills (a support polygon's) its own.
+        return {
+            task.name: copy.copy(task).violation(after)
+            for _, block in numbered
+            for task in block.tasks
+        }
 
     @property
     def active(self) -> list[str]:

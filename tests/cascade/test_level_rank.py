@@ -73,3 +73,27 @@ def test_a_redundant_level_reports_its_rank_not_its_rows():
     for jit in (True, False):
         result = wbik.Solver(stack, "daqp", jit=jit).step(conf, 0.01)
         assert [i.rank for i in result.levels] == [0, 6, 0] == _expected_ranks(stack, conf, 0.01)
+
+
+def test_a_damped_last_level_reports_its_rank_not_the_damped_one():
+    """Smoothing damps the last level near a singularity; the rank it reports is still that
+    of its own rows (the damping makes any level look well conditioned): random UR5
+    configurations, a last level whose rows repeat three of the level above's."""
+    robot = wbik.load_robot("ur5")
+    rng = np.random.default_rng(7)
+    seen_damped = 0
+    for _ in range(60):
+        conf = wbik.Configuration(robot, robot.random_configuration(rng))
+        first = wbik.PositionTask("tool0", name="first")
+        again = wbik.PositionTask("tool0", name="again")
+        joint = wbik.JointTask({"wrist_3_joint": 0.3}, name="wrist")
+        for t in (first, again):
+            # a few mm: the closed form holds (no velocity limit binds), natively with jit
+            t.set_target(conf.frame_pose("tool0").translation + rng.normal(scale=0.003, size=3))
+        stack = wbik.Stack([[first], [again, joint]])
+        expected = _expected_ranks(stack, conf, 0.01)
+        for jit in (True, False):
+            result = wbik.Solver(stack, "daqp", jit=jit).step(conf, 0.01)
+            assert [i.rank for i in result.levels] == expected, (jit, expected)
+            seen_damped += jit and result.levels[-1].damping > 0.0
+    assert seen_damped >= 3  # the damped case happened on the native path

@@ -653,9 +653,11 @@ def test_a_hand_pressed_on_an_obstacle_comes_to_rest_smoothly_with_acceleration_
     assert d.min() >= D_S - 1e-4 and np.abs(v[-1]).max() < 1e-2
     v, d = _shelf_press()
     assert reversals(v) <= undamped // 3, (reversals(v), undamped)
-    # it creeps to rest along the shelf (the damped steps are small, not zero): slower
+    # It creeps along the shelf at a small fraction of the approach speed (the damped steps
+    # are small, not zero; when rule 3 releases, the exact box QP's step moves it again at
+    # about 1 cm/s, and when that happens is sensitive to the last digits of the damping).
     speed = np.abs(v).max(axis=1)
-    assert d.min() >= D_S - 1e-4 and speed[-1] < 0.05 and speed[-1] < speed[-50]
+    assert d.min() >= D_S - 1e-4 and speed[-1] < 0.05 and speed[-1] < speed[:10].max() / 100
     limits = [wbik.JointLimits(), wbik.VelocityLimits(), wbik.AccelerationLimits(50.0)]
     v, d = _shelf_press(limits)
     assert reversals(v) == 0

@@ -43,10 +43,11 @@ class LevelInfo:
 
     ``rank`` is the rank of the level's equality rows on the free space the levels above
     leave it: the number of directions it freezes for the levels below (the last level
-    freezes none, and reports its rank all the same; 0 for a level of inequalities only). ``sigma_min`` is the smallest singular value of the
-    level's weighted rows projected on its free space, divided by its largest row cost (the
-    quantity :class:`~wbik.cascade.smoothing.Smoothing` compares with its threshold; ``None``
-    where it was not computed: the hard level, a level without equality rows, smoothing off);
+    freezes none, and reports its rank all the same; 0 for a level of inequalities only).
+    ``sigma_min`` is the smallest singular value of the level's weighted rows projected on
+    its free space, divided by its largest row cost (the quantity
+    :class:`~wbik.cascade.smoothing.Smoothing` compares with its threshold; ``None`` where
+    it was not computed: the hard level, a level without equality rows, smoothing off);
     ``damping`` the damping that smoothing added to the level (units of its squared rows),
     ``trust_region`` whether its trust-region rule set that damping.
     """

@@ -101,26 +101,27 @@ def moving_columns(model: pin.Model, jid: int) -> set[int]:
     return cols
 
 
-_COLUMN_JOINTS: dict[int, tuple[pin.Model, list[int]]] = {}
+def column_joints(model: pin.Model) -> list[int]:
+    """The joint of each tangent column of ``model`` (one pass: the motion bounds ask it for
+    every column of every pair)."""
+    owner = [0] * model.nv
+    for j in range(1, model.njoints):
+        jm = model.joints[j]
+        owner[jm.idx_v : jm.idx_v + jm.nv] = [j] * jm.nv
+    return owner
 
 
-def _column_joints(model: pin.Model) -> list[int]:
-    """The joint of each tangent column of ``model`` (built once per model: the motion bounds
-    ask it for every column of every pair)."""
-    hit = _COLUMN_JOINTS.get(id(model))
-    if hit is None or hit[0] is not model:
-        owner = [0] * model.nv
-        for j in range(1, model.njoints):
-            jm = model.joints[j]
-            owner[jm.idx_v : jm.idx_v + jm.nv] = [j] * jm.nv
-        hit = _COLUMN_JOINTS[id(model)] = (model, owner)
-    return hit[1]
-
-
-def lever(model: pin.Model, joint_reach: dict[tuple[int, int], float], col: int, g: int) -> float:
+def lever(
+    model: pin.Model,
+    joint_reach: dict[tuple[int, int], float],
+    col: int,
+    g: int,
+    owner: Sequence[int] | None = None,
+) -> float:
     """Bound on |d(distance)/d q_col| for a point of geometry g (m per rad, or 1 per m);
-    ``joint_reach`` as :func:`joint_reach_table` returns it."""
-    jid = _column_joints(model)[col]
+    ``joint_reach`` as :func:`joint_reach_table` returns it, ``owner`` as
+    :func:`column_joints` does (made here when not given)."""
+    jid = (column_joints(model) if owner is None else owner)[col]
     jm = model.joints[jid]
     kind = joint_kind(jm)
     rho = joint_reach[(jid, g)]
@@ -146,6 +147,7 @@ def motion_bounds(
     ``(a, b, ...)`` of ``pairs`` (1), those moving only the second (``b < 0``: an obstacle,
     none), and the motion bound ``R`` on them (:func:`lever`)."""
     cols_of = [moving_columns(model, obj.parentJoint) for obj in objects]
+    owner = column_joints(model)
     n, nv = len(pairs), model.nv
     M1 = np.zeros((n, nv))
     M2 = np.zeros((n, nv))
@@ -155,10 +157,10 @@ def motion_bounds(
         cb = set() if b < 0 else cols_of[b]
         for c in ca - cb:
             M1[k, c] = 1.0
-            R[k, c] = lever(model, joint_reach, c, a)
+            R[k, c] = lever(model, joint_reach, c, a, owner)
         for c in cb - ca:
             M2[k, c] = 1.0
-            R[k, c] = lever(model, joint_reach, c, b)
+            R[k, c] = lever(model, joint_reach, c, b, owner)
     return M1, M2, R
 
 

@@ -23,8 +23,9 @@ from wbik.exceptions import InvalidInputError
 if TYPE_CHECKING:
     from wbik.robot import Robot
 
-#: How far from orthonormal a ``rotation`` matrix of a file may be (digits typed by hand).
-ROTATION_TOL = 1e-9
+#: How far from orthonormal a ``rotation`` matrix of a file may be (seven digits typed by
+#: hand; the tolerance of a task's ``set_target``).
+ROTATION_TOL = 1e-6
 
 
 class ScenarioError(InvalidInputError):

@@ -21,6 +21,7 @@ import numpy as np
 import pinocchio as pin
 import tomlkit
 
+from wbik._checks import check_dt
 from wbik.atomic_files import atomic_write
 from wbik.cascade.smoothing import Smoothing
 from wbik.collision.obstacles import Obstacle
@@ -147,6 +148,7 @@ class _Document:
             self.dt = source.dt if dt is None else dt
             self.name = name or source.name
             self.description = source.description if description is None else description
+            self._check_times()
             return
         if isinstance(source, Solver):
             self.solver_options = _solver_options(source)
@@ -159,20 +161,34 @@ class _Document:
             )
         self.stack = stack
         self.robot = robot if robot is not None else _bound_robot(stack)
+        for task in stack.tasks:
+            if task.robot is not None and task.robot is not self.robot:
+                raise InvalidInputError(
+                    f"save_stack: task {task.name!r} is bound to robot {task.robot.name!r}, "
+                    f"not to robot= {self.robot.name!r}"
+                )
         if isinstance(q0, Configuration):
             q0 = q0.q
         self.q0 = np.array(self.robot.q_ref if q0 is None else q0, dtype=float)
-        if self.q0.shape != (self.robot.nq,):
-            raise InvalidInputError(
-                f"save_stack: q0 must have shape ({self.robot.nq},) (nq of "
-                f"{self.robot.name!r}), got {self.q0.shape}"
-            )
+        try:  # the configuration's own checks: shape, finite, unit quaternions
+            Configuration(self.robot, self.q0)
+        except InvalidInputError as exc:
+            raise InvalidInputError(f"save_stack: q0: {exc}") from None
         self.tasks = {t.name: t for t in stack.tasks}
         self.qp = qp or "proxqp"
         self.duration = 1.0 if duration is None else duration
         self.dt = 0.01 if dt is None else dt
+        self._check_times()
         self.name = name or out.stem
         self.description = description or ""
+
+    def _check_times(self) -> None:
+        self.duration = check_dt(self.duration, "save_stack: duration")
+        self.dt = check_dt(self.dt, "save_stack: dt")
+        if self.dt > self.duration:
+            raise InvalidInputError(
+                f"save_stack: dt ({self.dt:g} s) must be at most the duration ({self.duration:g} s)"
+            )
 
     # ------------------------------------------------------------------ the file
     def build(self) -> dict[str, Any]:

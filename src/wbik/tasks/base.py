@@ -184,6 +184,16 @@ class Task:
             obstacle, say), named.
         """
         defaults = _constructor_defaults(type(self))
+        own = inspect.signature(type(self).__init__).parameters
+        for key in COMMON_KEYS:  # an argument the constructor takes but the file has no key for
+            if key in self.toml_keys or key not in own:
+                continue
+            value = self.toml_value(key)
+            if value is not ABSENT and plain(value) != plain(defaults.get(key)):
+                raise InvalidInputError(
+                    f"{self.name}: a scenario file cannot say its {key} ({plain(value)!r}): a "
+                    f"{self.toml_kind!r} table has no {key!r} key"
+                )
         table: dict[str, Any] = {}
         # The task's own keys (frame, joints, ...) first, then the common ones.
         keys = sorted(self.toml_keys, key=lambda k: k in COMMON_KEYS)
@@ -215,6 +225,8 @@ class Task:
             if raw is None:
                 return ABSENT
             return plain(np.asarray(raw, dtype=bool)) if key == "mask" else collapse(raw)
+        if key in ("gain", "lm_damping"):
+            return getattr(self, key)
         spec = self.toml_keys[key]
         name = spec.arg or key
         try:

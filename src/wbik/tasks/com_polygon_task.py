@@ -73,8 +73,10 @@ class CoMPolygonTask(Task):
         How far inside the polygon the CoM stays [m]; finite (negative grows the polygon).
     recompute_tolerance : float
         Contact motion [m] that triggers a new polygon, finite and >= 0.
-    cost, gain, lm_damping, name
-        The arguments every task takes; see :class:`~wbik.Task` (the rows are ``e <= 0``).
+    upper : float or array
+        The rows are ``e <= upper`` (default 0: the CoM inside the shrunk polygon).
+    cost, gain, mask, lower, lm_damping, name
+        The arguments every task takes; see :class:`~wbik.Task`.
 
     Raises
     ------
@@ -91,6 +93,7 @@ class CoMPolygonTask(Task):
         "contacts": Key.frames(required=True),
         "foot_size": Key.custom(_foot_size),
         "margin": Key.number(unit="m"),
+        "recompute_tolerance": Key.number(minimum=0.0, unit="m"),
     }
 
     def __init__(
@@ -102,6 +105,9 @@ class CoMPolygonTask(Task):
         recompute_tolerance: float = 1e-6,
         cost: float | np.ndarray = 1.0,
         gain: float = 1.0,
+        mask: np.ndarray | None = None,
+        lower: float | np.ndarray | None = None,
+        upper: float | np.ndarray | None = 0.0,
         lm_damping: float = 0.0,
         name: str | None = None,
     ) -> None:
@@ -127,7 +133,10 @@ class CoMPolygonTask(Task):
         self._cache_key: np.ndarray | None = None
         self._cache: tuple[np.ndarray, np.ndarray] | None = None
         self.dim = 4 * len(self.contacts)
-        super().__init__(upper=0.0, cost=cost, gain=gain, lm_damping=lm_damping, name=name)
+        super().__init__(
+            cost=cost, gain=gain, mask=mask, lower=lower, upper=upper, lm_damping=lm_damping,
+            name=name,
+        )  # fmt: skip
         self._fids: list[int] = []
 
     def default_name(self) -> str:

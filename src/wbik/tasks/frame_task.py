@@ -86,6 +86,13 @@ class FrameTask(Task):
         name: str | None = None,
     ) -> None:
         self.frame = frame
+        if cost is not None and (
+            np.any(np.asarray(position_cost) != 1.0) or np.any(np.asarray(orientation_cost) != 1.0)
+        ):
+            raise InvalidInputError(
+                f"{type(self).__name__}: give either cost (all six axes) or position_cost and "
+                "orientation_cost, not both"
+            )
         if cost is None:  # the six costs from the position and orientation ones
             cost = np.concatenate(
                 [
@@ -222,7 +229,7 @@ class PositionTask(FrameTask):
 
     @classmethod
     def inside_box(
-        cls, frame: str, lower: ArrayLike, upper: ArrayLike, **kwargs: Any
+        cls, frame: str, lower: ArrayLike | None, upper: ArrayLike | None, **kwargs: Any
     ) -> PositionTask:
         """An inequality task keeping ``frame``'s origin inside the world box [lower, upper] (m).
 
@@ -232,8 +239,8 @@ class PositionTask(FrameTask):
         kwargs.setdefault("name", f"{cls.__name__}.inside_box({frame})")
         task = cls(
             frame,
-            lower=np.asarray(lower, dtype=float),
-            upper=np.asarray(upper, dtype=float),
+            lower=None if lower is None else np.asarray(lower, dtype=float),
+            upper=None if upper is None else np.asarray(upper, dtype=float),
             **kwargs,
         )
         task.target = np.zeros(3)

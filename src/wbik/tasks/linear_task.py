@@ -41,8 +41,9 @@ class LinearTask(Task):
         The rows, finite.
     b : array (m,), optional
         The right-hand side (an equality); or give ``lower`` / ``upper`` for a band.
-    cost, gain, mask, lower, upper, lm_damping, name
-        The arguments every task takes (costs in 1/[error]); see :class:`~wbik.Task`.
+    cost, mask, lower, upper, name
+        As for every task (see :class:`~wbik.Task`); the rows are velocities, not an error to
+        correct, so there is no ``gain`` and no ``lm_damping``.
     """
 
     constant_jacobian = True
@@ -69,9 +70,7 @@ class LinearTask(Task):
         lower: float | np.ndarray | None = None,
         upper: float | np.ndarray | None = None,
         cost: float | np.ndarray = 1.0,
-        gain: float = 1.0,
         mask: np.ndarray | None = None,
-        lm_damping: float = 0.0,
         name: str | None = None,
     ) -> None:
         try:
@@ -90,15 +89,8 @@ class LinearTask(Task):
         if b is None and lower is None and upper is None:
             raise InvalidInputError("LinearTask needs b (equality) or lower/upper (band)")
         self.b = None if b is None else check_vector(b, self.dim, "LinearTask: b")
-        super().__init__(
-            cost=cost,
-            gain=gain,
-            mask=mask,
-            lower=lower,
-            upper=upper,
-            lm_damping=lm_damping,
-            name=name,
-        )
+        # Its rows are velocities, not an error to correct: no gain, no Levenberg-Marquardt.
+        super().__init__(cost=cost, mask=mask, lower=lower, upper=upper, name=name)
 
     def bind(self, robot: Robot) -> None:
         if self.A.shape[1] != robot.nv:

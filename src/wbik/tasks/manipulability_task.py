@@ -259,10 +259,8 @@ class ManipulabilityTask(_RebindsOnArrival, Task):
         Cap on the Euclidean norm of the requested step [rad] (default 0.05).
     joints : list of str, optional
         Joints whose columns enter the index and whose coordinates the task moves.
-    cost, gain, name
-        As for every task (cost in 1/rad).
-    cost, gain, name
-        The arguments every task takes; see :class:`~wbik.Task`.
+    cost, gain, lm_damping, name
+        As for every task (cost in 1/rad); see :class:`~wbik.Task`.
     """
 
     toml_kind = "manipulability"
@@ -287,6 +285,7 @@ class ManipulabilityTask(_RebindsOnArrival, Task):
         joints: Sequence[str] | None = None,
         cost: float | np.ndarray = 1.0,
         gain: float = 1.0,
+        lm_damping: float = 0.0,
         name: str | None = None,
     ) -> None:
         if rows not in _ROWS:
@@ -296,7 +295,7 @@ class ManipulabilityTask(_RebindsOnArrival, Task):
         self.frame, self.rows = frame, rows
         self.alpha, self.max_step = float(alpha), float(max_step)
         self.joints = None if joints is None else list(joints)
-        super().__init__(cost=cost, gain=gain, name=name)
+        super().__init__(cost=cost, gain=gain, lm_damping=lm_damping, name=name)
         self._kernel: ManipulabilityKernel | None = None
 
     def default_name(self) -> str:
@@ -372,7 +371,7 @@ class ManipulabilityConstraint(_RebindsOnArrival, Task):
         Floor of the index, in its units (m^3 for "translation" and "all", 1 for "rotation").
     rows, joints
         As for :class:`ManipulabilityTask`.
-    cost, gain, name
+    cost, gain, lm_damping, name
         The arguments every task takes; see :class:`~wbik.Task`.
     """
 
@@ -396,6 +395,7 @@ class ManipulabilityConstraint(_RebindsOnArrival, Task):
         joints: Sequence[str] | None = None,
         cost: float | np.ndarray = 1.0,
         gain: float = 1.0,
+        lm_damping: float = 0.0,
         name: str | None = None,
     ) -> None:
         if rows not in _ROWS:
@@ -406,7 +406,7 @@ class ManipulabilityConstraint(_RebindsOnArrival, Task):
             raise InvalidInputError("ManipulabilityConstraint: w_min must be finite and >= 0")
         self.frame, self.rows, self.w_min = frame, rows, float(w_min)
         self.joints = None if joints is None else list(joints)
-        super().__init__(lower=self.w_min, cost=cost, gain=gain, name=name)
+        super().__init__(lower=self.w_min, cost=cost, gain=gain, lm_damping=lm_damping, name=name)
         self._kernel: ManipulabilityKernel | None = None
 
     def default_name(self) -> str:

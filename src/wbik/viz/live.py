@@ -27,7 +27,7 @@ import pinocchio as pin
 
 from wbik._checks import check_dt
 from wbik.configuration import Configuration
-from wbik.exceptions import InvalidInputError
+from wbik.exceptions import InvalidInputError, WbikError
 from wbik.report import StepResult
 from wbik.solver import Solver
 from wbik.tasks import (
@@ -168,20 +168,28 @@ class LiveViewer:
         self.last: StepResult | None = None
         self._lock = threading.Lock()
         self._requests: list[tuple[str, Any]] = []
+        self._grabbed: set[int] = set()  # the gizmos the user is holding
         self._playing = bool(playing)
-        self._closed = threading.Event()
+        self._stopping = threading.Event()  # run() returns at its next turn
         self._thread: threading.Thread | None = None
         self._panel_at = self._drawn_at = -np.inf
+        #: The thread that steps while :meth:`run` runs (None: nobody is stepping).
+        self._runner: int | None = None
         self.server = viser.ViserServer(host=host, port=int(port), verbose=False)
-        self.url = f"http://{'localhost' if host in ('0.0.0.0', '127.0.0.1') else host}:{self.server.get_port()}"
-        self.server.scene.set_up_direction("+z")
-        self._robot_nodes = self._add_robot(mesh_cell)
-        self._add_obstacles()
-        self.gizmos = {g.task.name: g for g in self._add_gizmos()}
-        self._targets0 = {id(t): _copy_target(t) for t in solver.stack.tasks}
-        self._add_panel()
-        self._place_camera()
-        self._draw(force_panel=True)
+        host_name = "localhost" if host in ("0.0.0.0", "127.0.0.1") else host
+        self.url = f"http://{host_name}:{self.server.get_port()}"
+        try:
+            self.server.scene.set_up_direction("+z")
+            self._robot_nodes = self._add_robot(mesh_cell)
+            self._add_obstacles()
+            self.gizmos = {g.task.name: g for g in self._add_gizmos()}
+            self._targets0 = {id(t): _copy_target(t) for t in solver.stack.tasks}
+            self._add_panel()
+            self._place_camera()
+            self._draw(force_panel=True)
+        except BaseException:
+            self.server.stop()  # a viewer that failed to open leaves no port bound
+            raise
 
     # ------------------------------------------------------------------ control
     def play(self) -> None:
@@ -225,7 +233,15 @@ class LiveViewer:
 
     def step(self) -> StepResult:
         """One step: requests from the page applied, targets moved, the solver stepped, the
-        configuration integrated, the page updated."""
+        configuration integrated, the page updated.
+
+        Raises :class:`~wbik.WbikError` when called from another thread while :meth:`run` is
+        stepping (the solver is never entered twice; the page's Step button queues one)."""
+        if self._runner is not None and self._runner != threading.get_ident():
+            raise WbikError(
+                "view: step() called from another thread while run() is stepping: pause, or "
+                "use the page's Step button"
+            )
         self._take_requests()
         if self.scenario is not None:
             for target in self.scenario.targets:
@@ -242,17 +258,23 @@ class LiveViewer:
     def reset(self) -> None:
         """Back to the start: the first configuration and targets, motion time 0."""
         self._request("reset", None)
-        if self._thread is None:
+        if self._runner is None:  # nobody stepping: now, on this thread
             self._take_requests()
             self._draw(force_panel=True)
 
     def run(self, duration: float | None = None) -> None:
-        """Step in real time (one step per ``dt`` while playing) until :meth:`close`, or for
-        ``duration`` seconds of wall time; Ctrl-C returns."""
+        """Step in real time (one step per ``dt`` while playing) until :meth:`stop` or
+        :meth:`close`, or for ``duration`` seconds of wall time; Ctrl-C returns."""
+        with self._lock:
+            if self._runner is not None:
+                raise WbikError("view: run() is already stepping on another thread")
+            self._runner = threading.get_ident()
         end = None if duration is None else time.perf_counter() + float(duration)
         next_at = time.perf_counter()
         try:
-            while not self._closed.is_set() and (end is None or time.perf_counter() < end):
+            if threading.current_thread() is not self._thread:
+                self._stopping.clear()  # a direct call (start() clears it for its thread)
+            while not self._stopping.is_set() and (end is None or time.perf_counter() < end):
                 self._take_requests()
                 if self._playing:
                     self.step()
@@ -262,25 +284,34 @@ class LiveViewer:
                     self._draw()
                 delay = next_at - time.perf_counter()
                 if delay > 0:
-                    self._closed.wait(delay)
+                    self._stopping.wait(delay)
                 else:
                     next_at = time.perf_counter()  # behind: do not try to catch up
         except KeyboardInterrupt:
             pass
+        finally:
+            self._runner = None
 
     def start(self) -> LiveViewer:
-        """:meth:`run` on a background thread (returns at once); :meth:`close` stops it."""
+        """:meth:`run` on a background thread (returns at once); :meth:`stop` or :meth:`close`
+        ends it."""
         if self._thread is None:
+            self._stopping.clear()
             self._thread = threading.Thread(target=self.run, name="wbik-view", daemon=True)
             self._thread.start()
         return self
 
-    def close(self) -> None:
-        """Stop stepping and the server."""
-        self._closed.set()
+    def stop(self) -> None:
+        """End :meth:`run` (and the :meth:`start` thread); the page stays served, and
+        :meth:`step`, :meth:`run` or :meth:`start` go on from there."""
+        self._stopping.set()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=5.0)
         self._thread = None
+
+    def close(self) -> None:
+        """Stop stepping and the server."""
+        self.stop()
         self.server.stop()
 
     def __enter__(self) -> LiveViewer:
@@ -433,17 +464,31 @@ class LiveViewer:
                     disable_sliders=kind == "orientation",
                 )
                 gizmo = Gizmo(task, kind, handle, size)
-                handle.on_update(lambda h, g=gizmo: self._request("gizmo", (g, h.target)))
+                handle.on_update(lambda event, g=gizmo: self._on_drag(g, event))
                 self.server.scene.add_label(
                     f"/targets/{safe_name(task.name)}/label", task.name, position=(0.0, 0.0, 0.04)
                 )
                 gizmos.append(gizmo)
         return gizmos
 
+    def _on_drag(self, g: Gizmo, event: Any) -> None:
+        """A pose from the page (viser's thread): copied now, taken by the next step. While
+        the user holds the gizmo (from the "start" to the "end" phase) the viewer does not
+        draw over it; a grab without a move sets nothing."""
+        phase = getattr(event, "phase", "update")
+        with self._lock:
+            if phase == "start":
+                self._grabbed.add(id(g))
+            elif phase == "end":
+                self._grabbed.discard(id(g))
+        if phase == "start":
+            return
+        pose = (np.array(event.target.position, dtype=float), np.array(event.target.wxyz))
+        self._request("gizmo", (g, pose))
+
     def _from_gizmo(self, value: tuple[Gizmo, Any]) -> None:
-        g, handle = value
-        p = np.array(handle.position, dtype=float)
-        R = _rotation(handle.wxyz)
+        g, (p, wxyz) = value
+        R = _rotation(wxyz)
         task = g.task
         assert isinstance(task, TargetedTask)
         if g.kind == "point":
@@ -560,7 +605,11 @@ class LiveViewer:
                 M = data.oMi[jid]
                 node.position = M.translation
                 node.wxyz = _wxyz(M.rotation)
+            with self._lock:
+                grabbed = set(self._grabbed)
             for g in self.gizmos.values():
+                if id(g) in grabbed:
+                    continue  # the user holds it: the page's pose is the one that counts
                 p, q = self._gizmo_pose(g)
                 g.handle.position = p
                 g.handle.wxyz = q
