@@ -15,6 +15,7 @@ base's linear and angular speed, as a human pelvis is bounded. Errors read
 from __future__ import annotations
 
 import sys
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -380,6 +381,17 @@ def robot_with_sites(
 
     if not sites and base_velocity_limit is None:
         return robot
+    # One copy per robot and set of sites: a retargeter per clip reuses it, with its convex
+    # hulls and tilt vertices (built once per robot, a second or so for a humanoid).
+    key = (
+        id(robot),
+        tuple((s.name, s.parent, tuple(float(x) for x in s.offset)) for s in sites),
+        None if base_velocity_limit is None else tuple(map(float, base_velocity_limit)),
+    )
+    with _WITH_SITES_LOCK:
+        hit = _WITH_SITES.get(key)
+        if hit is not None and hit[0] is robot:
+            return hit[1]
     model = robot.model.copy()
     if base_velocity_limit is not None and robot.base == "free_flyer":
         model.velocityLimit[:3] = base_velocity_limit[0]
@@ -391,7 +403,7 @@ def robot_with_sites(
         model.addFrame(
             pin.Frame(site.name, frame.parentJoint, parent, placement, pin.FrameType.OP_FRAME)
         )
-    return Robot(
+    out = Robot(
         model,
         name=robot.name,
         base=robot.base,
@@ -402,6 +414,14 @@ def robot_with_sites(
         geometry_loader=_SharedGeometry(robot),
         srdf=robot.srdf,
     )
+    with _WITH_SITES_LOCK:
+        _WITH_SITES[key] = (robot, out)
+    return out
+
+
+#: :func:`robot_with_sites`' copies: (robot, sites, base limit) -> (robot, the copy).
+_WITH_SITES: dict[tuple, tuple[Robot, Robot]] = {}
+_WITH_SITES_LOCK = threading.Lock()
 
 
 class _SharedGeometry:
