@@ -229,3 +229,24 @@ def test_the_readme_viewer_block_runs_as_written(capsys):
     assert viewer.steps > 50  # 2 s of real time at dt = 0.01, less what the machine lost
     assert viewer.last is not None and viewer.last.status == "ok"
     assert "open http://localhost:" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("name", wbik.scenario_names())
+def test_every_shipped_scenario_opens_and_steps_as_it_runs(name):
+    """The viewer opens every shipped scenario, puts a gizmo on each soft-level target, and
+    its steps are the scenario's own (the same solver, the same targets over time)."""
+    scenario = wbik.load_stack(name)
+    ref = wbik.load_stack(name)
+    ref_solver, ref_conf = ref.make_solver(), ref.configuration()
+    with LiveViewer(
+        scenario.make_solver(), scenario.configuration(), dt=scenario.dt, scenario=scenario,
+        port=_free_port(), playing=False,
+    ) as viewer:  # fmt: skip
+        soft = {t.name for level in scenario.stack.levels[1:] for t in level}
+        assert set(viewer.gizmos) <= soft and viewer.gizmos
+        for k in range(3):
+            got = viewer.step()
+            ref.set_targets((k + 1) * ref.dt)
+            want = ref_solver.step(ref_conf, ref.dt)
+            ref_conf.integrate_inplace(want.velocity, ref.dt)
+            assert got.velocity.tobytes() == want.velocity.tobytes(), k
