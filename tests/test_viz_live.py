@@ -216,6 +216,16 @@ def test_controls_step_pause_and_reset_the_motion():
         assert viewer.steps == 0 and np.array_equal(viewer.configuration.q, q0)
         again = viewer.step()
         assert np.array_equal(again.velocity, first.velocity)
+        # While a thread steps, another thread's step() is refused (the solver is entered by
+        # one thread only) and reset() is queued for the stepping thread.
+        viewer.start()
+        _wait(lambda: viewer.steps > 2, 10, "the viewer's thread to step")
+        with pytest.raises(wbik.WbikError, match="another thread"):
+            viewer.step()
+        viewer.reset()
+        _wait(lambda: viewer.pending == 0, 10, "the reset to be taken")
+        viewer.stop()
+        assert viewer.steps < 100  # started over from 0 while it ran
 
 
 def test_the_readme_viewer_block_runs_as_written(capsys):

@@ -10,9 +10,11 @@ valid case first with scalar operations and only diagnose when it fails.
 from __future__ import annotations
 
 import difflib
+import inspect
 import math
 import numbers
 from collections.abc import Iterable, Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -152,3 +154,17 @@ def split_names(values: Sequence[str] | None) -> list[str] | None:
     if values is None:
         return None
     return [v.strip() for item in values for v in item.split(",") if v.strip()]
+
+
+def keyword_defaults(cls: type) -> dict[str, Any]:
+    """The keyword defaults of ``cls``'s constructor, through the ``**kwargs`` it passes up
+    (the first class of the MRO that names a keyword gives its default)."""
+    out: dict[str, Any] = {}
+    for klass in cls.__mro__:
+        init = klass.__dict__.get("__init__")
+        if init is None:
+            continue
+        for p in inspect.signature(init).parameters.values():
+            if p.default is not inspect.Parameter.empty:
+                out.setdefault(p.name, p.default)
+    return out

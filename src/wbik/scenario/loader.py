@@ -3,6 +3,7 @@ stack, limits, solver settings and criteria that a user would write by hand."""
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import sys
 from pathlib import Path
@@ -74,11 +75,12 @@ _TOP_KEYS = (
     "name", "description", "robot", "duration", "dt", "qp", "hard", "levels", "tasks",
     "initial", "solver", "limits", "obstacles", "success",
 )  # fmt: skip
-_SOLVER_KEYS = (
+#: The keys of a scenario file's ``[solver]`` table (:class:`~wbik.Solver` keywords).
+SOLVER_KEYS = (
     "damping", "shortcut", "strict", "tolerance", "eps", "contact_refinement", "polish",
     "fallback", "jit", "smoothing",
 )  # fmt: skip
-_SMOOTHING_KEYS = ("threshold", "null_space", "trust_region", "release")
+_SMOOTHING_KEYS = tuple(f.name for f in dataclasses.fields(Smoothing))
 _SUCCESS_KEYS = (
     "final_error", "max_error", "max_drift", "min_travel", "min_clearance", "within_limits",
     "max_infeasible_steps", "max_degraded_steps",
@@ -372,7 +374,7 @@ class _Loader:
     def _solver(self, spec: Any) -> dict:
         r = self.r
         spec = r.table(spec, ("solver",))
-        r.keys(spec, _SOLVER_KEYS, ("solver",), "[solver]")
+        r.keys(spec, SOLVER_KEYS, ("solver",), "[solver]")
         out: dict[str, Any] = {}
         if "damping" in spec:
             out["damping"] = r.number(spec["damping"], ("solver", "damping"), minimum=0.0)

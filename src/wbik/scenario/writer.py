@@ -10,7 +10,6 @@ your own, a robot built from a bare model) is refused before anything is written
 from __future__ import annotations
 
 import dataclasses
-import inspect
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -21,7 +20,7 @@ import numpy as np
 import pinocchio as pin
 import tomlkit
 
-from wbik._checks import check_dt
+from wbik._checks import check_dt, keyword_defaults
 from wbik.atomic_files import atomic_write
 from wbik.cascade.smoothing import Smoothing
 from wbik.collision.obstacles import Obstacle
@@ -29,6 +28,7 @@ from wbik.configuration import Configuration
 from wbik.exceptions import InvalidInputError
 from wbik.limits import AccelerationLimits, JointLimits, VelocityLimits
 from wbik.robot import Robot
+from wbik.scenario.loader import SOLVER_KEYS
 from wbik.scenario.motions import Circle, Fixed, Line, Target, Waypoints
 from wbik.scenario.results import Criteria
 from wbik.scenario.runner import Scenario
@@ -38,11 +38,9 @@ from wbik.tasks import Task
 from wbik.tasks.base import task_kinds
 from wbik.tasks.keys import plain
 
-#: ``[solver]`` keys and the :class:`~wbik.Solver` attribute each is read from.
-_SOLVER_KEYS = (
-    "damping", "shortcut", "strict", "tolerance", "eps", "contact_refinement", "polish",
-    "fallback", "jit",
-)  # fmt: skip
+#: ``[solver]`` keys read from the :class:`~wbik.Solver` attribute of the same name (smoothing,
+#: a table of its own, apart).
+_PLAIN_SOLVER_KEYS = tuple(k for k in SOLVER_KEYS if k != "smoothing")
 
 
 def save_stack(
@@ -249,7 +247,7 @@ class _Document:
                 smoothing = _smoothing(value)
                 if smoothing is not None:
                     out[key] = smoothing
-            elif key in _SOLVER_KEYS:
+            elif key in _PLAIN_SOLVER_KEYS:
                 out[key] = plain(value)
             else:
                 raise InvalidInputError(
@@ -475,13 +473,9 @@ def _solver_options(solver: Solver) -> dict[str, Any]:
         raise InvalidInputError(
             "save_stack: the solver has a backend_factory, which a scenario file cannot say"
         )
-    defaults = {
-        p.name: p.default
-        for p in inspect.signature(Solver.__init__).parameters.values()
-        if p.default is not inspect.Parameter.empty
-    }
+    defaults = keyword_defaults(Solver)
     out: dict[str, Any] = {}
-    for key in _SOLVER_KEYS:
+    for key in _PLAIN_SOLVER_KEYS:
         value = getattr(solver, key)
         if value != defaults[key]:
             out[key] = value

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
-from wbik._checks import check_number
+from wbik._checks import check_number, keyword_defaults
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.keys import ABSENT, COMMON_KEYS, Key, collapse, plain
 
@@ -183,7 +183,7 @@ class Task:
             The task holds something a scenario file cannot say (a collision task's sphere
             obstacle, say), named.
         """
-        defaults = _constructor_defaults(type(self))
+        defaults = keyword_defaults(type(self))
         own = inspect.signature(type(self).__init__).parameters
         for key in COMMON_KEYS:  # an argument the constructor takes but the file has no key for
             if key in self.toml_keys or key not in own:
@@ -451,16 +451,3 @@ def _scaled(
     d *= gain
     d[open_idx] = b[open_idx]
     return d
-
-
-def _constructor_defaults(cls: type) -> dict[str, Any]:
-    """Keyword defaults of ``cls``'s constructor, through the ``**kwargs`` it passes up."""
-    out: dict[str, Any] = {}
-    for klass in cls.__mro__:
-        init = klass.__dict__.get("__init__")
-        if init is None:
-            continue
-        for p in inspect.signature(init).parameters.values():
-            if p.default is not inspect.Parameter.empty:
-                out.setdefault(p.name, p.default)
-    return out
