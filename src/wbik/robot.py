@@ -113,9 +113,6 @@ class Robot:
         self.q_ref.setflags(write=False)
         #: How the robot was built, for pickling (see :meth:`__reduce__`); ``None``: from a model.
         self._recipe: tuple | None = None
-        #: What :func:`load_robot` loads this robot from again: its registry name or the
-        #: absolute path of its robot file (``None`` for a robot built otherwise).
-        self.source: str | None = None
 
     # ------------------------------------------------------------------ limits and indices
     def _init_limits(self) -> None:
@@ -249,6 +246,14 @@ class Robot:
         )
 
     # ------------------------------------------------------------------ pickling and copies
+    @property
+    def source(self) -> str | None:
+        """What :func:`load_robot` loads this robot from again: its registry name or the
+        absolute path of its robot file (``None`` for a robot built otherwise)."""
+        if self._recipe is not None and self._recipe[0] == "registry":
+            return str(self._recipe[1])
+        return None
+
     def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
         """Pickle as the recipe the robot was built from, or as its model.
 
@@ -496,7 +501,6 @@ def _load_robot_file(path: str) -> Robot:
         spec.setdefault("name", file.stem)
         robot = _robot_from_spec(spec, str(file), file.parent)
         robot._recipe = ("registry", path)
-    robot.source = path
     return robot
 
 
@@ -504,7 +508,6 @@ def _load_robot_file(path: str) -> Robot:
 def _load_robot(name: str) -> Robot:
     robot = _robot_from_spec(robot_spec(name), f"robots/{name}.toml", None)
     robot._recipe = ("registry", name)
-    robot.source = name
     return robot
 
 
