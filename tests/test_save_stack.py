@@ -243,6 +243,10 @@ def test_what_a_file_cannot_say_is_refused_before_writing(tmp_path):
         wbik.save_stack(wbik.Stack([[masked]]), out, robot=talos)
     with pytest.raises(wbik.InvalidInputError, match="q0: "):
         wbik.save_stack(wbik.Stack([[wbik.PostureTask()]]), out, robot=robot, q0=np.full(6, np.nan))
+    outside = robot.q_ref.copy()
+    outside[1] = robot.model.upperPositionLimit[1] + 0.5
+    with pytest.raises(wbik.InvalidInputError, match="outside its limits"):
+        wbik.save_stack(wbik.Stack([[wbik.PostureTask()]]), out, robot=robot, q0=outside)
     with pytest.raises(wbik.InvalidInputError, match="dt"):
         wbik.save_stack(wbik.Stack([[wbik.PostureTask()]]), out, robot=robot, dt=0.0)
     bound = wbik.PostureTask()

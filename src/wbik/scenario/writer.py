@@ -172,6 +172,16 @@ class _Document:
             Configuration(self.robot, self.q0)
         except InvalidInputError as exc:
             raise InvalidInputError(f"save_stack: q0: {exc}") from None
+        # A file's [initial] joints lie inside their limits (the loader refuses others).
+        lo, hi = self.robot.lower, self.robot.upper
+        q = self.q0[self.robot.limited_q]
+        outside = np.flatnonzero((q < lo) | (q > hi))
+        if outside.size:
+            i = int(outside[0])
+            raise InvalidInputError(
+                f"save_stack: q0: coordinate {int(self.robot.limited_q[i])} is {q[i]:g}, outside "
+                f"its limits [{lo[i]:g}, {hi[i]:g}] (a scenario file starts inside them)"
+            )
         self.tasks = {t.name: t for t in stack.tasks}
         self.qp = qp or "proxqp"
         self.duration = 1.0 if duration is None else duration
