@@ -12,11 +12,12 @@ void bind_cascade(nb::module_& m) {
   m.attr("DONE") = kDone;
   m.attr("INFEASIBLE") = kInfeasible;
   // Smoothing rule 3's trigger (wbik.cascade.smoothing.reversed_between_bounds, the NumPy
-  // reference) and the step's box kept for the next one, in one pass.
+  // reference: a sign change by at least `swing` of the box's width, on a bound before or
+  // after) and the step's box kept for the next one, in one pass.
   m.def(
       "reversal_and_keep",
       [](const Vec& dq, const Vec& lb, const Vec& ub, VecOut& dq_prev, VecOut& lb_prev,
-         VecOut& ub_prev) {
+         VecOut& ub_prev, double swing) {
         const size_t n = dq.shape(0);
         require(lb.shape(0) == n && ub.shape(0) == n && dq_prev.shape(0) == n &&
                     lb_prev.shape(0) == n && ub_prev.shape(0) == n,
@@ -28,8 +29,9 @@ void bind_cascade(nb::module_& m) {
         double* up = ub_prev.data();
         for (size_t i = 0; i < n; ++i) {
           const double x = dq.data()[i], lo = lb.data()[i], hi = ub.data()[i];
-          if (x * xp[i] < 0.0 && ((x >= hi * keep && xp[i] <= lp[i] * keep) ||
-                                  (x <= lo * keep && xp[i] >= up[i] * keep)))
+          if (x * xp[i] < 0.0 &&
+              (x >= hi * keep || x <= lo * keep || xp[i] >= up[i] * keep || xp[i] <= lp[i] * keep) &&
+              std::abs(x - xp[i]) >= swing * (hi - lo))
             reversed = true;
           xp[i] = x;
           lp[i] = lo;
@@ -38,7 +40,7 @@ void bind_cascade(nb::module_& m) {
         return reversed;
       },
       "dq"_a, "lb"_a, "ub"_a, "dq_prev"_a.noconvert(), "lb_prev"_a.noconvert(),
-      "ub_prev"_a.noconvert());
+      "ub_prev"_a.noconvert(), "swing"_a);
   nb::class_<ClosedForm>(m, "ClosedForm")
       .def(
           "__init__",

@@ -166,13 +166,15 @@ double ClosedForm::trust_region(const Eigen::VectorXd& r, double lam0, const Map
     const double scale = std::max({g.size() ? g.maxCoeff() : 0.0, lam0, 1e-12});
     double hi = 1e-8 * scale, lo = 0.0;
     bool found = true;
+    int decades = 0;  // up to 1e4 * scale, counted (as the NumPy reference: no rounding decides)
     while (!feasible_at(hi)) {
-      if (hi >= 1e4 * scale) {
+      if (decades == 12) {
         found = false;
         break;
       }
       lo = hi;
       hi *= 10.0;
+      ++decades;
     }
     if (found) {
       for (int it = 0; it < 100; ++it) {

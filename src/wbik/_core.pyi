@@ -14,6 +14,7 @@ def reversal_and_keep(
     dq_prev: NDArray[np.float64],
     lb_prev: NDArray[np.float64],
     ub_prev: NDArray[np.float64],
+    swing: float,
 ) -> bool: ...
 
 class ClosedForm:

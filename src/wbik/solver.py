@@ -18,7 +18,7 @@ from wbik._checks import check_dt, check_number
 from wbik.cascade import solve_cascade
 from wbik.cascade.compiled import CompiledCascade
 from wbik.cascade.layout import RowLayout
-from wbik.cascade.smoothing import Smoothing
+from wbik.cascade.smoothing import REVERSAL_SWING, Smoothing
 from wbik.configuration import Configuration
 from wbik.exceptions import InfeasibleError, InvalidInputError
 from wbik.limits import default_pair, write_default_pair
@@ -172,7 +172,7 @@ class Solver:
         self.smoothing = smoothing
         # Rule 3's state: steps it stays on (after_reversal), 1 (always) or 0 (off).
         self._trust_region = int(smoothing.trust_region == "always")
-        self._last_box: tuple | None = None
+        self._last_box: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         if self.fallback:
             make_backend(self.fallback, eps)
         self._fallbacks: list = []
@@ -326,7 +326,7 @@ class Solver:
                 reversed_ = False
                 self._last_box = (dq.copy(), lb.copy(), ub.copy())
             else:  # the test, and the previous step's buffers refilled, in one native pass
-                reversed_ = native.reversal_and_keep(dq, lb, ub, *self._last_box)
+                reversed_ = native.reversal_and_keep(dq, lb, ub, *self._last_box, REVERSAL_SWING)
             if reversed_:
                 self._trust_region = self.smoothing.release
             elif self._trust_region:  # on until `release` steps in a row without it

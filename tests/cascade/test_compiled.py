@@ -109,8 +109,11 @@ def test_random_stacks_same_step(gain, kernel_calls):
             for task in stack.tasks:
                 task.gain = gain
         before = len(kernel_calls)
-        jit = wbik.Solver(stack, "proxqp").step(conf, dt)
-        ref = wbik.Solver(stack, "proxqp", jit=False).step(conf, dt)
+        # DAQP: an exact active-set answer. ProxQP's certified answers are optimal to its
+        # tolerance, and where a damped level's optimum is flat (tiago, stack 43 with small
+        # gains) two such answers to rows equal to rounding can differ by 1e-5 in velocity.
+        jit = wbik.Solver(stack, "daqp").step(conf, dt)
+        ref = wbik.Solver(stack, "daqp", jit=False).step(conf, dt)
         _compare(jit, ref, f"stack {seed}")
         taken += kernel_calls[before:] == [native.DONE]
     if gain is not None:  # the compiled path must actually be exercised

@@ -167,18 +167,21 @@ def test_at_a_singularity_the_step_is_bounded_and_the_error_decreases(elbow):
         J = hand.compute_error_and_jacobian(conf)[1]
         sigma = np.linalg.svd(J, compute_uv=False).min()
         info = res.levels[1]
-        assert 1e-6 < sigma < 0.05 and info.sigma_min == pytest.approx(sigma, rel=1e-6)
-        f = 1.0 - (sigma / 0.05) ** 2
+        eps = Smoothing().threshold
+        assert 1e-6 < sigma < eps and info.sigma_min == pytest.approx(sigma, rel=1e-6)
+        f = 1.0 - (sigma / eps) ** 2
         r2 = e0**2  # gain 1, cost 1: the weighted residual is the error
-        assert info.damping == pytest.approx(f * max(0.05**2, r2), rel=1e-9)
+        assert info.damping == pytest.approx(f * max(eps**2, r2), rel=1e-9)
         assert np.abs(plain.dq).max() > 10 * np.abs(res.dq).max()
 
 
 def test_copies_carry_the_smoothing_state(talos):
-    """Deep copies taken while rule 3 is on step exactly as the original (DAQP is stateless)."""
+    """Deep copies taken while rule 3 is on step exactly as the original (DAQP is stateless).
+    Rules 1 and 2 at half the default threshold leave the circle's arm chattering enough for
+    rule 3 to act."""
     conf = wbik.Configuration(talos)
     stack, hand, target = _talos_circle(talos, conf, 0.4)
-    solver = wbik.Solver(stack, qp="daqp")
+    solver = wbik.Solver(stack, qp="daqp", smoothing=Smoothing(threshold=0.05))
     for i in range(60):
         hand.set_target(target(i * DT))
         conf.integrate_inplace(solver.step(conf, DT).velocity, DT)

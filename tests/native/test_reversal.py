@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from wbik import native
-from wbik.cascade.smoothing import reversed_between_bounds
+from wbik.cascade.smoothing import REVERSAL_SWING, reversed_between_bounds
 
 
 @st.composite
@@ -33,24 +33,35 @@ def _box_and_step(draw):
 
 
 @settings(max_examples=300, deadline=None)
-@given(now=_box_and_step(), before=_box_and_step())
-def test_native_reversal_equals_the_numpy_reference_and_keeps_the_step(now, before):
+@given(
+    now=_box_and_step(),
+    before=_box_and_step(),
+    swing=st.sampled_from([REVERSAL_SWING, 0.25, 1.0]),
+)
+def test_native_reversal_equals_the_numpy_reference_and_keeps_the_step(now, before, swing):
     lb, ub, dq = now
     lbp, ubp, dqp = before
     n = min(len(dq), len(dqp))
     lb, ub, dq, lbp, ubp, dqp = (a[:n].copy() for a in (lb, ub, dq, lbp, ubp, dqp))
-    expected = reversed_between_bounds(dq, lb, ub, dqp, lbp, ubp)
+    expected = reversed_between_bounds(dq, lb, ub, dqp, lbp, ubp, swing)
     kept = (dqp.copy(), lbp.copy(), ubp.copy())
-    assert native.reversal_and_keep(dq, lb, ub, *kept) is expected
+    assert native.reversal_and_keep(dq, lb, ub, *kept, swing) is expected
     for a, b in zip(kept, (dq, lb, ub)):
         assert a.tobytes() == b.tobytes()
 
 
-def test_a_joint_flipping_between_its_velocity_limits_is_a_reversal():
+def test_a_joint_swinging_from_a_velocity_limit_past_zero_is_a_reversal():
+    """Bound to bound, and from a bound by half the box's width or more, are reversals; a
+    smaller swing, or one with neither end on a bound, is not."""
     lb, ub = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
 
-    def prev():
-        return np.array([1.0, 0.2]), lb.copy(), ub.copy()
+    def rev(x0, x1, swing=REVERSAL_SWING):
+        prev = (np.array([x0, 0.2]), lb.copy(), ub.copy())
+        return native.reversal_and_keep(np.array([x1, 0.3]), lb, ub, *prev, swing)
 
-    assert native.reversal_and_keep(np.array([-1.0, 0.3]), lb, ub, *prev())
-    assert not native.reversal_and_keep(np.array([-0.5, 0.3]), lb, ub, *prev())  # inside
+    assert rev(1.0, -1.0) and rev(-1.0, 1.0)  # bound to bound
+    assert rev(1.0, -0.5) and rev(-0.2, 1.0)  # a bound at one end, a swing of the width / 2
+    assert not rev(1.0, -0.5, swing=1.0)  # only bound to bound counts at swing 1
+    assert not rev(0.1, -0.85)  # neither end on a bound
+    assert not rev(1.0, 0.5) and not rev(1.0, -0.0)  # no sign change
+    assert not rev(0.5, -0.4)  # inside, small

@@ -47,14 +47,17 @@ class Smoothing:
     threshold : float
         ``eps``: a level is near a singularity when the smallest singular value of its
         projected weighted rows, divided by its largest row cost, is below it (m/rad for
-        position rows, rad/rad for orientation rows). 0 turns rules 1 and 2 off.
+        position rows, rad/rad for orientation rows). 0 turns rules 1 and 2 off. 0.1 by
+        default (0.05 before 2026-12-24 left TALOS's wrist in a growing two-step oscillation
+        at s = 0.07, ``docs/smoothing.md``).
     null_space : float
         ``mu`` of rule 2 (dimensionless). 0 turns it off.
     trust_region : {"after_reversal", "always", "never"}
         When rule 3 applies. ``"after_reversal"`` (default): from the step after one in which
-        a joint went from one velocity bound to the opposite one (the signature of the box
-        QP hopping between vertices) until a step in which every level's step fits the box
-        again; elsewhere a saturated level gets its exact box QP, which moves the unsaturated
+        a joint reversed (:func:`reversed_between_bounds`: its velocity changed sign by half
+        its box's width or more, on a bound before or after; the signature of the box QP
+        hopping between vertices) until ``release`` steps in a row in which every level's
+        step fits the box; elsewhere a saturated level gets its exact box QP, which moves the unsaturated
         joints at full speed (rule 3 slows the whole level down with its damping).
         ``"always"``: every saturated level; ``"never"``: rule 3 off.
     release : int
@@ -62,7 +65,7 @@ class Smoothing:
         no level needed it (and on again at the next reversal).
     """
 
-    threshold: float = 0.05
+    threshold: float = 0.1
     null_space: float = 100.0
     trust_region: Literal["after_reversal", "always", "never"] = "after_reversal"
     release: int = 25
@@ -108,6 +111,13 @@ class Smoothing:
         return w * w * (f * max(eps2, scaled) + self.null_space * above * scaled)
 
 
+#: A reversal (smoothing rule 3's trigger): a joint's velocity changes sign by at least this
+#: share of its box's width ``ub - lb`` and is on a bound before or after. 1 would be only
+#: bound to bound; a half also catches the box QP swinging a joint from one bound to well
+#: past zero, the first hop of its vertex hopping (the Panda on the shelf, issue #18).
+REVERSAL_SWING = 0.5
+
+
 def reversed_between_bounds(
     dq: np.ndarray,
     lb: np.ndarray,
@@ -115,18 +125,21 @@ def reversed_between_bounds(
     dq_prev: np.ndarray,
     lb_prev: np.ndarray,
     ub_prev: np.ndarray,
+    swing: float = REVERSAL_SWING,
 ) -> bool:
-    """Whether a coordinate went from one bound of its box to the opposite one in a step."""
+    """Whether a coordinate reversed in a step: it changed sign by at least
+    ``swing * (ub - lb)`` (:data:`REVERSAL_SWING`), on one of its bounds (``lb, ub`` this
+    step's box, ``lb_prev, ub_prev`` the previous step's) before or after."""
     f = np.flatnonzero(dq * dq_prev < 0.0)  # first the few coordinates that changed sign
     if not f.size:
         return False
     x, lo, hi, xp, lop, hip = dq[f], lb[f], ub[f], dq_prev[f], lb_prev[f], ub_prev[f]
-    # (x and xp have opposite signs; an infinite bound is never reached by a finite x)
+    # (an infinite bound is never reached by a finite x, nor an infinite width swung across)
     keep = 1.0 - 1e-9  # "on its bound": within 1e-9 of it (x = 0 is always inside)
     with np.errstate(invalid="ignore"):
-        up = (x >= hi * keep) & (xp <= lop * keep)
-        down = (x <= lo * keep) & (xp >= hip * keep)
-    return bool(np.any(up | down))
+        at = (x >= hi * keep) | (x <= lo * keep) | (xp >= hip * keep) | (xp <= lop * keep)
+        wide = np.abs(x - xp) >= swing * (hi - lo)
+    return bool(np.any(at & wide))
 
 
 def task_sigma(C: np.ndarray, ref: float) -> float | None:
@@ -206,11 +219,13 @@ def fit_in_box(
     if feasible(0.0):
         return lam0
     scale = max(float(spectrum.g.max(initial=0.0)), lam0, 1e-12)
-    hi, lo = 1e-8 * scale, 0.0
+    hi, lo, decades = 1e-8 * scale, 0.0, 0
     while not feasible(hi):
-        if hi >= 1e4 * scale:
+        # Up to 1e4 * scale, counted: comparing hi with 1e4 * scale would let rounding add a
+        # decade on one side of the native/NumPy pair and not the other.
+        if decades == 12:
             return lam0 + hi
-        lo, hi = hi, 10.0 * hi
+        lo, hi, decades = hi, 10.0 * hi, decades + 1
     for _ in range(100):
         if hi - lo <= 1e-12 * hi:
             break
