@@ -235,32 +235,13 @@ class Solver:
         lb, ub = self._lb, self._ub
         # the default limit pair, while the stack's limits are still that pair
         pair = self._pair if self.stack.limits == self._pair_key else None
-        compiled = self.jit and self._compiled.applies
-        if not (compiled and pair):  # else the compiled path writes the box
-            self._write_box(configuration, dt, pair, lb, ub, notes)
-        self._layout.fill(configuration, dt, native=self.jit)
-        result, qp_from = None, None
-        if compiled:
-            box = (pair[1].scale * dt, pair[0].margin) if pair else None
-            result, qp_from, outside = self._compiled.solve(
-                configuration,
-                dt,
-                lb,
-                ub,
-                self.damping,
-                box,
-                self.smoothing,
-                self._trust_region > 0,
-            )
-            if outside and pair:  # the compiled box found a joint outside: name it
-                write_default_pair(configuration, dt, pair, lb, ub, notes)
+        on = self._trust_region > 0
+        result = self._solve(configuration, dt, lb, ub, pair, notes, on)
+        reversed_ = self._reversed(result.x, lb, ub)
+        if reversed_ and not on:
+            # Rule 3 takes a step that would reverse a joint at once, not only the next ones.
+            result = self._solve(configuration, dt, lb, ub, pair, [], True)
         notes += self._hard_rows_outside()
-        if result is None:
-            # The last level handed to its QP comes with the smoothing the native code applied.
-            hint = None
-            if compiled and qp_from is not None and qp_from == self._layout.last:
-                hint = self._compiled.smoothing_of(qp_from)
-            result = self._numpy_cascade(lb, ub, qp_from, hint)
         dq = result.x
         if not math.isfinite(dq @ dq) and not np.isfinite(dq).all():
             # Never hand NaN to a control loop: name the task whose rows were not finite.
@@ -303,7 +284,7 @@ class Solver:
         # arrays change next step.
         J, lo, hi, _ = self._layout.arrays
         snapshot = (self._layout.numbered, J @ dq, lo.copy(), hi.copy(), measured)
-        self._update_trust_region(dq, lb, ub, result.levels)
+        self._update_trust_region(dq, reversed_, result.levels)
         velocity = dq / dt
         self.v_prev = velocity
         out = StepResult(
@@ -318,15 +299,53 @@ class Solver:
             )
         return out
 
-    def _update_trust_region(self, dq, lb, ub, levels) -> None:
+    def _solve(self, configuration, dt, lb, ub, pair, notes, trust_region: bool):
+        """The cascade's answer at ``configuration``: the native closed form, then the NumPy
+        cascade from the level it hands over (``trust_region``: smoothing rule 3 on)."""
+        compiled = self.jit and self._compiled.applies
+        if not (compiled and pair):  # else the compiled path writes the box
+            self._write_box(configuration, dt, pair, lb, ub, notes)
+        self._layout.fill(configuration, dt, native=self.jit)
+        result, qp_from = None, None
+        if compiled:
+            box = (pair[1].scale * dt, pair[0].margin) if pair else None
+            result, qp_from, outside = self._compiled.solve(
+                configuration,
+                dt,
+                lb,
+                ub,
+                self.damping,
+                box,
+                self.smoothing,
+                trust_region,
+            )
+            if outside and pair:  # the compiled box found a joint outside: name it
+                write_default_pair(configuration, dt, pair, lb, ub, notes)
+        if result is None:
+            # The last level handed to its QP comes with the smoothing the native code applied.
+            hint = None
+            if compiled and qp_from is not None and qp_from == self._layout.last:
+                hint = self._compiled.smoothing_of(qp_from)
+            result = self._numpy_cascade(lb, ub, qp_from, hint, trust_region)
+        return result
+
+    def _reversed(self, dq, lb, ub) -> bool:
+        """Whether ``dq`` reverses a joint against the previous step (rule 3's trigger,
+        :func:`~wbik.cascade.smoothing.reversed_between_bounds`); keeps this step's box."""
+        if self.smoothing.trust_region != "after_reversal":
+            return False
+        if self._last_box is None or self._last_box[0].shape != dq.shape:
+            self._last_box = (dq.copy(), lb.copy(), ub.copy())
+            return False
+        # the test, and the box kept for the next step, in one native pass
+        return native.reversal_and_keep(dq, lb, ub, *self._last_box, REVERSAL_SWING)
+
+    def _update_trust_region(self, dq, reversed_: bool, levels) -> None:
         """Rule 3's state for the next step (:class:`~wbik.Smoothing`, ``trust_region``)."""
         mode = self.smoothing.trust_region
         if mode == "after_reversal":
-            if self._last_box is None or self._last_box[0].shape != dq.shape:
-                reversed_ = False
-                self._last_box = (dq.copy(), lb.copy(), ub.copy())
-            else:  # the test, and the previous step's buffers refilled, in one native pass
-                reversed_ = native.reversal_and_keep(dq, lb, ub, *self._last_box, REVERSAL_SWING)
+            assert self._last_box is not None  # kept by _reversed
+            self._last_box[0][:] = dq  # the step returned (re-solved, refined)
             if reversed_:
                 self._trust_region = self.smoothing.release
             elif self._trust_region:  # on until `release` steps in a row without it
@@ -358,7 +377,7 @@ class Solver:
             if (hard.lo[sl] > _START_TOL).any() or (hard.hi[sl] < -_START_TOL).any()
         ]
 
-    def _numpy_cascade(self, lb, ub, qp_from, last_smoothing=None):
+    def _numpy_cascade(self, lb, ub, qp_from, last_smoothing, trust_region: bool):
         """The NumPy cascade (:func:`~wbik.cascade.solve_cascade`), hard rows clipped to admit
         dq = 0."""
         _, hard = self._layout.hard
@@ -371,7 +390,7 @@ class Solver:
             damping=self.damping, shortcut=self.shortcut, polish=self.polish,
             fallbacks=self._fallbacks if self.fallback else None, qp_from=qp_from,
             last_smoothing=last_smoothing,
-            smoothing=self.smoothing, trust_region=self._trust_region > 0,
+            smoothing=self.smoothing, trust_region=trust_region,
         )  # fmt: skip
 
     def _hard_equalities_not_held(self, dq) -> list[Violation]:

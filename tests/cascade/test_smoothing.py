@@ -8,10 +8,11 @@ from __future__ import annotations
 import copy
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 import wbik
-from wbik.cascade.smoothing import Smoothing
+from wbik.cascade.smoothing import Smoothing, reversed_between_bounds
 
 DT = 0.01
 
@@ -87,6 +88,54 @@ def test_the_chattering_stack_no_longer_reverses(talos):
     acc1 = np.sqrt(np.mean(np.diff(_actuated(talos, V1), axis=0) ** 2))
     assert acc1 < acc0 / 10
     assert e1[50:].mean() <= e0[50:].mean()
+
+
+def _swings(robot, V):
+    """Steps whose velocity reverses a joint against the previous one, in the sense of rule 3
+    (a sign change by half the width of the box ``+-v_max``, on a bound before or after)."""
+    idx = np.asarray(robot.limited_v)
+    V = V[:, idx]
+    vmax = robot.velocity_limit[idx]
+    return sum(
+        reversed_between_bounds(b, -vmax, vmax, a, -vmax, vmax) for a, b in zip(V[:-1], V[1:])
+    )
+
+
+def test_a_step_that_would_reverse_is_taken_with_rule_3_at_once():
+    """The Panda driven through a shelf (the README's collision example without its
+    acceleration limit): undamped, its box QP hops between vertices from the first steps on;
+    with the defaults no returned step reverses a joint, because the step that would is solved
+    again with rule 3 (the level reports ``trust_region``) before it is returned, and the RMS
+    acceleration falls more than tenfold."""
+    robot = wbik.load_robot("panda")
+    runs = {}
+    for smoothing in (False, True):
+        conf = wbik.Configuration(robot)
+        hand = wbik.PositionTask("panda_hand_tcp")
+        hand.set_target(conf.frame_pose(hand.frame).translation + [0.0, 0.0, -0.35])
+        shelf = wbik.Obstacle.box([0.4, 0.4, 0.02], pin.SE3(np.eye(3), np.array([0.31, 0, 0.3])))
+        avoid = wbik.CollisionAvoidanceTask(
+            obstacles=[shelf], security_distance=0.02, influence_distance=0.10
+        )
+        stack = wbik.Stack(hard=[avoid], levels=[[hand], [wbik.ManipulabilityTask(hand.frame)]])
+        solver = wbik.Solver(stack, qp="daqp", smoothing=smoothing)
+        V, first_trusted = [], None
+        for i in range(150):
+            res = solver.step(conf, DT)
+            conf.integrate_inplace(res.velocity, DT)
+            V.append(res.velocity.copy())
+            if first_trusted is None and any(info.trust_region for info in res.levels):
+                first_trusted = i
+        runs[smoothing] = np.array(V), first_trusted
+    (V0, _), (V1, first) = runs[False], runs[True]
+    assert _swings(robot, V0) >= 5
+    assert _swings(robot, V1) == 0
+    # Rule 3 acted on the very step whose undamped answer was the first reversal.
+    first_reversal = next(k + 1 for k in range(len(V0) - 1) if _swings(robot, V0[k : k + 2]))
+    assert first == first_reversal
+    acc0 = np.sqrt(np.mean(np.diff(_actuated(robot, V0), axis=0) ** 2))
+    acc1 = np.sqrt(np.mean(np.diff(_actuated(robot, V1), axis=0) ** 2))
+    assert acc1 < acc0 / 10
 
 
 def test_away_from_singularities_and_limits_the_step_is_the_undamped_one():

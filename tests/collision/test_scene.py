@@ -646,13 +646,13 @@ def test_a_hand_pressed_on_an_obstacle_comes_to_rest_smoothly_with_acceleration_
     the Panda's wrist swings between opposite velocity limits while its fingers take turns on
     the shelf (about a hundred reversals here, for a quarter of a second). The limit that the
     README's example adds keeps the approach smooth; the default smoothing (its trust region
-    after the first reversal) removes most of them; the hand stays at d_s every time."""
+    from the step that would reverse) removes them; the hand stays at d_s every time."""
     v, d = _shelf_press(smoothing=False)
     undamped = reversals(v)
     assert undamped > 20  # what the limit is for (and proof that `reversals` sees it)
     assert d.min() >= D_S - 1e-4 and np.abs(v[-1]).max() < 1e-2
     v, d = _shelf_press()
-    assert reversals(v) <= undamped // 3, (reversals(v), undamped)
+    assert reversals(v) == 0, (reversals(v), undamped)
     # It creeps along the shelf at a small fraction of the approach speed (the damped steps
     # are small, not zero; when rule 3 releases, the exact box QP's step moves it again at
     # about 1 cm/s, and when that happens is sensitive to the last digits of the damping).
