@@ -10,6 +10,7 @@ from proxsuite import proxqp
 from wbik.qp.base import QPBackend, QPSolution
 
 _SOLVED = {proxqp.QPSolverOutput.PROXQP_SOLVED}
+_ANY = np.logical_or.reduce
 #: The default 1e-4 infeasibility thresholds fire falsely on IK QPs, whose variables are
 #: displacements of 1e-4 to 1e-2 (the cascade's QPs are feasible by construction).
 PROXQP_INFEASIBILITY_EPS = 1e-8
@@ -32,7 +33,7 @@ class ProxQPBackend(QPBackend):
     def __init__(self, eps: float = 1e-9, max_iter: int = PROXQP_MAX_ITER) -> None:
         super().__init__(max(eps, PROXQP_EPS_FLOOR), max_iter)
         self._qp: Any = None  # a proxqp.dense.QP for the last shape
-        self._shape: tuple[int, ...] | None = None
+        self._shape: tuple[int, int, int, bool] | None = None
 
     def reset(self) -> None:
         self._qp = None
@@ -52,6 +53,9 @@ class ProxQPBackend(QPBackend):
         warm: bool,
     ) -> QPSolution:
         n, n_eq, n_in = H.shape[0], A.shape[0], C.shape[0]
+        # No box when every bound is infinite (the cascade's levels below the first, whose box
+        # became rows): ProxQP's box mode then only slows it down, 3x on the retargeter's levels.
+        box = bool(_ANY(np.isfinite(lb)) or _ANY(np.isfinite(ub)))
         args = (
             H,
             g,
@@ -60,12 +64,12 @@ class ProxQPBackend(QPBackend):
             C if n_in else None,
             l if n_in else None,
             u if n_in else None,
-            lb,
-            ub,
+            *((lb, ub) if box else ()),
         )
-        fresh = self._qp is None or self._shape != (n, n_eq, n_in) or not warm
+        shape = (n, n_eq, n_in, box)
+        fresh = self._qp is None or self._shape != shape or not warm
         if fresh:
-            self._init(args, (n, n_eq, n_in))
+            self._init(args, shape)
         else:
             self._qp.update(*args)
         self._qp.solve()
@@ -73,7 +77,7 @@ class ProxQPBackend(QPBackend):
         if res.info.status not in _SOLVED and not fresh:
             # A warm start from another step's active set can stall ProxQP on a problem it
             # solves cold in a few iterations: retry cold once.
-            self._init(args, (n, n_eq, n_in))
+            self._init(args, shape)
             self._qp.solve()
             res = self._qp.results
         status = res.info.status
@@ -90,7 +94,7 @@ class ProxQPBackend(QPBackend):
         )
 
     def _init(self, args, shape) -> None:
-        qp = proxqp.dense.QP(*shape, True)
+        qp = proxqp.dense.QP(*shape)  # (n, n_eq, n_in, box)
         qp.settings.eps_abs = self.eps
         qp.settings.eps_rel = 0.0
         qp.settings.max_iter = self.max_iter
