@@ -50,6 +50,8 @@ nanobind_add_module(
   src/native/model_archive.cpp
   src/native/manipulability.cpp
   src/native/bind_manipulability.cpp
+  src/native/polish.cpp
+  src/native/bind_polish.cpp
   src/native/pose_ik.cpp
   src/native/bind_pose_ik.cpp
   src/native/task_rows.cpp

@@ -32,6 +32,7 @@ inline void require(bool ok, const char* what) {
 void bind_cascade(nb::module_& m);
 void bind_collision(nb::module_& m);
 void bind_manipulability(nb::module_& m);
+void bind_polish(nb::module_& m);
 void bind_pose_ik(nb::module_& m);
 void bind_task_rows(nb::module_& m);
 

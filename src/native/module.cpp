@@ -8,6 +8,7 @@ NB_MODULE(_core, m) {
   wbik::bindings::bind_cascade(m);
   wbik::bindings::bind_collision(m);
   wbik::bindings::bind_manipulability(m);
+  wbik::bindings::bind_polish(m);
   wbik::bindings::bind_pose_ik(m);
   wbik::bindings::bind_task_rows(m);
 }

@@ -17,6 +17,25 @@ def reversal_and_keep(
     swing: float,
 ) -> bool: ...
 
+POLISH_CERTIFIED: int
+POLISH_REJECTED: int
+
+def polish(
+    H: NDArray[np.float64],
+    g: NDArray[np.float64],
+    C: NDArray[np.float64],
+    lo: NDArray[np.float64],
+    hi: NDArray[np.float64],
+    x0: NDArray[np.float64],
+    duals: NDArray[np.float64],
+    active_tol_first: float,
+    active_tol_second: float,
+    dual_active_rtol: float,
+    feas_tol: float,
+    kkt_rtol: float,
+    x_out: NDArray[np.float64],
+) -> int: ...
+
 class ClosedForm:
     def __init__(
         self,

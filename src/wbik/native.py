@@ -52,6 +52,11 @@ stable_order = _core.stable_order
 #: Smoothing rule 3's trigger, :func:`wbik.cascade.smoothing.reversed_between_bounds`, with the
 #: step's ``dq`` and box copied into the previous step's buffers, in one pass.
 reversal_and_keep = _core.reversal_and_keep
+#: The active-set polish of :mod:`wbik.qp.polish` for the active sets whose multipliers it can
+#: decide; its codes (any other code: the NumPy reference must decide).
+polish = _core.polish
+POLISH_CERTIFIED: int = _core.POLISH_CERTIFIED
+POLISH_REJECTED: int = _core.POLISH_REJECTED
 #: The Pinocchio release the core was compiled against.
 PINOCCHIO_VERSION: str = _core.PINOCCHIO_VERSION
 #: ``ClosedForm.solve``'s codes besides a level index (see :class:`~wbik.cascade.compiled.KernelCode`).

@@ -19,7 +19,11 @@ TOL = 1e-10
 #: reads a level's rows in the QR basis from R, NumPy multiplies them out). Measured worst:
 #: 7.6e-6 (the retired numba kernel: 1.2e-9 in the first 12 steps, where the native core is at
 #: 1.3e-8). Issue #18's singularity-robust levels are the cure; until then this bound.
-NEAR_SINGULAR = {"tiago_reach_far": 1e-4}
+#: tiago_dual_bimanual's hand level QP (step 57) has a Hessian of condition 1e12 (flat
+#: directions held only by the 1e-12 damping floor): its certified optimum moves 2e-4 for a 1e-16
+#: change of g, and the native and NumPy polishes of it, both exact to 4e-19 in stationarity,
+#: differ by 5e-8. Measured worst step: 6.3e-10.
+NEAR_SINGULAR = {"tiago_reach_far": 1e-4, "tiago_dual_bimanual": 1e-8}
 
 
 @pytest.mark.parametrize("name", wbik.scenario_names())

@@ -18,6 +18,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import lapack as _lapack
 
+from wbik import native
+from wbik._checks import all_finite
+
 #: Distances to a bound under which a row is guessed active, tried in order.
 ACTIVE_TOLS = (1e-7, 1e-5)
 #: Multipliers above this share of the largest one mark a row active (the dual guess).
@@ -25,6 +28,9 @@ DUAL_ACTIVE_RTOL = 1e-6
 #: Feasibility slack and relative KKT residual a polished point must meet.
 FEAS_TOL = 1e-10
 KKT_RTOL = 1e-9
+
+
+_EMPTY = np.zeros(0)
 
 
 def polish(
@@ -36,7 +42,39 @@ def polish(
     x: np.ndarray,
     duals: np.ndarray | None = None,
 ) -> np.ndarray | None:
-    """Exact optimum on the active set guessed from ``x``, or ``None`` if not certified.
+    """Exact optimum on the active set guessed from ``x``, or ``None`` if not certified
+    (the arguments of :func:`reference_polish`).
+
+    The native core decides the guesses whose active rows are independent and whose
+    multipliers need no sign fixing (most of them: about 30 us instead of 270 on the
+    retargeter's levels); any other goes to :func:`reference_polish`, whose non-negative least
+    squares settles it. ``tests/qp/test_polish.py`` holds the two to the same answers.
+    """
+    if not all_finite(x):
+        return None
+    out = np.empty(H.shape[0])
+    code = native.polish(
+        H, g, C, lo, hi, x, _EMPTY if duals is None else duals, *ACTIVE_TOLS,
+        DUAL_ACTIVE_RTOL, FEAS_TOL, KKT_RTOL, out,
+    )  # fmt: skip
+    if code == native.POLISH_CERTIFIED:
+        return out
+    if code == native.POLISH_REJECTED:
+        return None
+    return reference_polish(H, g, C, lo, hi, x, duals)
+
+
+def reference_polish(
+    H: np.ndarray,
+    g: np.ndarray,
+    C: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    x: np.ndarray,
+    duals: np.ndarray | None = None,
+) -> np.ndarray | None:
+    """Exact optimum on the active set guessed from ``x``, or ``None`` if not certified (the
+    NumPy reference of :func:`polish`).
 
     Parameters
     ----------
