@@ -122,11 +122,20 @@ def check_rotation(R: np.ndarray, what: str) -> None:
     """Raise unless ``R`` (3x3, finite) is a proper rotation matrix: ``|R^T R - I| <= 1e-6``
     entry-wise and ``det R > 0`` (a reflection, det -1, or a scaled rotation such as ``3 R``
     is not a rotation). About a microsecond for a valid ``R`` (scalar arithmetic)."""
-    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = np.asarray(R, dtype=float).tolist()
-    if not math.isfinite(a0 + a1 + a2 + b0 + b1 + b2 + c0 + c1 + c2) and not all_finite(
+    rows = np.asarray(R, dtype=float).tolist()
+    if not math.isfinite(sum(rows[0]) + sum(rows[1]) + sum(rows[2])) and not all_finite(
         np.asarray(R, dtype=float)
     ):
         raise InvalidInputError(f"{what} has non-finite entries")
+    check_rotation_rows(rows[0], rows[1], rows[2], what)
+
+
+def check_rotation_rows(
+    row0: Sequence[float], row1: Sequence[float], row2: Sequence[float], what: str
+) -> None:
+    """:func:`check_rotation` on the rows of a finite ``R`` given as Python floats (the
+    caller has them already: a pose's ``homogeneous.ravel().tolist()``)."""
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = row0[:3], row1[:3], row2[:3]
     # R^T R - I, from the column dot products
     err = max(
         abs(a0 * a0 + b0 * b0 + c0 * c0 - 1.0),
