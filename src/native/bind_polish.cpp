@@ -16,6 +16,8 @@ void bind_polish(nb::module_& m) {
         require(H.shape(1) == n && g.shape(0) == n && x0.shape(0) == n && x_out.shape(0) == n,
                 "polish: H must be n x n, g, x0 and x_out of n entries");
         require(C.shape(1) == n, "polish: C must have n columns");
+        require(duals.shape(0) == rows || duals.shape(0) == 0,
+                "polish: duals must have one entry per row of C, or none");
         require(lo.shape(0) == rows && hi.shape(0) == rows,
                 "polish: lo and hi must have one entry per row of C");
         const PolishTolerances tol{{active_tol_first, active_tol_second}, dual_active_rtol,
@@ -31,6 +33,7 @@ void bind_polish(nb::module_& m) {
       "x_out"_a.noconvert());
   m.attr("POLISH_CERTIFIED") = static_cast<int>(PolishCode::kCertified);
   m.attr("POLISH_REJECTED") = static_cast<int>(PolishCode::kRejected);
+  m.attr("POLISH_UNDECIDED") = static_cast<int>(PolishCode::kUndecided);
 }
 
 }  // namespace wbik::bindings

@@ -1,6 +1,10 @@
 // See polish.hpp; each step mirrors wbik.qp.polish (its docstring has the maths).
 #include "polish.hpp"
 
+#include <Eigen/Cholesky>
+#include <Eigen/LU>
+#include <Eigen/QR>
+#include <algorithm>
 #include <cmath>
 #include <vector>
 
@@ -109,7 +113,7 @@ PolishCode polish(const MapRowMatrix& H, const MapVector& g, const MapRowMatrix&
                   const MapVector& lo, const MapVector& hi, const MapVector& x0,
                   const MapVector& duals, const PolishTolerances& tol, Eigen::VectorXd& x) {
   const Eigen::Index m = C.rows();
-  if (!x0.allFinite()) return PolishCode::kRejected;
+  if (H.rows() == 0 || !x0.allFinite()) return PolishCode::kRejected;  // no variable: no QP
   Mask at_lo(m), at_hi(m);
   if (m == 0) return solve_on_active(H, g, C, lo, hi, at_lo, at_hi, tol, x);
   // The guesses of wbik.qp.polish._guesses, in its order: the rows the multipliers push on,

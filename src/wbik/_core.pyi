@@ -19,6 +19,7 @@ def reversal_and_keep(
 
 POLISH_CERTIFIED: int
 POLISH_REJECTED: int
+POLISH_UNDECIDED: int
 
 def polish(
     H: NDArray[np.float64],

@@ -53,10 +53,11 @@ stable_order = _core.stable_order
 #: step's ``dq`` and box copied into the previous step's buffers, in one pass.
 reversal_and_keep = _core.reversal_and_keep
 #: The active-set polish of :mod:`wbik.qp.polish` for the active sets whose multipliers it can
-#: decide; its codes (any other code: the NumPy reference must decide).
+#: decide, and its codes (undecided: the NumPy reference must decide).
 polish = _core.polish
 POLISH_CERTIFIED: int = _core.POLISH_CERTIFIED
 POLISH_REJECTED: int = _core.POLISH_REJECTED
+POLISH_UNDECIDED: int = _core.POLISH_UNDECIDED
 #: The Pinocchio release the core was compiled against.
 PINOCCHIO_VERSION: str = _core.PINOCCHIO_VERSION
 #: ``ClosedForm.solve``'s codes besides a level index (see :class:`~wbik.cascade.compiled.KernelCode`).

@@ -18,6 +18,7 @@ from wbik._checks import check_dt, check_number
 from wbik.cascade import solve_cascade
 from wbik.cascade.compiled import CompiledCascade
 from wbik.cascade.layout import RowLayout
+from wbik.cascade.records import CascadeResult
 from wbik.cascade.smoothing import REVERSAL_SWING, Smoothing
 from wbik.configuration import Configuration
 from wbik.exceptions import InfeasibleError, InvalidInputError
@@ -236,11 +237,15 @@ class Solver:
         # the default limit pair, while the stack's limits are still that pair
         pair = self._pair if self.stack.limits == self._pair_key else None
         on = self._trust_region > 0
-        result = self._solve(configuration, dt, lb, ub, pair, notes, on)
+        compiled = self.jit and self._compiled.applies
+        if not (compiled and pair):  # else the compiled path writes the box
+            self._write_box(configuration, dt, pair, lb, ub, notes)
+        self._layout.fill(configuration, dt, native=self.jit)
+        result = self._cascade(configuration, dt, lb, ub, pair, notes, on)
         reversed_ = self._reversed(result.x, lb, ub)
         if reversed_ and not on:
             # Rule 3 takes a step that would reverse a joint at once, not only the next ones.
-            result = self._solve(configuration, dt, lb, ub, pair, [], True)
+            result = self._cascade(configuration, dt, lb, ub, pair, [], True)
         notes += self._hard_rows_outside()
         dq = result.x
         if not math.isfinite(dq @ dq) and not np.isfinite(dq).all():
@@ -284,7 +289,7 @@ class Solver:
         # arrays change next step.
         J, lo, hi, _ = self._layout.arrays
         snapshot = (self._layout.numbered, J @ dq, lo.copy(), hi.copy(), measured)
-        self._update_trust_region(dq, reversed_, result.levels)
+        self._update_trust_region(dq, lb, ub, reversed_, result.levels)
         velocity = dq / dt
         self.v_prev = velocity
         out = StepResult(
@@ -299,13 +304,10 @@ class Solver:
             )
         return out
 
-    def _solve(self, configuration, dt, lb, ub, pair, notes, trust_region: bool):
-        """The cascade's answer at ``configuration``: the native closed form, then the NumPy
+    def _cascade(self, configuration, dt, lb, ub, pair, notes, trust_region: bool) -> CascadeResult:
+        """The cascade's answer on the filled rows: the native closed form, then the NumPy
         cascade from the level it hands over (``trust_region``: smoothing rule 3 on)."""
         compiled = self.jit and self._compiled.applies
-        if not (compiled and pair):  # else the compiled path writes the box
-            self._write_box(configuration, dt, pair, lb, ub, notes)
-        self._layout.fill(configuration, dt, native=self.jit)
         result, qp_from = None, None
         if compiled:
             box = (pair[1].scale * dt, pair[0].margin) if pair else None
@@ -332,20 +334,22 @@ class Solver:
     def _reversed(self, dq, lb, ub) -> bool:
         """Whether ``dq`` reverses a joint against the previous step (rule 3's trigger,
         :func:`~wbik.cascade.smoothing.reversed_between_bounds`); keeps this step's box."""
-        if self.smoothing.trust_region != "after_reversal":
-            return False
+        if self.smoothing.trust_region != "after_reversal" or not math.isfinite(dq @ dq):
+            return False  # (a non-finite step is replaced or refused: it keeps no box)
         if self._last_box is None or self._last_box[0].shape != dq.shape:
             self._last_box = (dq.copy(), lb.copy(), ub.copy())
             return False
         # the test, and the box kept for the next step, in one native pass
         return native.reversal_and_keep(dq, lb, ub, *self._last_box, REVERSAL_SWING)
 
-    def _update_trust_region(self, dq, reversed_: bool, levels) -> None:
+    def _update_trust_region(self, dq, lb, ub, reversed_: bool, levels) -> None:
         """Rule 3's state for the next step (:class:`~wbik.Smoothing`, ``trust_region``)."""
         mode = self.smoothing.trust_region
         if mode == "after_reversal":
-            assert self._last_box is not None  # kept by _reversed
-            self._last_box[0][:] = dq  # the step returned (re-solved, refined)
+            if self._last_box is None or self._last_box[0].shape != dq.shape:
+                self._last_box = (dq.copy(), lb.copy(), ub.copy())  # (a non-finite first step)
+            else:  # lb, ub kept by _reversed; dq is the step returned (re-solved, refined)
+                self._last_box[0][:] = dq
             if reversed_:
                 self._trust_region = self.smoothing.release
             elif self._trust_region:  # on until `release` steps in a row without it

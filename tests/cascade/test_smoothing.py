@@ -233,7 +233,9 @@ def test_copies_carry_the_smoothing_state(talos):
     solver = wbik.Solver(stack, qp="daqp", smoothing=Smoothing(threshold=0.05))
     for i in range(60):
         hand.set_target(target(i * DT))
-        conf.integrate_inplace(solver.step(conf, DT).velocity, DT)
+        res = solver.step(conf, DT)
+        conf.integrate_inplace(res.velocity, DT)
+    assert any(info.trust_region for info in res.levels)  # rule 3 acts at the copy
     twin_solver, twin_conf = copy.deepcopy((solver, conf))
     twin_hand = next(t for t in twin_solver.stack.tasks if t.name == hand.name)
     trusted = 0

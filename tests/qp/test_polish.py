@@ -23,9 +23,9 @@ def _qp(seed: int, kind: str):
     H = A.T @ A + 1e-3 * np.eye(n)
     g = rng.normal(size=n) * 3.0
     C = rng.normal(size=(m, n))
-    if kind == "dependent" and m >= 3:
+    if kind == "dependent" and m >= 4:
         C[1] = C[0]  # a duplicated row
-        C[2] = C[0] - 2.0 * C[m - 1]  # and one the others span
+        C[2] = C[0] - 2.0 * C[3]  # and one the others span
     x_f = rng.normal(size=n) * 0.1
     c = C @ x_f
     lo = c - rng.uniform(0.0, 0.5, m)
@@ -105,3 +105,29 @@ def test_bad_shapes_are_named():
         _code(H, g, np.eye(2), np.zeros(1), np.ones(2), np.zeros(2))
     with pytest.raises(ValueError, match="n columns"):
         _code(H, g, np.eye(3), np.zeros(3), np.ones(3), np.zeros(2))
+
+
+def test_the_native_core_decides_most_guesses():
+    """Over 300 random QPs started near their optimum, half with the multipliers, the native
+    core certifies most and leaves the dependent and pinned active sets guessed from the point
+    to the reference (whose answers agree)."""
+    codes = {native.POLISH_CERTIFIED: 0, native.POLISH_REJECTED: 0, native.POLISH_UNDECIDED: 0}
+    for seed in range(300):
+        kind = ("plain", "dependent", "pinned")[seed % 3]
+        H, g, C, lo, hi = _qp(seed, kind)
+        x_star, z = _exact(H, g, C, lo, hi)
+        x0 = x_star + 1e-9 * np.random.default_rng(seed).normal(size=x_star.size)
+        duals = z if seed % 2 else None
+        codes[_code(H, g, C, lo, hi, x0, duals)[0]] += 1
+        got = P.polish(H, g, C, lo, hi, x0, duals)
+        ref = P.reference_polish(H, g, C, lo, hi, x0, duals)
+        assert (got is None) == (ref is None)
+    assert codes[native.POLISH_CERTIFIED] > 150, codes
+    assert codes[native.POLISH_UNDECIDED] > 10, codes
+
+
+def test_no_variable_is_no_qp():
+    """Zero variables: no point to polish (the reference's answer), and no crash."""
+    args = (np.zeros((0, 0)), np.zeros(0), np.zeros((1, 0)), np.zeros(1), np.ones(1), np.zeros(0))
+    assert P.polish(*args) is None
+    assert _code(*args)[0] == native.POLISH_REJECTED

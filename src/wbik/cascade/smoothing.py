@@ -56,9 +56,10 @@ class Smoothing:
         When rule 3 applies. ``"after_reversal"`` (default): from a step whose answer would
         reverse a joint (:func:`reversed_between_bounds`: its velocity changes sign by half
         its box's width or more, on a bound before or after; the signature of the box QP
-        hopping between vertices), which is solved again with rule 3, until ``release`` steps
-        in a row in which every level's step fits the box; elsewhere a saturated level gets its exact box QP, which moves the unsaturated
-        joints at full speed (rule 3 slows the whole level down with its damping).
+        hopping between vertices), which is solved again with rule 3, until ``release``
+        steps in a row in which every level's step fits the box; elsewhere a saturated level
+        gets its exact box QP, which moves the unsaturated joints at full speed (rule 3 slows
+        the whole level down with its damping).
         ``"always"``: every saturated level; ``"never"``: rule 3 off.
     release : int
         With ``"after_reversal"``: rule 3 turns off after this many steps in a row in which

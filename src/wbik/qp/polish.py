@@ -46,15 +46,19 @@ def polish(
     (the arguments of :func:`reference_polish`).
 
     The native core decides the guesses whose active rows are independent and whose
-    multipliers need no sign fixing (most of them: about 30 us instead of 270 on the
+    multipliers need no sign fixing (most of them: about 60 us instead of 270 on the
     retargeter's levels); any other goes to :func:`reference_polish`, whose non-negative least
     squares settles it. ``tests/qp/test_polish.py`` holds the two to the same answers.
     """
     if not all_finite(x):
         return None
+    if H.shape[0] == 0:
+        return None
     out = np.empty(H.shape[0])
+    # Multipliers of another shape give no dual guess, as in the reference.
+    given = _EMPTY if duals is None or duals.shape != lo.shape else duals
     code = native.polish(
-        H, g, C, lo, hi, x, _EMPTY if duals is None else duals, *ACTIVE_TOLS,
+        H, g, C, lo, hi, x, given, *ACTIVE_TOLS,
         DUAL_ACTIVE_RTOL, FEAS_TOL, KKT_RTOL, out,
     )  # fmt: skip
     if code == native.POLISH_CERTIFIED:
