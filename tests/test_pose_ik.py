@@ -88,3 +88,45 @@ def test_other_stacks_take_the_qp_path(panda):
     com = wbik.CoMTask()
     com.set_target_from_configuration(conf)
     assert pose_ik.plan(panda, wbik.Stack(levels=[[hand, com]]), [hand, com]) is None
+
+
+def _hard_targets(robot, frame, n, seed):
+    """Targets from random configurations that the loop started at ``q_ref`` without restarts
+    misses (its local minima), found here by trying."""
+    rng = np.random.default_rng(seed)
+    stack_task = wbik.FrameTask(frame)
+    stack = wbik.Stack(levels=[[stack_task]])
+    missed = []
+    while len(missed) < n:
+        goal = _fk(robot, robot.random_configuration(rng), frame)
+        stack_task.set_target(goal)
+        if not wbik.solve_ik(robot, stack, robot.q_ref, restarts=0).success:
+            missed.append(goal.homogeneous)
+    return np.array(missed)
+
+
+def test_restarts_fill_a_time_budget_by_default(panda):
+    """``restarts=None`` (the default): with a budget, restarts until it is spent or the target
+    is reached (the targets that one start misses are then solved); without one, a single
+    start (the same answer as restarts=0); a bad count is named."""
+    frame = "panda_hand_tcp"
+    goals = _hard_targets(panda, frame, 5, seed=11)
+    task = wbik.FrameTask(frame)
+    stack = wbik.Stack(levels=[[task]])
+    for goal in goals:
+        task.set_target(goal)
+        once = wbik.solve_ik(panda, stack, panda.q_ref)
+        budgeted = wbik.solve_ik(panda, stack, panda.q_ref, time_budget=0.05,
+                                 rng=np.random.default_rng(0))  # fmt: skip
+        assert not once.success and once.restarts == 0
+        assert budgeted.success and budgeted.restarts > 0
+        e = pin.log6(pin.SE3(goal).actInv(_fk(panda, budgeted.q, frame))).vector
+        assert np.abs(e).max() <= TOL
+    batch = wbik.solve_ik_batch(panda, stack, goals, q0=panda.q_ref, time_budget=0.05)
+    single = wbik.solve_ik_batch(panda, stack, goals, q0=panda.q_ref)
+    assert batch.success.all() and not single.success.any()
+    for bad in (-1, True, 2.5):
+        with pytest.raises(wbik.InvalidInputError, match="restarts"):
+            wbik.solve_ik(panda, stack, restarts=bad)
+        with pytest.raises(wbik.InvalidInputError, match="restarts"):
+            wbik.solve_ik_batch(panda, stack, goals, restarts=bad)

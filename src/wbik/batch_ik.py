@@ -18,6 +18,7 @@ import pinocchio as pin
 from wbik import pose_ik
 from wbik.distributed.engine import check_workers, cluster, map_tasks
 from wbik.exceptions import InvalidInputError
+from wbik.ik import resolve_restarts
 from wbik.stack import Stack
 from wbik.tasks import FrameTask, OrientationTask, PositionTask
 
@@ -190,7 +191,7 @@ def solve_ik_batch(
     tolerance: float = 1e-5,
     max_iterations: int = 200,
     time_budget: float | None = None,
-    restarts: int = 0,
+    restarts: int | None = None,
     rng: np.random.Generator | None = None,
     damping: float = 1e-12,
     progress: Callable[[int, int], None] | None = None,
@@ -209,7 +210,7 @@ def solve_ik_batch(
     ``pinocchio.SE3``, a point or a (targets, 4, 4) array. A position target reads the
     translation, an orientation target the rotation. ``q0`` is one start (nq,) for all, or one
     per problem (N, nq); default ``robot.q_ref``. The settings mean what they mean in
-    :func:`solve_ik` (``time_budget`` per problem). Each answer equals :func:`solve_ik`'s on
+    :func:`solve_ik` (``time_budget`` per problem; by default restarts fill it). Each answer equals :func:`solve_ik`'s on
     the same problem without restarts.
 
     An item that cannot be solved as given (a goal of the wrong shape, non-finite, a rotation
@@ -233,6 +234,7 @@ def solve_ik_batch(
         ``workers`` or ``address`` without Ray installed.
     """
     check_workers(workers)
+    restarts = resolve_restarts(restarts, time_budget, "solve_ik_batch")
     if chunk_size is not None and (not isinstance(chunk_size, int) or chunk_size < 1):
         raise InvalidInputError(f"solve_ik_batch: chunk_size must be >= 1, got {chunk_size!r}")
     built = stack if isinstance(stack, Stack) else stack(robot)

@@ -56,6 +56,20 @@ def _target_error(task: Task, configuration: Configuration) -> float:
     return float(np.max(np.abs(e))) if e.size else 0.0
 
 
+#: Restarts when "as many as the time budget allows" (``restarts=None`` with a budget).
+UNLIMITED_RESTARTS = 2**62
+
+
+def resolve_restarts(restarts: int | None, time_budget: float | None, what: str) -> int:
+    """The restarts to allow: ``restarts`` itself (an int >= 0), or with ``None`` (the
+    default) as many as a given ``time_budget`` allows, and none without a budget."""
+    if restarts is None:
+        return UNLIMITED_RESTARTS if time_budget is not None else 0
+    if isinstance(restarts, bool) or not isinstance(restarts, (int, np.integer)) or restarts < 0:
+        raise InvalidInputError(f"{what}: restarts must be None or an int >= 0, got {restarts!r}")
+    return int(restarts)
+
+
 def solve_ik(
     robot: Robot,
     stack: Stack,
@@ -65,7 +79,7 @@ def solve_ik(
     tolerance: float = 1e-5,
     max_iterations: int = 200,
     time_budget: float | None = None,
-    restarts: int = 0,
+    restarts: int | None = None,
     rng: np.random.Generator | None = None,
     dt: float = 1.0,
     targets: Sequence[Task] | None = None,
@@ -80,7 +94,8 @@ def solve_ik(
     targets. ``targets`` defaults to the stack's frame, position,
     orientation, relative-frame, CoM and joint tasks. After ``max_iterations`` without success
     or on stagnation, up to ``restarts`` new starts are drawn inside the limits, while the
-    ``time_budget`` (s) lasts. The best configuration found is returned either way.
+    ``time_budget`` (s) lasts; by default (``restarts=None``) restarts fill a given budget,
+    and there are none without one. The best configuration found is returned either way.
 
     Pose targets (frame, position and orientation tasks) on a stack with no hard task and
     only posture or damping tasks besides them take a dedicated Levenberg-Marquardt loop
@@ -91,6 +106,7 @@ def solve_ik(
     """
     t0 = time.perf_counter()
     dt = check_dt(dt, "solve_ik: dt")
+    restarts = resolve_restarts(restarts, time_budget, "solve_ik")
     rng = np.random.default_rng() if rng is None else rng
     if targets is None:
         targets = [
