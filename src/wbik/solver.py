@@ -248,7 +248,7 @@ class Solver:
             result = self._cascade(configuration, dt, lb, ub, pair, [], True)
         notes += self._hard_rows_outside()
         dq = result.x
-        if not math.isfinite(dq @ dq) and not np.isfinite(dq).all():
+        if not math.isfinite(dq.dot(dq)) and not np.isfinite(dq).all():
             # Never hand NaN to a control loop: name the task whose rows were not finite.
             task = self._layout.nonfinite_task()
             if task is not None:
@@ -334,7 +334,7 @@ class Solver:
     def _reversed(self, dq, lb, ub) -> bool:
         """Whether ``dq`` reverses a joint against the previous step (rule 3's trigger,
         :func:`~wbik.cascade.smoothing.reversed_between_bounds`); keeps this step's box."""
-        if self.smoothing.trust_region != "after_reversal" or not math.isfinite(dq @ dq):
+        if self.smoothing.trust_region != "after_reversal" or not math.isfinite(dq.dot(dq)):
             return False  # (a non-finite step is replaced or refused: it keeps no box)
         if self._last_box is None or self._last_box[0].shape != dq.shape:
             self._last_box = (dq.copy(), lb.copy(), ub.copy())

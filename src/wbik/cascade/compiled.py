@@ -58,6 +58,7 @@ class CompiledCascade:
         )  # fmt: skip
         self._n = n
         self._box_params = np.zeros(6)
+        self._params_key: tuple | None = None
         self._eps = np.zeros(L)
         self._ranks = np.zeros(L, dtype=np.int64)
         self._sigma = np.zeros(L)
@@ -98,16 +99,18 @@ class CompiledCascade:
         eps.fill(damping)
         for k in layout.damped_levels:
             eps[k] += layout.levels[k].mu
-        params = self._box_params
-        if box is not None:
-            params[0] = 1.0
-            params[1], params[2] = box
-        else:
-            params[0] = 0.0
         threshold = smoothing.threshold if smoothing is not None else 0.0
-        params[3] = threshold
-        params[4] = smoothing.null_space if smoothing is not None else 0.0
-        params[5] = 1.0 if trust else 0.0
+        key = (box, threshold, smoothing.null_space if smoothing is not None else 0.0, trust)
+        if key != self._params_key:  # written when they change (a NumPy item costs ~1 us)
+            self._params_key = key
+            self._box_params[:] = (
+                1.0 if box is not None else 0.0,
+                *(box if box is not None else (0.0, 0.0)),
+                threshold,
+                key[2],
+                1.0 if trust else 0.0,
+            )
+        params = self._box_params
         x = np.empty(self._n)  # a new array each step: the result keeps it
         J, lo, hi, w = layout.arrays
         code, outside = self._native.solve(
@@ -126,12 +129,11 @@ class CompiledCascade:
             ]
         if not (threshold > 0.0 or trust):  # nothing per step: the shared reports
             return CascadeResult(x, list(self._infos)), None, outside
-        infos = [LevelInfo(i.method, rank=i.rank) for i in self._infos]
-        for info, sigma, added in zip(infos, self._sigma.tolist(), self._added.tolist()):
-            if sigma >= 0.0:
-                info.sigma_min = sigma
-            info.damping = added
-        if trust:
-            for info, trusted in zip(infos, self._trusted.tolist()):
-                info.trust_region = bool(trusted)
+        trusted = self._trusted.tolist() if trust else [0] * len(self._infos)
+        infos = [
+            LevelInfo(i.method, "", 0, i.rank, sigma if sigma >= 0.0 else None, added, t != 0)
+            for i, sigma, added, t in zip(
+                self._infos, self._sigma.tolist(), self._added.tolist(), trusted
+            )
+        ]
         return CascadeResult(x, infos), None, outside
