@@ -67,6 +67,17 @@ def _look_at(eye: np.ndarray, target: np.ndarray) -> tuple[float, ...]:
     return (qw, qx, qy, qz)
 
 
+def _drag(page, camera, grab, shift) -> None:
+    """A real mouse drag from the world point ``grab`` by ``shift`` (m), in 12 moves."""
+    a, b = _project(camera, grab), _project(camera, grab + shift)
+    page.mouse.move(*a)
+    page.mouse.down()
+    for k in range(1, 13):
+        page.mouse.move(a[0] + (b[0] - a[0]) * k / 12, a[1] + (b[1] - a[1]) * k / 12)
+        time.sleep(0.05)
+    page.mouse.up()
+
+
 def _project(camera, point: np.ndarray) -> tuple[float, float]:
     """Pixel of a world point in the page: viser's camera pose is OpenCV's (z forward, y
     down), ``fov`` vertical [rad], the canvas fills the viewport."""
@@ -121,14 +132,7 @@ def test_the_page_connects_draws_the_robot_and_a_dragged_target_moves_the_soluti
             assert gizmo.task is hand and list(viewer.gizmos) == ["hand"]
             axis = hand.target.rotation[:, 0]
             before = hand.target.translation.copy()
-            grab = before + 0.75 * gizmo.size * axis
-            a, b = _project(client.camera, grab), _project(client.camera, grab + 0.12 * axis)
-            page.mouse.move(*a)
-            page.mouse.down()
-            for k in range(1, 13):
-                page.mouse.move(a[0] + (b[0] - a[0]) * k / 12, a[1] + (b[1] - a[1]) * k / 12)
-                time.sleep(0.05)
-            page.mouse.up()
+            _drag(page, client.camera, before + 0.75 * gizmo.size * axis, 0.12 * axis)
             _wait(lambda: viewer.pending, 10, "the gizmo's update from the page")
             viewer.step()
             moved = hand.target.translation - before
@@ -144,14 +148,7 @@ def test_the_page_connects_draws_the_robot_and_a_dragged_target_moves_the_soluti
             viewer.play()
             time.sleep(0.5)
             before = hand.target.translation.copy()
-            grab = before + 0.75 * gizmo.size * axis
-            a, b = _project(client.camera, grab), _project(client.camera, grab + 0.12 * axis)
-            page.mouse.move(*a)
-            page.mouse.down()
-            for k in range(1, 13):
-                page.mouse.move(a[0] + (b[0] - a[0]) * k / 12, a[1] + (b[1] - a[1]) * k / 12)
-                time.sleep(0.05)
-            page.mouse.up()
+            _drag(page, client.camera, before + 0.75 * gizmo.size * axis, 0.12 * axis)
             _wait(lambda: (hand.target.translation - before) @ axis > 0.06, 10, "the drag")
             time.sleep(0.3)
             viewer.stop()
