@@ -58,6 +58,22 @@ nanobind_add_module(
   src/native/bind_task_rows.cpp
 )
 target_include_directories(_core PRIVATE src/native)
+# Build time is most of the install's: the units share Pinocchio's and Eigen's headers and
+# instantiate the same kernels, so they compile as two unity files, one per core (235 s -> about
+# 125 s on two cores). -DWBIK_UNITY_BUILD=OFF compiles them one by one (an edit rebuilds less).
+option(WBIK_UNITY_BUILD "Compile the native core as two unity files" ON)
+if(WBIK_UNITY_BUILD)
+  set_target_properties(_core PROPERTIES UNITY_BUILD ON UNITY_BUILD_MODE GROUP)
+  set_source_files_properties(
+    src/native/task_rows.cpp src/native/bind_task_rows.cpp src/native/pose_ik.cpp
+    src/native/bind_pose_ik.cpp src/native/model_archive.cpp
+    PROPERTIES UNITY_GROUP on_pinocchio)
+  set_source_files_properties(
+    src/native/module.cpp src/native/bind_cascade.cpp src/native/closed_form.cpp
+    src/native/collision_rows.cpp src/native/bind_collision.cpp src/native/manipulability.cpp
+    src/native/bind_manipulability.cpp src/native/polish.cpp src/native/bind_polish.cpp
+    PROPERTIES UNITY_GROUP on_eigen)
+endif()
 target_link_libraries(_core PRIVATE pinocchio::pinocchio_default)
 # hpp/fcl headers (Pinocchio 3.8 still includes them) print a deprecation note per unit.
 target_compile_definitions(_core PRIVATE WBIK_PINOCCHIO_VERSION="${pinocchio_VERSION}"

@@ -183,8 +183,10 @@ PoseResult PoseIK::solve(const Eigen::VectorXd& q0, const PoseSettings& s, uint6
         }
         q = qc;
       } else {
+        // A VectorXd, not the expression -dq: Pinocchio's explicit instantiations take VectorXd.
+        const Eigen::VectorXd minus_dq = -dq;
         Eigen::VectorXd next(model_.nq);
-        pinocchio::integrate(model_, q, -dq, next);
+        pinocchio::integrate(model_, q, minus_dq, next);
         q = next.cwiseMax(lo_).cwiseMin(hi_);
       }
     }

@@ -28,6 +28,7 @@ TaskRows::TaskRows(pinocchio::Model model)
     : model_(std::move(model)),
       data_(model_),
       scratch_(model_),
+      q_(model_.nq),
       q_plus_(model_.nq),
       Jframe_(6, model_.nv),
       dq_goal_(model_.nv) {}
@@ -47,8 +48,8 @@ int TaskRows::add(RowKind kind, pinocchio::FrameIndex frame, int row, std::vecto
   return static_cast<int>(tasks_.size()) - 1;
 }
 
-void TaskRows::write_rows(const RowTask& t, pinocchio::Data& data,
-                          const Eigen::Ref<const Eigen::VectorXd>& q, Eigen::Ref<RowMatrix> rows,
+void TaskRows::write_rows(const RowTask& t, pinocchio::Data& data, const Eigen::VectorXd& q,
+                          Eigen::Ref<RowMatrix> rows,
                           Eigen::Ref<Eigen::VectorXd> target) {
   switch (t.kind) {
     case RowKind::kFrame: {
@@ -102,16 +103,20 @@ void TaskRows::write_rows(const RowTask& t, pinocchio::Data& data,
 
 void TaskRows::fill(const Eigen::Ref<const Eigen::VectorXd>& q, Eigen::Map<RowMatrix>& J,
                     Eigen::Map<Eigen::VectorXd>& lo) {
-  pinocchio::computeJointJacobians(model_, data_, q);
+  q_ = q;
+  // With a CoM task, one pass gives the joint Jacobians and the CoM's (this overload of
+  // jacobianCenterOfMass is the one the library compiles; the other builds here for 30 s).
+  if (needs_com_)
+    pinocchio::jacobianCenterOfMass(model_, data_, q_, false);
+  else
+    pinocchio::computeJointJacobians(model_, data_, q_);
   pinocchio::updateFramePlacements(model_, data_);
-  // From the joint Jacobians just computed: no second kinematics pass.
-  if (needs_com_) pinocchio::jacobianCenterOfMass(model_, data_, false);
   for (const auto& t : tasks_)
-    write_rows(t, data_, q, J.middleRows(t.row, t.dim()), lo.segment(t.row, t.dim()));
+    write_rows(t, data_, q_, J.middleRows(t.row, t.dim()), lo.segment(t.row, t.dim()));
 }
 
 Eigen::VectorXd TaskRows::placement_error(const RowTask& t, const pinocchio::Data& data,
-                                          const Eigen::Ref<const Eigen::VectorXd>& q) {
+                                          const Eigen::VectorXd& q) {
   switch (t.kind) {
     case RowKind::kFrame:
       return pinocchio::log6(t.goal.actInv(data.oMf[t.frame])).toVector();
@@ -130,7 +135,7 @@ Eigen::VectorXd TaskRows::placement_error(const RowTask& t, const pinocchio::Dat
   }
 }
 
-double TaskRows::measure(const Eigen::Ref<const Eigen::VectorXd>& q, const Eigen::VectorXd& dq,
+double TaskRows::measure(const Eigen::VectorXd& q, const Eigen::VectorXd& dq,
                          const std::vector<int>& hard, const std::vector<Eigen::VectorXd>& targets,
                          std::vector<double>& residuals, Eigen::VectorXd& miss) {
   pinocchio::integrate(model_, q, dq, q_plus_);
@@ -158,6 +163,7 @@ Refinement TaskRows::refine(const Eigen::Ref<const Eigen::VectorXd>& q, const Ei
                             const std::vector<int>& hard, const Eigen::Map<RowMatrix>& J,
                             const Eigen::Map<Eigen::VectorXd>& lo, int max_iterations) {
   Refinement best;
+  q_ = q;
   // The one-step targets (1 - gain) e(q), from the rows J dq = -gain e at q.
   std::vector<Eigen::VectorXd> targets;
   int m = 0;
@@ -168,7 +174,7 @@ Refinement TaskRows::refine(const Eigen::Ref<const Eigen::VectorXd>& q, const Ei
   }
   Eigen::VectorXd miss, miss_new;
   std::vector<double> residuals;
-  double worst = measure(q, dq, hard, targets, best.residuals, miss);
+  double worst = measure(q_, dq, hard, targets, best.residuals, miss);
   best.dq = dq;
   Eigen::VectorXd q_best_plus = q_plus_;
   RowMatrix Jc(m, model_.nv);
@@ -210,9 +216,9 @@ Refinement TaskRows::refine(const Eigen::Ref<const Eigen::VectorXd>& q, const Ei
     // Compose on the manifold from q (+) dq, then express the step from q again.
     Eigen::VectorXd q_new(model_.nq), dq_new(model_.nv);
     pinocchio::integrate(model_, q_best_plus, delta, q_new);
-    pinocchio::difference(model_, q, q_new, dq_new);
+    pinocchio::difference(model_, q_, q_new, dq_new);
     dq_new = dq_new.cwiseMax(lb).cwiseMin(ub);
-    const double w = measure(q, dq_new, hard, targets, residuals, miss_new);
+    const double w = measure(q_, dq_new, hard, targets, residuals, miss_new);
     if (!(w < worst)) break;  // strictly better, NaN-safe
     worst = w;
     best.dq = dq_new;

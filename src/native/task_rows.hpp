@@ -69,19 +69,22 @@ class TaskRows {
 
  private:
   // A task's rows (J, -gain e) at the kinematics held in `data` (joint Jacobians computed).
-  void write_rows(const RowTask& t, pinocchio::Data& data, const Eigen::Ref<const Eigen::VectorXd>& q,
+  // q is a VectorXd, not a Ref, in every Pinocchio call: the library's explicit instantiations
+  // are for VectorXd, and any other type compiles its joint visitors again here (about a minute).
+  void write_rows(const RowTask& t, pinocchio::Data& data, const Eigen::VectorXd& q,
                   Eigen::Ref<RowMatrix> rows, Eigen::Ref<Eigen::VectorXd> target);
   // A task's error from the placements in `data` and q alone.
   Eigen::VectorXd placement_error(const RowTask& t, const pinocchio::Data& data,
-                                  const Eigen::Ref<const Eigen::VectorXd>& q);
+                                  const Eigen::VectorXd& q);
   // Residuals |target_i - e_i(q (+) dq)| and the misses d_i (stacked), scratch at q (+) dq.
-  double measure(const Eigen::Ref<const Eigen::VectorXd>& q, const Eigen::VectorXd& dq,
+  double measure(const Eigen::VectorXd& q, const Eigen::VectorXd& dq,
                  const std::vector<int>& hard, const std::vector<Eigen::VectorXd>& targets,
                  std::vector<double>& residuals, Eigen::VectorXd& miss);
 
   pinocchio::Model model_;
   pinocchio::Data data_;
   pinocchio::Data scratch_;  // the refinement's kinematics at q (+) dq
+  Eigen::VectorXd q_;       // the step's q, copied from the caller's Ref (see write_rows)
   Eigen::VectorXd q_plus_;
   std::vector<RowTask> tasks_;
   bool needs_com_ = false;
