@@ -59,8 +59,9 @@ nanobind_add_module(
 )
 target_include_directories(_core PRIVATE src/native)
 # Build time is most of the install's: the units share Pinocchio's and Eigen's headers and
-# instantiate the same kernels, so they compile as two unity files, one per core (235 s -> about
-# 125 s on two cores). -DWBIK_UNITY_BUILD=OFF compiles them one by one (an edit rebuilds less).
+# instantiate the same kernels, so they compile as two unity files, one per core (235 s -> 120 s
+# on two cores). -DWBIK_UNITY_BUILD=OFF compiles them one by one (an edit rebuilds less; with
+# many cores that may also be faster, as two files use two cores at most).
 option(WBIK_UNITY_BUILD "Compile the native core as two unity files" ON)
 if(WBIK_UNITY_BUILD)
   set_target_properties(_core PROPERTIES UNITY_BUILD ON UNITY_BUILD_MODE GROUP)

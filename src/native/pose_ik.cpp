@@ -183,11 +183,12 @@ PoseResult PoseIK::solve(const Eigen::VectorXd& q0, const PoseSettings& s, uint6
         }
         q = qc;
       } else {
-        // A VectorXd, not the expression -dq: Pinocchio's explicit instantiations take VectorXd.
-        const Eigen::VectorXd minus_dq = -dq;
-        Eigen::VectorXd next(model_.nq);
-        pinocchio::integrate(model_, q, minus_dq, next);
-        q = next.cwiseMax(lo_).cwiseMin(hi_);
+        // VectorXd arguments, not the expression -dq: Pinocchio's explicit instantiation of
+        // integrate is for VectorXd (qn and qc are free on this branch; no allocation).
+        qn = -dq;
+        qc.resize(model_.nq);
+        pinocchio::integrate(model_, q, qn, qc);
+        q = qc.cwiseMax(lo_).cwiseMin(hi_);
       }
     }
     if (out.success || out.attempts >= s.restarts || now(s.cpu_clock) > deadline) break;

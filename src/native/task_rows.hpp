@@ -69,8 +69,9 @@ class TaskRows {
 
  private:
   // A task's rows (J, -gain e) at the kinematics held in `data` (joint Jacobians computed).
-  // q is a VectorXd, not a Ref, in every Pinocchio call: the library's explicit instantiations
-  // are for VectorXd, and any other type compiles its joint visitors again here (about a minute).
+  // q is a VectorXd, not a Ref: Pinocchio's explicit instantiations of integrate and difference
+  // are for VectorXd only, and any other type compiles their joint visitors again here (40 s).
+  // (The kinematics functions take any vector, through make_const_ref.)
   void write_rows(const RowTask& t, pinocchio::Data& data, const Eigen::VectorXd& q,
                   Eigen::Ref<RowMatrix> rows, Eigen::Ref<Eigen::VectorXd> target);
   // A task's error from the placements in `data` and q alone.

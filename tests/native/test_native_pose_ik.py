@@ -52,6 +52,29 @@ def test_native_loop_follows_the_reference_iterates(name):
     assert same_path >= 27, same_path
 
 
+@pytest.mark.parametrize("name", ["kinova", "tiago"])
+def test_native_loop_on_the_configuration_manifold_follows_the_reference(name):
+    """Continuous joints (kinova, nq 9 > nv 6) and a planar base (tiago): the loop steps by
+    pinocchio.integrate instead of a plain clip, and still takes the reference's steps."""
+    robot = cached_robot(name)
+    frame = robot.frames["end_effectors"][0]
+    task = wbik.FrameTask(frame)
+    plan = pose_ik.plan(robot, wbik.Stack(levels=[[task]]), [task])
+    assert plan is not None
+    same_path = solved = 0
+    for goal in _goals(robot, frame, 10, seed=2):
+        task.set_target(goal)
+        a = plan.solve(robot.q_ref, rng=np.random.default_rng(0), **SETTINGS)
+        b = plan.solve_reference(robot.q_ref, rng=np.random.default_rng(0), **SETTINGS)
+        assert a[1] == b[1]
+        solved += a[1]
+        if a[3] == b[3]:
+            same_path += 1
+            np.testing.assert_allclose(a[0], b[0], atol=1e-9)
+    assert same_path >= 9, same_path
+    assert solved >= 5, solved
+
+
 def test_native_loop_masks_and_mixed_targets_match_the_reference():
     """A position and an orientation target on two frames, and a masked frame target."""
     robot = cached_robot("panda")
