@@ -241,11 +241,11 @@ class Solver:
         if not (compiled and pair):  # else the compiled path writes the box
             self._write_box(configuration, dt, pair, lb, ub, notes)
         self._layout.fill(configuration, dt, native=self.jit)
-        result = self._cascade(configuration, dt, lb, ub, pair, notes, on)
+        result = self._cascade(configuration, dt, lb, ub, pair, notes, on, compiled)
         reversed_ = self._reversed(result.x, lb, ub)
         if reversed_ and not on:
             # Rule 3 takes a step that would reverse a joint at once, not only the next ones.
-            result = self._cascade(configuration, dt, lb, ub, pair, [], True)
+            result = self._cascade(configuration, dt, lb, ub, pair, [], True, compiled)
         notes += self._hard_rows_outside()
         dq = result.x
         if not math.isfinite(dq.dot(dq)) and not np.isfinite(dq).all():
@@ -304,10 +304,12 @@ class Solver:
             )
         return out
 
-    def _cascade(self, configuration, dt, lb, ub, pair, notes, trust_region: bool) -> CascadeResult:
-        """The cascade's answer on the filled rows: the native closed form, then the NumPy
-        cascade from the level it hands over (``trust_region``: smoothing rule 3 on)."""
-        compiled = self.jit and self._compiled.applies
+    def _cascade(
+        self, configuration, dt, lb, ub, pair, notes, trust_region: bool, compiled: bool
+    ) -> CascadeResult:
+        """The cascade's answer on the filled rows: the native closed form (``compiled``),
+        then the NumPy cascade from the level it hands over (``trust_region``: smoothing rule
+        3 on)."""
         result, qp_from = None, None
         if compiled:
             box = (pair[1].scale * dt, pair[0].margin) if pair else None
@@ -336,19 +338,28 @@ class Solver:
         :func:`~wbik.cascade.smoothing.reversed_between_bounds`); keeps this step's box."""
         if self.smoothing.trust_region != "after_reversal" or not math.isfinite(dq.dot(dq)):
             return False  # (a non-finite step is replaced or refused: it keeps no box)
-        if self._last_box is None or self._last_box[0].shape != dq.shape:
-            self._last_box = (dq.copy(), lb.copy(), ub.copy())
+        if self._keep_first_box(dq, lb, ub):
             return False
+        assert self._last_box is not None  # kept above
         # the test, and the box kept for the next step, in one native pass
         return native.reversal_and_keep(dq, lb, ub, *self._last_box, REVERSAL_SWING)
+
+    def _keep_first_box(self, dq, lb, ub) -> bool:
+        """Keep ``dq`` and its box as the previous step's when there is none (first step,
+        or another robot's shape); whether it did."""
+        if self._last_box is not None and self._last_box[0].shape == dq.shape:
+            return False
+        self._last_box = (dq.copy(), lb.copy(), ub.copy())
+        return True
 
     def _update_trust_region(self, dq, lb, ub, reversed_: bool, levels) -> None:
         """Rule 3's state for the next step (:class:`~wbik.Smoothing`, ``trust_region``)."""
         mode = self.smoothing.trust_region
         if mode == "after_reversal":
-            if self._last_box is None or self._last_box[0].shape != dq.shape:
-                self._last_box = (dq.copy(), lb.copy(), ub.copy())  # (a non-finite first step)
-            else:  # lb, ub kept by _reversed; dq is the step returned (re-solved, refined)
+            # A first step kept here when _reversed did not (it was not finite); else lb, ub
+            # were kept by _reversed and dq is the step returned (re-solved, refined).
+            if not self._keep_first_box(dq, lb, ub):
+                assert self._last_box is not None  # kept by _reversed
                 self._last_box[0][:] = dq
             if reversed_:
                 self._trust_region = self.smoothing.release

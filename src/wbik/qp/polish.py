@@ -50,9 +50,7 @@ def polish(
     retargeter's levels); any other goes to :func:`reference_polish`, whose non-negative least
     squares settles it. ``tests/qp/test_polish.py`` holds the two to the same answers.
     """
-    if not all_finite(x):
-        return None
-    if H.shape[0] == 0:
+    if H.shape[0] == 0 or not all_finite(x):  # no variable, or no point to polish
         return None
     out = np.empty(H.shape[0])
     # Multipliers of another shape give no dual guess, as in the reference.
