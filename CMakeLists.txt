@@ -54,6 +54,8 @@ nanobind_add_module(
   src/native/bind_polish.cpp
   src/native/pose_ik.cpp
   src/native/bind_pose_ik.cpp
+  src/native/step.cpp
+  src/native/bind_step.cpp
   src/native/task_rows.cpp
   src/native/bind_task_rows.cpp
 )
@@ -67,7 +69,8 @@ if(WBIK_UNITY_BUILD)
   set_target_properties(_core PROPERTIES UNITY_BUILD ON UNITY_BUILD_MODE GROUP)
   set_source_files_properties(
     src/native/task_rows.cpp src/native/bind_task_rows.cpp src/native/pose_ik.cpp
-    src/native/bind_pose_ik.cpp src/native/model_archive.cpp
+    src/native/bind_pose_ik.cpp src/native/model_archive.cpp src/native/step.cpp
+    src/native/bind_step.cpp
     PROPERTIES UNITY_GROUP on_pinocchio)
   set_source_files_properties(
     src/native/module.cpp src/native/bind_cascade.cpp src/native/closed_form.cpp

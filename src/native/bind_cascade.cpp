@@ -11,9 +11,7 @@ using namespace nb::literals;
 void bind_cascade(nb::module_& m) {
   m.attr("DONE") = kDone;
   m.attr("INFEASIBLE") = kInfeasible;
-  // Smoothing rule 3's trigger (wbik.cascade.smoothing.reversed_between_bounds, the NumPy
-  // reference: a sign change by at least `swing` of the box's width, on a bound before or
-  // after) and the step's box kept for the next one, in one pass.
+  // Smoothing rule 3's trigger and the step's box kept for the next one (closed_form.hpp).
   m.def(
       "reversal_and_keep",
       [](const Vec& dq, const Vec& lb, const Vec& ub, VecOut& dq_prev, VecOut& lb_prev,
@@ -22,22 +20,8 @@ void bind_cascade(nb::module_& m) {
         require(lb.shape(0) == n && ub.shape(0) == n && dq_prev.shape(0) == n &&
                     lb_prev.shape(0) == n && ub_prev.shape(0) == n,
                 "reversal_and_keep: every array must have nv entries");
-        const double keep = 1.0 - 1e-9;  // "on its bound": within 1e-9 of it
-        bool reversed = false;
-        double* xp = dq_prev.data();
-        double* lp = lb_prev.data();
-        double* up = ub_prev.data();
-        for (size_t i = 0; i < n; ++i) {
-          const double x = dq.data()[i], lo = lb.data()[i], hi = ub.data()[i];
-          if (x * xp[i] < 0.0 &&
-              (x >= hi * keep || x <= lo * keep || xp[i] >= up[i] * keep || xp[i] <= lp[i] * keep) &&
-              std::abs(x - xp[i]) >= swing * (hi - lo))
-            reversed = true;
-          xp[i] = x;
-          lp[i] = lo;
-          up[i] = hi;
-        }
-        return reversed;
+        return reversal_and_keep(dq.data(), lb.data(), ub.data(), dq_prev.data(), lb_prev.data(),
+                                 ub_prev.data(), static_cast<Eigen::Index>(n), swing);
       },
       "dq"_a, "lb"_a, "ub"_a, "dq_prev"_a.noconvert(), "lb_prev"_a.noconvert(),
       "ub_prev"_a.noconvert(), "swing"_a);

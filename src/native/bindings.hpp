@@ -34,6 +34,7 @@ void bind_collision(nb::module_& m);
 void bind_manipulability(nb::module_& m);
 void bind_polish(nb::module_& m);
 void bind_pose_ik(nb::module_& m);
+void bind_step(nb::module_& m);
 void bind_task_rows(nb::module_& m);
 
 }  // namespace wbik::bindings

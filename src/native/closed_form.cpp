@@ -24,6 +24,23 @@ bool DefaultBox::write(const MapVector& q, const MapVector& vlim, double vdt, do
   return outside;
 }
 
+bool reversal_and_keep(const double* dq, const double* lb, const double* ub, double* dq_prev,
+                       double* lb_prev, double* ub_prev, Eigen::Index n, double swing) {
+  const double keep = 1.0 - 1e-9;  // "on its bound": within 1e-9 of it
+  bool reversed = false;
+  for (Eigen::Index i = 0; i < n; ++i) {
+    const double x = dq[i], lo = lb[i], hi = ub[i], xp = dq_prev[i];
+    if (x * xp < 0.0 &&
+        (x >= hi * keep || x <= lo * keep || xp >= ub_prev[i] * keep || xp <= lb_prev[i] * keep) &&
+        std::abs(x - xp) >= swing * (hi - lo))
+      reversed = true;
+    dq_prev[i] = x;
+    lb_prev[i] = lo;
+    ub_prev[i] = hi;
+  }
+  return reversed;
+}
+
 namespace {
 
 // Rules 1 and 2 of wbik.cascade.smoothing for one level (the NumPy cascade is the reference):

@@ -46,6 +46,12 @@ struct DefaultBox {
              double outside_tol, MapVectorOut& lb, MapVectorOut& ub) const;
 };
 
+// Smoothing rule 3's trigger (wbik.cascade.smoothing.reversed_between_bounds, the NumPy
+// reference): some joint's step changes sign against the previous one by at least `swing` of the
+// box's width, on a bound before or after. Keeps this step's dq and box as the previous ones.
+bool reversal_and_keep(const double* dq, const double* lb, const double* ub, double* dq_prev,
+                       double* lb_prev, double* ub_prev, Eigen::Index n, double swing);
+
 class ClosedForm {
  public:
   // meta = [L, last, eq_off[0..L], in_off[0..L]]: row offsets of each level's equality rows

@@ -10,5 +10,6 @@ NB_MODULE(_core, m) {
   wbik::bindings::bind_manipulability(m);
   wbik::bindings::bind_polish(m);
   wbik::bindings::bind_pose_ik(m);
+  wbik::bindings::bind_step(m);
   wbik::bindings::bind_task_rows(m);
 }

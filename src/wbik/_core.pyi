@@ -70,6 +70,64 @@ class ClosedForm:
         trusted: NDArray[np.int64],
     ) -> tuple[int, bool]: ...
 
+STEP_OUTSIDE: int
+STEP_REVERSED: int
+STEP_RESOLVED: int
+STEP_TRUSTED: int
+STEP_NON_FINITE: int
+STEP_HARD_OUTSIDE: int
+STEP_NOT_HELD: int
+STEP_REFINED: int
+STEP_HANDED_OVER: int
+STEP_OFF_AFTER_STEP: int
+
+class StepKernel:
+    def __init__(
+        self,
+        rows: TaskRows | None,
+        closed_form: ClosedForm,
+        J: NDArray[np.float64],
+        lo: NDArray[np.float64],
+        hi: NDArray[np.float64],
+        w: NDArray[np.float64],
+        eps: NDArray[np.float64],
+        lb: NDArray[np.float64],
+        ub: NDArray[np.float64],
+        vlim: NDArray[np.float64],
+        ranks: NDArray[np.int64],
+        sigma: NDArray[np.float64],
+        added: NDArray[np.float64],
+        trusted: NDArray[np.int64],
+        nq: int,
+        hard: tuple[int, int, int, int],
+        reversal: bool,
+        swing: float,
+        start_tol: float,
+        refine: list[int],
+        max_iterations: int,
+    ) -> None: ...
+    @property
+    def out_size(self) -> int: ...
+    def keep_box_in(
+        self,
+        dq_prev: NDArray[np.float64],
+        lb_prev: NDArray[np.float64],
+        ub_prev: NDArray[np.float64],
+    ) -> None: ...
+    def set_smoothing(self, threshold: float, null_space: float) -> None: ...
+    def step(
+        self,
+        q: NDArray[np.float64],
+        dt: float,
+        vdt: float,
+        margin: float,
+        trust: bool,
+        have_prev: bool,
+        tolerance: float,
+        refine: bool,
+        out: NDArray[np.float64],
+    ) -> tuple[int, int]: ...
+
 class Manipulability:
     def __init__(
         self,

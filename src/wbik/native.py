@@ -35,6 +35,19 @@ ClosedForm = _core.ClosedForm
 Manipulability = _core.Manipulability
 #: Global IK's Levenberg-Marquardt loop on pose targets (see :mod:`wbik.pose_ik`).
 PoseIK = _core.PoseIK
+#: The common step in one call: rows, box, closed form, rule 3's trigger, the report's copies
+#: (see :mod:`wbik.cascade.native_step`), and its flags.
+StepKernel = _core.StepKernel
+STEP_OUTSIDE: int = _core.STEP_OUTSIDE
+STEP_REVERSED: int = _core.STEP_REVERSED
+STEP_RESOLVED: int = _core.STEP_RESOLVED
+STEP_TRUSTED: int = _core.STEP_TRUSTED
+STEP_NON_FINITE: int = _core.STEP_NON_FINITE
+STEP_HARD_OUTSIDE: int = _core.STEP_HARD_OUTSIDE
+STEP_NOT_HELD: int = _core.STEP_NOT_HELD
+STEP_REFINED: int = _core.STEP_REFINED
+STEP_HANDED_OVER: int = _core.STEP_HANDED_OVER
+STEP_OFF_AFTER_STEP: int = _core.STEP_OFF_AFTER_STEP
 #: The built-in tasks' rows (see :mod:`wbik.cascade.native_rows`).
 TaskRows = _core.TaskRows
 #: The settings of one :class:`PoseIK` solve.
@@ -73,6 +86,7 @@ def serialize_model(model: pinocchio.Model) -> bytes:
 
 __all__ = [
     "DONE", "INFEASIBLE", "PINOCCHIO_VERSION", "ClosedForm", "Manipulability",
-    "MotionBounds", "PoseIK", "PoseSettings", "ResultReader", "RowKernel", "TaskRows",
+    "MotionBounds", "PoseIK", "PoseSettings", "ResultReader", "RowKernel", "StepKernel",
+    "TaskRows",
     "serialize_model", "stable_order",
 ]  # fmt: skip

@@ -101,6 +101,13 @@ class ContactRefinement:
         # its own correction rows; the first step that finds otherwise turns it off.
         self._placements = all(hasattr(t, "correction_rows") for t in ineq_block.tasks)
 
+    @property
+    def native_tasks(self) -> list[int] | None:
+        """The native rows' indices of the hard equality tasks when the native refinement
+        applies to them all (else ``None``): what a native step refines itself
+        (:mod:`wbik.cascade.native_step`)."""
+        return list(self._native_index) if self._native is not None else None
+
     def apply(
         self, configuration: Configuration, dq, dt, lb, ub, tolerance: float, native: bool = False
     ) -> Refined:

@@ -4,7 +4,7 @@ its per-task :class:`TaskReport`, computed from the velocity actually returned."
 from __future__ import annotations
 
 import copy
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -84,7 +84,7 @@ class StepResult:
         dq: np.ndarray,
         status: str,
         violations: list[Violation],
-        levels: list[LevelInfo],
+        levels: list[LevelInfo] | Callable[[], list[LevelInfo]],
         solve_time: float,
         snapshot: Snapshot,
         bounds: tuple[np.ndarray, np.ndarray],
@@ -96,12 +96,20 @@ class StepResult:
         self.dq = dq
         self.status = status
         self.violations: list[Violation] = violations
-        self.levels = levels
+        # a list, or what makes it on first access (the native step's reports)
+        self._levels = levels
         self.solve_time = solve_time
         # (numbered row blocks, J dq of the cascade, lo, hi): copies taken at the step.
         self._snapshot, self._bounds, self._robot, self._tol = snapshot, bounds, robot, tol
         self._q = q
         self._tasks: dict[str, TaskReport] | None = None
+
+    @property
+    def levels(self) -> list[LevelInfo]:
+        """How each level was solved (:class:`~wbik.cascade.records.LevelInfo`)."""
+        if callable(self._levels):
+            self._levels = self._levels()
+        return self._levels
 
     @property
     def violated(self) -> list[str]:

@@ -15,22 +15,20 @@ import numpy as np
 
 from wbik import native
 from wbik._checks import check_dt, check_number
-from wbik.cascade import solve_cascade
-from wbik.cascade.compiled import CompiledCascade
+from wbik.cascade import native_step, solve_cascade
+from wbik.cascade.compiled import CompiledCascade, handed_over
 from wbik.cascade.layout import RowLayout
-from wbik.cascade.records import CascadeResult
+from wbik.cascade.native_step import NOT_PLAIN, NativeStep
+from wbik.cascade.records import START_TOL, CascadeResult
 from wbik.cascade.smoothing import REVERSAL_SWING, Smoothing
 from wbik.configuration import Configuration
 from wbik.exceptions import InfeasibleError, InvalidInputError
 from wbik.limits import default_pair, write_default_pair
 from wbik.qp import make_backend
-from wbik.refinement import ContactRefinement
+from wbik.refinement import ContactRefinement, Refined
 from wbik.report import StepResult
 from wbik.stack import Stack
 from wbik.violations import Violation, ViolationKind
-
-#: A hard inequality counts as violated at the start beyond this (task units): below, rounding.
-_START_TOL = 1e-12
 
 
 class Solver:
@@ -194,6 +192,10 @@ class Solver:
         self._refinement = ContactRefinement(*self._layout.hard, self._layout.native_rows)
         self._lb = np.empty(n)
         self._ub = np.empty(n)
+        self._native_step = self._make_native_step()
+        # Whether the contact refinement has hard tasks to correct.
+        eq0, hard = self._layout.hard
+        self._has_hard = bool(eq0.m or hard.m)
         # The default limit pair is written in one pass; the list is compared each step, so a
         # limit added to it later takes the general path.
         self._pair = default_pair(self.stack.limits)
@@ -238,14 +240,43 @@ class Solver:
         pair = self._pair if self.stack.limits == self._pair_key else None
         on = self._trust_region > 0
         compiled = self.jit and self._compiled.applies
-        if not (compiled and pair):  # else the compiled path writes the box
-            self._write_box(configuration, dt, pair, lb, ub, notes)
-        self._layout.fill(configuration, dt, native=self.jit)
-        result = self._cascade(configuration, dt, lb, ub, pair, notes, on, compiled)
-        reversed_ = self._reversed(result.x, lb, ub)
-        if reversed_ and not on:
-            # Rule 3 takes a step that would reverse a joint at once, not only the next ones.
-            result = self._cascade(configuration, dt, lb, ub, pair, [], True, compiled)
+        tested = False  # rule 3's trigger tested (and acted on) by the native step
+        pre_refined = None  # the native step's contact refinement: residuals at q + dq
+        ns = self._native_step
+        if compiled and pair and ns is not None:
+            if self.smoothing is not ns.smoothing:  # a smoothing set since: its own kernel
+                ns = self._native_step = self._make_native_step()
+                assert ns is not None  # (the layout has no damped levels)
+            refines = bool(self.contact_refinement and self._has_hard)
+            code, flags, out, self._last_box = ns.run(
+                configuration, dt, pair[1].scale * dt, pair[0].margin, on, self.damping,
+                self.tolerance, self._last_box, refines,
+            )  # fmt: skip
+            plain = code == native_step.DONE and not flags & NOT_PLAIN
+            if plain and (ns.refines or not refines):
+                return self._plain_result(configuration, ns, flags, out, on, t0)
+            if flags & native_step.REFINED:
+                pre_refined = ns.residuals(out)
+            if flags & native_step.OUTSIDE:  # name the joint
+                write_default_pair(configuration, dt, pair, lb, ub, notes)
+            resolved = bool(flags & native_step.RESOLVED)
+            if code == native_step.DONE:
+                n = ns.n
+                result = CascadeResult(out[n : 2 * n], ns.levels(out, on or resolved))
+                reversed_, tested = bool(flags & native_step.REVERSED), True
+            else:
+                result = self._numpy_from(handed_over(code), True, lb, ub, on or resolved)
+                reversed_, tested = resolved, resolved
+        else:
+            if not (compiled and pair):  # else the compiled path writes the box
+                self._write_box(configuration, dt, pair, lb, ub, notes)
+            self._layout.fill(configuration, dt, native=self.jit)
+            result = self._cascade(configuration, dt, lb, ub, pair, notes, on, compiled)
+        if not tested:
+            reversed_ = self._reversed(result.x, lb, ub)
+            if reversed_ and not on:
+                # Rule 3 takes a step that would reverse a joint at once, not only the next.
+                result = self._cascade(configuration, dt, lb, ub, pair, [], True, compiled)
         notes += self._hard_rows_outside()
         dq = result.x
         if not math.isfinite(dq.dot(dq)) and not np.isfinite(dq).all():
@@ -255,7 +286,8 @@ class Solver:
                 raise InvalidInputError(f"task {task.name!r} produced non-finite rows")
             dq = np.zeros(lb.shape[0])
             notes.append(Violation(ViolationKind.NON_FINITE, "solution"))
-        violated = notes + self._hard_equalities_not_held(dq)
+        # (a step the native step refined held its linearised hard rows: it checked them)
+        violated = notes + (self._hard_equalities_not_held(dq) if pre_refined is None else [])
         status = "ok"
         if violated:
             # Only the state it started from was outside (a limit, a hard inequality such as
@@ -267,8 +299,12 @@ class Solver:
         # Refine only a step that holds its hard tasks: an infeasible one is already the
         # least-violating motion within the bounds, which a correction would undo.
         if self.contact_refinement and status in ("ok", "recovering") and (eq0.m or hard.m):
-            refined = self._refinement.apply(
-                configuration, dq, dt, lb, ub, self.tolerance, native=self.jit
+            refined = (
+                Refined(dq, pre_refined, {}, True)
+                if pre_refined is not None
+                else self._refinement.apply(
+                    configuration, dq, dt, lb, ub, self.tolerance, native=self.jit
+                )
             )
             dq, measured = refined.dq, refined.residuals
             # What the returned step leaves: a hard task off its target at q + dq by more than
@@ -292,7 +328,7 @@ class Solver:
         self._update_trust_region(dq, lb, ub, reversed_, result.levels)
         velocity = dq / dt
         self.v_prev = velocity
-        out = StepResult(
+        report = StepResult(
             velocity, dq, status, violated, result.levels, time.perf_counter() - t0,
             snapshot, (lb.copy(), ub.copy()), configuration.robot, self.tolerance,
             configuration.q.copy(),
@@ -302,7 +338,7 @@ class Solver:
             raise InfeasibleError(
                 "hard constraints could not hold: " + "; ".join(messages), violated=messages
             )
-        return out
+        return report
 
     def _cascade(
         self, configuration, dt, lb, ub, pair, notes, trust_region: bool, compiled: bool
@@ -326,12 +362,55 @@ class Solver:
             if outside and pair:  # the compiled box found a joint outside: name it
                 write_default_pair(configuration, dt, pair, lb, ub, notes)
         if result is None:
-            # The last level handed to its QP comes with the smoothing the native code applied.
-            hint = None
-            if compiled and qp_from is not None and qp_from == self._layout.last:
-                hint = self._compiled.smoothing_of(qp_from)
-            result = self._numpy_cascade(lb, ub, qp_from, hint, trust_region)
+            result = self._numpy_from(qp_from, compiled, lb, ub, trust_region)
         return result
+
+    def _numpy_from(self, qp_from, compiled: bool, lb, ub, trust_region: bool) -> CascadeResult:
+        """The NumPy cascade from level ``qp_from`` on (``None``: from the first), after the
+        compiled closed form (``compiled``) found it infeasible there."""
+        # The last level handed to its QP comes with the smoothing the native code applied.
+        hint = None
+        if compiled and qp_from is not None and qp_from == self._layout.last:
+            hint = self._compiled.smoothing_of(qp_from)
+        return self._numpy_cascade(lb, ub, qp_from, hint, trust_region)
+
+    def _plain_result(self, configuration, ns, flags, out, on, t0) -> StepResult:
+        """The report of a native step that holds everything (status ``"ok"``), from its
+        ``out`` (:class:`~wbik.cascade.native_step.NativeStep`); rule 3's state updated."""
+        if ns.reversal:
+            # as _update_trust_region: the kernel kept dq and the box
+            if flags & native_step.REVERSED:
+                self._trust_region = self.smoothing.release
+            elif self._trust_region:
+                needed = flags & native_step.TRUSTED
+                self._trust_region = self.smoothing.release if needed else self._trust_region - 1
+        else:
+            self._trust_region = int(self.smoothing.trust_region == "always")
+        n = ns.n
+        velocity = out[:n]
+        self.v_prev = velocity
+        trust = on or bool(flags & native_step.RESOLVED)
+        r = ns.rows_at
+        measured = ns.residuals(out) if flags & native_step.REFINED else None
+        snapshot = (
+            self._layout.numbered, out[r[0] : r[1]], out[r[1] : r[2]], out[r[2] : r[3]], measured
+        )  # fmt: skip
+        b = ns.bounds_at
+        return StepResult(
+            velocity, out[n : 2 * n], "ok", [], lambda: ns.levels(out, trust),
+            time.perf_counter() - t0, snapshot, (out[b[0] : b[1]], out[b[1] : b[2]]),
+            configuration.robot, self.tolerance, out[ns.q_at[0] : ns.q_at[1]],
+        )  # fmt: skip
+
+    def _make_native_step(self) -> NativeStep | None:
+        """The native step of this binding (:mod:`wbik.cascade.native_step`), or ``None``
+        where it does not apply: damped levels (their ``mu`` comes from the filled rows)."""
+        if self._layout.damped_levels:
+            return None
+        return NativeStep(
+            self._layout, self._compiled, self._robot, self._lb, self._ub, self.smoothing,
+            self._refinement,
+        )  # fmt: skip
 
     def _reversed(self, dq, lb, ub) -> bool:
         """Whether ``dq`` reverses a joint against the previous step (rule 3's trigger,
@@ -384,12 +463,12 @@ class Solver:
         """Hard inequality tasks violated at the start (their rows then admit dq = 0: from a
         violating state they only forbid getting worse)."""
         _, hard = self._layout.hard
-        if not hard.m or (hard.lo.max() <= _START_TOL and hard.hi.min() >= -_START_TOL):
+        if not hard.m or (hard.lo.max() <= START_TOL and hard.hi.min() >= -START_TOL):
             return []
         return [
             Violation(ViolationKind.VIOLATED_AT_START, task.name)
             for task, sl in zip(hard.tasks, hard.slices)
-            if (hard.lo[sl] > _START_TOL).any() or (hard.hi[sl] < -_START_TOL).any()
+            if (hard.lo[sl] > START_TOL).any() or (hard.hi[sl] < -START_TOL).any()
         ]
 
     def _numpy_cascade(self, lb, ub, qp_from, last_smoothing, trust_region: bool):

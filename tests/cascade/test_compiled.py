@@ -38,11 +38,35 @@ class _Recording:
         return out
 
 
+_NATIVE_STEP = native.StepKernel
+
+
+class _RecordingStep:
+    """A native StepKernel (the common step, which runs the closed form itself) on the real
+    ClosedForm of a :class:`_Recording`, recording the codes it returns."""
+
+    def __init__(self, codes, rows, closed_form, *args, **kwargs):
+        self._real = _NATIVE_STEP(rows, closed_form._real, *args, **kwargs)
+        self._codes = codes
+        self.out_size = self._real.out_size
+        self.keep_box_in = self._real.keep_box_in
+        self.set_smoothing = self._real.set_smoothing
+
+    def step(self, *args):
+        out = self._real.step(*args)
+        self._codes.append(int(out[0]))
+        return out
+
+
 @pytest.fixture
 def kernel_calls(monkeypatch):
-    """Record the codes the native closed form returns (DONE: the compiled path gave the step)."""
+    """Record the codes the native closed form returns (DONE: the compiled path gave the step),
+    through ClosedForm.solve or the common step's StepKernel.step."""
     codes: list[int] = []
     monkeypatch.setattr(compiled.native, "ClosedForm", lambda *a, **k: _Recording(codes, *a, **k))
+    monkeypatch.setattr(
+        compiled.native, "StepKernel", lambda *a, **k: _RecordingStep(codes, *a, **k)
+    )
     return codes
 
 

@@ -18,7 +18,8 @@ import numpy as np
 
 from wbik import native
 from wbik.cascade.layout import RowLayout
-from wbik.cascade.records import FEAS_TOL, RANK_RTOL, CascadeResult, LevelInfo
+from wbik.cascade.records import FEAS_TOL, RANK_RTOL, START_TOL, CascadeResult, LevelInfo
+from wbik.cascade.smoothing import REVERSAL_SWING
 from wbik.limits import OUTSIDE_TOL
 
 
@@ -28,6 +29,12 @@ class KernelCode(enum.IntEnum):
 
     DONE = native.DONE
     INFEASIBLE = native.INFEASIBLE
+
+
+def handed_over(code: int) -> int | None:
+    """The level found infeasible in closed form, from a code other than ``DONE`` (it goes
+    straight to its QP), or ``None`` (the NumPy cascade decides from the first level)."""
+    return KernelCode.INFEASIBLE - code if code <= KernelCode.INFEASIBLE else None
 
 
 class CompiledCascade:
@@ -118,22 +125,54 @@ class CompiledCascade:
             params, x, self._ranks, self._sigma, self._added, self._trusted,
         )  # fmt: skip
         if code != KernelCode.DONE:
-            qp_from = KernelCode.INFEASIBLE - code if code <= KernelCode.INFEASIBLE else None
-            return None, qp_from, outside
-        ranks = self._ranks.tolist()
-        if ranks != self._last_ranks:  # the reports' shape, reused while the ranks are equal
-            self._last_ranks = ranks
+            return None, handed_over(code), outside
+        detailed = threshold > 0.0 or trust
+        return (
+            CascadeResult(
+                x, self.levels(self._ranks, self._sigma, self._added, self._trusted, detailed)
+            ),
+            None,
+            outside,
+        )
+
+    def levels(self, ranks, sigma, added, trusted, detailed: bool) -> list[LevelInfo]:
+        """The level reports of a closed form that is done, from its per-level outputs
+        (``detailed``: with smoothing's figures, else the shared reports)."""
+        rank_list = [int(r) for r in ranks.tolist()]
+        if rank_list != self._last_ranks:  # the reports' shape, reused while the ranks are equal
+            self._last_ranks = rank_list
             self._infos = [
                 LevelInfo("empty") if empty else LevelInfo("closed_form", rank=rank)
-                for empty, rank in zip(self._empty, ranks)
+                for empty, rank in zip(self._empty, rank_list)
             ]
-        if not (threshold > 0.0 or trust):  # nothing per step: the shared reports
-            return CascadeResult(x, list(self._infos)), None, outside
-        trusted = self._trusted.tolist() if trust else [0] * len(self._infos)
-        infos = [
-            LevelInfo(i.method, "", 0, i.rank, sigma if sigma >= 0.0 else None, added, t != 0)
-            for i, sigma, added, t in zip(
-                self._infos, self._sigma.tolist(), self._added.tolist(), trusted
-            )
+        if not detailed:  # nothing per step
+            return list(self._infos)
+        return [
+            LevelInfo(i.method, "", 0, i.rank, s if s >= 0.0 else None, a, t != 0)
+            for i, s, a, t in zip(self._infos, sigma.tolist(), added.tolist(), trusted.tolist())
         ]
-        return CascadeResult(x, infos), None, outside
+
+    def set_damping(self, damping: float) -> None:
+        """Every level's damping for :meth:`step_kernel`'s steps (a layout without damped
+        levels: :meth:`solve` writes it with their ``mu`` otherwise)."""
+        self._eps.fill(damping)
+
+    def step_kernel(
+        self, rows, lb: np.ndarray, ub: np.ndarray, robot, reversal: bool, refine: list[int],
+        max_iterations: int,
+    ):  # fmt: skip
+        """A :class:`wbik.native.StepKernel` that works in this cascade's arrays, the layout's
+        rows and the box ``lb``, ``ub`` (:mod:`wbik.cascade.native_step`); ``rows`` the
+        layout's :class:`wbik.native.TaskRows` or ``None``; ``reversal``: rule 3's trigger
+        (smoothing's ``trust_region == "after_reversal"``); ``refine``: the native indices
+        of the hard tasks it refines, at most ``max_iterations`` times."""
+        layout = self.layout
+        J, lo, hi, w = layout.arrays
+        eq0, hard = layout.hard
+        e0, i0 = int(layout.eq_offsets[0]), int(layout.in_offsets[0])
+        return native.StepKernel(
+            rows, self._native, J, lo, hi, w, self._eps, lb, ub, robot.velocity_limit,
+            self._ranks, self._sigma, self._added, self._trusted, robot.nq,
+            (e0, e0 + eq0.m, i0, i0 + hard.m), reversal, REVERSAL_SWING, START_TOL, refine,
+            max_iterations,
+        )  # fmt: skip

@@ -71,6 +71,12 @@ class RowBlock:
         writes: :meth:`fill` with ``native`` skips them."""
         self._python_views = [v for v in self._views if id(v[0]) not in tasks]
 
+    @property
+    def has_python_tasks(self) -> bool:
+        """Whether some task of the block fills its rows in Python (after
+        :meth:`leave_to_native`)."""
+        return bool(self._python_views)
+
 
 class RowLayout:
     """The rows of a stack's levels for a robot with ``nv`` velocity coordinates.
@@ -144,6 +150,7 @@ class RowLayout:
             last -= 1
         self.last = last
         self._native: NativeRows | None = None
+        self._python_blocks = self._filled
 
     @property
     def hard(self) -> tuple[RowBlock, RowBlock]:
@@ -165,6 +172,7 @@ class RowLayout:
         native_ids = {id(task) for task, _ in placed}
         for block in self._filled:
             block.leave_to_native(native_ids)
+        self._python_blocks = [b for b in self._filled if b.has_python_tasks]
 
     @property
     def native_rows(self) -> NativeRows | None:
@@ -185,6 +193,18 @@ class RowLayout:
                 we = cost * r
                 mu += task.lm_damping * float(we @ we)
             self.levels[k].mu = mu
+
+    @property
+    def python_tasks(self) -> bool:
+        """Whether some task fills its rows in Python after :meth:`use_native_rows`."""
+        return bool(self._python_blocks)
+
+    def fill_python(self, configuration, dt: float) -> None:
+        """The rows of the tasks the native rows leave (after :meth:`use_native_rows`), for
+        a native caller that fills the others itself; no Levenberg-Marquardt ``mu`` (a layout
+        with damped levels takes :meth:`fill`)."""
+        for block in self._python_blocks:
+            block.fill(configuration, dt, True)
 
     def nonfinite_task(self):
         """The first task whose rows are not finite (``None`` if all are)."""

@@ -95,13 +95,23 @@ class NativeRows:
             configuration.q, dq, lb, ub, tolerance, hard, self._J, self._lo, max_iterations
         )
 
-    def fill(self, configuration: Any) -> None:
-        """Each task's gain and target, then the kinematics at ``configuration.q`` and the
-        rows, in one native call."""
+    @property
+    def task_rows(self) -> Any:
+        """The native object (:class:`wbik.native.TaskRows`) that writes the rows, for a native
+        caller that fills them itself (:mod:`wbik.cascade.native_step`)."""
+        return self._rows
+
+    def set_targets(self) -> None:
+        """Hand each task's gain and target to the native object."""
         rows = self._rows
         for task, k, kind in self._tasks:
             rows.set(k, float(task.gain), _goal(task, kind))
-        rows.fill(configuration.q, self._J, self._lo)
+
+    def fill(self, configuration: Any) -> None:
+        """Each task's gain and target, then the kinematics at ``configuration.q`` and the
+        rows, in one native call."""
+        self.set_targets()
+        self._rows.fill(configuration.q, self._J, self._lo)
 
 
 def _goal(task: Any, kind: int) -> np.ndarray:

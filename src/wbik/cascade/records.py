@@ -11,6 +11,8 @@ import numpy as np
 RANK_RTOL = 1e-7
 #: Slack allowed on inequality rows when checking the closed-form solution.
 FEAS_TOL = 1e-12
+#: A hard inequality counts as violated at the start beyond this (task units): below, rounding.
+START_TOL = 1e-12
 #: Relaxation (m, rad) of the frozen rows and bounds of a level QP below the first: negligible
 #: next to any tolerance, and the joint-limit box is restored exactly by the final clip.
 DEGENERACY_RELAX = 1e-12

@@ -1,0 +1,244 @@
+"""The common step in one native call (wbik.cascade.native_step, src/native/step.cpp) against the
+NumPy reference (``Solver(jit=False)``), stepped from the same configuration each step.
+
+The native step writes the rows, the box and the closed form, tests rule 3's trigger and solves
+again when it fires, and checks the status; Python goes on from its work where a step needs
+more. Each test drives one of those branches and asserts that the branch was taken (the
+kernel's codes and flags are recorded) and that the step and its report are the reference's.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import wbik
+from wbik import native
+from wbik.cascade import compiled
+from wbik.cascade.native_step import NOT_PLAIN, StepFlag
+
+DT = 0.01
+#: Closed-form steps agree to rounding (the native closed form works in the QR basis).
+TOL = 1e-10
+
+_NATIVE_STEP = native.StepKernel
+
+
+class _Recording:
+    """A native StepKernel recording each step's (code, flags)."""
+
+    def __init__(self, calls, *args, **kwargs):
+        self._real = _NATIVE_STEP(*args, **kwargs)
+        self._calls = calls
+        self.out_size = self._real.out_size
+        self.keep_box_in = self._real.keep_box_in
+        self.set_smoothing = self._real.set_smoothing
+
+    def step(self, *args):
+        code, flags = self._real.step(*args)
+        self._calls.append((int(code), StepFlag(flags)))
+        return code, flags
+
+
+@pytest.fixture
+def calls(monkeypatch):
+    recorded: list[tuple[int, StepFlag]] = []
+    monkeypatch.setattr(
+        compiled.native, "StepKernel", lambda *a, **k: _Recording(recorded, *a, **k)
+    )
+    return recorded
+
+
+def _plain(calls) -> int:
+    return sum(code == native.DONE and not flags & NOT_PLAIN for code, flags in calls)
+
+
+def _same(a: wbik.StepResult, b: wbik.StepResult, tag: str, tol: float = TOL) -> None:
+    """The native step's result ``a`` is the reference's ``b``: velocity, status, violations,
+    levels, task reports, active bounds."""
+    scale = max(1.0, float(np.abs(b.velocity).max()))
+    np.testing.assert_allclose(a.velocity, b.velocity, rtol=0, atol=tol * scale, err_msg=tag)
+    np.testing.assert_allclose(a.dq, b.dq, rtol=0, atol=tol * scale * DT, err_msg=tag)
+    assert a.status == b.status, (tag, a.violated, b.violated)
+    assert a.violated == b.violated, tag
+    for x, y in zip(a.levels, b.levels):
+        assert (x.method, x.rank, x.trust_region) == (y.method, y.rank, y.trust_region), tag
+        assert (x.sigma_min is None) == (y.sigma_min is None), tag
+        if x.sigma_min is not None:
+            assert abs(x.sigma_min - y.sigma_min) <= 1e-8 * max(1.0, y.sigma_min), tag
+        assert abs(x.damping - y.damping) <= 1e-8 * max(1.0, y.damping), tag
+    assert len(a.levels) == len(b.levels), tag
+    assert a.tasks.keys() == b.tasks.keys(), tag
+    for name, rep in b.tasks.items():
+        got = a.tasks[name]
+        assert abs(got.error - rep.error) <= 1e-9 * max(1.0, rep.error), (tag, name)
+        assert abs(got.residual - rep.residual) <= 1e-9, (tag, name)
+        assert got.held == rep.held, (tag, name)
+    assert a.active == b.active, tag
+
+
+def _pair(stack, **options):
+    return wbik.Solver(stack, "daqp", **options), wbik.Solver(stack, "daqp", jit=False, **options)
+
+
+class _PythonPosition(wbik.PositionTask):
+    """A task whose rows Python fills (a subclass: the native rows take exact classes only)."""
+
+
+@pytest.mark.parametrize("robot_name", ["ur5", "talos"])
+def test_plain_steps_are_the_reference_steps(robot_name, calls):
+    """A hand on a circle over a posture (TALOS: feet and CoM in the level too, and the hand's
+    rows filled in Python beside the native ones): every step is the native step's plain
+    case, and its result, read after the next step, is the reference's."""
+    robot = wbik.load_robot(robot_name)
+    conf = wbik.Configuration(robot)
+    humanoid = robot.family == "humanoid"
+    hand = (_PythonPosition if humanoid else wbik.FrameTask)(robot.frame("end_effectors"))
+    hand.set_target_from_configuration(conf)
+    posture = wbik.PostureTask(cost=0.1)
+    posture.set_target(robot.q_ref)
+    tasks = [hand, posture]
+    if humanoid:
+        feet = [wbik.FrameTask(f, position_cost=10.0) for f in robot.frames["feet"]]
+        com = wbik.CoMTask()
+        for task in (*feet, com):
+            task.set_target_from_configuration(conf)
+        tasks += [*feet, com]
+    native_solver, reference = _pair(wbik.Stack([tasks]))
+    start = conf.frame_pose(hand.frame)
+    kept = None
+    for i in range(60):
+        t = i * DT
+        offset = 0.05 * np.array([0.0, np.sin(np.pi * t), np.cos(np.pi * t) - 1.0])
+        if humanoid:
+            hand.set_target(start.translation + offset)
+        else:
+            hand.set_target(pin.SE3(start.rotation, start.translation + offset))
+        a = native_solver.step(conf, DT)
+        b = reference.step(conf, DT)
+        if kept is not None:  # the previous step's result, read only now
+            _same(*kept, f"{robot_name} step {i - 1}")
+        kept = (a, b)
+        conf.integrate_inplace(b.velocity, DT)
+    _same(*kept, f"{robot_name} last step")
+    assert _plain(calls) == len(calls) == 60
+
+
+def test_a_reversal_is_solved_again_natively(calls):
+    """UR5's hand sent 0.5 m away for one step (the QP puts a joint on its velocity limit),
+    then 2 mm back for 39: the first step back reverses that joint, in closed form, so the
+    native call solves it again with rule 3 on; every step is the reference's."""
+    robot = wbik.load_robot("ur5")
+    conf = wbik.Configuration(robot)
+    hand = wbik.PositionTask(robot.frame("end_effectors"))
+    posture = wbik.PostureTask(cost=0.1)
+    posture.set_target(robot.q_ref)
+    native_solver, reference = _pair(wbik.Stack([[hand, posture]]))
+    for cycle in range(3):
+        for i in range(40):
+            p = conf.frame_pose(hand.frame).translation
+            hand.set_target(p + ([0.0, 0.5, 0.0] if i == 0 else [0.0, -0.002, 0.0]))
+            a = native_solver.step(conf, DT)
+            b = reference.step(conf, DT)
+            closed = all(info.method in ("closed_form", "empty") for info in b.levels)
+            _same(a, b, f"cycle {cycle} step {i}", TOL if closed else 1e-7)
+            conf.integrate_inplace(b.velocity, DT)
+    resolved = [code for code, flags in calls if flags & StepFlag.RESOLVED]
+    assert native.DONE in resolved, "no reversal was solved again in the native step"
+    assert _plain(calls) >= 100
+
+
+def test_a_joint_outside_its_limits_is_named(calls):
+    """A start beyond a joint's upper limit: the native step finds it, Python names it, the
+    step moves back (``"recovering"``), as the reference."""
+    robot = wbik.load_robot("ur5")
+    q = robot.q_ref.copy()
+    j = robot.model.joints[robot.model.getJointId("elbow_joint")]
+    q[j.idx_q] = robot.upper[list(robot.limited_q).index(j.idx_q)] + 0.05
+    conf = wbik.Configuration(robot, q)
+    hand = wbik.FrameTask(robot.frame("end_effectors"))
+    hand.set_target_from_configuration(conf)
+    posture = wbik.PostureTask(cost=0.1)
+    posture.set_target(robot.q_ref)
+    native_solver, reference = _pair(wbik.Stack([[hand, posture]]))
+    a = native_solver.step(conf, DT)
+    b = reference.step(conf, DT)
+    _same(a, b, "outside")
+    assert a.status == "recovering"
+    assert any("elbow_joint" in v for v in a.violated), a.violated
+    assert calls[0][1] & StepFlag.OUTSIDE
+
+
+def test_hard_tasks_without_refinement_stay_native(calls):
+    """Feet hard with the contact refinement off: the native step checks that the hard rows
+    hold and gives the step; the reference agrees, status and reports included."""
+    robot = wbik.load_robot("g1")
+    conf = wbik.Configuration(robot)
+    feet = [wbik.FrameTask(f) for f in robot.frames["feet"]]
+    hand = wbik.PositionTask(robot.frame("end_effectors"))
+    for task in (*feet, hand):
+        task.set_target_from_configuration(conf)
+    posture = wbik.PostureTask(cost=0.1)
+    posture.set_target(robot.q_ref)
+    native_solver, reference = _pair(
+        wbik.Stack(hard=feet, levels=[[hand, posture]]), contact_refinement=False
+    )
+    p0 = hand.target.copy()
+    for i in range(30):
+        hand.set_target(p0 + [0.0, 0.002 * i, 0.0])
+        a = native_solver.step(conf, DT)
+        b = reference.step(conf, DT)
+        _same(a, b, f"step {i}")
+        conf.integrate_inplace(b.velocity, DT)
+    assert _plain(calls) == 30
+
+
+@pytest.mark.parametrize("robot_name", ["talos", "g1"])
+def test_hard_tasks_are_refined_in_the_native_step(robot_name, calls):
+    """Feet hard, the contact refinement on (the default): the native step refines the feet
+    itself and gives the step; the reference (Python's refinement of the NumPy cascade's
+    step) agrees, the feet's measured residuals included."""
+    robot = wbik.load_robot(robot_name)
+    conf = wbik.Configuration(robot)
+    feet = [wbik.FrameTask(f) for f in robot.frames["feet"]]
+    hand = wbik.PositionTask(robot.frame("end_effectors"))
+    com = wbik.CoMTask()
+    for task in (*feet, hand, com):
+        task.set_target_from_configuration(conf)
+    posture = wbik.PostureTask(cost=0.1)
+    posture.set_target(robot.q_ref)
+    native_solver, reference = _pair(wbik.Stack(hard=feet, levels=[[com, hand, posture]]))
+    p0 = hand.target.copy()
+    for i in range(40):
+        t = i * DT
+        hand.set_target(p0 + 0.05 * np.array([0.0, np.sin(np.pi * t), np.cos(np.pi * t) - 1.0]))
+        a = native_solver.step(conf, DT)
+        b = reference.step(conf, DT)
+        # the two refinements agree to rounding of their Gauss-Newton systems
+        _same(a, b, f"step {i}", 1e-9)
+        for foot in feet:
+            assert a.tasks[foot.name].held, (i, foot.name)
+        conf.integrate_inplace(b.velocity, DT)
+    refined = [flags & StepFlag.REFINED for code, flags in calls]
+    assert _plain(calls) == len(calls) == 40 and all(refined)
+
+
+def test_hard_equalities_that_cannot_hold_are_reported(calls):
+    """A hard joint task under a heavy proximal damping (``damping=1``, so its closed form
+    stops short of the target) with the refinement off: the native step flags the hard rows
+    as not held, Python names the task, the status is ``"infeasible"`` as the reference's."""
+    robot = wbik.load_robot("ur5")
+    conf = wbik.Configuration(robot)
+    elbow = wbik.JointTask({"elbow_joint": float(robot.q_ref[2]) + 0.05}, name="elbow")
+    posture = wbik.PostureTask(cost=0.1)
+    posture.set_target(robot.q_ref)
+    native_solver, reference = _pair(
+        wbik.Stack(hard=[elbow], levels=[[posture]]), contact_refinement=False, damping=1.0
+    )
+    a = native_solver.step(conf, DT)
+    b = reference.step(conf, DT)
+    _same(a, b, "a damped hard task")
+    assert a.status == "infeasible"
+    assert [v.name for v in a.violations] == ["elbow"]
+    assert calls == [(native.DONE, StepFlag.NOT_HELD)], calls
