@@ -2,6 +2,8 @@
 #include <nanobind/stl/tuple.h>
 #include <nanobind/stl/vector.h>
 
+#include <cmath>
+
 #include "bindings.hpp"
 #include "model_archive.hpp"
 #include "task_rows.hpp"
@@ -11,6 +13,26 @@ namespace wbik::bindings {
 using namespace nb::literals;
 
 void bind_task_rows(nb::module_& m) {
+  // A target pose's check (wbik.tasks.frame_task.as_se3; wbik._checks.check_rotation_rows is
+  // the reference and writes the messages): 0 a finite pose whose rotation block is a
+  // rotation to `tol` (max |R^T R - I|), 1 a non-finite entry, 2 not orthonormal, 3 a
+  // reflection (det R <= 0).
+  m.def(
+      "pose_check",
+      [](const nb::ndarray<const double, nb::shape<4, 4>, nb::c_contig, nb::device::cpu>& M,
+         double tol) {
+        const double* v = M.data();
+        double sum = 0.0;
+        for (int i = 0; i < 16; ++i) sum += v[i];
+        if (!std::isfinite(sum)) return 1;
+        const Eigen::Map<const Eigen::Matrix<double, 4, 4, Eigen::RowMajor>> T(v);
+        const Eigen::Matrix3d R = T.topLeftCorner<3, 3>();
+        const double err = (R.transpose() * R - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff();
+        if (!(err <= tol)) return 2;
+        if (!(R.determinant() > 0)) return 3;
+        return 0;
+      },
+      "M"_a, "tol"_a);
   nb::class_<TaskRows>(m, "TaskRows")
       .def(
           "__init__",

@@ -48,6 +48,9 @@ STEP_NOT_HELD: int = _core.STEP_NOT_HELD
 STEP_REFINED: int = _core.STEP_REFINED
 STEP_HANDED_OVER: int = _core.STEP_HANDED_OVER
 STEP_OFF_AFTER_STEP: int = _core.STEP_OFF_AFTER_STEP
+#: A target pose's check: 0 when finite with a rotation block (see
+#: :func:`wbik.tasks.frame_task.as_se3`).
+pose_check = _core.pose_check
 #: The built-in tasks' rows (see :mod:`wbik.cascade.native_rows`).
 TaskRows = _core.TaskRows
 #: The settings of one :class:`PoseIK` solve.
@@ -88,5 +91,5 @@ __all__ = [
     "DONE", "INFEASIBLE", "PINOCCHIO_VERSION", "ClosedForm", "Manipulability",
     "MotionBounds", "PoseIK", "PoseSettings", "ResultReader", "RowKernel", "StepKernel",
     "TaskRows",
-    "serialize_model", "stable_order",
+    "pose_check", "serialize_model", "stable_order",
 ]  # fmt: skip

@@ -29,6 +29,8 @@ if TYPE_CHECKING:
         np.ndarray,
         Mapping[str, float] | None,
     ]
+    #: The snapshot, the box ``(lb, ub)`` and the configuration the step was solved at.
+    Copies = tuple[Snapshot, tuple[np.ndarray, np.ndarray] | None, np.ndarray | None]
 
 
 @dataclass
@@ -86,8 +88,8 @@ class StepResult:
         violations: list[Violation],
         levels: list[LevelInfo] | Callable[[], list[LevelInfo]],
         solve_time: float,
-        snapshot: Snapshot,
-        bounds: tuple[np.ndarray, np.ndarray],
+        snapshot: Snapshot | Callable[[], Copies],
+        bounds: tuple[np.ndarray, np.ndarray] | None,
         robot: Robot,
         tol: float,
         q: np.ndarray | None = None,
@@ -99,10 +101,22 @@ class StepResult:
         # a list, or what makes it on first access (the native step's reports)
         self._levels = levels
         self.solve_time = solve_time
-        # (numbered row blocks, J dq of the cascade, lo, hi): copies taken at the step.
-        self._snapshot, self._bounds, self._robot, self._tol = snapshot, bounds, robot, tol
-        self._q = q
+        # (numbered row blocks, J dq of the cascade, lo, hi): copies taken at the step; or
+        # what gives (snapshot, bounds, q) on first use (views of the native step's copies).
+        self._copies = snapshot if callable(snapshot) else (snapshot, bounds, q)
+        self._robot, self._tol = robot, tol
         self._tasks: dict[str, TaskReport] | None = None
+
+    def _copy(self) -> Copies:
+        if callable(self._copies):
+            self._copies = self._copies()
+        return self._copies
+
+    def __getstate__(self) -> dict:
+        """Pickling and copies carry what the lazy parts make (not the native step)."""
+        _ = self.levels
+        self._copy()
+        return dict(self.__dict__)
 
     @property
     def levels(self) -> list[LevelInfo]:
@@ -121,7 +135,7 @@ class StepResult:
         """Per-task reports (:class:`TaskReport`) by name, computed from the returned ``dq`` on first access."""
         if self._tasks is None:
             self._tasks = {}
-            numbered, Jx, lo, hi, measured = self._snapshot
+            numbered, Jx, lo, hi, measured = self._copy()[0]
             for k, block in numbered:
                 # an equality block's bounds are its targets (lo) on both sides
                 bounds = lo if block.equality else hi
@@ -149,15 +163,16 @@ class StepResult:
         shallow copy and the exact queries put coal's warm starts back, so no task's or
         solver's state moves and the next step is the same.
         """
-        if self._q is None:
+        snapshot, _, q = self._copy()
+        if q is None:
             raise WbikError(
                 "errors_after: this result does not know the configuration it was solved at"
             )
         from wbik.configuration import Configuration
 
         model = self._robot.model
-        after = Configuration(self._robot, pin.integrate(model, self._q, self.dq))
-        numbered = self._snapshot[0]
+        after = Configuration(self._robot, pin.integrate(model, q, self.dq))
+        numbered = snapshot[0]
         # A shallow copy keeps the caches a measurement refills (a support polygon's) its own.
         return {
             task.name: copy.copy(task).violation(after)
@@ -169,7 +184,9 @@ class StepResult:
     def active(self) -> list[str]:
         """Box bounds active at the solution (``"<joint> upper bound"``): those the step's
         ``dq`` meets, a joint resting on its limit included."""
-        return active_bounds(self._robot, self.dq, *self._bounds)
+        bounds = self._copy()[1]
+        assert bounds is not None  # given with the snapshot
+        return active_bounds(self._robot, self.dq, *bounds)
 
     def level_residual(self, level: int) -> float:
         """Euclidean norm of the residuals of the tasks at ``level``."""

@@ -189,6 +189,7 @@ class Solver:
         self._layout = RowLayout(self.stack.levels, n)
         self._layout.use_native_rows(robot)
         self._compiled = CompiledCascade(self._layout, robot)
+        self._compiled_applies = self._compiled.applies  # (the layout's shape decides)
         self._refinement = ContactRefinement(*self._layout.hard, self._layout.native_rows)
         self._lb = np.empty(n)
         self._ub = np.empty(n)
@@ -239,7 +240,7 @@ class Solver:
         # the default limit pair, while the stack's limits are still that pair
         pair = self._pair if self.stack.limits == self._pair_key else None
         on = self._trust_region > 0
-        compiled = self.jit and self._compiled.applies
+        compiled = self.jit and self._compiled_applies
         tested = False  # rule 3's trigger tested (and acted on) by the native step
         pre_refined = None  # the native step's contact refinement: residuals at q + dq
         ns = self._native_step
@@ -390,16 +391,11 @@ class Solver:
         velocity = out[:n]
         self.v_prev = velocity
         trust = on or bool(flags & native_step.RESOLVED)
-        r = ns.rows_at
-        measured = ns.residuals(out) if flags & native_step.REFINED else None
-        snapshot = (
-            self._layout.numbered, out[r[0] : r[1]], out[r[1] : r[2]], out[r[2] : r[3]], measured
-        )  # fmt: skip
-        b = ns.bounds_at
+        numbered = self._layout.numbered
         return StepResult(
             velocity, out[n : 2 * n], "ok", [], lambda: ns.levels(out, trust),
-            time.perf_counter() - t0, snapshot, (out[b[0] : b[1]], out[b[1] : b[2]]),
-            configuration.robot, self.tolerance, out[ns.q_at[0] : ns.q_at[1]],
+            time.perf_counter() - t0, lambda: ns.copies(out, flags, numbered), None,
+            configuration.robot, self.tolerance,
         )  # fmt: skip
 
     def _make_native_step(self) -> NativeStep | None:

@@ -65,7 +65,7 @@ class NativeRows:
     def __init__(self, placed: list[tuple[Task, int]], robot: Any, arrays: tuple) -> None:
         self._rows = native.TaskRows(native.serialize_model(robot.model))
         self._J, self._lo = arrays
-        self._tasks: list[tuple[Task, int, int]] = []
+        self._tasks: list[tuple[Any, int, int]] = []  # (task, native index, kind)
         for task, row in placed:
             kind = KINDS[type(task)]
             frame = int(getattr(task, "frame_id", 0)) if kind <= 2 else 0
@@ -103,26 +103,20 @@ class NativeRows:
 
     def set_targets(self) -> None:
         """Hand each task's gain and target to the native object."""
-        rows = self._rows
+        set_task = self._rows.set
         for task, k, kind in self._tasks:
-            rows.set(k, float(task.gain), _goal(task, kind))
+            # (the target read each step: a pose changed in place is seen)
+            target: Any = task.target if kind != 5 else _NO_GOAL
+            if target is None:
+                raise InvalidInputError(f"{task.name}: no target set (call set_target first)")
+            if kind == 0:
+                target = target.homogeneous.ravel()
+            elif kind == 2:
+                target = np.ravel(target)
+            set_task(k, float(task.gain), target)
 
     def fill(self, configuration: Any) -> None:
         """Each task's gain and target, then the kinematics at ``configuration.q`` and the
         rows, in one native call."""
         self.set_targets()
         self._rows.fill(configuration.q, self._J, self._lo)
-
-
-def _goal(task: Any, kind: int) -> np.ndarray:
-    """The task's target in the layout ``TaskRows.set`` reads."""
-    if kind == 5:
-        return _NO_GOAL
-    target = task.target
-    if target is None:
-        raise InvalidInputError(f"{task.name}: no target set (call set_target first)")
-    if kind == 0:
-        return target.homogeneous.ravel()
-    if kind == 2:
-        return np.ravel(target)
-    return target

@@ -83,6 +83,7 @@ class NativeStep:
         self._layout = layout
         self._compiled = compiled
         self._rows = layout.native_rows
+        self._python_tasks = layout.python_tasks
         self.reversal = smoothing.trust_region == "after_reversal"
         self.smoothing = smoothing
         self.detailed = smoothing.threshold > 0.0
@@ -136,7 +137,7 @@ class NativeStep:
         if damping != self._damping:
             self._compiled.set_damping(damping)
             self._damping = damping
-        if self._layout.python_tasks:
+        if self._python_tasks:
             self._layout.fill_python(configuration, dt)
         if self._rows is not None:
             self._rows.set_targets()
@@ -152,6 +153,14 @@ class NativeStep:
         tasks = [t.name for t in self._refined_tasks if t.gain > 0]
         at = self.residuals_at
         return dict(zip(tasks, out[at : at + len(tasks)].tolist()))
+
+    def copies(self, out: np.ndarray, flags: int, numbered) -> tuple:
+        """What a report keeps of a step, as :class:`~wbik.StepResult` reads it:
+        ``((numbered, J dq, lo, hi, measured), (lb, ub), q)``, views of its ``out``."""
+        r, b, q = self.rows_at, self.bounds_at, self.q_at
+        measured = self.residuals(out) if flags & REFINED else None
+        snapshot = (numbered, out[r[0] : r[1]], out[r[1] : r[2]], out[r[2] : r[3]], measured)
+        return snapshot, (out[b[0] : b[1]], out[b[1] : b[2]]), out[q[0] : q[1]]
 
     def levels(self, out: np.ndarray, trust: bool) -> list[LevelInfo]:
         """The level reports of a step that is done, from its ``out``."""

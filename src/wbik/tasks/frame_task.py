@@ -9,7 +9,8 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike
 
-from wbik._checks import all_finite, check_rotation, check_rotation_rows
+from wbik import native
+from wbik._checks import ROTATION_TOL, all_finite, check_rotation, check_rotation_rows
 from wbik.exceptions import InvalidInputError
 from wbik.tasks.base import Task, as_cost
 from wbik.tasks.keys import ABSENT, COMMON_KEYS, Key, collapse
@@ -27,19 +28,20 @@ def as_se3(target: pin.SE3 | ArrayLike, what: str) -> pin.SE3:
         M = target.homogeneous
     else:
         try:
-            M = np.asarray(target, dtype=float)
+            M = np.ascontiguousarray(target, dtype=float)
         except (TypeError, ValueError):
             M = None
         if M is None or M.shape != (4, 4):
             raise InvalidInputError(
                 f"{what}: target must be a pinocchio.SE3 or a 4x4 matrix, got {target!r}"
             )
-    # One list of Python floats serves both checks (a few microseconds: this runs every step).
-    v = M.ravel().tolist()
-    # A finite sum is the cheap test; only when it is not are the entries looked at.
-    if not math.isfinite(sum(v)) and not np.isfinite(M).all():
-        raise InvalidInputError(f"{what}: target pose has non-finite entries")
-    check_rotation_rows(v[0:3], v[4:7], v[8:11], f"{what}: the target's rotation")
+    # The native check runs every step (a microsecond); a pose it refuses is checked again by
+    # the Python reference, which words the error.
+    if native.pose_check(M, ROTATION_TOL) != 0:
+        v = M.ravel().tolist()
+        if not math.isfinite(sum(v)) and not np.isfinite(M).all():
+            raise InvalidInputError(f"{what}: target pose has non-finite entries")
+        check_rotation_rows(v[0:3], v[4:7], v[8:11], f"{what}: the target's rotation")
     return target.copy() if isinstance(target, pin.SE3) else pin.SE3(M[:3, :3], M[:3, 3])
 
 
