@@ -114,3 +114,33 @@ def test_a_task_subclass_keeps_its_python_rows():
     other = wbik.Solver(wbik.Stack([[plain]])).step(conf, 0.01)
     np.testing.assert_allclose(fast.velocity, ref.velocity, atol=1e-10)
     assert np.abs(fast.velocity - other.velocity).max() > 1e-3
+
+
+def test_pose_check_agrees_with_the_python_reference():
+    """The native target check (wbik.native.pose_check, which as_se3 runs every step) accepts
+    and refuses the poses that wbik._checks.check_rotation_rows does: rotations perturbed
+    around the 1e-6 threshold, reflections, non-finite entries."""
+    from wbik._checks import ROTATION_TOL, check_rotation_rows
+    from wbik.exceptions import InvalidInputError
+
+    rng = np.random.default_rng(7)
+    agree = refused = 0
+    for i in range(400):
+        M = pin.SE3.Random().homogeneous
+        M[:3, :3] += rng.normal(size=(3, 3)) * 10.0 ** rng.uniform(-9, -5)
+        if i % 50 == 0:
+            M[:3, 0] *= -1.0  # a reflection
+        if i % 77 == 0:
+            M[1, 3] = np.nan
+        code = native.pose_check(np.ascontiguousarray(M), ROTATION_TOL)
+        v = M.ravel().tolist()
+        try:
+            if not np.isfinite(M).all():
+                raise InvalidInputError("non-finite")
+            check_rotation_rows(v[0:3], v[4:7], v[8:11], "M")
+            ok = True
+        except InvalidInputError:
+            ok = False
+        agree += (code == 0) == ok
+        refused += not ok
+    assert agree == 400 and 50 < refused < 350, (agree, refused)
