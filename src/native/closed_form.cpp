@@ -43,6 +43,12 @@ bool reversal_and_keep(const double* dq, const double* lb, const double* ub, dou
 
 namespace {
 
+// The lower triangle of Ct Ct^T (what the Cholesky factorisation reads): half the product.
+void gram(const Eigen::MatrixXd& Ct, Eigen::MatrixXd& G) {
+  G.setZero(Ct.rows(), Ct.rows());
+  G.selfadjointView<Eigen::Lower>().rankUpdate(Ct);
+}
+
 // Rules 1 and 2 of wbik.cascade.smoothing for one level (the NumPy cascade is the reference):
 // each examined task's smallest projected singular value over its largest row cost (the
 // smallest of min(m, r) values above the rank floor, as smoothing.task_sigma), from Ct = (the
@@ -131,7 +137,8 @@ double ClosedForm::trust_region(const Eigen::VectorXd& r, double lam0, const Map
                                 Eigen::VectorXd& x) {
   const int n = n_;
   const auto dim = C_.rows();
-  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(C_ * C_.transpose());
+  // C_ C_^T is the level's Gram matrix, G_ (lower triangle: what the solver reads).
+  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(G_);
   const Eigen::VectorXd g = es.eigenvalues().cwiseMax(0.0);
   const Eigen::MatrixXd& V = es.eigenvectors();
   const Eigen::VectorXd c = V.transpose() * (C_ * r);
@@ -287,13 +294,14 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
           added[k] = smoothing_damping(Ct, w.segment(a, rows), WA_.middleRows(a, rows), r,
                                        task_off_, a, sm, above, tol_.rank_rtol, sigma[k], f);
         above = std::max(above, f);
-        Eigen::MatrixXd H = Ct * Ct.transpose();
-        H.diagonal().array() += eps[k] + added[k];
-        Eigen::LLT<Eigen::MatrixXd> llt(H);
-        if (llt.info() != Eigen::Success) return k;
+        gram(Ct, G_);
+        H_ = G_;
+        H_.diagonal().array() += eps[k] + added[k];
+        llt_.compute(H_);
+        if (llt_.info() != Eigen::Success) return k;
         xq_base_ = xq;
         x_base_ = x;
-        xq.segment(a, rows) += llt.solve(Ct * r);
+        xq.segment(a, rows) += llt_.solve(Ct * r);
         ranks[k] = rows;
         seg_start = a;
       } else {
@@ -311,28 +319,29 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
         if (k > 0)
           added[k] = smoothing_damping(Mt, w.segment(a, rows), WA_.middleRows(a, rows), r,
                                        task_off_, a, sm, above, tol_.rank_rtol, sigma[k], f);
-        Eigen::MatrixXd H = Mt * Mt.transpose();
-        H.diagonal().array() += eps[k] + added[k];
-        Eigen::LLT<Eigen::MatrixXd> llt(H);
-        if (llt.info() != Eigen::Success) return k;
+        gram(Mt, G_);
+        H_ = G_;
+        H_.diagonal().array() += eps[k] + added[k];
+        llt_.compute(H_);
+        if (llt_.info() != Eigen::Success) return k;
         // Conditioning from the factor's diagonal, as the Python reference measures it. With
         // smoothing's damping added it is the undamped rows' conditioning that says whether
         // the level spans the whole free space (its rank, reported): else NumPy's row basis.
-        const auto diag = llt.matrixLLT().diagonal();
+        const auto diag = llt_.matrixLLT().diagonal();
         double low = diag.minCoeff(), high = diag.maxCoeff();
         if (added[k] > 0.0) {
-          Eigen::MatrixXd H0 = Mt * Mt.transpose();
-          H0.diagonal().array() += eps[k];
-          Eigen::LLT<Eigen::MatrixXd> llt0(H0);
-          if (llt0.info() != Eigen::Success) return k;
-          const auto d0 = llt0.matrixLLT().diagonal();
+          H0_ = G_;
+          H0_.diagonal().array() += eps[k];
+          llt0_.compute(H0_);
+          if (llt0_.info() != Eigen::Success) return k;
+          const auto d0 = llt0_.matrixLLT().diagonal();
           low = d0.minCoeff();
           high = d0.maxCoeff();
         }
         if (low * low <= 1e-6 * std::max(high * high, ref * ref)) return k;
         xq_base_ = xq;
         x_base_ = x;
-        xq.tail(d) += llt.solve(Mt * r);
+        xq.tail(d) += llt_.solve(Mt * r);
         ranks[k] = d;  // well conditioned on the whole free space (checked above)
         seg_start = m;
       }

@@ -4,6 +4,7 @@
 // cascade (wbik.cascade.reference) is the reference the tests hold this code to.
 #pragma once
 
+#include <Eigen/Cholesky>
 #include <Eigen/Core>
 #include <Eigen/Eigenvalues>
 #include <Eigen/Householder>
@@ -97,6 +98,8 @@ class ClosedForm {
   Eigen::VectorXd wb_, lo_w_, hi_w_, xw_, xq_, xq_base_, x_base_, xt_, xtq_;
   Eigen::MatrixXd C_;  // the current level's rows in its own coordinates (transposed)
   Eigen::MatrixXd WAt_, P_;
+  Eigen::MatrixXd G_, H_, H0_;  // a level's Gram matrix (lower triangle), damped, undamped
+  Eigen::LLT<Eigen::MatrixXd> llt_, llt0_;
   Eigen::HouseholderQR<Eigen::MatrixXd> qr_;
 };
 
