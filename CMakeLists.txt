@@ -39,6 +39,15 @@ execute_process(
   OUTPUT_VARIABLE nanobind_ROOT OUTPUT_STRIP_TRAILING_WHITESPACE)
 find_package(nanobind CONFIG REQUIRED)
 find_package(pinocchio CONFIG REQUIRED)
+# ProxSuite's dense ProxQP (header-only), for the native QP level: the proxsuite wheel
+# (build-system.requires) puts its headers in the same cmeel prefix.
+find_path(WBIK_PROXSUITE_INCLUDE proxsuite/proxqp/dense/dense.hpp
+          PATHS ${WBIK_CMEEL_PREFIXES} PATH_SUFFIXES include NO_DEFAULT_PATH)
+if(NOT WBIK_PROXSUITE_INCLUDE)
+  message(FATAL_ERROR "wbik's native core needs ProxSuite's C++ headers, which the `proxsuite` "
+                      "wheel installs under cmeel.prefix/include: install it in the build "
+                      "environment (pip install proxsuite)")
+endif()
 
 nanobind_add_module(
   _core NB_STATIC
@@ -51,6 +60,7 @@ nanobind_add_module(
   src/native/manipulability.cpp
   src/native/bind_manipulability.cpp
   src/native/polish.cpp
+  src/native/level_qp.cpp
   src/native/bind_polish.cpp
   src/native/pose_ik.cpp
   src/native/bind_pose_ik.cpp
@@ -59,7 +69,7 @@ nanobind_add_module(
   src/native/task_rows.cpp
   src/native/bind_task_rows.cpp
 )
-target_include_directories(_core PRIVATE src/native)
+target_include_directories(_core PRIVATE src/native ${WBIK_PROXSUITE_INCLUDE})
 # Build time is most of the install's: the units share Pinocchio's and Eigen's headers and
 # instantiate the same kernels, so they compile as two unity files, one per core (235 s -> 120 s
 # on two cores). -DWBIK_UNITY_BUILD=OFF compiles them one by one (an edit rebuilds less; with
@@ -76,6 +86,7 @@ if(WBIK_UNITY_BUILD)
     src/native/module.cpp src/native/bind_cascade.cpp src/native/closed_form.cpp
     src/native/collision_rows.cpp src/native/bind_collision.cpp src/native/manipulability.cpp
     src/native/bind_manipulability.cpp src/native/polish.cpp src/native/bind_polish.cpp
+    src/native/level_qp.cpp
     PROPERTIES UNITY_GROUP on_eigen)
 endif()
 target_link_libraries(_core PRIVATE pinocchio::pinocchio_default)

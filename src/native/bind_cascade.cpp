@@ -3,6 +3,7 @@
 #include <nanobind/stl/vector.h>
 
 #include "bindings.hpp"
+#include "level_qp.hpp"
 
 namespace wbik::bindings {
 
@@ -49,11 +50,29 @@ void bind_cascade(nb::module_& m) {
           "outside_tol"_a, "task_off"_a)
       .def_prop_ro("rows_above_last", &ClosedForm::rows_above_last)
       .def(
+          "set_level_qp",
+          [](ClosedForm& self, int max_iter, int max_iter_in, double infeasibility_eps,
+             double active_tol_first, double active_tol_second, double dual_active_rtol,
+             double feas_tol, double kkt_rtol, double relax) {
+            require(max_iter > 0 && max_iter_in > 0, "ClosedForm.set_level_qp: iterations > 0");
+            LevelQPSettings s;
+            s.max_iter = max_iter;
+            s.max_iter_in = max_iter_in;
+            s.infeasibility_eps = infeasibility_eps;
+            s.polish = {{active_tol_first, active_tol_second}, dual_active_rtol, feas_tol,
+                        kkt_rtol};
+            self.set_level_qp(s, relax);
+          },
+          "max_iter"_a, "max_iter_in"_a, "infeasibility_eps"_a, "active_tol_first"_a,
+          "active_tol_second"_a, "dual_active_rtol"_a, "feas_tol"_a, "kkt_rtol"_a, "relax"_a,
+          "The last level's native QP (ProxQP, polished), used when params[6] != 0.")
+      .def("reset_level_qp", &ClosedForm::reset_level_qp, "Forget the level QP's warm start.")
+      .def(
           "solve",
           [](ClosedForm& self, const Mat& J, const Vec& lo, const Vec& hi, const Vec& w,
              const Vec& eps, VecOut& lb, VecOut& ub, const Vec& q, const Vec& vlim,
              const Vec& params, VecOut& x, IdxOut& ranks, VecOut& sigma, VecOut& added,
-             IdxOut& trusted) {
+             IdxOut& trusted, IdxOut& qp_iters) {
             const size_t n = static_cast<size_t>(self.nv());
             require(J.shape(1) == n && lb.shape(0) == n && ub.shape(0) == n && x.shape(0) == n &&
                         vlim.shape(0) == n,
@@ -66,24 +85,27 @@ void bind_cascade(nb::module_& m) {
                         sigma.shape(0) == static_cast<size_t>(self.levels()) &&
                         added.shape(0) == static_cast<size_t>(self.levels()) &&
                         trusted.shape(0) == static_cast<size_t>(self.levels()) &&
-                        params.shape(0) == 6,
-                    "ClosedForm.solve: eps, ranks, sigma, added, trusted need one entry per "
-                    "level, params 6");
+                        qp_iters.shape(0) == static_cast<size_t>(self.levels()) &&
+                        params.shape(0) == 8,
+                    "ClosedForm.solve: eps, ranks, sigma, added, trusted, qp_iters need one "
+                    "entry per level, params 8");
             auto lbm = map(lb), ubm = map(ub), xm = map(x), sm = map(sigma), am = map(added);
             Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>> rm(ranks.data(), self.levels());
             Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>> tm(trusted.data(),
+                                                                     self.levels());
+            Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>> qm(qp_iters.data(),
                                                                      self.levels());
             bool outside = false;
             int code;
             {
               nb::gil_scoped_release release;  // pure C++ on buffers the caller owns
               code = self.solve(map(J), map(lo), map(hi), map(w), map(eps), lbm, ubm, map(q),
-                                map(vlim), map(params), xm, rm, sm, am, tm, outside);
+                                map(vlim), map(params), xm, rm, sm, am, tm, qm, outside);
             }
             return std::make_tuple(code, outside);
           },
           "J"_a, "lo"_a, "hi"_a, "w"_a, "eps"_a, "lb"_a, "ub"_a, "q"_a, "vlim"_a, "params"_a,
-          "x"_a, "ranks"_a, "sigma"_a, "added"_a, "trusted"_a,
+          "x"_a, "ranks"_a, "sigma"_a, "added"_a, "trusted"_a, "qp_iters"_a,
           "The closed-form cascade; writes x, ranks, sigma, added (and lb, ub when params[0] != "
           "0). "
           "Returns (code, outside).");

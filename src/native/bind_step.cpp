@@ -41,7 +41,7 @@ void bind_step(nb::module_& m) {
           "__init__",
           [](BoundStep* self, nb::object rows, nb::object closed_form, MatOut J, VecOut lo,
              VecOut hi, VecOut w, VecOut eps, VecOut lb, VecOut ub, Vec vlim, IdxOut ranks,
-             VecOut sigma, VecOut added, IdxOut trusted, int nq,
+             VecOut sigma, VecOut added, IdxOut trusted, IdxOut qp_iters, int nq,
              const std::tuple<int64_t, int64_t, int64_t, int64_t>& hard, bool reversal,
              double swing, double start_tol, const std::vector<int>& refine,
              int max_iterations) {
@@ -55,7 +55,7 @@ void bind_step(nb::module_& m) {
             require(lb.shape(0) == n && ub.shape(0) == n && vlim.shape(0) == n,
                     "StepKernel: lb, ub, vlim need nv entries");
             require(eps.shape(0) == L && ranks.shape(0) == L && sigma.shape(0) == L &&
-                        added.shape(0) == L && trusted.shape(0) == L,
+                        added.shape(0) == L && trusted.shape(0) == L && qp_iters.shape(0) == L,
                     "StepKernel: eps, ranks, sigma, added, trusted need one entry per level");
             require(tr == nullptr || (tr->model().nv == static_cast<int>(n) &&
                                       tr->model().nq == nq),
@@ -79,7 +79,7 @@ void bind_step(nb::module_& m) {
             require(max_iterations >= 0, "StepKernel: max_iterations must be >= 0");
             StepArrays a{J.data(),     lo.data(),    hi.data(),    w.data(),
                          eps.data(),   lb.data(),    ub.data(),    vlim.data(),
-                         ranks.data(), trusted.data(), sigma.data(), added.data()};
+                         ranks.data(), trusted.data(), qp_iters.data(), sigma.data(), added.data()};
             new (self) BoundStep();
             self->keep = {rows,
                           closed_form,
@@ -94,13 +94,15 @@ void bind_step(nb::module_& m) {
                           nb::cast(ranks),
                           nb::cast(sigma),
                           nb::cast(added),
-                          nb::cast(trusted)};
+                          nb::cast(trusted),
+                          nb::cast(qp_iters)};
             self->kernel = std::make_unique<StepKernel>(
                 tr, cf, a, static_cast<Eigen::Index>(mr), nq, HardRows{e0, e1, i0, i1},
                 reversal, swing, start_tol, refine, max_iterations);
           },
           "rows"_a.none(), "closed_form"_a, "J"_a, "lo"_a, "hi"_a, "w"_a, "eps"_a, "lb"_a,
-          "ub"_a, "vlim"_a, "ranks"_a, "sigma"_a, "added"_a, "trusted"_a, "nq"_a, "hard"_a,
+          "ub"_a, "vlim"_a, "ranks"_a, "sigma"_a, "added"_a, "trusted"_a, "qp_iters"_a, "nq"_a,
+          "hard"_a,
           "reversal"_a, "swing"_a, "start_tol"_a, "refine"_a, "max_iterations"_a)
       .def_prop_ro("out_size", [](const BoundStep& self) { return self.kernel->out_size(); })
       .def(
@@ -113,6 +115,10 @@ void bind_step(nb::module_& m) {
             self.kernel->keep_box_in(dq_prev.data(), lb_prev.data(), ub_prev.data());
           },
           "dq_prev"_a.noconvert(), "lb_prev"_a.noconvert(), "ub_prev"_a.noconvert())
+      .def(
+          "set_level_qp",
+          [](BoundStep& self, bool on, double eps) { self.kernel->set_level_qp(on, eps); },
+          "on"_a, "eps"_a)
       .def(
           "set_smoothing",
           [](BoundStep& self, double threshold, double null_space) {

@@ -1,5 +1,7 @@
 #include "closed_form.hpp"
 
+#include "level_qp.hpp"
+
 #include <Eigen/Cholesky>
 #include <algorithm>
 #include <cmath>
@@ -117,6 +119,90 @@ ClosedForm::ClosedForm(const std::vector<int64_t>& meta, int nv, DefaultBox box,
   qr_ = Eigen::HouseholderQR<Eigen::MatrixXd>(n_, m_);
 }
 
+ClosedForm::~ClosedForm() = default;
+
+void ClosedForm::set_level_qp(const LevelQPSettings& settings, double relax) {
+  qp_settings_ = std::make_unique<LevelQPSettings>(settings);
+  if (!level_qp_) level_qp_ = std::make_unique<LevelQP>();
+  relax_ = relax;
+}
+
+void ClosedForm::reset_level_qp() {
+  if (level_qp_) level_qp_->reset();
+}
+
+bool ClosedForm::last_level_qp(int k, const Eigen::VectorXd& r, double eps_k, double added_k,
+                               const MapVectorOut& lb, const MapVectorOut& ub,
+                               const MapRowMatrix& J, double eps, Eigen::VectorXd& x,
+                               int& iterations) {
+  // wbik.cascade.level_qp.solve_level_qp for the last level, in the free space z below the
+  // levels above (x = x_base + N z; N = I without them, the box then the QP's box): H is the
+  // level's Gram matrix (G_) plus its damping, g = -C_ r, every level above held.
+  const int n = n_, m = m_, d = n - m;
+  qH_ = G_.selfadjointView<Eigen::Lower>();
+  // The proximal damping floored so that H stays definite, then smoothing's (on the whole free
+  // space: the level spans it), as the reference adds them.
+  qH_.diagonal().array() += std::max(eps_k, 1e-12) + added_k;
+  qg_ = -(C_ * r);
+  const double scale = qH_.diagonal().maxCoeff();
+  if (scale > 0.0) {
+    qH_ /= scale;
+    qg_ /= scale;
+  }
+  const auto r0 = in_off_[0], r1 = in_off_[k];  // the inequality rows above (hard ones first)
+  const Eigen::Index above = r1 - r0;
+  const bool box = m == 0;
+  if (box) {
+    // x_base = 0 here: no equality rows above moved it.
+    qC_.resize(above, n);
+    qlo_.resize(above);
+    qhi_.resize(above);
+    for (Eigen::Index i = 0; i < above; ++i) {
+      qC_.row(i) = J.row(r0 + i);
+      const double c = J.row(r0 + i).dot(x_base_);
+      qlo_[i] = std::min(lo_w_[r0 + i], c);
+      qhi_[i] = std::max(hi_w_[r0 + i], c);
+    }
+    qbox_lo_ = lb - x_base_;
+    qbox_hi_ = ub - x_base_;
+  } else {
+    N_ = Eigen::MatrixXd::Identity(n, n).rightCols(d);
+    N_.applyOnTheLeft(qr_.householderQ());
+    Eigen::Index nb = 0;
+    for (int i = 0; i < n; ++i) nb += std::isfinite(lb[i]) || std::isfinite(ub[i]);
+    qC_.resize(nb + above, d);
+    qlo_.resize(nb + above);
+    qhi_.resize(nb + above);
+    // z = 0 (x_base) must be feasible exactly, and a degenerate vertex is relaxed by relax_.
+    for (int i = 0, row = 0; i < n; ++i) {
+      if (!(std::isfinite(lb[i]) || std::isfinite(ub[i]))) continue;
+      qC_.row(row) = N_.row(i);
+      qlo_[row] = std::min(lb[i] - x_base_[i], 0.0) - relax_;
+      qhi_[row] = std::max(ub[i] - x_base_[i], 0.0) + relax_;
+      ++row;
+    }
+    for (Eigen::Index i = 0; i < above; ++i) {
+      qC_.row(nb + i) = J.row(r0 + i) * N_;
+      const double c = J.row(r0 + i).dot(x_base_);
+      qlo_[nb + i] = std::min(lo_w_[r0 + i] - c, 0.0) - relax_;
+      qhi_[nb + i] = std::max(hi_w_[r0 + i] - c, 0.0) + relax_;
+    }
+    qbox_lo_.resize(0);
+    qbox_hi_.resize(0);
+  }
+  LevelQPSettings settings = *qp_settings_;
+  settings.eps = eps;
+  if (!level_qp_->solve(qH_, qg_, qC_, qlo_, qhi_, box, qbox_lo_, qbox_hi_, settings, qz_,
+                        iterations))
+    return false;
+  if (box)
+    x = qz_;
+  else
+    x = x_base_ + N_ * qz_;
+  x = x.cwiseMax(lb).cwiseMin(ub);
+  return true;
+}
+
 bool ClosedForm::feasible(const Eigen::VectorXd& x, const MapVectorOut& lb,
                           const MapVectorOut& ub, const MapRowMatrix& J, int start,
                           int stop) const {
@@ -223,12 +309,15 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
                       Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>>& ranks,
                       MapVectorOut& sigma, MapVectorOut& added,
                       Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>>& trusted,
+                      Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>>& qp_iters,
                       bool& outside) {
   const int n = n_;
   outside = false;
   sigma.setConstant(-1.0);
   added.setZero();
   trusted.setZero();
+  qp_iters.setConstant(-1);
+  const bool native_qp = params.size() > 7 && params[6] != 0.0 && level_qp_ != nullptr;
   const bool trust = params[5] != 0.0;
   Eigen::Index seg_start = 0;
   const Smoothing sm{params[3], params[4]};
@@ -341,6 +430,7 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
         if (low * low <= 1e-6 * std::max(high * high, ref * ref)) return k;
         xq_base_ = xq;
         x_base_ = x;
+        r_last_ = r;
         xq.tail(d) += llt_.solve(Mt * r);
         ranks[k] = d;  // well conditioned on the whole free space (checked above)
         seg_start = m;
@@ -360,8 +450,14 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
         trusted[k] = 1;
       }
     }
-    if (!feasible(x, lb, ub, J, static_cast<int>(in_off_[0]), static_cast<int>(in_off_[k + 1])))
-      return kInfeasible - k;
+    if (!feasible(x, lb, ub, J, static_cast<int>(in_off_[0]), static_cast<int>(in_off_[k + 1]))) {
+      // The last level, stopped by the box or the rows above (none of its own): its QP.
+      int iterations = 0;
+      if (!(native_qp && k == last_ && in_off_[k + 1] == in_off_[k] && eq_off_[k + 1] > eq_off_[k] &&
+            last_level_qp(k, r_last_, eps[k], added[k], lb, ub, J, params[7], x, iterations)))
+        return kInfeasible - k;
+      qp_iters[k] = iterations;
+    }
     if (0 < k && k < last_) {
       for (auto i = in_off_[k]; i < in_off_[k + 1]; ++i) {
         const double c = J.row(i).dot(x);

@@ -10,6 +10,7 @@
 #include <Eigen/Householder>
 #include <Eigen/QR>
 #include <cstdint>
+#include <memory>
 #include <vector>
 
 namespace wbik {
@@ -53,6 +54,9 @@ struct DefaultBox {
 bool reversal_and_keep(const double* dq, const double* lb, const double* ub, double* dq_prev,
                        double* lb_prev, double* ub_prev, Eigen::Index n, double swing);
 
+class LevelQP;  // level_qp.hpp
+struct LevelQPSettings;
+
 class ClosedForm {
  public:
   // meta = [L, last, eq_off[0..L], in_off[0..L]]: row offsets of each level's equality rows
@@ -60,10 +64,19 @@ class ClosedForm {
   // task_off: [start, stop) of the equality rows of each task the smoothing examines, flat.
   ClosedForm(const std::vector<int64_t>& meta, int nv, DefaultBox box, Tolerances tol,
              std::vector<int64_t> task_off);
+  ~ClosedForm();
+  // The native QP of the last level (level_qp.hpp) with these settings, and the relaxation of
+  // its frozen rows and bounds (wbik.cascade.records.DEGENERACY_RELAX).
+  void set_level_qp(const LevelQPSettings& settings, double relax);
+  // Forget the level QP's warm start.
+  void reset_level_qp();
 
   // The cascade at one step. `params` = [write box (0/1), dt scale, margin, smoothing
-  // threshold, smoothing null_space, trust region on (0/1)]; x, ranks, sigma, added and
-  // trusted (rule 3 acted on the level) are outputs. sigma[k] is level
+  // threshold, smoothing null_space, trust region on (0/1), native QP of the last level (0/1),
+  // its ProxQP eps]; x, ranks, sigma, added, trusted (rule 3 acted on the level) and qp_iters
+  // (the native QP's iterations on a level it solved, else -1) are outputs. When the last
+  // level's closed form leaves the box or the rows above and the native QP is on, that level
+  // is solved by it (without inequality rows of its own) and the code is kDone. sigma[k] is level
   // k's smallest projected singular value of a task over its largest row cost (levels 1..,
   // -1 where not computed), added[k] the damping smoothing rules 1 and 2 added to it
   // (wbik.cascade.smoothing). Returns the code; `outside` says the box found a joint outside.
@@ -72,7 +85,7 @@ class ClosedForm {
             const MapVector& vlim, const MapVector& params, MapVectorOut& x,
             Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>>& ranks, MapVectorOut& sigma,
             MapVectorOut& added, Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>>& trusted,
-            bool& outside);
+            Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>>& qp_iters, bool& outside);
 
   int levels() const { return L_; }
   int nv() const { return n_; }
@@ -84,6 +97,13 @@ class ClosedForm {
                 const MapRowMatrix& J, int start, int stop) const;
   // Rule 3 for the level whose rows in its own coordinates are C_ (increment starting at
   // xq_base_[seg]): the extra damping found, with xq and x set to the damped step.
+  // The last level k's QP in the free space below the levels above (x_base_ their step, r the
+  // level's weighted residual there, its damping and smoothing's): x on success, with the
+  // iterations.
+  bool last_level_qp(int k, const Eigen::VectorXd& r, double eps_k, double added_k,
+                     const MapVectorOut& lb,
+                     const MapVectorOut& ub, const MapRowMatrix& J, double eps,
+                     Eigen::VectorXd& x, int& iterations);
   double trust_region(const Eigen::VectorXd& r, double lam0, const MapVectorOut& lb,
                       const MapVectorOut& ub, const MapRowMatrix& J, int rows_end,
                       Eigen::Index seg, bool use_q, Eigen::VectorXd& xq, Eigen::VectorXd& x);
@@ -100,6 +120,13 @@ class ClosedForm {
   Eigen::MatrixXd WAt_, P_;
   Eigen::MatrixXd G_, H_, H0_;  // a level's Gram matrix (lower triangle), damped, undamped
   Eigen::LLT<Eigen::MatrixXd> llt_, llt0_;
+  // The last level's native QP (null until set_level_qp) and its buffers.
+  std::unique_ptr<LevelQP> level_qp_;
+  std::unique_ptr<LevelQPSettings> qp_settings_;
+  double relax_ = 0.0;
+  Eigen::VectorXd r_last_, qg_, qlo_, qhi_, qbox_lo_, qbox_hi_, qz_;
+  Eigen::MatrixXd qH_, N_;
+  RowMatrix qC_;
   Eigen::HouseholderQR<Eigen::MatrixXd> qr_;
 };
 

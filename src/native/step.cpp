@@ -21,6 +21,11 @@ void StepKernel::keep_box_in(double* dq_prev, double* lb_prev, double* ub_prev) 
   a_.ub_prev = ub_prev;
 }
 
+void StepKernel::set_level_qp(bool on, double eps) {
+  params_[6] = on ? 1.0 : 0.0;
+  params_[7] = eps;
+}
+
 void StepKernel::set_smoothing(double threshold, double null_space) {
   params_[3] = threshold;
   params_[4] = null_space;
@@ -32,13 +37,14 @@ int StepKernel::solve(const MapVector& q, double vdt, double margin, bool trust,
   MapVector lo(a_.lo, m_), hi(a_.hi, m_), w(a_.w, m_), eps(a_.eps, L), vlim(a_.vlim, n_);
   MapVectorOut lb(a_.lb, n_), ub(a_.ub, n_), x(out_dq_, n_), sigma(a_.sigma, L),
       added(a_.added, L);
-  Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>> ranks(a_.ranks, L), trusted(a_.trusted, L);
+  Eigen::Map<Eigen::Matrix<int64_t, Eigen::Dynamic, 1>> ranks(a_.ranks, L), trusted(a_.trusted, L),
+      qp_iters(a_.qp_iters, L);
   params_[1] = vdt;
   params_[2] = margin;
   params_[5] = trust ? 1.0 : 0.0;
-  MapVector params(params_.data(), 6);
+  MapVector params(params_.data(), 8);
   return cf_.solve(J, lo, hi, w, eps, lb, ub, q, vlim, params, x, ranks, sigma, added, trusted,
-                   outside);
+                   qp_iters, outside);
 }
 
 int StepKernel::step(const MapVector& q, double dt, double vdt, double margin, bool trust,
@@ -95,7 +101,7 @@ int StepKernel::step(const MapVector& q, double dt, double vdt, double margin, b
   }
   for (Eigen::Index k = 0; k < L; ++k)
     if (a_.trusted[k] != 0) flags |= kTrusted;
-  double* residuals = out + 4 * n + nq_ + 3 * m + 4 * L;
+  double* residuals = out + 4 * n + nq_ + 3 * m + 5 * L;
   constexpr int not_plain = kOutside | kNonFinite | kHardOutside | kNotHeld;
   if (refine && rows_ != nullptr && !refine_.empty() && !(flags & not_plain)) {
     // As wbik.refinement.ContactRefinement.apply: the tasks with gain > 0 this step.
@@ -137,6 +143,7 @@ int StepKernel::step(const MapVector& q, double dt, double vdt, double margin, b
     p[L + k] = a_.sigma[k];
     p[2 * L + k] = a_.added[k];
     p[3 * L + k] = static_cast<double>(a_.trusted[k]);
+    p[4 * L + k] = static_cast<double>(a_.qp_iters[k]);
   }
   return code;
 }

@@ -33,7 +33,7 @@ enum StepFlag : int {
 struct StepArrays {
   double *J, *lo, *hi, *w, *eps, *lb, *ub;
   const double* vlim;
-  int64_t *ranks, *trusted;
+  int64_t *ranks, *trusted, *qp_iters;
   double *sigma, *added;
   double *dq_prev = nullptr, *lb_prev = nullptr, *ub_prev = nullptr;
 };
@@ -56,19 +56,21 @@ class StepKernel {
   void keep_box_in(double* dq_prev, double* lb_prev, double* ub_prev);
   // Smoothing rules 1 and 2's parameters (Smoothing.threshold, null_space).
   void set_smoothing(double threshold, double null_space);
+  // The closed form's native QP of the last level on or off, with ProxQP's eps.
+  void set_level_qp(bool on, double eps);
   Eigen::Index nv() const { return n_; }
   Eigen::Index nq() const { return nq_; }
   // Number of doubles step() writes into `out`.
   Eigen::Index out_size() const {
-    return 4 * n_ + nq_ + 3 * m_ + 4 * cf_.levels() + static_cast<Eigen::Index>(refine_.size());
+    return 4 * n_ + nq_ + 3 * m_ + 5 * cf_.levels() + static_cast<Eigen::Index>(refine_.size());
   }
 
   // One step at q: rows, box (velocity limit times vdt, position limits minus margin), closed
   // form (rule 3 on with `trust`), rule 3's trigger against the kept box (have_prev: there is
   // one), checks, then (with `refine`, on a step whose checks all passed) the contact
   // refinement of the tasks with gain > 0 among `refine`. Writes out = [velocity | dq | lb |
-  // ub | q | J dq | lo | hi | ranks | sigma | added | trusted | residuals] (ranks to trusted
-  // one entry per level; the residual at q + dq of each refined task, in order) once the closed
+  // ub | q | J dq | lo | hi | ranks | sigma | added | trusted | qp_iters | residuals] (ranks to
+  // qp_iters one entry per level; the residual at q + dq of each refined task, in order) once the closed
   // form is done. Returns the closed form's code (kDone, or the level Python takes over) and
   // sets `flags`.
   int step(const MapVector& q, double dt, double vdt, double margin, bool trust, bool have_prev,
@@ -86,7 +88,7 @@ class StepKernel {
   double swing_, start_tol_;
   std::vector<int> refine_, refining_;
   int max_iterations_;
-  Eigen::Matrix<double, 6, 1> params_;
+  Eigen::Matrix<double, 8, 1> params_;
   double* out_dq_ = nullptr;  // this step's dq, in `out`
 };
 

@@ -51,6 +51,19 @@ class ClosedForm:
     ) -> None: ...
     @property
     def rows_above_last(self) -> int: ...
+    def set_level_qp(
+        self,
+        max_iter: int,
+        max_iter_in: int,
+        infeasibility_eps: float,
+        active_tol_first: float,
+        active_tol_second: float,
+        dual_active_rtol: float,
+        feas_tol: float,
+        kkt_rtol: float,
+        relax: float,
+    ) -> None: ...
+    def reset_level_qp(self) -> None: ...
     def solve(
         self,
         J: NDArray[np.float64],
@@ -68,6 +81,7 @@ class ClosedForm:
         sigma: NDArray[np.float64],
         added: NDArray[np.float64],
         trusted: NDArray[np.int64],
+        qp_iters: NDArray[np.int64],
     ) -> tuple[int, bool]: ...
 
 STEP_OUTSIDE: int
@@ -98,6 +112,7 @@ class StepKernel:
         sigma: NDArray[np.float64],
         added: NDArray[np.float64],
         trusted: NDArray[np.int64],
+        qp_iters: NDArray[np.int64],
         nq: int,
         hard: tuple[int, int, int, int],
         reversal: bool,
@@ -115,6 +130,7 @@ class StepKernel:
         ub_prev: NDArray[np.float64],
     ) -> None: ...
     def set_smoothing(self, threshold: float, null_space: float) -> None: ...
+    def set_level_qp(self, on: bool, eps: float) -> None: ...
     def step(
         self,
         q: NDArray[np.float64],

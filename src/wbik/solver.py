@@ -190,10 +190,16 @@ class Solver:
         self._layout.use_native_rows(robot)
         self._compiled = CompiledCascade(self._layout, robot)
         self._compiled_applies = self._compiled.applies  # (the layout's shape decides)
+        # With ProxQP polished (the default), a last level that the box stops is solved
+        # natively too; any other backend, or an instrumented one, keeps its Python QP.
+        native_qp = self.qp == "proxqp" and self.polish and self.backend_factory is None
+        self._compiled.use_level_qp(self.eps if native_qp else None)
         self._refinement = ContactRefinement(*self._layout.hard, self._layout.native_rows)
         self._lb = np.empty(n)
         self._ub = np.empty(n)
         self._native_step = self._make_native_step()
+        if self._native_step is not None:
+            self._native_step.use_level_qp(self.eps if native_qp else None)
         # Whether the contact refinement has hard tasks to correct.
         eq0, hard = self._layout.hard
         self._has_hard = bool(eq0.m or hard.m)
@@ -218,6 +224,8 @@ class Solver:
         """Forget the QP backends' (and fallbacks') warm starts; keep the previous velocity."""
         for b in (*self._backends, *self._fallbacks):
             b.reset()
+        if self._robot is not None:  # bound: the native level QP's warm start too
+            self._compiled.reset_level_qp()
 
     def step(
         self, configuration: Configuration, dt: float, *, strict: bool | None = None
@@ -248,6 +256,7 @@ class Solver:
             if self.smoothing is not ns.smoothing:  # a smoothing set since: its own kernel
                 ns = self._native_step = self._make_native_step()
                 assert ns is not None  # (the layout has no damped levels)
+                ns.use_level_qp(self._compiled.level_qp_eps)
             refines = bool(self.contact_refinement and self._has_hard)
             code, flags, out, self._last_box = ns.run(
                 configuration, dt, pair[1].scale * dt, pair[0].margin, on, self.damping,

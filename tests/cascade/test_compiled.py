@@ -31,6 +31,8 @@ class _Recording:
         self._real = _NATIVE_CLOSED_FORM(*args, **kwargs)
         self._codes = codes
         self.rows_above_last = self._real.rows_above_last
+        self.set_level_qp = self._real.set_level_qp
+        self.reset_level_qp = self._real.reset_level_qp
 
     def solve(self, *args):
         out = self._real.solve(*args)
@@ -51,6 +53,7 @@ class _RecordingStep:
         self.out_size = self._real.out_size
         self.keep_box_in = self._real.keep_box_in
         self.set_smoothing = self._real.set_smoothing
+        self.set_level_qp = self._real.set_level_qp
 
     def step(self, *args):
         out = self._real.step(*args)

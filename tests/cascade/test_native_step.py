@@ -34,6 +34,7 @@ class _Recording:
         self.out_size = self._real.out_size
         self.keep_box_in = self._real.keep_box_in
         self.set_smoothing = self._real.set_smoothing
+        self.set_level_qp = self._real.set_level_qp
 
     def step(self, *args):
         code, flags = self._real.step(*args)
@@ -73,9 +74,14 @@ def _same(a: wbik.StepResult, b: wbik.StepResult, tag: str, tol: float = TOL) ->
     for name, rep in b.tasks.items():
         got = a.tasks[name]
         assert abs(got.error - rep.error) <= 1e-9 * max(1.0, rep.error), (tag, name)
-        assert abs(got.residual - rep.residual) <= 1e-9, (tag, name)
+        assert abs(got.residual - rep.residual) <= max(1e-9, tol), (tag, name)
         assert got.held == rep.held, (tag, name)
     assert a.active == b.active, tag
+
+
+def _weighted_cost(result: wbik.StepResult, tasks) -> float:
+    """The level's squared weighted residual (each task's cost is uniform over its axes)."""
+    return sum((float(np.max(t.cost)) * result.tasks[t.name].residual) ** 2 for t in tasks)
 
 
 def _pair(stack, **options):
@@ -242,3 +248,77 @@ def test_hard_equalities_that_cannot_hold_are_reported(calls):
     assert a.status == "infeasible"
     assert [v.name for v in a.violations] == ["elbow"]
     assert calls == [(native.DONE, StepFlag.NOT_HELD)], calls
+
+
+def _far_case(case: str):
+    """A stack whose last level the box stops most steps (its QP), and the hand's target."""
+    if case == "panda-shelf":
+        robot = wbik.load_robot("panda")
+        conf = wbik.Configuration(robot)
+        hand = wbik.PositionTask("panda_hand_tcp")
+        shelf = wbik.Obstacle.box([0.4, 0.4, 0.02], pin.SE3(np.eye(3), np.array([0.31, 0, 0.3])))
+        avoid = wbik.CollisionAvoidanceTask(
+            obstacles=[shelf], security_distance=0.02, influence_distance=0.10
+        )
+        posture = wbik.PostureTask(cost=0.1)
+        posture.set_target(robot.q_ref)
+        stack = wbik.Stack(hard=[avoid], levels=[[hand, posture]])
+        start = conf.frame_pose(hand.frame).translation + [0.0, 0.0, -0.35]
+        return robot, conf, stack, hand, start, {"smoothing": False}
+    robot = wbik.load_robot("talos")
+    conf = wbik.Configuration(robot)
+    cost = 10.0 if case == "talos-one-level" else 1.0
+    feet = [
+        wbik.FrameTask(f, position_cost=cost, orientation_cost=cost) for f in robot.frames["feet"]
+    ]
+    com = wbik.CoMTask()
+    for task in (*feet, com):
+        task.set_target_from_configuration(conf)
+    hand = wbik.PositionTask(robot.frame("end_effectors"))
+    posture = wbik.PostureTask(cost=0.1)
+    posture.set_target(robot.q_ref)
+    if case == "talos-one-level":
+        stack, options = wbik.Stack([[*feet, com, hand, posture]]), {"smoothing": False}
+    else:
+        stack, options = wbik.Stack(hard=feet, levels=[[com, hand, posture]]), {"smoothing": False}
+    start = conf.frame_pose(hand.frame).translation + [0.3, 0.2, -0.3]
+    return robot, conf, stack, hand, start, options
+
+
+@pytest.mark.parametrize("case", ["talos-one-level", "talos-feet-hard", "panda-shelf"])
+def test_a_last_level_stopped_by_the_box_is_solved_natively(case):
+    """A target out of reach, chased at the velocity limits: the last level's closed form
+    leaves the box, and the native core solves its QP (ProxQP, polished, certified), in the
+    whole space (TALOS one level), in the free space below hard feet, and with a hard collision
+    task's rows above (the Panda under a shelf). Each step is the exact reference's (the NumPy
+    cascade with DAQP, an exact active-set solver), status included. (Python's ProxQP, polished,
+    certifies points within its KKT tolerance of the optimum: 1e-5 rad/s from it on the shelf.)"""
+    robot, conf, stack, hand, start, options = _far_case(case)
+    native_solver = wbik.Solver(stack, "proxqp", **options)
+    reference = wbik.Solver(stack, "daqp", jit=False, **options)
+    natively = 0
+    for i in range(60):
+        t = i * DT
+        hand.set_target(start + 0.05 * np.array([0.0, np.sin(np.pi * t), np.cos(np.pi * t) - 1.0]))
+        a = native_solver.step(conf, DT)
+        b = reference.step(conf, DT)
+        # Two exact optima of QPs whose rows agree to rounding (see test_compiled.QP_TOL). Under
+        # the shelf, near a degenerate vertex, two points certified to KKT_RTOL lie up to 1e-5
+        # rad/s apart (Python's polished ProxQP is as far from DAQP there).
+        _same(a, b, f"{case} step {i}", 1e-4 if case == "panda-shelf" else 1e-7)
+        # ... and both optimal: the last level's weighted cost is the same to 1e-9
+        cost_a, cost_b = (_weighted_cost(r, stack.levels[-1]) for r in (a, b))
+        assert abs(cost_a - cost_b) <= 1e-9 * max(cost_b, 1e-12), (case, i, cost_a, cost_b)
+        natively += a.levels[-1].qp_status == compiled.NATIVE_QP_STATUS
+        conf.integrate_inplace(b.velocity, DT)
+    assert natively >= 20, natively
+
+
+def test_other_backends_keep_their_own_qp():
+    """``qp="daqp"`` (or an instrumented backend) is what solves the QP levels: the native
+    level QP serves the default ProxQP only."""
+    robot, conf, stack, hand, start, options = _far_case("talos-one-level")
+    hand.set_target(start)
+    result = wbik.Solver(stack, "daqp", **options).step(conf, DT)
+    assert result.levels[-1].method == "qp"
+    assert result.levels[-1].qp_status != compiled.NATIVE_QP_STATUS

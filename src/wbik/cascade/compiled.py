@@ -18,9 +18,26 @@ import numpy as np
 
 from wbik import native
 from wbik.cascade.layout import RowLayout
-from wbik.cascade.records import FEAS_TOL, RANK_RTOL, START_TOL, CascadeResult, LevelInfo
+from wbik.cascade.records import (
+    DEGENERACY_RELAX,
+    FEAS_TOL,
+    RANK_RTOL,
+    START_TOL,
+    CascadeResult,
+    LevelInfo,
+)
 from wbik.cascade.smoothing import REVERSAL_SWING
 from wbik.limits import OUTSIDE_TOL
+from wbik.qp import polish
+from wbik.qp.proxqp_backend import (
+    PROXQP_EPS_FLOOR,
+    PROXQP_INFEASIBILITY_EPS,
+    PROXQP_MAX_ITER,
+    PROXQP_MAX_ITER_IN,
+)
+
+#: The report's status of a last level whose QP the native core solved and certified.
+NATIVE_QP_STATUS = "PROXQP_SOLVED+polished (native)"
 
 
 class KernelCode(enum.IntEnum):
@@ -63,14 +80,22 @@ class CompiledCascade:
             meta, n, box_lim, box_idx, rank_rtol=RANK_RTOL, feas_tol=FEAS_TOL,
             outside_tol=OUTSIDE_TOL, task_off=task_off,
         )  # fmt: skip
+        # The last level's native QP: ProxQP with the Python backend's settings, polished with
+        # the Python polish's thresholds (wbik.qp.proxqp_backend, wbik.qp.polish).
+        self._native.set_level_qp(
+            PROXQP_MAX_ITER, PROXQP_MAX_ITER_IN, PROXQP_INFEASIBILITY_EPS, *polish.ACTIVE_TOLS,
+            polish.DUAL_ACTIVE_RTOL, polish.FEAS_TOL, polish.KKT_RTOL, DEGENERACY_RELAX,
+        )  # fmt: skip
+        self._qp_eps: float | None = None
         self._n = n
-        self._box_params = np.zeros(6)
+        self._box_params = np.zeros(8)
         self._params_key: tuple | None = None
         self._eps = np.zeros(L)
         self._ranks = np.zeros(L, dtype=np.int64)
         self._sigma = np.zeros(L)
         self._added = np.zeros(L)
         self._trusted = np.zeros(L, dtype=np.int64)
+        self._qp_iters = np.zeros(L, dtype=np.int64)
         self._empty = [lev.empty for lev in layout.levels]
         self._last_ranks: list[int] | None = None
         self._infos: list[LevelInfo] = []
@@ -80,6 +105,21 @@ class CompiledCascade:
         """Whether the closed form can hold at all: fewer equality rows above the last level
         than velocity coordinates (else some level has no freedom, a NumPy case)."""
         return self._native.rows_above_last < self._n
+
+    def use_level_qp(self, eps: float | None) -> None:
+        """Solve the last level's QP natively (ProxQP to ``eps``, then polished and
+        certified) when its closed form is stopped by the box or the rows above; ``None``:
+        leave it to the NumPy cascade."""
+        self._qp_eps = None if eps is None else max(float(eps), PROXQP_EPS_FLOOR)
+
+    @property
+    def level_qp_eps(self) -> float | None:
+        """The native level QP's ``eps`` as :meth:`use_level_qp` set it (``None``: off)."""
+        return self._qp_eps
+
+    def reset_level_qp(self) -> None:
+        """Forget the native level QP's warm start."""
+        self._native.reset_level_qp()
 
     def smoothing_of(self, k: int) -> tuple[float | None, float, bool]:
         """Level ``k``'s smoothing as the last :meth:`solve` found it: ``(sigma_min or None,
@@ -107,7 +147,10 @@ class CompiledCascade:
         for k in layout.damped_levels:
             eps[k] += layout.levels[k].mu
         threshold = smoothing.threshold if smoothing is not None else 0.0
-        key = (box, threshold, smoothing.null_space if smoothing is not None else 0.0, trust)
+        key = (
+            box, threshold, smoothing.null_space if smoothing is not None else 0.0, trust,
+            self._qp_eps,
+        )  # fmt: skip
         if key != self._params_key:  # written when they change (a NumPy item costs ~1 us)
             self._params_key = key
             self._box_params[:] = (
@@ -116,28 +159,39 @@ class CompiledCascade:
                 threshold,
                 key[2],
                 1.0 if trust else 0.0,
+                1.0 if self._qp_eps is not None else 0.0,
+                self._qp_eps or 0.0,
             )
         params = self._box_params
         x = np.empty(self._n)  # a new array each step: the result keeps it
         J, lo, hi, w = layout.arrays
         code, outside = self._native.solve(
             J, lo, hi, w, eps, lb, ub, configuration.q, configuration.robot.velocity_limit,
-            params, x, self._ranks, self._sigma, self._added, self._trusted,
+            params, x, self._ranks, self._sigma, self._added, self._trusted, self._qp_iters,
         )  # fmt: skip
         if code != KernelCode.DONE:
             return None, handed_over(code), outside
         detailed = threshold > 0.0 or trust
         return (
             CascadeResult(
-                x, self.levels(self._ranks, self._sigma, self._added, self._trusted, detailed)
+                x,
+                self.levels(
+                    self._ranks,
+                    self._sigma,
+                    self._added,
+                    self._trusted,
+                    self._qp_iters,
+                    detailed,
+                ),
             ),
             None,
             outside,
         )
 
-    def levels(self, ranks, sigma, added, trusted, detailed: bool) -> list[LevelInfo]:
-        """The level reports of a closed form that is done, from its per-level outputs
-        (``detailed``: with smoothing's figures, else the shared reports)."""
+    def levels(self, ranks, sigma, added, trusted, qp_iters, detailed: bool) -> list[LevelInfo]:
+        """The level reports of a compiled cascade that is done, from its per-level outputs
+        (``detailed``: with smoothing's figures, else the shared reports; a level the native
+        QP solved reports it, with its iterations)."""
         rank_list = [int(r) for r in ranks.tolist()]
         if rank_list != self._last_ranks:  # the reports' shape, reused while the ranks are equal
             self._last_ranks = rank_list
@@ -145,12 +199,18 @@ class CompiledCascade:
                 LevelInfo("empty") if empty else LevelInfo("closed_form", rank=rank)
                 for empty, rank in zip(self._empty, rank_list)
             ]
-        if not detailed:  # nothing per step
+        iters = [int(i) for i in qp_iters.tolist()]
+        if not detailed and max(iters) < 0:  # nothing per step
             return list(self._infos)
         return [
-            LevelInfo(i.method, "", 0, i.rank, s if s >= 0.0 else None, a, t != 0)
-            for i, s, a, t in zip(self._infos, sigma.tolist(), added.tolist(), trusted.tolist())
-        ]
+            LevelInfo(
+                "qp" if it >= 0 else i.method, NATIVE_QP_STATUS if it >= 0 else "",
+                max(it, 0), i.rank, s if s >= 0.0 else None, a, t != 0,
+            )
+            for i, s, a, t, it in zip(
+                self._infos, sigma.tolist(), added.tolist(), trusted.tolist(), iters
+            )
+        ]  # fmt: skip
 
     def set_damping(self, damping: float) -> None:
         """Every level's damping for :meth:`step_kernel`'s steps (a layout without damped
@@ -172,7 +232,7 @@ class CompiledCascade:
         e0, i0 = int(layout.eq_offsets[0]), int(layout.in_offsets[0])
         return native.StepKernel(
             rows, self._native, J, lo, hi, w, self._eps, lb, ub, robot.velocity_limit,
-            self._ranks, self._sigma, self._added, self._trusted, robot.nq,
+            self._ranks, self._sigma, self._added, self._trusted, self._qp_iters, robot.nq,
             (e0, e0 + eq0.m, i0, i0 + hard.m), reversal, REVERSAL_SWING, START_TOL, refine,
             max_iterations,
         )  # fmt: skip

@@ -21,6 +21,7 @@ from wbik import native
 from wbik.cascade.compiled import CompiledCascade
 from wbik.cascade.layout import RowLayout
 from wbik.cascade.records import LevelInfo
+from wbik.qp.proxqp_backend import PROXQP_EPS_FLOOR
 from wbik.refinement import MAX_ITERATIONS, ContactRefinement
 
 
@@ -108,9 +109,16 @@ class NativeStep:
         rows = 4 * n + nq
         self.rows_at = (rows, rows + m, rows + 2 * m, rows + 3 * m)
         self.levels_at = rows + 3 * m, L
-        self.residuals_at = rows + 3 * m + 4 * L
+        self.residuals_at = rows + 3 * m + 5 * L
         self._box: tuple | None = None
+        self._qp_eps: float | None = None
         self._damping: float | None = None
+
+    def use_level_qp(self, eps: float | None) -> None:
+        """The last level's native QP on (ProxQP to ``eps``) or off (``None``)."""
+        if eps != self._qp_eps:
+            self._kernel.set_level_qp(eps is not None, max(eps or 0.0, PROXQP_EPS_FLOOR))
+            self._qp_eps = eps
 
     def run(
         self, configuration: Any, dt: float, vdt: float, margin: float, trust: bool,
@@ -165,5 +173,5 @@ class NativeStep:
     def levels(self, out: np.ndarray, trust: bool) -> list[LevelInfo]:
         """The level reports of a step that is done, from its ``out``."""
         at, L = self.levels_at
-        ranks, sigma, added, trusted = out[at : at + 4 * L].reshape(4, L)
-        return self._compiled.levels(ranks, sigma, added, trusted, self.detailed or trust)
+        ranks, sigma, added, trusted, qp_iters = out[at : at + 5 * L].reshape(5, L)
+        return self._compiled.levels(ranks, sigma, added, trusted, qp_iters, self.detailed or trust)
