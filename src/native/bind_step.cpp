@@ -100,8 +100,11 @@ void bind_step(nb::module_& m) {
                 tr, cf, a, static_cast<Eigen::Index>(mr), nq, HardRows{e0, e1, i0, i1},
                 reversal, swing, start_tol, refine, max_iterations);
           },
-          "rows"_a.none(), "closed_form"_a, "J"_a, "lo"_a, "hi"_a, "w"_a, "eps"_a, "lb"_a,
-          "ub"_a, "vlim"_a, "ranks"_a, "sigma"_a, "added"_a, "trusted"_a, "qp_iters"_a, "nq"_a,
+          // The arrays it writes are taken as they are: a converted copy would be written.
+          "rows"_a.none(), "closed_form"_a, "J"_a.noconvert(), "lo"_a.noconvert(),
+          "hi"_a.noconvert(), "w"_a.noconvert(), "eps"_a.noconvert(), "lb"_a.noconvert(),
+          "ub"_a.noconvert(), "vlim"_a, "ranks"_a.noconvert(), "sigma"_a.noconvert(),
+          "added"_a.noconvert(), "trusted"_a.noconvert(), "qp_iters"_a.noconvert(), "nq"_a,
           "hard"_a,
           "reversal"_a, "swing"_a, "start_tol"_a, "refine"_a, "max_iterations"_a)
       .def_prop_ro("out_size", [](const BoundStep& self) { return self.kernel->out_size(); })

@@ -45,7 +45,7 @@ bool reversal_and_keep(const double* dq, const double* lb, const double* ub, dou
 
 namespace {
 
-// The lower triangle of Ct Ct^T (what the Cholesky factorisation reads): half the product.
+// The lower triangle of Ct Ct^T, which is all the Cholesky factorisation reads (half the work).
 void gram(const Eigen::MatrixXd& Ct, Eigen::MatrixXd& G) {
   G.setZero(Ct.rows(), Ct.rows());
   G.selfadjointView<Eigen::Lower>().rankUpdate(Ct);

@@ -76,7 +76,8 @@ class ClosedForm {
   // its ProxQP eps]; x, ranks, sigma, added, trusted (rule 3 acted on the level) and qp_iters
   // (the native QP's iterations on a level it solved, else -1) are outputs. When the last
   // level's closed form leaves the box or the rows above and the native QP is on, that level
-  // is solved by it (without inequality rows of its own) and the code is kDone. sigma[k] is level
+  // (without inequality rows of its own) goes to it, and the code is kDone when its answer
+  // certifies (else kInfeasible - last, as without it). sigma[k] is level
   // k's smallest projected singular value of a task over its largest row cost (levels 1..,
   // -1 where not computed), added[k] the damping smoothing rules 1 and 2 added to it
   // (wbik.cascade.smoothing). Returns the code; `outside` says the box found a joint outside.
@@ -95,15 +96,14 @@ class ClosedForm {
  private:
   bool feasible(const Eigen::VectorXd& x, const MapVectorOut& lb, const MapVectorOut& ub,
                 const MapRowMatrix& J, int start, int stop) const;
-  // Rule 3 for the level whose rows in its own coordinates are C_ (increment starting at
-  // xq_base_[seg]): the extra damping found, with xq and x set to the damped step.
   // The last level k's QP in the free space below the levels above (x_base_ their step, r the
   // level's weighted residual there, its damping and smoothing's): x on success, with the
   // iterations.
   bool last_level_qp(int k, const Eigen::VectorXd& r, double eps_k, double added_k,
-                     const MapVectorOut& lb,
-                     const MapVectorOut& ub, const MapRowMatrix& J, double eps,
-                     Eigen::VectorXd& x, int& iterations);
+                     const MapVectorOut& lb, const MapVectorOut& ub, const MapRowMatrix& J,
+                     double eps, Eigen::VectorXd& x, int& iterations);
+  // Rule 3 for the level whose rows in its own coordinates are C_ (increment starting at
+  // xq_base_[seg]): the extra damping found, with xq and x set to the damped step.
   double trust_region(const Eigen::VectorXd& r, double lam0, const MapVectorOut& lb,
                       const MapVectorOut& ub, const MapRowMatrix& J, int rows_end,
                       Eigen::Index seg, bool use_q, Eigen::VectorXd& xq, Eigen::VectorXd& x);

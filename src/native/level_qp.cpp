@@ -1,6 +1,7 @@
 #include "level_qp.hpp"
 
 #include <cmath>
+#include <exception>
 #include <proxsuite/proxqp/dense/dense.hpp>
 
 namespace wbik {
@@ -81,9 +82,12 @@ bool LevelQP::solve(const Eigen::MatrixXd& H, const Eigen::VectorXd& g, const Ro
       m.hi_all[r] = box_hi[i];
       ++r;
     }
-  // As solve_certified: a warm answer, then (when it does not certify) a cold one.
-  for (int attempt = 0; attempt < 2; ++attempt) {
-    const bool fresh = attempt == 1 || !m.qp || m.n != n || m.n_in != n_in || m.box != box;
+  // A solved answer whose polished point certifies, from the warm start (retried cold once
+  // when ProxQP does not solve from it, as the Python backend does). Anything else (not solved,
+  // a polish that only the reference decides, or rejects) goes to the Python path, whose report
+  // says what happened there.
+  try {
+    const bool fresh = !m.qp || m.n != n || m.n_in != n_in || m.box != box;
     if (fresh) {
       init();
     } else if (box) {
@@ -93,15 +97,15 @@ bool LevelQP::solve(const Eigen::MatrixXd& H, const Eigen::VectorXd& g, const Ro
     }
     m.qp->solve();
     bool solved = m.qp->results.info.status == pq::QPSolverOutput::PROXQP_SOLVED;
-    iterations += static_cast<int>(m.qp->results.info.iter);
     if (!solved && !fresh) {  // a warm start can stall where a cold one solves: once, cold
       init();
       m.qp->solve();
       solved = m.qp->results.info.status == pq::QPSolverOutput::PROXQP_SOLVED;
-      iterations += static_cast<int>(m.qp->results.info.iter);
     }
+    // (the iterations of the solve that answered, as the Python backend reports them)
+    iterations = static_cast<int>(m.qp->results.info.iter);
     const auto& res = m.qp->results;
-    if (!res.x.allFinite()) return false;
+    if (!solved || !res.x.allFinite()) return false;
     // The multipliers of the rows, then of the box's finite bounds.
     m.duals.resize(n_in + nb);
     m.duals.head(n_in) = res.z.head(n_in);
@@ -114,13 +118,13 @@ bool LevelQP::solve(const Eigen::MatrixXd& H, const Eigen::VectorXd& g, const Ro
         wbik::polish(Hm, MapVector(g.data(), n), Cm, MapVector(m.lo_all.data(), n_in + nb),
                      MapVector(m.hi_all.data(), n_in + nb), MapVector(m.x0.data(), n),
                      MapVector(m.duals.data(), n_in + nb), s.polish, m.out);
-    if (code == PolishCode::kCertified) {
-      z = m.out;
-      return true;
-    }
-    if (code == PolishCode::kUndecided || !solved) return false;  // the Python path decides
+    if (code != PolishCode::kCertified) return false;
+    z = m.out;
+    return true;
+  } catch (const std::exception&) {  // ProxSuite's checks: the Python path decides
+    m.qp.reset();
+    return false;
   }
-  return false;
 }
 
 }  // namespace wbik

@@ -1,7 +1,8 @@
 // One QP level solved natively: ProxSuite's dense ProxQP, warm-started from the last solve of the
-// same shape, then polished on its active set (polish.hpp) and used only when that point's KKT
-// certificate holds, as wbik.cascade.level_qp.solve_certified does with the Python backend (the
-// reference). ProxSuite's headers stay in level_qp.cpp.
+// same shape, then polished on its active set (polish.hpp) and used only when ProxQP solved it
+// and the polished point's KKT certificate holds: the first case of
+// wbik.cascade.level_qp.solve_certified (the reference), which takes every other one.
+// ProxSuite's headers stay in level_qp.cpp.
 #pragma once
 
 #include <Eigen/Core>
@@ -30,8 +31,9 @@ class LevelQP {
   // Forget the warm start.
   void reset();
   // min 1/2 z'Hz + g'z  s.t. lo <= C z <= hi (and box_lo <= z <= box_hi with `box`). H is
-  // symmetric (both triangles). True when a certified point came out: z, with the backend's
-  // iterations; false when the Python path must decide (uncertified, or ProxQP failed).
+  // symmetric (both triangles). True when ProxQP solved it and the polished point certifies:
+  // z, with ProxQP's iterations; false when the Python path must decide (not solved, a polish
+  // the reference must decide or rejects, an error).
   bool solve(const Eigen::MatrixXd& H, const Eigen::VectorXd& g, const RowMatrix& C,
              const Eigen::VectorXd& lo, const Eigen::VectorXd& hi, bool box,
              const Eigen::VectorXd& box_lo, const Eigen::VectorXd& box_hi,

@@ -2,7 +2,8 @@
 // and the closed-form cascade (ClosedForm), smoothing rule 3's trigger, the checks a step's
 // status needs, and the copies its report keeps. wbik.cascade.native_step drives it; wherever a
 // step needs more (a level's QP, a hard task refined or not held, a joint outside its limits), it
-// says so in its flags and Python goes on from what it wrote (src/wbik/solver.py).
+// says so in its flags and Python goes on from what it wrote (src/wbik/solver.py). (The last
+// level's QP, when the box stops it, runs here too: closed_form.hpp.)
 #pragma once
 
 #include <Eigen/Core>
@@ -29,7 +30,7 @@ enum StepFlag : int {
 };
 
 // The Python-owned arrays the kernel works in (the row layout's, the box's, the closed form's
-// per-level outputs, the previous step's dq and box), bound once; Python keeps them alive.
+// per-level outputs, the previous step's dq and box), bound once; the binding keeps them alive.
 struct StepArrays {
   double *J, *lo, *hi, *w, *eps, *lb, *ub;
   const double* vlim;

@@ -76,10 +76,11 @@ class Solver:
         The level's ``qp_status`` names both. ``None`` to report the failure instead (the
         level then keeps the levels above's optimum: ``"degraded"``).
     jit : bool
-        Take the native closed-form path (:mod:`wbik.cascade.compiled`, C++) when every level's
-        closed form holds, the common step: the same step as the NumPy cascade, without its
-        per-operation cost. ``False`` runs the NumPy cascade only (the reference). Needs
-        ``shortcut``.
+        Take the native path (:mod:`wbik.cascade.native_step`, C++): the rows, the closed forms
+        and, with ProxQP, the last level's QP in one call when they hold (the common step), the
+        same step as the NumPy cascade without its per-operation cost; the NumPy cascade takes
+        over from the first level they do not settle. ``False`` runs the NumPy cascade and the
+        tasks' Python rows only (the reference). Needs ``shortcut``.
     smoothing : Smoothing or bool
         How the task levels are damped so that strict priorities move smoothly
         (:class:`~wbik.Smoothing`, default ``Smoothing()``): near a singularity, below a
@@ -192,14 +193,11 @@ class Solver:
         self._compiled_applies = self._compiled.applies  # (the layout's shape decides)
         # With ProxQP polished (the default), a last level that the box stops is solved
         # natively too; any other backend, or an instrumented one, keeps its Python QP.
-        native_qp = self.qp == "proxqp" and self.polish and self.backend_factory is None
-        self._compiled.use_level_qp(self.eps if native_qp else None)
+        self._native_proxqp = self.qp == "proxqp" and self.backend_factory is None
         self._refinement = ContactRefinement(*self._layout.hard, self._layout.native_rows)
         self._lb = np.empty(n)
         self._ub = np.empty(n)
         self._native_step = self._make_native_step()
-        if self._native_step is not None:
-            self._native_step.use_level_qp(self.eps if native_qp else None)
         # Whether the contact refinement has hard tasks to correct.
         eq0, hard = self._layout.hard
         self._has_hard = bool(eq0.m or hard.m)
@@ -249,15 +247,19 @@ class Solver:
         pair = self._pair if self.stack.limits == self._pair_key else None
         on = self._trust_region > 0
         compiled = self.jit and self._compiled_applies
+        # (polish and eps are read each step, as the NumPy cascade reads them)
+        qp_eps = self.eps if self._native_proxqp and self.polish else None
+        self._compiled.use_level_qp(qp_eps)
         tested = False  # rule 3's trigger tested (and acted on) by the native step
         pre_refined = None  # the native step's contact refinement: residuals at q + dq
+        handed_over_refinement = False
         ns = self._native_step
         if compiled and pair and ns is not None:
             if self.smoothing is not ns.smoothing:  # a smoothing set since: its own kernel
                 ns = self._native_step = self._make_native_step()
                 assert ns is not None  # (the layout has no damped levels)
-                ns.use_level_qp(self._compiled.level_qp_eps)
             refines = bool(self.contact_refinement and self._has_hard)
+            ns.use_level_qp(qp_eps)
             code, flags, out, self._last_box = ns.run(
                 configuration, dt, pair[1].scale * dt, pair[0].margin, on, self.damping,
                 self.tolerance, self._last_box, refines,
@@ -267,6 +269,8 @@ class Solver:
                 return self._plain_result(configuration, ns, flags, out, on, t0)
             if flags & native_step.REFINED:
                 pre_refined = ns.residuals(out)
+            # (a refinement the native step handed over goes straight to Python's)
+            handed_over_refinement = bool(flags & native_step.HANDED_OVER)
             if flags & native_step.OUTSIDE:  # name the joint
                 write_default_pair(configuration, dt, pair, lb, ub, notes)
             resolved = bool(flags & native_step.RESOLVED)
@@ -313,8 +317,14 @@ class Solver:
                 Refined(dq, pre_refined, {}, True)
                 if pre_refined is not None
                 else self._refinement.apply(
-                    configuration, dq, dt, lb, ub, self.tolerance, native=self.jit
-                )
+                    configuration,
+                    dq,
+                    dt,
+                    lb,
+                    ub,
+                    self.tolerance,
+                    native=self.jit and not handed_over_refinement,
+                )  # fmt: skip
             )
             dq, measured = refined.dq, refined.residuals
             # What the returned step leaves: a hard task off its target at q + dq by more than
@@ -401,9 +411,11 @@ class Solver:
         self.v_prev = velocity
         trust = on or bool(flags & native_step.RESOLVED)
         numbered = self._layout.numbered
+        # the refined tasks' names now: their gains may change before the report is read
+        measured = ns.residuals(out) if flags & native_step.REFINED else None
         return StepResult(
             velocity, out[n : 2 * n], "ok", [], lambda: ns.levels(out, trust),
-            time.perf_counter() - t0, lambda: ns.copies(out, flags, numbered), None,
+            time.perf_counter() - t0, lambda: ns.copies(out, measured, numbered), None,
             configuration.robot, self.tolerance,
         )  # fmt: skip
 

@@ -322,3 +322,68 @@ def test_other_backends_keep_their_own_qp():
     result = wbik.Solver(stack, "daqp", **options).step(conf, DT)
     assert result.levels[-1].method == "qp"
     assert result.levels[-1].qp_status != compiled.NATIVE_QP_STATUS
+
+
+def _ur5_stack():
+    robot = wbik.load_robot("ur5")
+    conf = wbik.Configuration(robot)
+    hand = wbik.FrameTask(robot.frame("end_effectors"))
+    hand.set_target_from_configuration(conf)
+    posture = wbik.PostureTask(cost=0.1)
+    posture.set_target(robot.q_ref)
+    return robot, conf, hand, wbik.Stack([[hand, posture]])
+
+
+def test_settings_changed_between_steps_are_the_reference_ones(calls):
+    """The damping changed while a step took the general path (an acceleration limit added
+    to the stack's limits for that step), then changed back; ``polish`` turned off: each step
+    is the reference's, and the native level QP serves only polished ProxQP."""
+    robot, conf, hand, stack = _ur5_stack()
+    native_solver, reference = (
+        wbik.Solver(stack, "proxqp"), wbik.Solver(stack, "proxqp", jit=False)
+    )  # fmt: skip
+    p0 = hand.target.translation.copy()
+    plan = [(1e-12, False), (1e-2, True), (1e-12, False), (1e-2, False), (1e-12, False)]
+    for i, (damping, accel) in enumerate(plan):
+        hand.set_target(pin.SE3(hand.target.rotation, p0 + [0.0, 0.01 * (i + 1), 0.0]))
+        for solver in (native_solver, reference):
+            solver.damping = damping
+        if accel:
+            stack.limits.append(wbik.AccelerationLimits(1e3))
+        a = native_solver.step(conf, DT)
+        b = reference.step(conf, DT)
+        if accel:
+            stack.limits.pop()
+        _same(a, b, f"step {i} (damping {damping})")
+        conf.integrate_inplace(b.velocity, DT)
+    for solver in (native_solver, reference):
+        solver.polish = False
+    hand.set_target(pin.SE3(hand.target.rotation, p0 + [0.5, 0.3, 0.0]))  # out of reach: QP
+    a = native_solver.step(conf, DT)
+    assert a.levels[-1].method == "qp"
+    assert a.levels[-1].qp_status != compiled.NATIVE_QP_STATUS
+
+
+def test_a_report_read_later_keeps_its_step(calls):
+    """A refined step's report read after a hard task's gain changed and after further steps:
+    the same residuals (the feet's measured at q + dq) as read at once."""
+    robot = wbik.load_robot("talos")
+    conf = wbik.Configuration(robot)
+    feet = [wbik.FrameTask(f) for f in robot.frames["feet"]]
+    hand = wbik.PositionTask(robot.frame("end_effectors"))
+    for task in (*feet, hand):
+        task.set_target_from_configuration(conf)
+    posture = wbik.PostureTask(cost=0.1)
+    posture.set_target(robot.q_ref)
+    stack = wbik.Stack(hard=feet, levels=[[hand, posture]])
+    solver = wbik.Solver(stack)
+    hand.set_target(hand.target + [0.0, 0.02, 0.0])
+    first = solver.step(conf, DT)
+    at_once = wbik.Solver(stack).step(conf, DT).tasks  # the same step, read at once
+    feet[0].gain = 0.0
+    for _ in range(3):
+        conf.integrate_inplace(solver.step(conf, DT).velocity, DT)
+    assert calls[0][1] & StepFlag.REFINED
+    assert first.tasks.keys() == at_once.keys()
+    for name, rep in at_once.items():
+        assert (first.tasks[name].residual, first.tasks[name].held) == (rep.residual, rep.held)

@@ -87,6 +87,7 @@ class CompiledCascade:
             polish.DUAL_ACTIVE_RTOL, polish.FEAS_TOL, polish.KKT_RTOL, DEGENERACY_RELAX,
         )  # fmt: skip
         self._qp_eps: float | None = None
+        self._eps_damping: float | None = None
         self._n = n
         self._box_params = np.zeros(8)
         self._params_key: tuple | None = None
@@ -111,11 +112,6 @@ class CompiledCascade:
         certified) when its closed form is stopped by the box or the rows above; ``None``:
         leave it to the NumPy cascade."""
         self._qp_eps = None if eps is None else max(float(eps), PROXQP_EPS_FLOOR)
-
-    @property
-    def level_qp_eps(self) -> float | None:
-        """The native level QP's ``eps`` as :meth:`use_level_qp` set it (``None``: off)."""
-        return self._qp_eps
 
     def reset_level_qp(self) -> None:
         """Forget the native level QP's warm start."""
@@ -146,6 +142,7 @@ class CompiledCascade:
         eps.fill(damping)
         for k in layout.damped_levels:
             eps[k] += layout.levels[k].mu
+        self._eps_damping = None  # (written here: set_damping writes it again)
         threshold = smoothing.threshold if smoothing is not None else 0.0
         key = (
             box, threshold, smoothing.null_space if smoothing is not None else 0.0, trust,
@@ -188,34 +185,40 @@ class CompiledCascade:
             outside,
         )
 
-    def levels(self, ranks, sigma, added, trusted, qp_iters, detailed: bool) -> list[LevelInfo]:
+    def levels(
+        self, ranks, sigma, added, trusted, qp_iters, detailed: bool, cache: bool = True
+    ) -> list[LevelInfo]:
         """The level reports of a compiled cascade that is done, from its per-level outputs
         (``detailed``: with smoothing's figures, else the shared reports; a level the native
-        QP solved reports it, with its iterations)."""
+        QP solved reports it, with its iterations). ``cache=False`` leaves the shared reports
+        alone (a report built after its step, maybe on another thread)."""
         rank_list = [int(r) for r in ranks.tolist()]
+        infos = self._infos
         if rank_list != self._last_ranks:  # the reports' shape, reused while the ranks are equal
-            self._last_ranks = rank_list
-            self._infos = [
+            infos = [
                 LevelInfo("empty") if empty else LevelInfo("closed_form", rank=rank)
                 for empty, rank in zip(self._empty, rank_list)
             ]
+            if cache:
+                self._last_ranks, self._infos = rank_list, infos
         iters = [int(i) for i in qp_iters.tolist()]
         if not detailed and max(iters) < 0:  # nothing per step
-            return list(self._infos)
+            return list(infos)
         return [
             LevelInfo(
                 "qp" if it >= 0 else i.method, NATIVE_QP_STATUS if it >= 0 else "",
                 max(it, 0), i.rank, s if s >= 0.0 else None, a, t != 0,
             )
-            for i, s, a, t, it in zip(
-                self._infos, sigma.tolist(), added.tolist(), trusted.tolist(), iters
-            )
+            for i, s, a, t, it in zip(infos, sigma.tolist(), added.tolist(), trusted.tolist(), iters)
         ]  # fmt: skip
 
     def set_damping(self, damping: float) -> None:
         """Every level's damping for :meth:`step_kernel`'s steps (a layout without damped
-        levels: :meth:`solve` writes it with their ``mu`` otherwise)."""
-        self._eps.fill(damping)
+        levels: :meth:`solve` writes it with their ``mu`` otherwise), written when it
+        changed since this or :meth:`solve` wrote it."""
+        if damping != self._eps_damping:
+            self._eps.fill(damping)
+            self._eps_damping = damping
 
     def step_kernel(
         self, rows, lb: np.ndarray, ub: np.ndarray, robot, reversal: bool, refine: list[int],

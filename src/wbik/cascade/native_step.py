@@ -3,10 +3,12 @@
 When the joint box is the default pair and the closed form is compiled, one call fills the
 built-in tasks' rows (the others are filled in Python first), writes the box, solves the
 closed-form cascade, tests smoothing rule 3's trigger (and solves again with rule 3 on when it
-fires), checks what a step's status needs and copies what its report keeps. Its flags
-(:class:`StepFlag`) say what it found; whenever a step needs more than it did (a level's QP, a
-joint outside its limits to name, hard tasks to refine or not held, a non-finite answer),
-:meth:`wbik.Solver.step` goes on in Python from what it wrote. The step is the same either way:
+fires), checks what a step's status needs, refines the hard tasks and copies what its report
+keeps; with ProxQP it also solves the last level's QP when the box stops its closed form. Its
+flags (:class:`StepFlag`) say what it found; whenever a step needs more than it did (a QP it
+does not solve or certify, a joint outside its limits to name, hard tasks not held or refined
+in Python, a non-finite answer), :meth:`wbik.Solver.step` goes on in Python from what it
+wrote. The step is the same either way:
 ``tests/cascade/test_native_step.py`` holds it to the NumPy reference.
 """
 
@@ -42,6 +44,7 @@ class StepFlag(enum.IntFlag):
 
 
 OUTSIDE: int = StepFlag.OUTSIDE.value
+HANDED_OVER: int = StepFlag.HANDED_OVER.value
 REVERSED: int = StepFlag.REVERSED.value
 RESOLVED: int = StepFlag.RESOLVED.value
 TRUSTED: int = StepFlag.TRUSTED.value
@@ -112,7 +115,6 @@ class NativeStep:
         self.residuals_at = rows + 3 * m + 5 * L
         self._box: tuple | None = None
         self._qp_eps: float | None = None
-        self._damping: float | None = None
 
     def use_level_qp(self, eps: float | None) -> None:
         """The last level's native QP on (ProxQP to ``eps``) or off (``None``)."""
@@ -126,13 +128,15 @@ class NativeStep:
     ) -> tuple[int, int, np.ndarray, tuple | None]:  # fmt: skip
         """One step at ``configuration``: velocity bound ``vdt`` (scale times dt) and
         position margin ``margin`` of the default pair, rule 3 on with ``trust``, ``box`` the
-        previous step's ``(dq, lb, ub)`` (``None``: none yet); with ``refine`` (and
+        previous step's ``(dq, lb, ub)`` (``None``: none yet, or of another shape); with
+        ``refine`` (and
         :attr:`refines`), the contact refinement of a step whose checks passed.
 
         Returns ``(code, flags, out, box)``: the closed form's code
         (:class:`~wbik.cascade.compiled.KernelCode`), the :class:`StepFlag` bits, the array
         holding the step and the report's copies (``out[n:2n]`` is ``dq``), and the box
-        triple the kernel kept this step's in (new when ``box`` was ``None``).
+        triple the kernel kept this step's in (new when ``box`` was ``None`` or of another
+        shape).
         """
         have_prev = False
         if self.reversal:
@@ -142,9 +146,7 @@ class NativeStep:
             if box is not self._box:
                 self._kernel.keep_box_in(*box)  # type: ignore[misc]
                 self._box = box
-        if damping != self._damping:
-            self._compiled.set_damping(damping)
-            self._damping = damping
+        self._compiled.set_damping(damping)
         if self._python_tasks:
             self._layout.fill_python(configuration, dt)
         if self._rows is not None:
@@ -162,11 +164,11 @@ class NativeStep:
         at = self.residuals_at
         return dict(zip(tasks, out[at : at + len(tasks)].tolist()))
 
-    def copies(self, out: np.ndarray, flags: int, numbered) -> tuple:
+    def copies(self, out: np.ndarray, measured: dict | None, numbered) -> tuple:
         """What a report keeps of a step, as :class:`~wbik.StepResult` reads it:
-        ``((numbered, J dq, lo, hi, measured), (lb, ub), q)``, views of its ``out``."""
+        ``((numbered, J dq, lo, hi, measured), (lb, ub), q)``, views of its ``out``
+        (``measured``: :meth:`residuals` of a refined step, taken at the step)."""
         r, b, q = self.rows_at, self.bounds_at, self.q_at
-        measured = self.residuals(out) if flags & REFINED else None
         snapshot = (numbered, out[r[0] : r[1]], out[r[1] : r[2]], out[r[2] : r[3]], measured)
         return snapshot, (out[b[0] : b[1]], out[b[1] : b[2]]), out[q[0] : q[1]]
 
@@ -174,4 +176,6 @@ class NativeStep:
         """The level reports of a step that is done, from its ``out``."""
         at, L = self.levels_at
         ranks, sigma, added, trusted, qp_iters = out[at : at + 5 * L].reshape(5, L)
-        return self._compiled.levels(ranks, sigma, added, trusted, qp_iters, self.detailed or trust)
+        return self._compiled.levels(
+            ranks, sigma, added, trusted, qp_iters, self.detailed or trust, cache=False
+        )
