@@ -176,10 +176,9 @@ def test_a_joint_outside_its_limits_is_named(calls):
     assert calls[0][1] & StepFlag.OUTSIDE
 
 
-def test_hard_tasks_without_refinement_stay_native(calls):
-    """Feet hard with the contact refinement off: the native step checks that the hard rows
-    hold and gives the step; the reference agrees, status and reports included."""
-    robot = wbik.load_robot("g1")
+def _feet_hard(robot_name: str):
+    """Feet hard; a hand and a posture below: (configuration, feet, hand, stack)."""
+    robot = wbik.load_robot(robot_name)
     conf = wbik.Configuration(robot)
     feet = [wbik.FrameTask(f) for f in robot.frames["feet"]]
     hand = wbik.PositionTask(robot.frame("end_effectors"))
@@ -187,9 +186,14 @@ def test_hard_tasks_without_refinement_stay_native(calls):
         task.set_target_from_configuration(conf)
     posture = wbik.PostureTask(cost=0.1)
     posture.set_target(robot.q_ref)
-    native_solver, reference = _pair(
-        wbik.Stack(hard=feet, levels=[[hand, posture]]), contact_refinement=False
-    )
+    return conf, feet, hand, wbik.Stack(hard=feet, levels=[[hand, posture]])
+
+
+def test_hard_tasks_without_refinement_stay_native(calls):
+    """Feet hard with the contact refinement off: the native step checks that the hard rows
+    hold and gives the step; the reference agrees, status and reports included."""
+    conf, feet, hand, stack = _feet_hard("g1")
+    native_solver, reference = _pair(stack, contact_refinement=False)
     p0 = hand.target.copy()
     for i in range(30):
         hand.set_target(p0 + [0.0, 0.002 * i, 0.0])
@@ -367,15 +371,7 @@ def test_settings_changed_between_steps_are_the_reference_ones(calls):
 def test_a_report_read_later_keeps_its_step(calls):
     """A refined step's report read after a hard task's gain changed and after further steps:
     the same residuals (the feet's measured at q + dq) as read at once."""
-    robot = wbik.load_robot("talos")
-    conf = wbik.Configuration(robot)
-    feet = [wbik.FrameTask(f) for f in robot.frames["feet"]]
-    hand = wbik.PositionTask(robot.frame("end_effectors"))
-    for task in (*feet, hand):
-        task.set_target_from_configuration(conf)
-    posture = wbik.PostureTask(cost=0.1)
-    posture.set_target(robot.q_ref)
-    stack = wbik.Stack(hard=feet, levels=[[hand, posture]])
+    conf, feet, hand, stack = _feet_hard("talos")
     solver = wbik.Solver(stack)
     hand.set_target(hand.target + [0.0, 0.02, 0.0])
     first = solver.step(conf, DT)
