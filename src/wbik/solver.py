@@ -259,7 +259,6 @@ class Solver:
                 ns = self._native_step = self._make_native_step()
                 assert ns is not None  # (the layout has no damped levels)
             refines = bool(self.contact_refinement and self._has_hard)
-            ns.use_level_qp(qp_eps)
             code, flags, out, self._last_box = ns.run(
                 configuration, dt, pair[1].scale * dt, pair[0].margin, on, self.damping,
                 self.tolerance, self._last_box, refines,
@@ -397,13 +396,10 @@ class Solver:
     def _plain_result(self, configuration, ns, flags, out, on, t0) -> StepResult:
         """The report of a native step that holds everything (status ``"ok"``), from its
         ``out`` (:class:`~wbik.cascade.native_step.NativeStep`); rule 3's state updated."""
-        if ns.reversal:
-            # as _update_trust_region: the kernel kept dq and the box
-            if flags & native_step.REVERSED:
-                self._trust_region = self.smoothing.release
-            elif self._trust_region:
-                needed = flags & native_step.TRUSTED
-                self._trust_region = self.smoothing.release if needed else self._trust_region - 1
+        if ns.reversal:  # (the kernel kept dq and the box)
+            self._count_trust_region(
+                bool(flags & native_step.REVERSED), bool(flags & native_step.TRUSTED)
+            )
         else:
             self._trust_region = int(self.smoothing.trust_region == "always")
         n = ns.n
@@ -457,13 +453,17 @@ class Solver:
             if not self._keep_first_box(dq, lb, ub):
                 assert self._last_box is not None  # kept by _reversed
                 self._last_box[0][:] = dq
-            if reversed_:
-                self._trust_region = self.smoothing.release
-            elif self._trust_region:  # on until `release` steps in a row without it
-                needed = any(info.trust_region for info in levels)
-                self._trust_region = self.smoothing.release if needed else self._trust_region - 1
+            self._count_trust_region(reversed_, any(info.trust_region for info in levels))
         else:
             self._trust_region = int(mode == "always")
+
+    def _count_trust_region(self, reversed_: bool, needed: bool) -> None:
+        """Rule 3's countdown (``trust_region="after_reversal"``): on for ``release`` steps
+        after a reversal, and again each time a level still needed it."""
+        if reversed_:
+            self._trust_region = self.smoothing.release
+        elif self._trust_region:  # on until `release` steps in a row without it
+            self._trust_region = self.smoothing.release if needed else self._trust_region - 1
 
     def _write_box(self, configuration, dt, pair, lb, ub, notes) -> None:
         """The joint box ``lb <= dq <= ub`` from the stack's limits (the default pair in one

@@ -326,6 +326,8 @@ def test_other_backends_keep_their_own_qp():
     result = wbik.Solver(stack, "daqp", **options).step(conf, DT)
     assert result.levels[-1].method == "qp"
     assert result.levels[-1].qp_status != compiled.NATIVE_QP_STATUS
+    # ... and its step is the reference's with the same backend (exact: to rounding)
+    _same(result, wbik.Solver(stack, "daqp", jit=False, **options).step(conf, DT), "daqp", 1e-7)
 
 
 def _ur5_stack():
@@ -383,3 +385,29 @@ def test_a_report_read_later_keeps_its_step(calls):
     assert first.tasks.keys() == at_once.keys()
     for name, rep in at_once.items():
         assert (first.tasks[name].residual, first.tasks[name].held) == (rep.residual, rep.held)
+
+
+@pytest.mark.parametrize("smoothing", [True, False])
+def test_a_large_step_is_the_reference_one(smoothing, calls):
+    """dt = 0.5 s with the hand sent 0.5 m away and back: the velocity limits bind (with the
+    default smoothing rule 3 keeps the step in closed form; without it the native QP takes the
+    level); the step is the exact reference's (NumPy cascade, DAQP), its weighted cost to
+    1e-9."""
+    robot, conf, hand, stack = _ur5_stack()
+    native_solver = wbik.Solver(stack, smoothing=smoothing)
+    reference = wbik.Solver(stack, "daqp", jit=False, smoothing=smoothing)
+    p0 = hand.target.translation.copy()
+    dt = 0.5
+    natively = 0
+    for i in range(6):
+        offset = [0.5, 0.3, -0.2] if i % 2 == 0 else [-0.3, -0.4, 0.1]
+        hand.set_target(pin.SE3(hand.target.rotation, p0 + offset))
+        a = native_solver.step(conf, dt)
+        b = reference.step(conf, dt)
+        _same(a, b, f"step {i}", 1e-7)
+        cost_a, cost_b = (_weighted_cost(r, stack.levels[-1]) for r in (a, b))
+        assert abs(cost_a - cost_b) <= 1e-9 * max(cost_b, 1e-12), (i, cost_a, cost_b)
+        natively += a.levels[-1].qp_status == compiled.NATIVE_QP_STATUS
+        conf.integrate_inplace(b.velocity, dt)
+    assert natively >= (0 if smoothing else 3), natively
+

@@ -113,6 +113,12 @@ class CompiledCascade:
         leave it to the NumPy cascade."""
         self._qp_eps = None if eps is None else max(float(eps), PROXQP_EPS_FLOOR)
 
+    @property
+    def level_qp_eps(self) -> float | None:
+        """ProxQP's ``eps`` for the native level QP (floored as the Python backend floors it),
+        or ``None`` when it is off (:meth:`use_level_qp`)."""
+        return self._qp_eps
+
     def reset_level_qp(self) -> None:
         """Forget the native level QP's warm start."""
         self._native.reset_level_qp()

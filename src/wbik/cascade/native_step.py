@@ -23,7 +23,6 @@ from wbik import native
 from wbik.cascade.compiled import CompiledCascade
 from wbik.cascade.layout import RowLayout
 from wbik.cascade.records import LevelInfo
-from wbik.qp.proxqp_backend import PROXQP_EPS_FLOOR
 from wbik.refinement import MAX_ITERATIONS, ContactRefinement
 
 
@@ -116,12 +115,6 @@ class NativeStep:
         self._box: tuple | None = None
         self._qp_eps: float | None = None
 
-    def use_level_qp(self, eps: float | None) -> None:
-        """The last level's native QP on (ProxQP to ``eps``) or off (``None``)."""
-        if eps != self._qp_eps:
-            self._kernel.set_level_qp(eps is not None, max(eps or 0.0, PROXQP_EPS_FLOOR))
-            self._qp_eps = eps
-
     def run(
         self, configuration: Any, dt: float, vdt: float, margin: float, trust: bool,
         damping: float, tolerance: float, box: tuple | None, refine: bool,
@@ -147,6 +140,10 @@ class NativeStep:
                 self._kernel.keep_box_in(*box)  # type: ignore[misc]
                 self._box = box
         self._compiled.set_damping(damping)
+        eps = self._compiled.level_qp_eps  # the native level QP as the cascade has it
+        if eps != self._qp_eps:
+            self._kernel.set_level_qp(eps is not None, eps or 0.0)
+            self._qp_eps = eps
         if self._python_tasks:
             self._layout.fill_python(configuration, dt)
         if self._rows is not None:
