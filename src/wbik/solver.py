@@ -292,11 +292,14 @@ class Solver:
                 result = self._cascade(configuration, dt, lb, ub, pair, [], True, compiled)
         notes += self._hard_rows_outside()
         dq = result.x
-        if not math.isfinite(dq.dot(dq)) and not np.isfinite(dq).all():
-            # Never hand NaN to a control loop: name the task whose rows were not finite.
+        finite = math.isfinite(dq.dot(dq)) or bool(np.isfinite(dq).all())
+        if not finite or any(info.method == "qp_failed" for info in result.levels):
+            # Never hand NaN to a control loop, nor a step whose QP failed on NaN rows: name
+            # the task whose rows were not finite (whichever path found it first).
             task = self._layout.nonfinite_task()
             if task is not None:
                 raise InvalidInputError(f"task {task.name!r} produced non-finite rows")
+        if not finite:
             dq = np.zeros(lb.shape[0])
             notes.append(Violation(ViolationKind.NON_FINITE, "solution"))
         # (a step the native step refined held its linearised hard rows: it checked them)

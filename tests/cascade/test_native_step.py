@@ -411,3 +411,22 @@ def test_a_large_step_is_the_reference_one(smoothing, calls):
         conf.integrate_inplace(b.velocity, dt)
     assert natively >= (0 if smoothing else 3), natively
 
+
+class _BrokenPosition(wbik.PositionTask):
+    """A task whose Python rows come out NaN (its target is set past the checks)."""
+
+
+def test_a_python_task_with_non_finite_rows_is_named(calls):
+    """A Python task's NaN rows beside native ones: the native path and the reference both
+    refuse the step, naming the task, rather than return NaN or a step whose level QP failed
+    on them."""
+    robot, conf, hand, _ = _ur5_stack()
+    broken = _BrokenPosition(robot.frame("end_effectors"), name="broken")
+    broken.target = np.full(3, np.nan)  # as a buggy user task would leave it
+    posture = wbik.PostureTask(cost=0.1)
+    posture.set_target(robot.q_ref)
+    stack = wbik.Stack([[hand, broken, posture]])
+    for jit in (True, False):
+        with pytest.raises(wbik.InvalidInputError, match="'broken' produced non-finite rows"):
+            wbik.Solver(stack, jit=jit).step(conf, DT)
+    assert calls, "the native step did not run"
