@@ -41,7 +41,7 @@ void bind_task_rows(nb::module_& m) {
       .def(
           "add",
           [](TaskRows& self, int kind, int64_t frame, int row, const std::vector<int>& selection) {
-            require(0 <= kind && kind <= 5, "TaskRows.add: kind is 0..5");
+            require(0 <= kind && kind <= 6, "TaskRows.add: kind is 0..6");
             require(frame >= 0, "TaskRows.add: frame must be >= 0");
             require(row >= 0, "TaskRows.add: row must be >= 0");
             return self.add(static_cast<RowKind>(kind), static_cast<pinocchio::FrameIndex>(frame),
@@ -80,27 +80,67 @@ void bind_task_rows(nb::module_& m) {
                 break;
               case RowKind::kDamping:
                 break;
+              case RowKind::kCoMPolygon: {
+                // [length / 2, width / 2, margin, recompute tolerance, collinear tolerance,
+                //  contact frames...]: a new sole or other contacts make a new polygon.
+                const size_t c = t.selection.size();
+                require(n == 5 + c, "TaskRows.set: a CoM polygon's goal is [half length, half "
+                                    "width, margin, recompute tol, collinear tol, frames...]");
+                SupportPolygon& s = t.polygon;
+                bool same = s.half_length == g[0] && s.half_width == g[1];
+                for (size_t i = 0; i < c; ++i) {
+                  const double f = g[5 + i];
+                  require(f >= 0 && f < static_cast<double>(self.model().frames.size()),
+                          "TaskRows.set: no such contact frame");
+                  same = same && t.selection[i] == static_cast<int>(f);
+                  t.selection[i] = static_cast<int>(f);
+                }
+                if (!same) s.cached = false;
+                s.half_length = g[0];
+                s.half_width = g[1];
+                s.margin = g[2];
+                s.recompute_tol = g[3];
+                s.collinear_tol = g[4];
+                break;
+              }
             }
             t.gain = gain;
           },
           "k"_a, "gain"_a, "goal"_a, "A task's gain and goal (its layout depends on its kind).")
       .def(
+          "set_bounds",
+          [](TaskRows& self, size_t k, const Vec& lower, const Vec& upper) {
+            require(k < self.size(), "TaskRows.set_bounds: no such task");
+            RowTask& t = self.task(k);
+            require(t.inequality(), "TaskRows.set_bounds: an inequality task's bounds");
+            const auto m = static_cast<size_t>(t.dim());
+            require(lower.shape(0) == m && upper.shape(0) == m,
+                    "TaskRows.set_bounds: one lower and one upper bound per row");
+            t.polygon.lower = map(lower);
+            t.polygon.upper = map(upper);
+          },
+          "k"_a, "lower"_a, "upper"_a,
+          "An inequality task's bounds on e (+-inf: an open side).")
+      .def(
           "fill",
           [](TaskRows& self, const Vec& q, nb::ndarray<double, nb::ndim<2>, nb::c_contig, nb::device::cpu>& J,
-             VecOut& lo) {
+             VecOut& lo, VecOut& hi) {
             require(q.shape(0) == static_cast<size_t>(self.model().nq), "TaskRows.fill: q needs nq entries");
-            require(J.shape(1) == static_cast<size_t>(self.model().nv) && lo.shape(0) == J.shape(0),
-                    "TaskRows.fill: J is rows x nv and lo has one entry per row");
+            require(J.shape(1) == static_cast<size_t>(self.model().nv) && lo.shape(0) == J.shape(0) &&
+                        hi.shape(0) == J.shape(0),
+                    "TaskRows.fill: J is rows x nv and lo, hi have one entry per row");
             for (size_t k = 0; k < self.size(); ++k)
               require(static_cast<size_t>(self.task(k).row + self.task(k).dim()) <= J.shape(0),
                       "TaskRows.fill: a task's rows end past J");
             Eigen::Map<RowMatrix> Jm(J.data(), static_cast<Eigen::Index>(J.shape(0)),
                                      static_cast<Eigen::Index>(J.shape(1)));
             Eigen::Map<Eigen::VectorXd> lom(lo.data(), static_cast<Eigen::Index>(lo.shape(0)));
+            Eigen::Map<Eigen::VectorXd> him(hi.data(), static_cast<Eigen::Index>(hi.shape(0)));
             nb::gil_scoped_release release;
-            self.fill(map(q), Jm, lom);
+            self.fill(map(q), Jm, lom, him);
           },
-          "q"_a, "J"_a, "lo"_a, "Kinematics at q and every task's rows into J and lo.")
+          "q"_a, "J"_a, "lo"_a, "hi"_a,
+          "Kinematics at q and every task's rows into J, lo and hi.")
       .def(
           "refine",
           [](TaskRows& self, const Vec& q, const Vec& dq, const Vec& lb, const Vec& ub,

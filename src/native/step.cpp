@@ -55,8 +55,8 @@ int StepKernel::step(const MapVector& q, double dt, double vdt, double margin, b
   out_dq_ = out + n;
   if (rows_ != nullptr) {
     Eigen::Map<RowMatrix> J(a_.J, m, n);
-    Eigen::Map<Eigen::VectorXd> lo(a_.lo, m);
-    rows_->fill(q, J, lo);
+    Eigen::Map<Eigen::VectorXd> lo(a_.lo, m), hi(a_.hi, m);
+    rows_->fill(q, J, lo, hi);
   }
   bool outside = false;
   int code = solve(q, vdt, margin, trust, outside);

@@ -7,6 +7,9 @@
 #include <pinocchio/spatial/explog.hpp>
 
 #include <Eigen/Cholesky>
+#include <algorithm>
+#include <cmath>
+#include <limits>
 #include <stdexcept>
 
 namespace wbik {
@@ -19,6 +22,8 @@ int RowTask::dim() const {
       return static_cast<int>(selection.size());
     case RowKind::kDamping:
       return static_cast<int>(selection.size());
+    case RowKind::kCoMPolygon:
+      return 4 * static_cast<int>(selection.size());
     default:
       return 3;
   }
@@ -35,15 +40,28 @@ TaskRows::TaskRows(pinocchio::Model model)
 
 int TaskRows::add(RowKind kind, pinocchio::FrameIndex frame, int row, std::vector<int> selection) {
   if (frame >= model_.frames.size()) throw std::invalid_argument("TaskRows.add: no such frame");
-  for (int i : selection)
-    if (i < 0 || i >= model_.nv) throw std::invalid_argument("TaskRows.add: a selected coordinate is out of range");
+  if (kind == RowKind::kCoMPolygon) {
+    if (selection.empty()) throw std::invalid_argument("TaskRows.add: a CoM polygon needs contacts");
+    for (int f : selection)
+      if (f < 0 || static_cast<size_t>(f) >= model_.frames.size())
+        throw std::invalid_argument("TaskRows.add: no such contact frame");
+  } else {
+    for (int i : selection)
+      if (i < 0 || i >= model_.nv)
+        throw std::invalid_argument("TaskRows.add: a selected coordinate is out of range");
+  }
   RowTask t;
   t.kind = kind;
   t.frame = frame;
   t.row = row;
   t.selection = std::move(selection);
   if (kind == RowKind::kPosture) t.q_goal = pinocchio::neutral(model_);
-  needs_com_ = needs_com_ || kind == RowKind::kCoM;
+  needs_com_ = needs_com_ || kind == RowKind::kCoM || kind == RowKind::kCoMPolygon;
+  if (kind == RowKind::kCoMPolygon) {
+    const auto m = static_cast<Eigen::Index>(t.dim());
+    t.polygon.lower.setConstant(m, -std::numeric_limits<double>::infinity());
+    t.polygon.upper.setConstant(m, std::numeric_limits<double>::infinity());
+  }
   tasks_.push_back(std::move(t));
   return static_cast<int>(tasks_.size()) - 1;
 }
@@ -98,11 +116,119 @@ void TaskRows::write_rows(const RowTask& t, pinocchio::Data& data, const Eigen::
       target.setZero();
       break;
     }
+    case RowKind::kCoMPolygon:  // an inequality: fill() writes it (write_polygon_rows)
+      throw std::logic_error("TaskRows: a CoM polygon's rows are written by fill");
+  }
+}
+
+namespace {
+
+// The convex hull of 2-D points, counter-clockwise (Andrew's monotone chain), without the corners
+// within `tol` [m] of the line through their neighbours: wbik.tasks.com_polygon_task.
+// convex_hull_2d, the same arithmetic in the same order.
+std::vector<Eigen::Vector2d> convex_hull(std::vector<Eigen::Vector2d> pts, double tol) {
+  std::sort(pts.begin(), pts.end(), [](const Eigen::Vector2d& a, const Eigen::Vector2d& b) {
+    return a[0] < b[0] || (a[0] == b[0] && a[1] < b[1]);
+  });
+  if (pts.size() <= 2) return pts;
+  auto cross = [](const Eigen::Vector2d& o, const Eigen::Vector2d& a, const Eigen::Vector2d& b) {
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]);
+  };
+  std::vector<Eigen::Vector2d> lower, upper;
+  for (const auto& p : pts) {
+    while (lower.size() >= 2 && cross(lower[lower.size() - 2], lower.back(), p) <= 0) lower.pop_back();
+    lower.push_back(p);
+  }
+  for (auto it = pts.rbegin(); it != pts.rend(); ++it) {
+    while (upper.size() >= 2 && cross(upper[upper.size() - 2], upper.back(), *it) <= 0)
+      upper.pop_back();
+    upper.push_back(*it);
+  }
+  lower.pop_back();
+  upper.pop_back();
+  lower.insert(lower.end(), upper.begin(), upper.end());
+  std::vector<Eigen::Vector2d>& hull = lower;
+  // Round-off leaves corners that lie on an edge (by 1e-16 m either way): dropped, so the
+  // polygon's edges are the same whichever way the round-off went.
+  size_t i = 0;
+  while (hull.size() > 3 && i < hull.size()) {
+    const size_t k = hull.size();
+    const auto& a = hull[(i + k - 1) % k];
+    const auto& b = hull[i];
+    const auto& c = hull[(i + 1) % k];
+    const double dx = c[0] - a[0], dy = c[1] - a[1];
+    if (cross(a, b, c) <= tol * std::sqrt(dx * dx + dy * dy)) {
+      hull.erase(hull.begin() + static_cast<std::ptrdiff_t>(i));
+      i = 0;
+    } else {
+      ++i;
+    }
+  }
+  return hull;
+}
+
+}  // namespace
+
+void TaskRows::write_polygon_rows(RowTask& t, Eigen::Ref<RowMatrix> rows,
+                                  Eigen::Ref<Eigen::VectorXd> lo, Eigen::Ref<Eigen::VectorXd> hi) {
+  SupportPolygon& s = t.polygon;
+  const auto c = static_cast<Eigen::Index>(t.selection.size());
+  Eigen::VectorXd key(2 + 5 * c);
+  key[0] = s.half_length;
+  key[1] = s.half_width;
+  for (Eigen::Index i = 0; i < c; ++i) {
+    const pinocchio::SE3& T = data_.oMf[static_cast<size_t>(t.selection[i])];
+    key.segment<3>(2 + 5 * i) = T.translation();
+    key[2 + 5 * i + 3] = T.rotation()(0, 0);
+    key[2 + 5 * i + 4] = T.rotation()(1, 0);
+  }
+  if (!(s.cached && key.size() == s.key.size() &&
+        (key - s.key).cwiseAbs().maxCoeff() <= s.recompute_tol)) {
+    std::vector<Eigen::Vector2d> pts;
+    const double cx[4] = {s.half_length, s.half_length, -s.half_length, -s.half_length};
+    const double cy[4] = {s.half_width, -s.half_width, -s.half_width, s.half_width};
+    for (Eigen::Index i = 0; i < c; ++i) {
+      const pinocchio::SE3& T = data_.oMf[static_cast<size_t>(t.selection[i])];
+      const auto& R = T.rotation();
+      const auto& p = T.translation();
+      for (int j = 0; j < 4; ++j)
+        pts.emplace_back(p[0] + R(0, 0) * cx[j] + R(0, 1) * cy[j],
+                         p[1] + R(1, 0) * cx[j] + R(1, 1) * cy[j]);
+    }
+    const std::vector<Eigen::Vector2d> V = convex_hull(std::move(pts), s.collinear_tol);
+    const auto k = static_cast<Eigen::Index>(V.size());
+    s.normals.resize(k, 2);
+    s.offsets.resize(k);
+    for (Eigen::Index i = 0; i < k; ++i) {
+      const Eigen::Vector2d e = V[static_cast<size_t>((i + 1) % k)] - V[static_cast<size_t>(i)];
+      const double norm = std::sqrt(e[1] * e[1] + e[0] * e[0]);
+      s.normals(i, 0) = e[1] / norm;
+      s.normals(i, 1) = -e[0] / norm;
+      s.offsets[i] = s.normals(i, 0) * V[static_cast<size_t>(i)][0] +
+                     s.normals(i, 1) * V[static_cast<size_t>(i)][1];
+    }
+    s.key = key;
+    s.cached = true;
+  }
+  // e_i = n_i^T c_xy - (h_i - margin), J_i = n_i^T Jcom_xy; padding rows e = -1, J = 0 (always
+  // held), so the QP keeps its shape; bounds gain (bound - e), open sides left infinite.
+  const auto k = s.offsets.size();
+  const double cxy[2] = {data_.com[0][0], data_.com[0][1]};
+  rows.setZero();
+  for (Eigen::Index i = 0; i < t.dim(); ++i) {
+    double e = -1.0;
+    if (i < k) {
+      e = (s.normals(i, 0) * cxy[0] + s.normals(i, 1) * cxy[1]) - (s.offsets[i] - s.margin);
+      rows.row(i) = s.normals(i, 0) * data_.Jcom.row(0) + s.normals(i, 1) * data_.Jcom.row(1);
+    }
+    const double l = s.lower[i], u = s.upper[i];
+    lo[i] = std::isinf(l) ? l : t.gain * (l - e);
+    hi[i] = std::isinf(u) ? u : t.gain * (u - e);
   }
 }
 
 void TaskRows::fill(const Eigen::Ref<const Eigen::VectorXd>& q, Eigen::Map<RowMatrix>& J,
-                    Eigen::Map<Eigen::VectorXd>& lo) {
+                    Eigen::Map<Eigen::VectorXd>& lo, Eigen::Map<Eigen::VectorXd>& hi) {
   q_ = q;
   // With a CoM task, one pass gives the joint Jacobians and the CoM's (this overload of
   // jacobianCenterOfMass is the one the library compiles; the other builds here for 30 s).
@@ -111,8 +237,13 @@ void TaskRows::fill(const Eigen::Ref<const Eigen::VectorXd>& q, Eigen::Map<RowMa
   else
     pinocchio::computeJointJacobians(model_, data_, q_);
   pinocchio::updateFramePlacements(model_, data_);
-  for (const auto& t : tasks_)
-    write_rows(t, data_, q_, J.middleRows(t.row, t.dim()), lo.segment(t.row, t.dim()));
+  for (auto& t : tasks_) {
+    if (t.inequality())
+      write_polygon_rows(t, J.middleRows(t.row, t.dim()), lo.segment(t.row, t.dim()),
+                         hi.segment(t.row, t.dim()));
+    else
+      write_rows(t, data_, q_, J.middleRows(t.row, t.dim()), lo.segment(t.row, t.dim()));
+  }
 }
 
 Eigen::VectorXd TaskRows::placement_error(const RowTask& t, const pinocchio::Data& data,

@@ -23,6 +23,19 @@ enum class RowKind : int {
   kPosture = 3,      // PostureTask / JointTask: selected rows of I, e = difference(q_t, q)
   kCoM = 4,          // CoMTask: Jcom, e = c - c_t
   kDamping = 5,      // DampingTask: I, e = 0
+  kCoMPolygon = 6,   // CoMPolygonTask: n_i^T Jcom_xy, e_i = n_i^T c_xy - (h_i - margin), e <= upper
+};
+
+// A support polygon's half-planes (CoMPolygonTask.halfplanes, the reference): the convex hull of
+// the soles' corners, kept until a contact moves by more than the recompute tolerance.
+struct SupportPolygon {
+  double half_length = 0.0, half_width = 0.0, margin = 0.0, recompute_tol = 0.0;
+  double collinear_tol = 0.0;  // a hull corner this close [m] to its neighbours' line is dropped
+  Eigen::VectorXd lower, upper;  // per row; +-inf where a side is open
+  bool cached = false;
+  Eigen::VectorXd key;  // foot size, then per contact its translation and rotation(0:2, 0)
+  Eigen::Matrix<double, Eigen::Dynamic, 2> normals;
+  Eigen::VectorXd offsets;
 };
 
 struct RowTask {
@@ -34,7 +47,9 @@ struct RowTask {
   pinocchio::SE3 goal = pinocchio::SE3::Identity();  // frame; position (translation); orientation
   Eigen::VectorXd q_goal;      // posture
   Eigen::Vector3d point = Eigen::Vector3d::Zero();   // CoM
+  SupportPolygon polygon;      // CoM polygon (its contact frames in `selection`)
   int dim() const;
+  bool inequality() const { return kind == RowKind::kCoMPolygon; }
 };
 
 // What TaskRows::refine returns: the step to return, each task's residual at q + dq, whether
@@ -54,9 +69,10 @@ class TaskRows {
   RowTask& task(size_t k) { return tasks_.at(k); }
   size_t size() const { return tasks_.size(); }
   const pinocchio::Model& model() const { return model_; }
-  // Kinematics at q, then every task's rows into J (row-major, nv columns) and lo.
+  // Kinematics at q, then every task's rows into J (row-major, nv columns) and lo (an
+  // equality's targets, an inequality's lower bounds), hi (an inequality's upper bounds).
   void fill(const Eigen::Ref<const Eigen::VectorXd>& q, Eigen::Map<RowMatrix>& J,
-            Eigen::Map<Eigen::VectorXd>& lo);
+            Eigen::Map<Eigen::VectorXd>& lo, Eigen::Map<Eigen::VectorXd>& hi);
   // The contact refinement of src/wbik/refinement.py for hard equality tasks `hard` (indices
   // of frame, position, orientation or posture tasks with gain > 0, their rows at q in J, lo
   // from fill): measure them at q + dq against their one-step targets, correct with the
@@ -74,6 +90,9 @@ class TaskRows {
   // (The kinematics functions take any vector, through make_const_ref.)
   void write_rows(const RowTask& t, pinocchio::Data& data, const Eigen::VectorXd& q,
                   Eigen::Ref<RowMatrix> rows, Eigen::Ref<Eigen::VectorXd> target);
+  // A CoM polygon's rows and bounds at the kinematics in data_ (CoM and its Jacobian computed).
+  void write_polygon_rows(RowTask& t, Eigen::Ref<RowMatrix> rows, Eigen::Ref<Eigen::VectorXd> lo,
+                          Eigen::Ref<Eigen::VectorXd> hi);
   // A task's error from the placements in `data` and q alone.
   Eigen::VectorXd placement_error(const RowTask& t, const pinocchio::Data& data,
                                   const Eigen::VectorXd& q);

@@ -218,8 +218,15 @@ class TaskRows:
     def __init__(self, model: bytes) -> None: ...
     def add(self, kind: int, frame: int, row: int, selection: list[int]) -> int: ...
     def set(self, k: int, gain: float, goal: NDArray[np.float64]) -> None: ...
+    def set_bounds(
+        self, k: int, lower: NDArray[np.float64], upper: NDArray[np.float64]
+    ) -> None: ...
     def fill(
-        self, q: NDArray[np.float64], J: NDArray[np.float64], lo: NDArray[np.float64]
+        self,
+        q: NDArray[np.float64],
+        J: NDArray[np.float64],
+        lo: NDArray[np.float64],
+        hi: NDArray[np.float64],
     ) -> None: ...
     def refine(
         self,

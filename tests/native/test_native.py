@@ -34,7 +34,7 @@ def test_the_native_model_is_pythons(name):
     high = np.clip(model.upperPositionLimit, -np.pi, np.pi)
     for _ in range(5):
         q = pin.normalize(model, rng.uniform(low, high))
-        rows.fill(q, J, lo)
+        rows.fill(q, J, lo, lo)
         pin.computeJointJacobians(model, data, q)
         pin.updateFramePlacements(model, data)
         for i, fid in enumerate(frames):
@@ -52,9 +52,9 @@ def test_native_inputs_are_checked():
     rows.add(0, 1, 0, [])
     J, lo = np.zeros((6, robot.nv)), np.zeros(6)
     with pytest.raises(ValueError, match="q needs nq entries"):
-        rows.fill(np.zeros(robot.model.nq + 1), J, lo)
+        rows.fill(np.zeros(robot.model.nq + 1), J, lo, lo)
     with pytest.raises(ValueError, match="rows end past J"):
-        rows.fill(robot.q_ref, J[:3], lo[:3])
+        rows.fill(robot.q_ref, J[:3], lo[:3], lo[:3])
     with pytest.raises(ValueError, match="meta"):
         native.ClosedForm(
             [2, 0, 0], 6, np.zeros((2, 0)), np.zeros((2, 0), np.int64), 1e-9, 1e-9, 1e-9, [0]

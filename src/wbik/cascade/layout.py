@@ -168,7 +168,7 @@ class RowLayout:
             for task, rows in zip(block.tasks, block.rows)
             if takes_native_rows(task)
         ]
-        self._native = NativeRows(placed, robot, self.arrays[:2]) if placed else None
+        self._native = NativeRows(placed, robot, self.arrays[:3]) if placed else None
         native_ids = {id(task) for task, _ in placed}
         for block in self._filled:
             block.leave_to_native(native_ids)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -19,8 +20,16 @@ if TYPE_CHECKING:
     from wbik.scenario.task_tables import TaskContext
 
 
-def convex_hull_2d(points: ArrayLike) -> np.ndarray:
-    """Vertices (k, 2) of the convex hull of ``points`` (n, 2), counter-clockwise."""
+#: A hull corner closer than this [m] to the line through its neighbours is dropped: feet side
+#: by side put sole corners on one line, where the sign of a round-off cross product would
+#: otherwise decide (the native rows, src/native/task_rows.cpp, use the same rule).
+COLLINEAR_TOL = 1e-9
+
+
+def convex_hull_2d(points: ArrayLike, tol: float = COLLINEAR_TOL) -> np.ndarray:
+    """Vertices (k, 2) of the convex hull of ``points`` (n, 2), counter-clockwise (Andrew's
+    monotone chain), without the corners within ``tol`` [m] of the line through their
+    neighbours."""
     pts = sorted(map(tuple, np.asarray(points, dtype=float)))
     if len(pts) <= 2:
         return np.array(pts)
@@ -38,7 +47,19 @@ def convex_hull_2d(points: ArrayLike) -> np.ndarray:
         while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
             upper.pop()
         upper.append(p)
-    return np.array(lower[:-1] + upper[:-1])
+    hull = lower[:-1] + upper[:-1]
+    # Round-off leaves corners that lie on an edge (by 1e-16 m either way): dropped, so the
+    # polygon's edges are the same whichever way the round-off went.
+    i = 0
+    while len(hull) > 3 and i < len(hull):
+        a, b, c = hull[i - 1], hull[i], hull[(i + 1) % len(hull)]
+        dx, dy = c[0] - a[0], c[1] - a[1]
+        if cross(a, b, c) <= tol * math.sqrt(dx * dx + dy * dy):
+            del hull[i]
+            i = 0
+        else:
+            i += 1
+    return np.array(hull)
 
 
 def _foot_size(context: TaskContext, value: Any, key: KeyPath) -> tuple[float, float]:
@@ -72,7 +93,8 @@ class CoMPolygonTask(Task):
     margin : float
         How far inside the polygon the CoM stays [m]; finite (negative grows the polygon).
     recompute_tolerance : float
-        Contact motion [m] that triggers a new polygon, finite and >= 0.
+        Contact motion [m] that triggers a new polygon, >= 0 (``inf``: the first polygon is
+        kept).
     upper : float or array
         The rows are ``e <= upper`` (default 0: the CoM inside the shrunk polygon).
     cost, gain, mask, lower, lm_damping, name
@@ -82,7 +104,7 @@ class CoMPolygonTask(Task):
     ------
     InvalidInputError
         On an empty ``contacts``, a non-finite or non-positive ``foot_size``, a non-finite
-        ``margin`` or ``recompute_tolerance``.
+        ``margin``, a NaN or negative ``recompute_tolerance``.
     """
 
     toml_kind = "com_polygon"
@@ -116,20 +138,10 @@ class CoMPolygonTask(Task):
                 f"CoMPolygonTask needs a list of contact frames (at least one), got {contacts!r}"
             )
         self.contacts = list(contacts)
-        self.foot_size = check_vector(
-            np.asarray(foot_size, dtype=float), 2, "CoMPolygonTask: foot_size (length, width)"
-        )
-        if np.any(self.foot_size <= 0):
-            raise InvalidInputError(
-                f"CoMPolygonTask: foot_size (length, width) must be > 0 (m), got "
-                f"{self.foot_size.tolist()}"
-            )
-        # The margin may be negative (a polygon grown beyond the soles), never NaN or infinite:
-        # a NaN margin would make every row NaN and drop the constraint.
-        self.margin = check_number(margin, "CoMPolygonTask: margin (m)")
-        self.recompute_tolerance = check_number(
-            recompute_tolerance, "CoMPolygonTask: recompute_tolerance (m)", minimum=0.0
-        )
+        self._goal: np.ndarray | None = None  # native_goal's array, rebuilt after a change
+        self.foot_size = foot_size  # (checked by its setter)
+        self.margin = margin
+        self.recompute_tolerance = recompute_tolerance
         self._cache_key: np.ndarray | None = None
         self._cache: tuple[np.ndarray, np.ndarray] | None = None
         self.dim = 4 * len(self.contacts)
@@ -142,10 +154,54 @@ class CoMPolygonTask(Task):
     def default_name(self) -> str:
         return f"CoMPolygonTask({', '.join(self.contacts)})"
 
+    @property
+    def foot_size(self) -> np.ndarray:
+        """Sole length and width [m] (read-only array; assign a new pair to change it)."""
+        return self._foot_size
+
+    @foot_size.setter
+    def foot_size(self, value: ArrayLike) -> None:
+        size = check_vector(
+            np.array(value, dtype=float), 2, "CoMPolygonTask: foot_size (length, width)"
+        )
+        if np.any(size <= 0):
+            raise InvalidInputError(
+                f"CoMPolygonTask: foot_size (length, width) must be > 0 (m), got {size.tolist()}"
+            )
+        size.flags.writeable = False
+        self._foot_size = size
+        self._goal = None
+
+    @property
+    def margin(self) -> float:
+        """How far inside the polygon the CoM stays [m]."""
+        return self._margin
+
+    @margin.setter
+    def margin(self, value: float) -> None:
+        # The margin may be negative (a polygon grown beyond the soles), never NaN or infinite:
+        # a NaN margin would make every row NaN and drop the constraint.
+        self._margin = check_number(value, "CoMPolygonTask: margin (m)")
+        self._goal = None
+
+    @property
+    def recompute_tolerance(self) -> float:
+        """Contact motion [m] that triggers a new polygon."""
+        return self._recompute_tolerance
+
+    @recompute_tolerance.setter
+    def recompute_tolerance(self, value: float) -> None:
+        # (inf: the first polygon is kept for good; NaN would never compare)
+        self._recompute_tolerance = check_number(
+            value, "CoMPolygonTask: recompute_tolerance (m)", minimum=0.0, finite=False
+        )
+        self._goal = None
+
     def bind(self, robot: Robot) -> None:
         super().bind(robot)
         self._fids = [robot.frame_id(f) for f in self.contacts]
         self._cache_key = None
+        self._goal = None
 
     def set_contacts(self, contacts: list[str]) -> None:
         """Change the frames in contact (same count keeps the QP shape; rows are padded)."""
@@ -159,11 +215,15 @@ class CoMPolygonTask(Task):
         """Support polygon vertices (k, 2), counter-clockwise, in world x-y [m]."""
         self.ensure_bound(configuration)
         hl, hw = self.foot_size / 2
-        corners = np.array([[hl, hw, 0], [hl, -hw, 0], [-hl, -hw, 0], [-hl, hw, 0]])
+        cx = np.array([hl, hl, -hl, -hl])
+        cy = np.array([hw, -hw, -hw, hw])
         pts = []
         for fid in self._fids:
             T = configuration.data.oMf[fid]
-            pts.append((corners @ T.rotation.T + T.translation)[:, :2])
+            R, p = T.rotation, T.translation
+            # Term by term, as the native rows compute them (the same rounding).
+            pts.append(np.column_stack([p[0] + R[0, 0] * cx + R[0, 1] * cy,
+                                        p[1] + R[1, 0] * cx + R[1, 1] * cy]))  # fmt: skip
         return convex_hull_2d(np.vstack(pts))
 
     def halfplanes(self, configuration: Configuration) -> tuple[np.ndarray, np.ndarray]:
@@ -171,7 +231,8 @@ class CoMPolygonTask(Task):
         self.ensure_bound(configuration)
         oMf = configuration.data.oMf
         key = np.concatenate(
-            [np.concatenate([oMf[f].translation, oMf[f].rotation[:2, 0]]) for f in self._fids]
+            [self.foot_size / 2]
+            + [np.concatenate([oMf[f].translation, oMf[f].rotation[:2, 0]]) for f in self._fids]
         )
         if (
             self._cache_key is not None
@@ -182,9 +243,23 @@ class CoMPolygonTask(Task):
         V = self.polygon(configuration)
         edges = np.roll(V, -1, axis=0) - V
         normals = np.column_stack([edges[:, 1], -edges[:, 0]])
-        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-        self._cache_key, self._cache = key, (normals, np.einsum("ij,ij->i", normals, V))
+        normals /= np.sqrt(normals[:, 0] * normals[:, 0] + normals[:, 1] * normals[:, 1])[:, None]
+        offsets = normals[:, 0] * V[:, 0] + normals[:, 1] * V[:, 1]
+        self._cache_key, self._cache = key, (normals, offsets)
         return self._cache
+
+    def native_goal(self) -> np.ndarray:
+        """What the native rows read each step (``src/native/bind_task_rows.cpp``): the sole's
+        half length and width, the margin, the recompute and collinear tolerances, the contact
+        frames' ids."""
+        if self._goal is None:
+            if not self._fids:
+                raise InvalidInputError(f"{self.name}: not bound to a robot yet")
+            hl, hw = self.foot_size / 2
+            self._goal = np.array(
+                [hl, hw, self.margin, self.recompute_tolerance, COLLINEAR_TOL, *self._fids], float
+            )
+        return self._goal
 
     def compute_error_and_jacobian(
         self, configuration: Configuration
