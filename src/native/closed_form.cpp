@@ -123,66 +123,95 @@ ClosedForm::~ClosedForm() = default;
 
 void ClosedForm::set_level_qp(const LevelQPSettings& settings, double relax) {
   qp_settings_ = std::make_unique<LevelQPSettings>(settings);
-  if (!level_qp_) level_qp_ = std::make_unique<LevelQP>();
+  if (level_qps_.empty())
+    for (int k = 0; k < L_; ++k) level_qps_.push_back(std::make_unique<LevelQP>());
   relax_ = relax;
 }
 
 void ClosedForm::reset_level_qp() {
-  if (level_qp_) level_qp_->reset();
+  for (auto& qp : level_qps_) qp->reset();
 }
 
-bool ClosedForm::last_level_qp(int k, const Eigen::VectorXd& r, double eps_k, double added_k,
-                               const MapVectorOut& lb, const MapVectorOut& ub,
-                               const MapRowMatrix& J, double eps, Eigen::VectorXd& x,
-                               int& iterations) {
-  // wbik.cascade.level_qp.solve_level_qp for the last level, in the free space z below the
-  // levels above (x = x_base + N z; N = I without them, the box then the QP's box): H is the
-  // level's Gram matrix (G_) plus its damping, g = -C_ r, every level above held.
-  const int n = n_, m = m_, d = n - m;
-  qH_ = G_.selfadjointView<Eigen::Lower>();
-  // The proximal damping floored so that H stays definite, then smoothing's (on the whole free
-  // space: the level spans it), as the reference adds them.
-  qH_.diagonal().array() += std::max(eps_k, 1e-12) + added_k;
-  qg_ = -(C_ * r);
+bool ClosedForm::level_qp(int k, const Eigen::VectorXd& r, double eps_k, double added_k,
+                          const MapVectorOut& lb, const MapVectorOut& ub, const MapRowMatrix& J,
+                          const MapVector& w, double eps, Eigen::VectorXd& x, int& iterations) {
+  // wbik.cascade.level_qp.solve_level_qp in the increments z from x_base_ (the reference's
+  // whole-space case solves for x itself: the same QP, shifted), slacks s after z.
+  const int n = n_;
+  const Eigen::Index a = eq_off_[k], rows = eq_off_[k + 1] - a, d = n - a;
+  // Level 0's inequality rows are the hard rows, "above" it; a later level's own rows get slacks.
+  const Eigen::Index own0 = k == 0 ? in_off_[1] : in_off_[k];
+  const Eigen::Index own1 = k == 0 ? in_off_[1] : in_off_[k + 1];
+  const Eigen::Index mi = own1 - own0, r0 = in_off_[0], above = own0 - r0, nz = d + mi;
+  const bool box = a == 0;
+  qH_.setZero(nz, nz);
+  qg_.setZero(nz);
+  if (rows > 0) {
+    // The level's weighted rows in the QP's coordinates, transposed (d x rows): those of Q's
+    // free columns (P holds every level's rows in the basis Q), or of x itself (no rows above).
+    if (box)
+      qMt_ = WA_.middleRows(a, rows).transpose();
+    else
+      qMt_ = P_.block(a, a, d, rows);
+    gram(qMt_, qG_);
+    qH_.topLeftCorner(d, d) = qG_.selfadjointView<Eigen::Lower>();
+    qg_.head(d).noalias() = -(qMt_ * r);
+  }
+  // The proximal damping floored so that H stays definite, then smoothing's on the level's row
+  // space: the whole free space for the last level (its closed form spans it), the level's own
+  // columns of Q otherwise.
+  qH_.diagonal().head(d).array() += std::max(eps_k, 1e-12);
+  if (added_k > 0.0) {
+    if (k == last_) {
+      qH_.diagonal().head(d).array() += added_k;
+    } else if (!box) {  // the level's own columns are the free space's first ones
+      qH_.diagonal().head(rows).array() += added_k;
+    } else {  // in x: added B B^T, B the level's own columns of Q
+      qMt_ = Eigen::MatrixXd::Identity(n, n).middleCols(a, rows);
+      qMt_.applyOnTheLeft(qr_.householderQ());
+      qH_.topLeftCorner(n, n).noalias() += added_k * qMt_ * qMt_.transpose();
+    }
+  }
+  for (Eigen::Index i = 0; i < mi; ++i) qH_(d + i, d + i) = std::max(w[own0 + i] * w[own0 + i], 1e-12);
   const double scale = qH_.diagonal().maxCoeff();
   if (scale > 0.0) {
     qH_ /= scale;
     qg_ /= scale;
   }
-  const auto r0 = in_off_[0], r1 = in_off_[k];  // the inequality rows above (hard ones first)
-  const Eigen::Index above = r1 - r0;
-  const bool box = m == 0;
+  const double inf = std::numeric_limits<double>::infinity();
   if (box) {
-    // x_base = 0 here: no equality rows above moved it.
-    qC_.resize(above, n);
-    qlo_.resize(above);
-    qhi_.resize(above);
+    // Rows above (held at x_base_: relative bounds admit z = 0), then the level's own rows.
+    qC_.setZero(above + mi, nz);
+    qlo_.resize(above + mi);
+    qhi_.resize(above + mi);
     for (Eigen::Index i = 0; i < above; ++i) {
-      qC_.row(i) = J.row(r0 + i);
+      qC_.row(i).head(n) = J.row(r0 + i);
       const double c = J.row(r0 + i).dot(x_base_);
-      qlo_[i] = std::min(lo_w_[r0 + i], c);
-      qhi_[i] = std::max(hi_w_[r0 + i], c);
+      qlo_[i] = std::min(lo_w_[r0 + i], c) - c;
+      qhi_[i] = std::max(hi_w_[r0 + i], c) - c;
     }
-    qbox_lo_ = lb - x_base_;
-    qbox_hi_ = ub - x_base_;
+    qbox_lo_.setConstant(nz, -inf);
+    qbox_hi_.setConstant(nz, inf);
+    qbox_lo_.head(n) = lb - x_base_;
+    qbox_hi_.head(n) = ub - x_base_;
   } else {
     N_ = Eigen::MatrixXd::Identity(n, n).rightCols(d);
     N_.applyOnTheLeft(qr_.householderQ());
     Eigen::Index nb = 0;
     for (int i = 0; i < n; ++i) nb += std::isfinite(lb[i]) || std::isfinite(ub[i]);
-    qC_.resize(nb + above, d);
-    qlo_.resize(nb + above);
-    qhi_.resize(nb + above);
+    qC_.setZero(nb + above + mi, nz);
+    qlo_.resize(nb + above + mi);
+    qhi_.resize(nb + above + mi);
     // z = 0 (x_base) must be feasible exactly, and a degenerate vertex is relaxed by relax_.
     for (int i = 0, row = 0; i < n; ++i) {
       if (!(std::isfinite(lb[i]) || std::isfinite(ub[i]))) continue;
-      qC_.row(row) = N_.row(i);
+      qC_.row(row).head(d) = N_.row(i);
       qlo_[row] = std::min(lb[i] - x_base_[i], 0.0) - relax_;
       qhi_[row] = std::max(ub[i] - x_base_[i], 0.0) + relax_;
       ++row;
     }
     for (Eigen::Index i = 0; i < above; ++i) {
-      qC_.row(nb + i) = J.row(r0 + i) * N_;
+      qC_.row(nb + i).head(d).noalias() = J.row(r0 + i) * N_;
       const double c = J.row(r0 + i).dot(x_base_);
       qlo_[nb + i] = std::min(lo_w_[r0 + i] - c, 0.0) - relax_;
       qhi_[nb + i] = std::max(hi_w_[r0 + i] - c, 0.0) + relax_;
@@ -190,15 +219,27 @@ bool ClosedForm::last_level_qp(int k, const Eigen::VectorXd& r, double eps_k, do
     qbox_lo_.resize(0);
     qbox_hi_.resize(0);
   }
+  // The level's own rows, relaxed by their slacks: lo <= C (x_base + N z) - s <= hi.
+  const Eigen::Index own_row = qC_.rows() - mi;
+  for (Eigen::Index i = 0; i < mi; ++i) {
+    if (box)
+      qC_.row(own_row + i).head(n) = J.row(own0 + i);
+    else
+      qC_.row(own_row + i).head(d).noalias() = J.row(own0 + i) * N_;
+    qC_(own_row + i, d + i) = -1.0;
+    const double c = J.row(own0 + i).dot(x_base_);
+    qlo_[own_row + i] = lo_w_[own0 + i] - c;
+    qhi_[own_row + i] = hi_w_[own0 + i] - c;
+  }
   LevelQPSettings settings = *qp_settings_;
   settings.eps = eps;
-  if (!level_qp_->solve(qH_, qg_, qC_, qlo_, qhi_, box, qbox_lo_, qbox_hi_, settings, qz_,
-                        iterations))
+  if (!level_qps_[static_cast<size_t>(k)]->solve(qH_, qg_, qC_, qlo_, qhi_, box, qbox_lo_,
+                                                 qbox_hi_, settings, qz_, iterations))
     return false;
   if (box)
-    x = qz_;
+    x = x_base_ + qz_.head(n);
   else
-    x = x_base_ + N_ * qz_;
+    x = x_base_ + N_ * qz_.head(d);
   x = x.cwiseMax(lb).cwiseMin(ub);
   return true;
 }
@@ -317,7 +358,7 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
   added.setZero();
   trusted.setZero();
   qp_iters.setConstant(-1);
-  const bool native_qp = params.size() > 7 && params[6] != 0.0 && level_qp_ != nullptr;
+  const bool native_qp = params.size() > 7 && params[6] != 0.0 && !level_qps_.empty();
   const bool trust = params[5] != 0.0;
   Eigen::Index seg_start = 0;
   const Smoothing sm{params[3], params[4]};
@@ -370,10 +411,14 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
   xq.setZero(n);
   for (int k = 0; k <= last_; ++k) {
     const auto a = eq_off_[k], b = eq_off_[k + 1];
+    xq_base_ = xq;  // where the level starts (its QP's z = 0)
+    x_base_ = x;
+    r_level_.resize(0);
     if (b > a) {
       const auto rows = b - a;
-      const Eigen::VectorXd r = m > 0 ? Eigen::VectorXd(wb_.segment(a, rows) - P_.middleCols(a, rows).transpose() * xq)
-                                      : Eigen::VectorXd(wb_.segment(a, rows) - WA_.middleRows(a, rows) * x);
+      r_level_ = m > 0 ? Eigen::VectorXd(wb_.segment(a, rows) - P_.middleCols(a, rows).transpose() * xq)
+                       : Eigen::VectorXd(wb_.segment(a, rows) - WA_.middleRows(a, rows) * x);
+      const Eigen::VectorXd& r = r_level_;
       if (k < last_) {
         // The level's rows in its own columns: C^T = Q_k^T (W_k A_k)^T, a diagonal block of R.
         C_ = P_.block(a, a, rows, rows);  // kept in C_ for rule 3, not copied again
@@ -388,8 +433,6 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
         H_.diagonal().array() += eps[k] + added[k];
         llt_.compute(H_);
         if (llt_.info() != Eigen::Success) return k;
-        xq_base_ = xq;
-        x_base_ = x;
         xq.segment(a, rows) += llt_.solve(Ct * r);
         ranks[k] = rows;
         seg_start = a;
@@ -428,9 +471,6 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
           high = d0.maxCoeff();
         }
         if (low * low <= 1e-6 * std::max(high * high, ref * ref)) return k;
-        xq_base_ = xq;
-        x_base_ = x;
-        r_last_ = r;
         xq.tail(d) += llt_.solve(Mt * r);
         ranks[k] = d;  // well conditioned on the whole free space (checked above)
         seg_start = m;
@@ -451,12 +491,17 @@ int ClosedForm::solve(const MapRowMatrix& J, const MapVector& lo, const MapVecto
       }
     }
     if (!feasible(x, lb, ub, J, static_cast<int>(in_off_[0]), static_cast<int>(in_off_[k + 1]))) {
-      // The last level, stopped by the box or the rows above (none of its own): its QP.
+      // Stopped by the box, the rows above or its own: the level's QP, from where it started.
       int iterations = 0;
-      if (!(native_qp && k == last_ && in_off_[k + 1] == in_off_[k] && eq_off_[k + 1] > eq_off_[k] &&
-            last_level_qp(k, r_last_, eps[k], added[k], lb, ub, J, params[7], x, iterations)))
+      if (!(native_qp &&
+            level_qp(k, r_level_, eps[k], added[k], lb, ub, J, w, params[7], x, iterations)))
         return kInfeasible - k;
       qp_iters[k] = iterations;
+      // The levels below go on from the QP's answer, in the basis Q.
+      if (m > 0)
+        xq.noalias() = qr_.householderQ().adjoint() * x;
+      else
+        xq = x;
     }
     if (0 < k && k < last_) {
       for (auto i = in_off_[k]; i < in_off_[k + 1]; ++i) {

@@ -65,19 +65,19 @@ class ClosedForm {
   ClosedForm(const std::vector<int64_t>& meta, int nv, DefaultBox box, Tolerances tol,
              std::vector<int64_t> task_off);
   ~ClosedForm();
-  // The native QP of the last level (level_qp.hpp) with these settings, and the relaxation of
-  // its frozen rows and bounds (wbik.cascade.records.DEGENERACY_RELAX).
+  // The native level QPs (level_qp.hpp) with these settings, and the relaxation of their frozen
+  // rows and bounds (wbik.cascade.records.DEGENERACY_RELAX).
   void set_level_qp(const LevelQPSettings& settings, double relax);
-  // Forget the level QP's warm start.
+  // Forget the level QPs' warm starts.
   void reset_level_qp();
 
   // The cascade at one step. `params` = [write box (0/1), dt scale, margin, smoothing
-  // threshold, smoothing null_space, trust region on (0/1), native QP of the last level (0/1),
-  // its ProxQP eps]; x, ranks, sigma, added, trusted (rule 3 acted on the level) and qp_iters
-  // (the native QP's iterations on a level it solved, else -1) are outputs. When the last
-  // level's closed form leaves the box or the rows above and the native QP is on, that level
-  // (without inequality rows of its own) goes to it, and the code is kDone when its answer
-  // certifies (else kInfeasible - last, as without it). sigma[k] is level
+  // threshold, smoothing null_space, trust region on (0/1), native level QPs (0/1), their
+  // ProxQP eps]; x, ranks, sigma, added, trusted (rule 3 acted on the level) and qp_iters (the
+  // native QP's iterations on a level it solved, else -1) are outputs. When a level's closed
+  // form leaves the box, the rows above or its own inequality rows and the native QPs are on,
+  // the level goes to its QP, and the cascade goes on from its answer when that certifies
+  // (else the code is kInfeasible - k, as without them). sigma[k] is level
   // k's smallest projected singular value of a task over its largest row cost (levels 1..,
   // -1 where not computed), added[k] the damping smoothing rules 1 and 2 added to it
   // (wbik.cascade.smoothing). Returns the code; `outside` says the box found a joint outside.
@@ -96,12 +96,14 @@ class ClosedForm {
  private:
   bool feasible(const Eigen::VectorXd& x, const MapVectorOut& lb, const MapVectorOut& ub,
                 const MapRowMatrix& J, int start, int stop) const;
-  // The last level k's QP in the free space below the levels above (x_base_ their step, r the
-  // level's weighted residual there, its damping and smoothing's): x on success, with the
-  // iterations.
-  bool last_level_qp(int k, const Eigen::VectorXd& r, double eps_k, double added_k,
-                     const MapVectorOut& lb, const MapVectorOut& ub, const MapRowMatrix& J,
-                     double eps, Eigen::VectorXd& x, int& iterations);
+  // Level k's QP (wbik.cascade.level_qp.solve_level_qp) in the free space the levels above leave
+  // (x = x_base_ + N z, N = Q[:, eq_off_[k]:]; the whole space, with the box as the QP's box,
+  // when no equality rows are above), its own inequality rows relaxed by slacks: x on success,
+  // with the iterations. r is the level's weighted residual at x_base_, eps_k its damping,
+  // added_k smoothing's on the level's row space.
+  bool level_qp(int k, const Eigen::VectorXd& r, double eps_k, double added_k,
+                const MapVectorOut& lb, const MapVectorOut& ub, const MapRowMatrix& J,
+                const MapVector& w, double eps, Eigen::VectorXd& x, int& iterations);
   // Rule 3 for the level whose rows in its own coordinates are C_ (increment starting at
   // xq_base_[seg]): the extra damping found, with xq and x set to the damped step.
   double trust_region(const Eigen::VectorXd& r, double lam0, const MapVectorOut& lb,
@@ -120,12 +122,13 @@ class ClosedForm {
   Eigen::MatrixXd WAt_, P_;
   Eigen::MatrixXd G_, H_, H0_;  // a level's Gram matrix (lower triangle), damped, undamped
   Eigen::LLT<Eigen::MatrixXd> llt_, llt0_;
-  // The last level's native QP (null until set_level_qp) and its buffers.
-  std::unique_ptr<LevelQP> level_qp_;
+  // The native level QPs, one per level (warm-started from its own last solve; none until
+  // set_level_qp), and their buffers.
+  std::vector<std::unique_ptr<LevelQP>> level_qps_;
   std::unique_ptr<LevelQPSettings> qp_settings_;
   double relax_ = 0.0;
-  Eigen::VectorXd r_last_, qg_, qlo_, qhi_, qbox_lo_, qbox_hi_, qz_;
-  Eigen::MatrixXd qH_, N_;
+  Eigen::VectorXd r_level_, qg_, qlo_, qhi_, qbox_lo_, qbox_hi_, qz_;
+  Eigen::MatrixXd qH_, qG_, qMt_, N_;
   RowMatrix qC_;
   Eigen::HouseholderQR<Eigen::MatrixXd> qr_;
 };

@@ -82,12 +82,13 @@ bool LevelQP::solve(const Eigen::MatrixXd& H, const Eigen::VectorXd& g, const Ro
       m.hi_all[r] = box_hi[i];
       ++r;
     }
-  // A solved answer whose polished point certifies, from the warm start (retried cold once
-  // when ProxQP does not solve from it, as the Python backend does). Anything else (not solved,
-  // a polish that only the reference decides, or rejects) goes to the Python path, whose report
-  // says what happened there.
+  // A solved answer whose polished point certifies, from the warm start, else cold (once), as
+  // wbik.cascade.level_qp.solve_certified asks: a warm start from another step's active set can
+  // stall ProxQP, or end on a point whose polish fails, where a cold start does neither.
+  // Anything else (not solved, a polish that only the reference decides, or rejects) goes to the
+  // Python path, whose report says what happened there.
   try {
-    const bool fresh = !m.qp || m.n != n || m.n_in != n_in || m.box != box;
+    bool fresh = !m.qp || m.n != n || m.n_in != n_in || m.box != box;
     if (fresh) {
       init();
     } else if (box) {
@@ -95,32 +96,34 @@ bool LevelQP::solve(const Eigen::MatrixXd& H, const Eigen::VectorXd& g, const Ro
     } else {
       m.qp->update(H, g, proxsuite::nullopt, proxsuite::nullopt, Copt, lopt, hopt);
     }
-    m.qp->solve();
-    bool solved = m.qp->results.info.status == pq::QPSolverOutput::PROXQP_SOLVED;
-    if (!solved && !fresh) {  // a warm start can stall where a cold one solves: once, cold
-      init();
+    for (;;) {
       m.qp->solve();
-      solved = m.qp->results.info.status == pq::QPSolverOutput::PROXQP_SOLVED;
+      const auto& res = m.qp->results;
+      // (the iterations of the solve that answered, as the Python backend reports them)
+      iterations = static_cast<int>(res.info.iter);
+      const bool solved = res.info.status == pq::QPSolverOutput::PROXQP_SOLVED;
+      if (solved && res.x.allFinite()) {
+        // The multipliers of the rows, then of the box's finite bounds.
+        m.duals.resize(n_in + nb);
+        m.duals.head(n_in) = res.z.head(n_in);
+        for (Eigen::Index i = 0, r = n_in; box && i < n; ++i)
+          if (std::isfinite(box_lo[i]) || std::isfinite(box_hi[i])) m.duals[r++] = res.z[n_in + i];
+        m.x0 = res.x;
+        const MapRowMatrix Hm(H.data(), n, n);  // symmetric: its row-major view is itself
+        const MapRowMatrix Cm(m.C_all.data(), m.C_all.rows(), n);
+        const PolishCode code =
+            wbik::polish(Hm, MapVector(g.data(), n), Cm, MapVector(m.lo_all.data(), n_in + nb),
+                         MapVector(m.hi_all.data(), n_in + nb), MapVector(m.x0.data(), n),
+                         MapVector(m.duals.data(), n_in + nb), s.polish, m.out);
+        if (code == PolishCode::kCertified) {
+          z = m.out;
+          return true;
+        }
+      }
+      if (fresh) return false;
+      init();  // once, cold
+      fresh = true;
     }
-    // (the iterations of the solve that answered, as the Python backend reports them)
-    iterations = static_cast<int>(m.qp->results.info.iter);
-    const auto& res = m.qp->results;
-    if (!solved || !res.x.allFinite()) return false;
-    // The multipliers of the rows, then of the box's finite bounds.
-    m.duals.resize(n_in + nb);
-    m.duals.head(n_in) = res.z.head(n_in);
-    for (Eigen::Index i = 0, r = n_in; box && i < n; ++i)
-      if (std::isfinite(box_lo[i]) || std::isfinite(box_hi[i])) m.duals[r++] = res.z[n_in + i];
-    m.x0 = res.x;
-    const MapRowMatrix Hm(H.data(), n, n);  // symmetric: its row-major view is itself
-    const MapRowMatrix Cm(m.C_all.data(), m.C_all.rows(), n);
-    const PolishCode code =
-        wbik::polish(Hm, MapVector(g.data(), n), Cm, MapVector(m.lo_all.data(), n_in + nb),
-                     MapVector(m.hi_all.data(), n_in + nb), MapVector(m.x0.data(), n),
-                     MapVector(m.duals.data(), n_in + nb), s.polish, m.out);
-    if (code != PolishCode::kCertified) return false;
-    z = m.out;
-    return true;
   } catch (const std::exception&) {  // ProxSuite's checks: the Python path decides
     m.qp.reset();
     return false;

@@ -6,12 +6,67 @@
 #include <Eigen/QR>
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <vector>
 
 namespace wbik {
 namespace {
 
 using Mask = std::vector<char>;
+
+// min |M y - b| over y >= 0 by Lawson and Hanson's active-set method (the problem
+// scipy.optimize.nnls solves for the reference): the residual norm, or +inf when it runs past
+// max_iter inner steps.
+double nnls_residual(const Eigen::MatrixXd& M, const Eigen::VectorXd& b, int max_iter) {
+  const Eigen::Index k = M.cols();
+  Eigen::VectorXd y = Eigen::VectorXd::Zero(k), z(k);
+  Mask passive(static_cast<size_t>(k), 0);
+  const double tol = 10.0 * std::numeric_limits<double>::epsilon() *
+                     (M.size() ? M.cwiseAbs().colwise().sum().maxCoeff() : 0.0) *
+                     static_cast<double>(std::max<Eigen::Index>(M.rows(), k));
+  // The least squares on the passive columns, zero elsewhere.
+  auto solve_passive = [&]() {
+    std::vector<Eigen::Index> cols;
+    for (Eigen::Index j = 0; j < k; ++j)
+      if (passive[j]) cols.push_back(j);
+    Eigen::MatrixXd Mp(M.rows(), static_cast<Eigen::Index>(cols.size()));
+    for (size_t c = 0; c < cols.size(); ++c) Mp.col(static_cast<Eigen::Index>(c)) = M.col(cols[c]);
+    const Eigen::VectorXd zp = Mp.colPivHouseholderQr().solve(b);
+    z.setZero();
+    for (size_t c = 0; c < cols.size(); ++c) z[cols[c]] = zp[static_cast<Eigen::Index>(c)];
+  };
+  int iterations = 0;
+  for (;;) {
+    const Eigen::VectorXd w = M.transpose() * (b - M * y);
+    Eigen::Index best = -1;
+    for (Eigen::Index j = 0; j < k; ++j)
+      if (!passive[j] && w[j] > tol && (best < 0 || w[j] > w[best])) best = j;
+    if (best < 0) break;  // the KKT conditions hold
+    passive[best] = 1;
+    for (;;) {
+      if (++iterations > max_iter) return std::numeric_limits<double>::infinity();
+      solve_passive();
+      bool positive = true;
+      for (Eigen::Index j = 0; j < k; ++j)
+        if (passive[j] && z[j] <= 0.0) positive = false;
+      if (positive) {
+        y = z;
+        break;
+      }
+      // Step from y towards z until a passive entry reaches zero; it leaves the passive set.
+      double alpha = std::numeric_limits<double>::infinity();
+      for (Eigen::Index j = 0; j < k; ++j)
+        if (passive[j] && z[j] <= 0.0) alpha = std::min(alpha, y[j] / (y[j] - z[j]));
+      y += alpha * (z - y);
+      for (Eigen::Index j = 0; j < k; ++j)
+        if (passive[j] && std::abs(y[j]) <= tol) {
+          passive[j] = 0;
+          y[j] = 0.0;
+        }
+    }
+  }
+  return (M * y - b).norm();
+}
 
 // The equality-constrained optimum on the rows at_lo | at_hi, and whether it certifies.
 PolishCode solve_on_active(const MapRowMatrix& H, const MapVector& g, const MapRowMatrix& C,
@@ -83,11 +138,28 @@ PolishCode solve_on_active(const MapRowMatrix& H, const MapVector& g, const MapR
     return grad.cwiseAbs().maxCoeff() <= tol.kkt_rtol * gs ? PolishCode::kCertified
                                                             : PolishCode::kRejected;
   }
+  const double scale = 1.0 + (g.size() ? g.cwiseAbs().maxCoeff() : 0.0) +
+                       H.cwiseAbs().maxCoeff() * (1.0 + x.cwiseAbs().maxCoeff());
+  const double limit = tol.kkt_rtol * scale * std::sqrt(static_cast<double>(n));
   // The reference's non-negative least squares grad = sum lambda_i n_i (n_i = C_i at lo,
-  // -C_i at hi) is decided here when the active rows are independent: the least-squares
-  // multipliers mu of grad = Ca' mu are unique; nnls's residual lies between theirs and that of
-  // mu with its wrong-signed entries cut to zero.
-  if (rank < k || both) return PolishCode::kUndecided;
+  // -C_i at hi, a row active at both ends in both columns).
+  auto nnls_decides = [&]() {
+    Eigen::Index cols = 0;
+    for (Eigen::Index i : rows) cols += (at_lo[i] ? 1 : 0) + (at_hi[i] ? 1 : 0);
+    Eigen::MatrixXd Mn(n, cols);
+    Eigen::Index c = 0;
+    for (Eigen::Index i : rows)
+      if (at_lo[i]) Mn.col(c++) = C.row(i).transpose();
+    for (Eigen::Index i : rows)
+      if (at_hi[i]) Mn.col(c++) = -C.row(i).transpose();
+    const double resid = nnls_residual(Mn, grad, 50 * static_cast<int>(cols + 1));
+    if (!std::isfinite(resid)) return PolishCode::kUndecided;  // (out of iterations)
+    return resid <= limit ? PolishCode::kCertified : PolishCode::kRejected;
+  };
+  // Decided at once when the active rows are independent: the least-squares multipliers mu of
+  // grad = Ca' mu are unique, and nnls's residual lies between theirs and that of mu with its
+  // wrong-signed entries cut to zero; by the non-negative least squares otherwise.
+  if (rank < k || both) return nnls_decides();
   const auto& perm = qr.colsPermutation().indices();
   const Eigen::VectorXd qg = qr.householderQ().transpose() * grad;
   const Eigen::VectorXd mu_p =
@@ -99,12 +171,9 @@ PolishCode solve_on_active(const MapRowMatrix& H, const MapVector& g, const MapR
     const double lambda = low ? mu[j] : -mu[j];
     mu_cut[j] = lambda > 0.0 ? mu[j] : 0.0;
   }
-  const double scale = 1.0 + (g.size() ? g.cwiseAbs().maxCoeff() : 0.0) +
-                       H.cwiseAbs().maxCoeff() * (1.0 + x.cwiseAbs().maxCoeff());
-  const double limit = tol.kkt_rtol * scale * std::sqrt(static_cast<double>(n));
   if ((CaT * mu - grad).norm() > limit) return PolishCode::kRejected;
   if ((CaT * mu_cut - grad).norm() <= limit) return PolishCode::kCertified;
-  return PolishCode::kUndecided;
+  return nnls_decides();
 }
 
 }  // namespace

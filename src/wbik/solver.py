@@ -77,7 +77,7 @@ class Solver:
         level then keeps the levels above's optimum: ``"degraded"``).
     jit : bool
         Take the native path (:mod:`wbik.cascade.native_step`, C++): the rows, the closed forms
-        and, with ProxQP, the last level's QP in one call when they hold (the common step), the
+        and, with ProxQP, the level QPs in one call when they hold (the common step), the
         same step as the NumPy cascade without its per-operation cost; the NumPy cascade takes
         over from the first level they do not settle. ``False`` runs the NumPy cascade and the
         tasks' Python rows only (the reference). Needs ``shortcut``.
@@ -191,8 +191,8 @@ class Solver:
         self._layout.use_native_rows(robot)
         self._compiled = CompiledCascade(self._layout, robot)
         self._compiled_applies = self._compiled.applies  # (the layout's shape decides)
-        # With ProxQP polished (the default), a last level that the box stops is solved
-        # natively too; any other backend, or an instrumented one, keeps its Python QP.
+        # With ProxQP polished (the default), the level QPs are solved natively too; any other
+        # backend, or an instrumented one, keeps its Python QPs.
         self._native_proxqp = self.qp == "proxqp" and self.backend_factory is None
         self._refinement = ContactRefinement(*self._layout.hard, self._layout.native_rows)
         self._lb = np.empty(n)

@@ -430,3 +430,94 @@ def test_a_python_task_with_non_finite_rows_is_named(calls):
         with pytest.raises(wbik.InvalidInputError, match="'broken' produced non-finite rows"):
             wbik.Solver(stack, jit=jit).step(conf, DT)
     assert calls, "the native step did not run"
+
+
+def _upper_level_case(case: str):
+    """A stack whose level above the last needs its QP most steps, and the hand's target."""
+    if case == "ur5-hand-above-posture":
+        robot = wbik.load_robot("ur5")
+        conf = wbik.Configuration(robot)
+        hand = wbik.PositionTask(robot.frame("end_effectors"))
+        posture = wbik.PostureTask(cost=0.1)
+        posture.set_target(robot.q_ref)
+        stack = wbik.Stack([[hand], [posture]])
+        start = conf.frame_pose(hand.frame).translation + [0.3, 0.3, -0.4]
+        return conf, stack, hand, start
+    robot = wbik.load_robot("talos")
+    conf = wbik.Configuration(robot)
+    feet = [wbik.FrameTask(f) for f in robot.frames["feet"]]
+    for foot in feet:
+        foot.set_target_from_configuration(conf)
+    polygon = wbik.CoMPolygonTask(robot.frames["feet"], margin=0.02)
+    hand = wbik.PositionTask(robot.frame("end_effectors"))
+    torso = wbik.OrientationTask(robot.frame("torso"))
+    torso.set_target_from_configuration(conf)
+    posture = wbik.PostureTask(cost=0.1)
+    posture.set_target(robot.q_ref)
+    stack = wbik.Stack(hard=feet, levels=[[polygon, hand], [torso], [posture]])
+    # far forward and low: the CoM follows the hand to the polygon's front edge
+    start = conf.frame_pose(hand.frame).translation + [0.6, 0.0, -0.5]
+    return conf, stack, hand, start
+
+
+@pytest.mark.parametrize("smoothing", [False, True])
+def test_a_level_above_the_last_is_solved_natively(smoothing):
+    """The level QP of any level runs natively: a hand level above a posture level, stopped by
+    the box (UR5). Each step is the exact reference's (the NumPy cascade with DAQP), the hand
+    level's cost too. With smoothing, rule 3 mostly damps the hand level into the box instead:
+    the QPs that remain are the posture's (native too)."""
+    conf, stack, hand, start = _upper_level_case("ur5-hand-above-posture")
+    native_solver = wbik.Solver(stack, "proxqp", smoothing=smoothing)
+    reference = wbik.Solver(stack, "daqp", jit=False, smoothing=smoothing)
+    upper, anywhere = 0, 0
+    for i in range(60):
+        t = i * DT
+        hand.set_target(start + 0.05 * np.array([0.0, np.sin(np.pi * t), np.cos(np.pi * t) - 1.0]))
+        a = native_solver.step(conf, DT)
+        b = reference.step(conf, DT)
+        _same(a, b, f"step {i}", 1e-7)
+        cost_a, cost_b = (_weighted_cost(r, [hand]) for r in (a, b))
+        assert abs(cost_a - cost_b) <= 1e-9 * max(cost_b, 1e-12), (i, cost_a, cost_b)
+        native_levels = [info.qp_status == compiled.NATIVE_QP_STATUS for info in a.levels]
+        upper += native_levels[1]  # the hand's level (level 0: the hard one, empty)
+        anywhere += any(native_levels)
+        conf.integrate_inplace(b.velocity, DT)
+    # measured: 41 and 52 steps of 60 without smoothing, 2 and 60 with it
+    assert (anywhere if smoothing else upper) >= 20, (upper, anywhere)
+
+
+def test_a_level_with_its_own_inequalities_is_solved_natively():
+    """TALOS's 4 levels, the hand pulling the CoM onto its support polygon's edge: the hand's
+    level QP runs natively with the polygon's rows (the level's own inequalities) relaxed by
+    slacks, and its answer is as optimal as the exact reference's (the NumPy cascade with
+    DAQP): the level's objective (the hand's cost and the polygon's slacks) agrees to 1e-8,
+    the status too (the hard feet hold).
+
+    The hand level holds 3 rows in 26 free directions: its QP is flat along the other 23 but
+    for the 1e-12 damping floor, so two certified optima lie apart there (by up to 2.6e-4
+    rad/s over this motion: exactly as far as Python's polished ProxQP is from DAQP, measured),
+    and the joints at their limits below may differ: the velocities are compared to 1e-3."""
+    conf, stack, hand, start = _upper_level_case("talos-4-levels")
+    native_solver = wbik.Solver(stack, "proxqp", smoothing=False)
+    reference = wbik.Solver(stack, "daqp", jit=False, smoothing=False)
+    polygon = stack.levels[1][0]
+    upper, edge = 0, 0
+    for i in range(60):
+        t = i * DT
+        hand.set_target(start + 0.05 * np.array([0.0, np.sin(np.pi * t), np.cos(np.pi * t) - 1.0]))
+        a = native_solver.step(conf, DT)
+        b = reference.step(conf, DT)
+        np.testing.assert_allclose(a.velocity, b.velocity, rtol=0, atol=1e-3, err_msg=str(i))
+        assert a.status == b.status == "ok", (i, a.violated, b.violated)
+        J, _lo, hi, cost = polygon.compute_rows(conf, DT)
+        cost_a, cost_b = (
+            _weighted_cost(r, [hand]) + float(np.sum((cost * np.maximum(J @ r.dq - hi, 0)) ** 2))
+            for r in (a, b)
+        )
+        # (to 1e-8, and 1e-11 absolute once the hand nearly reaches its target)
+        assert abs(cost_a - cost_b) <= 1e-8 * cost_b + 1e-11, (i, cost_a, cost_b)
+        edge += bool(np.any(J @ a.dq >= hi - 1e-9))  # the CoM on the polygon's edge (or out)
+        upper += a.levels[1].qp_status == compiled.NATIVE_QP_STATUS
+        conf.integrate_inplace(b.velocity, DT)
+    assert upper >= 20, upper
+    assert edge >= 10, edge

@@ -80,10 +80,11 @@ def _code(H, g, C, lo, hi, x0, duals=None):
     return code, out
 
 
-def test_the_native_core_decides_independent_active_sets_and_leaves_the_rest():
-    """One active row: decided natively (the closed form x = -H^-1 g projected on it); the
-    same row twice: its multipliers are not unique, so the reference's nnls decides, and the
-    answer is the same point."""
+def test_the_native_core_decides_dependent_active_sets_too():
+    """One active row: decided at once (the closed form x = -H^-1 g projected on it); the same
+    row twice: its multipliers are not unique, and the native non-negative least squares
+    decides as the reference's nnls does: certified at the optimum, rejected where the
+    gradient pulls the point off the bound (a wrong-signed multiplier)."""
     H = np.diag([1.0, 2.0])
     g = np.array([-2.0, -2.0])  # unconstrained optimum (2, 1)
     C = np.array([[1.0, 0.0]])
@@ -92,9 +93,15 @@ def test_the_native_core_decides_independent_active_sets_and_leaves_the_rest():
     assert code == native.POLISH_CERTIFIED
     np.testing.assert_allclose(x, [1.0, 1.0], atol=1e-15)
     C2, lo2, hi2 = np.vstack([C, C]), np.repeat(lo, 2), np.repeat(hi, 2)
-    code, _ = _code(H, g, C2, lo2, hi2, np.array([1.0, 1.0]))
-    assert code not in (native.POLISH_CERTIFIED, native.POLISH_REJECTED)
-    np.testing.assert_allclose(P.polish(H, g, C2, lo2, hi2, np.array([1.0, 1.0])), [1.0, 1.0])
+    code, x = _code(H, g, C2, lo2, hi2, np.array([1.0, 1.0]))
+    assert code == native.POLISH_CERTIFIED
+    np.testing.assert_allclose(x, [1.0, 1.0], atol=1e-15)
+    np.testing.assert_allclose(P.reference_polish(H, g, C2, lo2, hi2, np.array([1.0, 1.0])), x)
+    # the unconstrained optimum (0.5, 1) lies inside: at (1, 1) the bound's multiplier is -0.5
+    g_in = np.array([-0.5, -2.0])
+    code, _ = _code(H, g_in, C2, lo2, hi2, np.array([1.0, 1.0]))
+    assert code == native.POLISH_REJECTED
+    assert P.reference_polish(H, g_in, C2, lo2, hi2, np.array([1.0, 1.0])) is None
     # A wrong point far from the optimum guesses no active set: nothing certifies.
     assert P.polish(H, g, C, lo, hi, np.array([-5.0, 3.0])) is None
 
@@ -107,10 +114,10 @@ def test_bad_shapes_are_named():
         _code(H, g, np.eye(3), np.zeros(3), np.ones(3), np.zeros(2))
 
 
-def test_the_native_core_decides_most_guesses():
-    """Over 300 random QPs started near their optimum, half with the multipliers, the native
-    core certifies most and leaves the dependent and pinned active sets guessed from the point
-    to the reference (whose answers agree)."""
+def test_the_native_core_decides_every_guess():
+    """Over 300 random QPs started near their optimum, half with the multipliers (a third with
+    dependent active rows, a third pinned), the native core decides every one, and its answers
+    agree with the reference's: the same certified or not, the same point."""
     codes = {native.POLISH_CERTIFIED: 0, native.POLISH_REJECTED: 0, native.POLISH_UNDECIDED: 0}
     for seed in range(300):
         kind = ("plain", "dependent", "pinned")[seed % 3]
@@ -118,12 +125,14 @@ def test_the_native_core_decides_most_guesses():
         x_star, z = _exact(H, g, C, lo, hi)
         x0 = x_star + 1e-9 * np.random.default_rng(seed).normal(size=x_star.size)
         duals = z if seed % 2 else None
-        codes[_code(H, g, C, lo, hi, x0, duals)[0]] += 1
-        got = P.polish(H, g, C, lo, hi, x0, duals)
+        code, x = _code(H, g, C, lo, hi, x0, duals)
+        codes[code] += 1
         ref = P.reference_polish(H, g, C, lo, hi, x0, duals)
-        assert (got is None) == (ref is None)
+        assert (code == native.POLISH_CERTIFIED) == (ref is not None), (seed, kind)
+        if ref is not None:
+            np.testing.assert_allclose(x, ref, rtol=0, atol=1e-9 * (1 + np.abs(ref).max()))
     assert codes[native.POLISH_CERTIFIED] > 150, codes
-    assert codes[native.POLISH_UNDECIDED] > 10, codes
+    assert codes[native.POLISH_UNDECIDED] == 0, codes
 
 
 def test_no_variable_is_no_qp():

@@ -5,8 +5,9 @@ behind one entry, :meth:`CompiledCascade.solve`.
 The native code writes the default joint box when asked, factorises the weighted equality rows
 above the last level (one Householder QR), computes each level's closed form in the free space
 and checks it against the box and the inequality rows, with the thresholds of
-:mod:`wbik.cascade.records`. When some level needs more (a QP, rank-revealing pivots), the
-NumPy cascade (:func:`wbik.cascade.solve_cascade`) takes over: the answer never depends on
+:mod:`wbik.cascade.records`; with ProxQP, a level that fails the check goes to its QP there
+(``src/native/level_qp.cpp``). When some level needs more (a QP not certified, rank-revealing
+pivots), the NumPy cascade (:func:`wbik.cascade.solve_cascade`) takes over: the answer never depends on
 which path ran, only the time does (``tests/cascade/test_compiled.py`` compares the two).
 """
 
@@ -36,7 +37,7 @@ from wbik.qp.proxqp_backend import (
     PROXQP_MAX_ITER_IN,
 )
 
-#: The report's status of a last level whose QP the native core solved and certified.
+#: The report's status of a level whose QP the native core solved and certified.
 NATIVE_QP_STATUS = "PROXQP_SOLVED+polished (native)"
 
 
@@ -80,7 +81,7 @@ class CompiledCascade:
             meta, n, box_lim, box_idx, rank_rtol=RANK_RTOL, feas_tol=FEAS_TOL,
             outside_tol=OUTSIDE_TOL, task_off=task_off,
         )  # fmt: skip
-        # The last level's native QP: ProxQP with the Python backend's settings, polished with
+        # The native level QPs: ProxQP with the Python backend's settings, polished with
         # the Python polish's thresholds (wbik.qp.proxqp_backend, wbik.qp.polish).
         self._native.set_level_qp(
             PROXQP_MAX_ITER, PROXQP_MAX_ITER_IN, PROXQP_INFEASIBILITY_EPS, *polish.ACTIVE_TOLS,
@@ -108,9 +109,9 @@ class CompiledCascade:
         return self._native.rows_above_last < self._n
 
     def use_level_qp(self, eps: float | None) -> None:
-        """Solve the last level's QP natively (ProxQP to ``eps``, then polished and
-        certified) when its closed form is stopped by the box or the rows above; ``None``:
-        leave it to the NumPy cascade."""
+        """Solve the level QPs natively (ProxQP to ``eps``, then polished and certified) when
+        a level's closed form is stopped by the box or inequality rows; ``None``: leave them
+        to the NumPy cascade."""
         self._qp_eps = None if eps is None else max(float(eps), PROXQP_EPS_FLOOR)
 
     @property

@@ -4,7 +4,8 @@ When the joint box is the default pair and the closed form is compiled, one call
 built-in tasks' rows (the others are filled in Python first), writes the box, solves the
 closed-form cascade, tests smoothing rule 3's trigger (and solves again with rule 3 on when it
 fires), checks what a step's status needs, refines the hard tasks and copies what its report
-keeps; with ProxQP it also solves the last level's QP when the box stops its closed form. Its
+keeps; with ProxQP it also solves a level's QP when the box or inequality rows stop its
+closed form. Its
 flags (:class:`StepFlag`) say what it found; whenever a step needs more than it did (a QP it
 does not solve or certify, a joint outside its limits to name, hard tasks not held or refined
 in Python, a non-finite answer), :meth:`wbik.Solver.step` goes on in Python from what it

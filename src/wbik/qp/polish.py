@@ -45,10 +45,11 @@ def polish(
     """Exact optimum on the active set guessed from ``x``, or ``None`` if not certified
     (the arguments of :func:`reference_polish`).
 
-    The native core decides the guesses whose active rows are independent and whose
-    multipliers need no sign fixing (most of them: about 60 us instead of 270 on the
-    retargeter's levels); any other goes to :func:`reference_polish`, whose non-negative least
-    squares settles it. ``tests/qp/test_polish.py`` holds the two to the same answers.
+    The native core decides every guess (about 60 us instead of 270 on the retargeter's
+    levels): at once when the active rows are independent and their multipliers need no sign
+    fixing, else by its own non-negative least squares (Lawson and Hanson's, the problem the
+    reference hands to ``scipy.optimize.nnls``); one that runs past its iterations goes to
+    :func:`reference_polish`. ``tests/qp/test_polish.py`` holds the two to the same answers.
     """
     if H.shape[0] == 0 or not all_finite(x):  # no variable, or no point to polish
         return None
