@@ -234,6 +234,7 @@ CASES = [
     ("talos", "feet-hard", False, True),
     ("g1", "feet-hard", False, True),
     ("talos", "4-levels", False, False),
+    ("talos", "4-levels-far", False, False),  # limits and the CoM polygon active
 ]
 
 
