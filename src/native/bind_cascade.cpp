@@ -65,8 +65,8 @@ void bind_cascade(nb::module_& m) {
           },
           "max_iter"_a, "max_iter_in"_a, "infeasibility_eps"_a, "active_tol_first"_a,
           "active_tol_second"_a, "dual_active_rtol"_a, "feas_tol"_a, "kkt_rtol"_a, "relax"_a,
-          "The last level's native QP (ProxQP, polished), used when params[6] != 0.")
-      .def("reset_level_qp", &ClosedForm::reset_level_qp, "Forget the level QP's warm start.")
+          "The native level QPs (ProxQP, polished), used when params[6] != 0.")
+      .def("reset_level_qp", &ClosedForm::reset_level_qp, "Forget the level QPs' warm starts.")
       .def(
           "solve",
           [](ClosedForm& self, const Mat& J, const Vec& lo, const Vec& hi, const Vec& w,

@@ -82,14 +82,16 @@ void bind_task_rows(nb::module_& m) {
                 break;
               case RowKind::kCoMPolygon: {
                 // [length / 2, width / 2, margin, recompute tolerance, collinear tolerance,
-                //  contact frames...]: a new sole or other contacts make a new polygon.
+                //  generation, contact frames...]: a new generation (the task bound again, a
+                //  new sole) or other contacts make a new polygon, as the Python task's cache.
                 const size_t c = t.selection.size();
-                require(n == 5 + c, "TaskRows.set: a CoM polygon's goal is [half length, half "
-                                    "width, margin, recompute tol, collinear tol, frames...]");
+                require(n == 6 + c, "TaskRows.set: a CoM polygon's goal is [half length, half "
+                                    "width, margin, recompute tol, collinear tol, generation, "
+                                    "frames...]");
                 SupportPolygon& s = t.polygon;
-                bool same = s.half_length == g[0] && s.half_width == g[1];
+                bool same = s.generation == g[5];
                 for (size_t i = 0; i < c; ++i) {
-                  const double f = g[5 + i];
+                  const double f = g[6 + i];
                   require(f >= 0 && f < static_cast<double>(self.model().frames.size()),
                           "TaskRows.set: no such contact frame");
                   same = same && t.selection[i] == static_cast<int>(f);
@@ -101,6 +103,7 @@ void bind_task_rows(nb::module_& m) {
                 s.margin = g[2];
                 s.recompute_tol = g[3];
                 s.collinear_tol = g[4];
+                s.generation = g[5];
                 break;
               }
             }

@@ -99,8 +99,8 @@ bool LevelQP::solve(const Eigen::MatrixXd& H, const Eigen::VectorXd& g, const Ro
     for (;;) {
       m.qp->solve();
       const auto& res = m.qp->results;
-      // (the iterations of the solve that answered, as the Python backend reports them)
-      iterations = static_cast<int>(res.info.iter);
+      // (warm and cold solves' iterations together, as solve_certified counts them)
+      iterations += static_cast<int>(res.info.iter);
       const bool solved = res.info.status == pq::QPSolverOutput::PROXQP_SOLVED;
       if (solved && res.x.allFinite()) {
         // The multipliers of the rows, then of the box's finite bounds.

@@ -1,7 +1,8 @@
 // One QP level solved natively: ProxSuite's dense ProxQP, warm-started from the last solve of the
-// same shape, then polished on its active set (polish.hpp) and used only when ProxQP solved it
-// and the polished point's KKT certificate holds: the first case of
-// wbik.cascade.level_qp.solve_certified (the reference), which takes every other one.
+// same shape (then cold, once), polished on its active set (polish.hpp) and used only when ProxQP
+// solved it and the polished point's KKT certificate holds: the cases of
+// wbik.cascade.level_qp.solve_certified (the reference) that certify without its fallback; the
+// reference takes every other one.
 // ProxSuite's headers stay in level_qp.cpp.
 #pragma once
 

@@ -16,14 +16,16 @@ using Mask = std::vector<char>;
 
 // min |M y - b| over y >= 0 by Lawson and Hanson's active-set method (the problem
 // scipy.optimize.nnls solves for the reference): the residual norm, or +inf when it runs past
-// max_iter inner steps.
+// max_iter inner steps or leaves the finite numbers.
 double nnls_residual(const Eigen::MatrixXd& M, const Eigen::VectorXd& b, int max_iter) {
   const Eigen::Index k = M.cols();
   Eigen::VectorXd y = Eigen::VectorXd::Zero(k), z(k);
-  Mask passive(static_cast<size_t>(k), 0);
-  const double tol = 10.0 * std::numeric_limits<double>::epsilon() *
+  Mask passive(static_cast<size_t>(k), 0), excluded(static_cast<size_t>(k), 0);
+  const double eps = std::numeric_limits<double>::epsilon();
+  // The round-off of w = M^T (b - M y): a column whose w is below it does not enter.
+  const double tol = 10.0 * eps * static_cast<double>(std::max<Eigen::Index>(M.rows(), k)) *
                      (M.size() ? M.cwiseAbs().colwise().sum().maxCoeff() : 0.0) *
-                     static_cast<double>(std::max<Eigen::Index>(M.rows(), k));
+                     std::max(1.0, b.size() ? b.cwiseAbs().maxCoeff() : 0.0);
   // The least squares on the passive columns, zero elsewhere.
   auto solve_passive = [&]() {
     std::vector<Eigen::Index> cols;
@@ -40,30 +42,44 @@ double nnls_residual(const Eigen::MatrixXd& M, const Eigen::VectorXd& b, int max
     const Eigen::VectorXd w = M.transpose() * (b - M * y);
     Eigen::Index best = -1;
     for (Eigen::Index j = 0; j < k; ++j)
-      if (!passive[j] && w[j] > tol && (best < 0 || w[j] > w[best])) best = j;
+      if (!passive[j] && !excluded[j] && w[j] > tol && (best < 0 || w[j] > w[best])) best = j;
     if (best < 0) break;  // the KKT conditions hold
+    if (++iterations > max_iter) return std::numeric_limits<double>::infinity();
     passive[best] = 1;
+    solve_passive();
+    if (!(z[best] > 0.0)) {
+      // It entered on round-off (the passive columns span it): out, until y moves.
+      passive[best] = 0;
+      excluded[best] = 1;
+      continue;
+    }
     for (;;) {
-      if (++iterations > max_iter) return std::numeric_limits<double>::infinity();
-      solve_passive();
       bool positive = true;
       for (Eigen::Index j = 0; j < k; ++j)
-        if (passive[j] && z[j] <= 0.0) positive = false;
+        if (passive[j] && !(z[j] > 0.0)) positive = false;
       if (positive) {
         y = z;
         break;
       }
+      if (++iterations > max_iter) return std::numeric_limits<double>::infinity();
       // Step from y towards z until a passive entry reaches zero; it leaves the passive set.
-      double alpha = std::numeric_limits<double>::infinity();
+      double alpha = 1.0;
       for (Eigen::Index j = 0; j < k; ++j)
-        if (passive[j] && z[j] <= 0.0) alpha = std::min(alpha, y[j] / (y[j] - z[j]));
+        if (passive[j] && !(z[j] > 0.0)) {
+          const double d = y[j] - z[j];
+          alpha = std::min(alpha, d > 0.0 ? y[j] / d : 0.0);
+        }
       y += alpha * (z - y);
+      const double zero = 10.0 * eps * std::max(1.0, y.cwiseAbs().maxCoeff());
       for (Eigen::Index j = 0; j < k; ++j)
-        if (passive[j] && std::abs(y[j]) <= tol) {
+        if (passive[j] && y[j] <= zero) {
           passive[j] = 0;
           y[j] = 0.0;
         }
+      if (!y.allFinite()) return std::numeric_limits<double>::infinity();
+      solve_passive();
     }
+    std::fill(excluded.begin(), excluded.end(), 0);  // y moved: every column may enter again
   }
   return (M * y - b).norm();
 }

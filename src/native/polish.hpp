@@ -1,5 +1,5 @@
 // Active-set polishing of an approximate QP solution with a KKT certificate: the native form of
-// wbik.qp.polish (the NumPy reference), for the active sets whose multipliers it can decide.
+// wbik.qp.polish (the NumPy reference), its non-negative least squares included.
 #pragma once
 
 #include "closed_form.hpp"
@@ -7,8 +7,7 @@
 namespace wbik {
 
 // polish()'s outcome: a certified point; no certified point on any guess; or a guess that only
-// the reference can decide (dependent active rows, or multipliers of the wrong sign that its
-// non-negative least squares would have to settle).
+// the reference can decide (the native non-negative least squares ran out of iterations).
 enum class PolishCode : int { kCertified = 0, kRejected = 1, kUndecided = 2 };
 
 // The thresholds of wbik.qp.polish, passed from Python so that the two cannot drift apart.

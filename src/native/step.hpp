@@ -57,7 +57,7 @@ class StepKernel {
   void keep_box_in(double* dq_prev, double* lb_prev, double* ub_prev);
   // Smoothing rules 1 and 2's parameters (Smoothing.threshold, null_space).
   void set_smoothing(double threshold, double null_space);
-  // The closed form's native QP of the last level on or off, with ProxQP's eps.
+  // The closed form's native level QPs on or off, with ProxQP's eps.
   void set_level_qp(bool on, double eps);
   Eigen::Index nv() const { return n_; }
   Eigen::Index nq() const { return nq_; }

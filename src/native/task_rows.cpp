@@ -173,14 +173,12 @@ void TaskRows::write_polygon_rows(RowTask& t, Eigen::Ref<RowMatrix> rows,
                                   Eigen::Ref<Eigen::VectorXd> lo, Eigen::Ref<Eigen::VectorXd> hi) {
   SupportPolygon& s = t.polygon;
   const auto c = static_cast<Eigen::Index>(t.selection.size());
-  Eigen::VectorXd key(2 + 5 * c);
-  key[0] = s.half_length;
-  key[1] = s.half_width;
+  Eigen::VectorXd key(5 * c);
   for (Eigen::Index i = 0; i < c; ++i) {
     const pinocchio::SE3& T = data_.oMf[static_cast<size_t>(t.selection[i])];
-    key.segment<3>(2 + 5 * i) = T.translation();
-    key[2 + 5 * i + 3] = T.rotation()(0, 0);
-    key[2 + 5 * i + 4] = T.rotation()(1, 0);
+    key.segment<3>(5 * i) = T.translation();
+    key[5 * i + 3] = T.rotation()(0, 0);
+    key[5 * i + 4] = T.rotation()(1, 0);
   }
   if (!(s.cached && key.size() == s.key.size() &&
         (key - s.key).cwiseAbs().maxCoeff() <= s.recompute_tol)) {

@@ -31,9 +31,10 @@ enum class RowKind : int {
 struct SupportPolygon {
   double half_length = 0.0, half_width = 0.0, margin = 0.0, recompute_tol = 0.0;
   double collinear_tol = 0.0;  // a hull corner this close [m] to its neighbours' line is dropped
+  double generation = -1.0;    // the Python task's polygon generation (a change: a new polygon)
   Eigen::VectorXd lower, upper;  // per row; +-inf where a side is open
   bool cached = false;
-  Eigen::VectorXd key;  // foot size, then per contact its translation and rotation(0:2, 0)
+  Eigen::VectorXd key;  // per contact its translation and rotation(0:2, 0)
   Eigen::Matrix<double, Eigen::Dynamic, 2> normals;
   Eigen::VectorXd offsets;
 };

@@ -491,32 +491,37 @@ def test_a_level_with_its_own_inequalities_is_solved_natively():
     """TALOS's 4 levels, the hand pulling the CoM onto its support polygon's edge: the hand's
     level QP runs natively with the polygon's rows (the level's own inequalities) relaxed by
     slacks, and its answer is as optimal as the exact reference's (the NumPy cascade with
-    DAQP): the level's objective (the hand's cost and the polygon's slacks) agrees to 1e-8,
-    the status too (the hard feet hold).
+    DAQP): every level's weighted residual (the hand's level: the hand's and the polygon's
+    slacks) agrees to 1e-6, the status too (the hard feet hold).
 
     The hand level holds 3 rows in 26 free directions: its QP is flat along the other 23 but
     for the 1e-12 damping floor, so two certified optima lie apart there (by up to 2.6e-4
     rad/s over this motion: exactly as far as Python's polished ProxQP is from DAQP, measured),
     and the joints at their limits below may differ: the velocities are compared to 1e-3."""
     conf, stack, hand, start = _upper_level_case("talos-4-levels")
+    # (each solver its own tasks: a support polygon caches its half-planes, and the two paths
+    # must each keep theirs from their own steps)
+    _conf, ref_stack, ref_hand, _start = _upper_level_case("talos-4-levels")
     native_solver = wbik.Solver(stack, "proxqp", smoothing=False)
-    reference = wbik.Solver(stack, "daqp", jit=False, smoothing=False)
+    reference = wbik.Solver(ref_stack, "daqp", jit=False, smoothing=False)
     polygon = stack.levels[1][0]
     upper, edge = 0, 0
     for i in range(60):
         t = i * DT
-        hand.set_target(start + 0.05 * np.array([0.0, np.sin(np.pi * t), np.cos(np.pi * t) - 1.0]))
+        for task in (hand, ref_hand):
+            task.set_target(
+                start + 0.05 * np.array([0.0, np.sin(np.pi * t), np.cos(np.pi * t) - 1.0])
+            )
         a = native_solver.step(conf, DT)
         b = reference.step(conf, DT)
         np.testing.assert_allclose(a.velocity, b.velocity, rtol=0, atol=1e-3, err_msg=str(i))
         assert a.status == b.status == "ok", (i, a.violated, b.violated)
-        J, _lo, hi, cost = polygon.compute_rows(conf, DT)
-        cost_a, cost_b = (
-            _weighted_cost(r, [hand]) + float(np.sum((cost * np.maximum(J @ r.dq - hi, 0)) ** 2))
-            for r in (a, b)
-        )
-        # (to 1e-8, and 1e-11 absolute once the hand nearly reaches its target)
-        assert abs(cost_a - cost_b) <= 1e-8 * cost_b + 1e-11, (i, cost_a, cost_b)
+        # every level's weighted residual (the polygon's: its excess over the band, what its
+        # slacks take), to 1e-6 (measured worst: 3.8e-7, the posture's below the flat levels)
+        costs = zip(_level_costs(stack, conf, a.dq), _level_costs(ref_stack, conf, b.dq))
+        for k, (ca, cb) in enumerate(costs):
+            assert abs(ca - cb) <= 1e-6 * cb + 1e-11, (i, k, ca, cb)
+        J, _lo, hi, _cost = polygon.compute_rows(conf, DT)
         edge += bool(np.any(J @ a.dq >= hi - 1e-9))  # the CoM on the polygon's edge (or out)
         upper += a.levels[1].qp_status == compiled.NATIVE_QP_STATUS
         conf.integrate_inplace(b.velocity, DT)

@@ -114,3 +114,44 @@ def test_hull_drops_collinear_corners():
         V = convex_hull_2d(noisy)
         assert len(V) == 4
         assert {tuple(np.round(v, 12).tolist()) for v in V} == expected
+
+
+def test_native_polygon_cache_is_the_tasks():
+    """The native rows keep their polygon exactly as long as the Python task keeps its own: a
+    contact motion under the recompute tolerance keeps both (the rows still equal, the cached
+    polygon's), one over it, a new sole size or the task bound again makes both anew."""
+    robot = cached_robot("talos")
+    feet = robot.frames["feet"]
+    task = wbik.CoMPolygonTask(feet, recompute_tolerance=0.05)
+    task.bind(robot)
+    native_layout = RowLayout([[task]], robot.nv)
+    native_layout.use_native_rows(robot)
+    python_layout = RowLayout([[task]], robot.nv)
+
+    def same_rows(q):
+        conf = wbik.Configuration(robot, q)
+        native_layout.fill(conf, 0.01, native=True)
+        python_layout.fill(conf, 0.01)
+        for a, b in zip(native_layout.arrays[:3], python_layout.arrays[:3]):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+        return python_layout.arrays[2].copy()
+
+    def offsets(q):  # the Python task's cached (or new) half-planes' offsets
+        return task.halfplanes(wbik.Configuration(robot, q))[1].copy()
+
+    q = robot.q_ref.copy()
+    same_rows(q)
+    h0 = offsets(q)
+    q[0] += 0.01  # the base and both feet 1 cm forward: under the tolerance, the same polygon
+    same_rows(q)  # (the native rows use the cached polygon too: they equal the task's)
+    np.testing.assert_array_equal(offsets(q), h0)
+    task.bind(robot)  # bound again: both forget it, and the polygon is 1 cm forward
+    same_rows(q)
+    assert np.abs(offsets(q) - h0).max() > 5e-3
+    h1 = offsets(q)
+    task.foot_size = (0.2000001, 0.1)  # a new sole, however small the change: anew on both
+    same_rows(q)
+    assert 0 < np.abs(offsets(q) - h1).max() < 1e-6
+    q[0] += 0.06  # over the tolerance: anew on both
+    same_rows(q)
+    assert np.abs(offsets(q) - h1).max() > 0.05

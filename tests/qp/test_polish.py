@@ -114,14 +114,18 @@ def test_bad_shapes_are_named():
         _code(H, g, np.eye(3), np.zeros(3), np.ones(3), np.zeros(2))
 
 
-def test_the_native_core_decides_every_guess():
+@pytest.mark.parametrize("scale", [1.0, 1e3])
+def test_the_native_core_decides_every_guess(scale):
     """Over 300 random QPs started near their optimum, half with the multipliers (a third with
-    dependent active rows, a third pinned), the native core decides every one, and its answers
-    agree with the reference's: the same certified or not, the same point."""
+    dependent active rows, a third pinned), with multipliers of order 1 and of order 1e3 (a
+    gradient scaled up: the non-negative least squares' round-off grows with it), the native
+    core decides every one, and its answers agree with the reference's: the same certified or
+    not, the same point."""
     codes = {native.POLISH_CERTIFIED: 0, native.POLISH_REJECTED: 0, native.POLISH_UNDECIDED: 0}
     for seed in range(300):
         kind = ("plain", "dependent", "pinned")[seed % 3]
         H, g, C, lo, hi = _qp(seed, kind)
+        g = g * scale
         x_star, z = _exact(H, g, C, lo, hi)
         x0 = x_star + 1e-9 * np.random.default_rng(seed).normal(size=x_star.size)
         duals = z if seed % 2 else None

@@ -7,8 +7,9 @@ above the last level (one Householder QR), computes each level's closed form in 
 and checks it against the box and the inequality rows, with the thresholds of
 :mod:`wbik.cascade.records`; with ProxQP, a level that fails the check goes to its QP there
 (``src/native/level_qp.cpp``). When some level needs more (a QP not certified, rank-revealing
-pivots), the NumPy cascade (:func:`wbik.cascade.solve_cascade`) takes over: the answer never depends on
-which path ran, only the time does (``tests/cascade/test_compiled.py`` compares the two).
+pivots), the NumPy cascade (:func:`wbik.cascade.solve_cascade`) takes over: the step is the
+same (a QP level's, the same optimum; ``tests/cascade/test_compiled.py`` and
+``tests/cascade/test_native_step.py`` compare the two), only the time differs.
 """
 
 from __future__ import annotations

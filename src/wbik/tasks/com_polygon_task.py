@@ -21,9 +21,11 @@ if TYPE_CHECKING:
 
 
 #: A hull corner closer than this [m] to the line through its neighbours is dropped: feet side
-#: by side put sole corners on one line, where the sign of a round-off cross product would
-#: otherwise decide (the native rows, src/native/task_rows.cpp, use the same rule).
-COLLINEAR_TOL = 1e-9
+#: by side put sole corners on one line, where round-off (or a contact's drift of 1e-8 m) would
+#: otherwise decide whether a nearly parallel extra edge, a near-duplicate row, exists. Dropping
+#: one shrinks the polygon by a sliver at most this thin (the native rows,
+#: src/native/task_rows.cpp, use the same rule).
+COLLINEAR_TOL = 1e-6
 
 
 def convex_hull_2d(points: ArrayLike, tol: float = COLLINEAR_TOL) -> np.ndarray:
@@ -93,8 +95,8 @@ class CoMPolygonTask(Task):
     margin : float
         How far inside the polygon the CoM stays [m]; finite (negative grows the polygon).
     recompute_tolerance : float
-        Contact motion [m] that triggers a new polygon, >= 0 (``inf``: the first polygon is
-        kept).
+        Contact motion [m] that triggers a new polygon, >= 0 (``inf``: the polygon is kept until
+        the sole size, the contacts or the robot change).
     upper : float or array
         The rows are ``e <= upper`` (default 0: the CoM inside the shrunk polygon).
     cost, gain, mask, lower, lm_damping, name
@@ -139,6 +141,7 @@ class CoMPolygonTask(Task):
             )
         self.contacts = list(contacts)
         self._goal: np.ndarray | None = None  # native_goal's array, rebuilt after a change
+        self._generation = 0  # counts the polygons forgotten: the native rows' cache follows
         self.foot_size = foot_size  # (checked by its setter)
         self.margin = margin
         self.recompute_tolerance = recompute_tolerance
@@ -170,6 +173,12 @@ class CoMPolygonTask(Task):
             )
         size.flags.writeable = False
         self._foot_size = size
+        self._new_polygon()
+
+    def _new_polygon(self) -> None:
+        """Forget the cached polygon (here and in the native rows): a new sole or binding."""
+        self._cache_key = None
+        self._generation += 1
         self._goal = None
 
     @property
@@ -191,7 +200,7 @@ class CoMPolygonTask(Task):
 
     @recompute_tolerance.setter
     def recompute_tolerance(self, value: float) -> None:
-        # (inf: the first polygon is kept for good; NaN would never compare)
+        # (inf: no motion makes a new polygon; NaN would never compare)
         self._recompute_tolerance = check_number(
             value, "CoMPolygonTask: recompute_tolerance (m)", minimum=0.0, finite=False
         )
@@ -200,8 +209,7 @@ class CoMPolygonTask(Task):
     def bind(self, robot: Robot) -> None:
         super().bind(robot)
         self._fids = [robot.frame_id(f) for f in self.contacts]
-        self._cache_key = None
-        self._goal = None
+        self._new_polygon()
 
     def set_contacts(self, contacts: list[str]) -> None:
         """Change the frames in contact (same count keeps the QP shape; rows are padded)."""
@@ -231,8 +239,7 @@ class CoMPolygonTask(Task):
         self.ensure_bound(configuration)
         oMf = configuration.data.oMf
         key = np.concatenate(
-            [self.foot_size / 2]
-            + [np.concatenate([oMf[f].translation, oMf[f].rotation[:2, 0]]) for f in self._fids]
+            [np.concatenate([oMf[f].translation, oMf[f].rotation[:2, 0]]) for f in self._fids]
         )
         if (
             self._cache_key is not None
@@ -250,15 +257,16 @@ class CoMPolygonTask(Task):
 
     def native_goal(self) -> np.ndarray:
         """What the native rows read each step (``src/native/bind_task_rows.cpp``): the sole's
-        half length and width, the margin, the recompute and collinear tolerances, the contact
-        frames' ids."""
+        half length and width, the margin, the recompute and collinear tolerances, the polygon's
+        generation (a new one: the cache is forgotten), the contact frames' ids."""
         if self._goal is None:
             if not self._fids:
                 raise InvalidInputError(f"{self.name}: not bound to a robot yet")
             hl, hw = self.foot_size / 2
             self._goal = np.array(
-                [hl, hw, self.margin, self.recompute_tolerance, COLLINEAR_TOL, *self._fids], float
-            )
+                [hl, hw, self.margin, self.recompute_tolerance, COLLINEAR_TOL, self._generation,
+                 *self._fids], float,
+            )  # fmt: skip
         return self._goal
 
     def compute_error_and_jacobian(
