@@ -52,6 +52,11 @@ def calls(monkeypatch):
     return recorded
 
 
+def _circle(p0: np.ndarray, t: float) -> np.ndarray:
+    """The hand's target at time ``t``: a 5 cm circle in the y-z plane through ``p0``."""
+    return p0 + 0.05 * np.array([0.0, np.sin(np.pi * t), np.cos(np.pi * t) - 1.0])
+
+
 def _plain(calls) -> int:
     return sum(code == native.DONE and not flags & NOT_PLAIN for code, flags in calls)
 
@@ -223,7 +228,7 @@ def test_hard_tasks_are_refined_in_the_native_step(robot_name, calls):
     p0 = hand.target.copy()
     for i in range(40):
         t = i * DT
-        hand.set_target(p0 + 0.05 * np.array([0.0, np.sin(np.pi * t), np.cos(np.pi * t) - 1.0]))
+        hand.set_target(_circle(p0, t))
         a = native_solver.step(conf, DT)
         b = reference.step(conf, DT)
         # the two refinements agree to rounding of their Gauss-Newton systems
@@ -304,7 +309,7 @@ def test_a_last_level_stopped_by_the_box_is_solved_natively(case):
     natively = 0
     for i in range(60):
         t = i * DT
-        hand.set_target(start + 0.05 * np.array([0.0, np.sin(np.pi * t), np.cos(np.pi * t) - 1.0]))
+        hand.set_target(_circle(start, t))
         a = native_solver.step(conf, DT)
         b = reference.step(conf, DT)
         # Two exact optima of QPs whose rows agree to rounding (see test_compiled.QP_TOL). Under
@@ -473,7 +478,7 @@ def test_a_level_above_the_last_is_solved_natively(smoothing):
     upper, anywhere = 0, 0
     for i in range(60):
         t = i * DT
-        hand.set_target(start + 0.05 * np.array([0.0, np.sin(np.pi * t), np.cos(np.pi * t) - 1.0]))
+        hand.set_target(_circle(start, t))
         a = native_solver.step(conf, DT)
         b = reference.step(conf, DT)
         _same(a, b, f"step {i}", 1e-7)
@@ -509,9 +514,7 @@ def test_a_level_with_its_own_inequalities_is_solved_natively():
     for i in range(60):
         t = i * DT
         for task in (hand, ref_hand):
-            task.set_target(
-                start + 0.05 * np.array([0.0, np.sin(np.pi * t), np.cos(np.pi * t) - 1.0])
-            )
+            task.set_target(_circle(start, t))
         a = native_solver.step(conf, DT)
         b = reference.step(conf, DT)
         np.testing.assert_allclose(a.velocity, b.velocity, rtol=0, atol=1e-3, err_msg=str(i))
