@@ -146,7 +146,12 @@ bool ClosedForm::level_qp(int k, const Eigen::VectorXd& r, double eps_k, double 
   const bool box = a == 0;
   qH_.setZero(nz, nz);
   qg_.setZero(nz);
-  if (rows > 0) {
+  if (rows > 0 && k == last_) {
+    // The last level's rows in the free space (C_) and their Gram matrix (G_): its closed form
+    // has just computed them.
+    qH_.topLeftCorner(d, d) = G_.selfadjointView<Eigen::Lower>();
+    qg_.head(d).noalias() = -(C_ * r);
+  } else if (rows > 0) {
     // The level's weighted rows in the QP's coordinates, transposed (d x rows): those of Q's
     // free columns (P holds every level's rows in the basis Q), or of x itself (no rows above).
     if (box)

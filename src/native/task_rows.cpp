@@ -173,7 +173,8 @@ void TaskRows::write_polygon_rows(RowTask& t, Eigen::Ref<RowMatrix> rows,
                                   Eigen::Ref<Eigen::VectorXd> lo, Eigen::Ref<Eigen::VectorXd> hi) {
   SupportPolygon& s = t.polygon;
   const auto c = static_cast<Eigen::Index>(t.selection.size());
-  Eigen::VectorXd key(5 * c);
+  Eigen::VectorXd& key = key_;  // (a buffer: no allocation per step)
+  key.resize(5 * c);
   for (Eigen::Index i = 0; i < c; ++i) {
     const pinocchio::SE3& T = data_.oMf[static_cast<size_t>(t.selection[i])];
     key.segment<3>(5 * i) = T.translation();

@@ -112,6 +112,7 @@ class TaskRows {
   pinocchio::Data::Matrix6x Jframe_;
   Eigen::Matrix<double, 6, 6> Jlog6_;
   Eigen::VectorXd dq_goal_;
+  Eigen::VectorXd key_;  // a support polygon's contacts this step (its cache's key)
 };
 
 }  // namespace wbik

@@ -568,3 +568,33 @@ def test_random_stacks_native_level_qps_are_lexicographic_optima(smoothing):
             assert abs(ca - cb) <= 1e-6 * cb + 1e-12, (seed, k, ca, cb)
         native_qps += any(info.qp_status == compiled.NATIVE_QP_STATUS for info in a.levels)
     assert native_qps >= 40, native_qps
+
+
+@pytest.mark.parametrize("dt", [DT, 0.5])
+def test_native_level_qps_from_a_start_outside_the_limits(dt):
+    """A joint 0.05 rad beyond its upper limit at the start, the hand level above the posture
+    stopped by the box (and a large dt): the native level QPs reach the exact reference's
+    optimum (every level's weighted residual to 1e-9), with its status at every step, and never
+    a non-finite velocity."""
+    conf, stack, hand, start = _upper_level_case("ur5-hand-above-posture")
+    _conf, ref_stack, ref_hand, _start = _upper_level_case("ur5-hand-above-posture")
+    robot = conf.robot
+    q = conf.q.copy()
+    q[robot.limited_q[1]] = robot.upper[1] + 0.05
+    conf.update(q)
+    native_solver = wbik.Solver(stack, "proxqp")
+    reference = wbik.Solver(ref_stack, "daqp", jit=False)
+    natively = 0
+    for i in range(30):
+        for task in (hand, ref_hand):
+            task.set_target(_circle(start, i * DT))
+        a, b = native_solver.step(conf, dt), reference.step(conf, dt)
+        assert np.isfinite(a.velocity).all(), i
+        assert (a.status, a.violated) == (b.status, b.violated), i
+        costs = zip(_level_costs(stack, conf, a.dq), _level_costs(ref_stack, conf, b.dq))
+        for k, (ca, cb) in enumerate(costs):
+            assert abs(ca - cb) <= 1e-9 * cb + 1e-12, (i, k, ca, cb)
+        natively += any(info.qp_status == compiled.NATIVE_QP_STATUS for info in a.levels)
+        conf.integrate_inplace(b.velocity, dt)
+    if dt == DT:  # measured: 30 of 30 steps (at 0.5 s none: the closed forms hold)
+        assert natively >= 20, natively
